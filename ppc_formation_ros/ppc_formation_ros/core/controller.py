@@ -1,0 +1,145 @@
+"""Controllers that hold a law's state: one agent in its local frame, or the stacked formation.
+
+`AgentController` is what an agent node runs: it sees only its neighbours' relative positions
+in its own frame, runs Algorithm 1 on the first one, then applies the law. `FormationController`
+is the same computation stacked over all edges in the world frame, for the offline simulator;
+tests check that the two agree (tests/test_laws.py).
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from . import funnel as fn
+from . import laws
+from .scenario import Scenario
+
+
+@dataclass(frozen=True)
+class EdgeView:
+    """What an agent (or the formation) knows about its edges at one sample."""
+
+    t: float
+    e: np.ndarray  # (l,) distance errors
+    e_upper: np.ndarray  # (l,) upper bounds e_bar(t)
+    e_lower: np.ndarray  # (l,) signed lower bounds -e_underbar(t)
+    margin: np.ndarray  # (l,) funnel margin; <= 0 means outside the funnel
+
+    @property
+    def outside(self) -> np.ndarray:
+        return ~(self.margin > 0)
+
+
+def edge_view(t, dist, f: fn.Funnel) -> EdgeView:
+    e = dist - f.d
+    up, lo = f.e_upper(t), f.e_lower(t)
+    return EdgeView(t=float(t), e=e, e_upper=up, e_lower=-lo, margin=fn.funnel_margin(e, up, lo))
+
+
+@dataclass(frozen=True)
+class AgentSpec:
+    """Everything one agent is given: its own data, its neighbours' static data, the law."""
+
+    agent: int
+    neighbors: tuple[int, ...]
+    d: tuple[float, ...]
+    r_s: float
+    r_c: float
+    neighbor_r_s: tuple[float, ...]
+    neighbor_r_c: tuple[float, ...]
+    degree: int
+    neighbor_degrees: tuple[int, ...]
+    performance: fn.PerformanceSpec
+    law: str
+    k: float
+    robust: laws.RobustParams
+    dt: float  # control period; 0 = continuous time
+    m: int
+
+    @staticmethod
+    def from_scenario(sc: Scenario, agent: int, law: str | None = None, dt: float | None = None) -> "AgentSpec":
+        nb = sc.formation.neighbors(agent)
+        deg = {a: len(sc.formation.neighbors(a)) for a in range(1, sc.n + 1)}
+        law = law or sc.law
+        return AgentSpec(
+            agent=agent, neighbors=tuple(nb),
+            d=tuple(float(sc.formation.all_distances[agent - 1, j - 1]) for j in nb),
+            r_s=float(sc.r_s[agent - 1]), r_c=float(sc.r_c[agent - 1]),
+            neighbor_r_s=tuple(float(sc.r_s[j - 1]) for j in nb),
+            neighbor_r_c=tuple(float(sc.r_c[j - 1]) for j in nb),
+            degree=deg[agent], neighbor_degrees=tuple(deg[j] for j in nb),
+            performance=sc.performance, law=law, k=sc.k_for(law), robust=sc.robust,
+            dt=sc.dt if dt is None else dt, m=sc.m)
+
+
+@dataclass
+class AgentController:
+    """One agent's PPC (or baseline) controller, in its own local frame."""
+
+    spec: AgentSpec
+    funnel: fn.Funnel | None = None
+    d_hat: np.ndarray = field(default=None)  # robust_conventional's adaptive state (m,)
+
+    def __post_init__(self):
+        if self.d_hat is None:
+            self.d_hat = np.zeros(self.spec.m)
+
+    def command(self, t: float, relative: np.ndarray) -> tuple[np.ndarray, EdgeView]:
+        """u_i^i from the neighbours' relative positions R_i^T (q_j - q_i), (deg, m), in
+        `spec.neighbors` order. The first call runs Algorithm 1 (and may raise
+        InadmissibleInitialState)."""
+        s = self.spec
+        qtilde = -np.asarray(relative, dtype=float)  # q~_ij = q_i - q_j = -(q_j - q_i)
+        sq = np.einsum("ek,ek->e", qtilde, qtilde)
+        dist = np.sqrt(sq)
+        d = np.asarray(s.d)
+        if self.funnel is None:
+            r_sij, r_cij = fn.combined_radii(s.r_s, np.asarray(s.neighbor_r_s), s.r_c,
+                                             np.asarray(s.neighbor_r_c), s.performance.rc_rule)
+            self.funnel = fn.funnel_from_initial_errors(dist - d, d, r_sij, r_cij, s.performance)
+        eta = sq - d * d
+        g = laws.edge_gain(s.law, eta, t, self.funnel, qtilde_sq=sq, k=s.k, dt=s.dt,
+                           degree_sum=s.degree + np.asarray(s.neighbor_degrees))
+        if s.law == "robust_conventional":
+            sum_eta = np.einsum("e,ek->k", eta, qtilde)
+            u = laws.robust_command(sum_eta, self.d_hat, s.robust)
+            self.d_hat = laws.robust_dhat_step(sum_eta, self.d_hat, s.robust, s.dt)
+        else:
+            u = laws.local_command(qtilde, s.k, g)
+        return u, edge_view(t, dist, self.funnel)
+
+
+@dataclass
+class FormationController:
+    """The same laws stacked over the whole formation in the world frame (offline simulator)."""
+
+    scenario: Scenario
+    law: str
+    dt: float  # 0 = continuous
+    funnel: fn.Funnel = None
+
+    def __post_init__(self):
+        sc = self.scenario
+        self.funnel = self.funnel or sc.initial_funnel()
+        self.k = sc.k_for(self.law)
+        self.edge_index = sc.formation.edge_index
+        deg = np.bincount(np.concatenate(self.edge_index), minlength=sc.n)
+        self.degree_sum = deg[self.edge_index[0]] + deg[self.edge_index[1]]
+        self.d = sc.formation.d
+
+    def command(self, t, q, d_hat=None):
+        """World-frame commands (n, m) without the leader term, and the edge view.
+
+        For robust_conventional, also returns s = R^T eta (n, m) for the D_hat update."""
+        i, j = self.edge_index
+        qtilde = q[i] - q[j]
+        sq = np.einsum("ek,ek->e", qtilde, qtilde)
+        eta = sq - self.d * self.d
+        g = laws.edge_gain(self.law, eta, t, self.funnel, qtilde_sq=sq, k=self.k, dt=self.dt,
+                           degree_sum=self.degree_sum)
+        view = edge_view(t, np.sqrt(sq), self.funnel)
+        if self.law == "robust_conventional":
+            s = laws.agent_edge_sum(eta, qtilde, self.edge_index, q.shape[0])
+            return laws.robust_command(s, d_hat, self.scenario.robust), view, s
+        return laws.stacked_command(qtilde, self.edge_index, q.shape[0], self.k, g), view, None

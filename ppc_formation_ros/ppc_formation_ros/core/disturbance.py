@@ -1,0 +1,189 @@
+"""Disturbance and leader-velocity profiles: sums of constants and sinusoids, from plain data.
+
+Every profile is a finite sum  c + sum_k A_k wave_k(omega_k t + phi_k)  per coordinate, with
+wave = sin or cos. That covers the paper's disturbances exactly, a constant, and band-limited
+random noise (a seeded random-phase multisine). Such sums have closed-form integrals, so the
+sampled simulator moves each agent by the *exact* integral of delta_i over a period.
+No string is ever evaluated: terms are YAML mappings with numeric fields.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from .errors import ScenarioError
+
+AXES = {"x": 0, "y": 1, "z": 2}
+
+
+@dataclass(frozen=True, eq=False)
+class Profile:
+    """A vector signal of a fixed shape ((n, m) for disturbances, (m,) for v_d)."""
+
+    shape: tuple
+    constant: np.ndarray  # shape
+    index: np.ndarray  # (K,) flat index into shape
+    amplitude: np.ndarray  # (K,)
+    omega: np.ndarray  # (K,) rad/s, > 0
+    phase: np.ndarray  # (K,)
+    is_cos: np.ndarray  # (K,) bool
+
+    @staticmethod
+    def zero(shape) -> "Profile":
+        e = np.zeros(0)
+        return Profile(tuple(shape), np.zeros(shape), np.zeros(0, dtype=np.intp), e, e, e,
+                       np.zeros(0, dtype=bool))
+
+    @property
+    def is_zero(self) -> bool:
+        return not self.amplitude.size and not np.any(self.constant)
+
+    def scaled(self, factor: float) -> "Profile":
+        return Profile(self.shape, self.constant * factor, self.index, self.amplitude * factor,
+                       self.omega, self.phase, self.is_cos)
+
+    def _accumulate(self, per_term) -> np.ndarray:
+        out = np.zeros(int(np.prod(self.shape)))
+        np.add.at(out, self.index, per_term)
+        return out.reshape(self.shape)
+
+    def value(self, t: float) -> np.ndarray:
+        x = self.omega * t + self.phase
+        w = np.where(self.is_cos, np.cos(x), np.sin(x))
+        return self.constant + self._accumulate(self.amplitude * w)
+
+    def integral(self, t0: float, t1: float) -> np.ndarray:
+        """The exact integral over [t0, t1], without the cancellation of cos(b) - cos(a).
+
+        int sin = -(cos b - cos a)/w = 2 sin(m) sin(h)/w, int cos = (sin b - sin a)/w
+        = 2 cos(m) sin(h)/w, with m the midpoint phase and h = w (t1 - t0)/2.
+        """
+        mid = self.omega * (0.5 * (t0 + t1)) + self.phase
+        half = 0.5 * self.omega * (t1 - t0)
+        w = np.where(self.is_cos, np.cos(mid), np.sin(mid))
+        return self.constant * (t1 - t0) + self._accumulate(
+            2.0 * self.amplitude * w * np.sin(half) / self.omega)
+
+    def amplitude_bound(self) -> np.ndarray:
+        """An upper bound of |value(t)| per coordinate, over all t."""
+        return np.abs(self.constant) + self._accumulate(np.abs(self.amplitude))
+
+
+def _num(data, key, path, default=None, positive=False):
+    if key not in data:
+        if default is None:
+            raise ScenarioError(f"{path}.{key}", "is required")
+        return default
+    v = data[key]
+    if isinstance(v, bool) or not isinstance(v, (int, float)):
+        raise ScenarioError(f"{path}.{key}", f"must be a number, got {v!r}")
+    v = float(v)
+    if not np.isfinite(v):
+        raise ScenarioError(f"{path}.{key}", f"must be finite, got {v}")
+    if positive and v <= 0:
+        raise ScenarioError(f"{path}.{key}", f"must be > 0, got {v}")
+    return v
+
+
+def _axis(data, path, m):
+    a = data.get("axis")
+    if isinstance(a, str) and a in AXES and AXES[a] < m:
+        return AXES[a]
+    if isinstance(a, int) and not isinstance(a, bool) and 0 <= a < m:
+        return a
+    raise ScenarioError(f"{path}.axis", f"must be one of {list(AXES)[:m]} (or 0..{m - 1}), got {a!r}")
+
+
+def _check_keys(data, allowed, path):
+    if not isinstance(data, dict):
+        raise ScenarioError(path, f"must be a mapping, got {type(data).__name__}")
+    extra = set(data) - set(allowed)
+    if extra:
+        raise ScenarioError(path, f"unknown key(s) {sorted(map(str, extra))}; allowed: {sorted(allowed)}")
+
+
+def parse_profile(components, *, n: int | None, m: int, path: str) -> Profile:
+    """Build a Profile from a list of component mappings. n=None means a single (m,) vector
+    (the leader velocity, no `agent` field); otherwise the shape is (n, m), agents 1..n."""
+    shape = (m,) if n is None else (n, m)
+    if components is None:
+        return Profile.zero(shape)
+    if not isinstance(components, list):
+        raise ScenarioError(path, "must be a list of components")
+    const = np.zeros(shape)
+    idx, amp, om, ph, cos = [], [], [], [], []
+
+    def agent_of(c, p):
+        if n is None:
+            return None
+        a = c.get("agent")
+        if isinstance(a, bool) or not isinstance(a, int) or not 1 <= a <= n:
+            raise ScenarioError(f"{p}.agent", f"must be an agent id in 1..{n}, got {a!r}")
+        return a
+
+    def flat(agent, axis):
+        return axis if agent is None else (agent - 1) * m + axis
+
+    for k, c in enumerate(components):
+        p = f"{path}[{k}]"
+        if not isinstance(c, dict):
+            raise ScenarioError(p, "must be a mapping with a `type`")
+        kind = c.get("type")
+        if kind == "sinusoid":
+            _check_keys(c, {"type", "agent", "axis", "wave", "amplitude", "omega", "omega_pi", "phase"}, p)
+            agent = agent_of(c, p)
+            axis = _axis(c, p, m)
+            wave = c.get("wave", "sin")
+            if wave not in ("sin", "cos"):
+                raise ScenarioError(f"{p}.wave", f"must be 'sin' or 'cos', got {wave!r}")
+            if ("omega" in c) == ("omega_pi" in c):
+                raise ScenarioError(p, "give exactly one of `omega` (rad/s) or `omega_pi` (multiples of pi rad/s)")
+            omega = (_num(c, "omega", p, positive=True) if "omega" in c
+                     else np.pi * _num(c, "omega_pi", p, positive=True))
+            idx.append(flat(agent, axis))
+            amp.append(_num(c, "amplitude", p))
+            om.append(omega)
+            ph.append(_num(c, "phase", p, default=0.0))
+            cos.append(wave == "cos")
+        elif kind == "constant":
+            _check_keys(c, {"type", "agent", "value"}, p)
+            agent = agent_of(c, p)
+            v = c.get("value")
+            arr = np.asarray(v, dtype=float) if isinstance(v, list) else None
+            if arr is None or arr.shape != (m,) or not np.all(np.isfinite(arr)):
+                raise ScenarioError(f"{p}.value", f"must be a list of {m} finite numbers, got {v!r}")
+            if agent is None:
+                const += arr
+            else:
+                const[agent - 1] += arr
+        elif kind == "random":
+            _check_keys(c, {"type", "agents", "rms", "bandwidth_hz", "components", "seed"}, p)
+            agents = c.get("agents", list(range(1, (n or 1) + 1)) if n else None)
+            if n is not None and (not isinstance(agents, list) or not agents or
+                                  any(isinstance(a, bool) or not isinstance(a, int) or not 1 <= a <= n for a in agents)):
+                raise ScenarioError(f"{p}.agents", f"must be a non-empty list of agent ids in 1..{n}")
+            rms = _num(c, "rms", p, positive=True)
+            bw = _num(c, "bandwidth_hz", p, positive=True)
+            ncomp = c.get("components", 16)
+            seed = c.get("seed")
+            if isinstance(ncomp, bool) or not isinstance(ncomp, int) or ncomp < 1:
+                raise ScenarioError(f"{p}.components", f"must be a positive integer, got {ncomp!r}")
+            if isinstance(seed, bool) or not isinstance(seed, int) or seed < 0:
+                raise ScenarioError(f"{p}.seed", f"must be a non-negative integer (required), got {seed!r}")
+            rng = np.random.default_rng(seed)
+            for agent in (agents if n is not None else [None]):
+                for axis in range(m):
+                    f = rng.uniform(0.0, bw, size=ncomp)
+                    f = np.where(f <= 0.0, bw, f)
+                    phases = rng.uniform(0.0, 2.0 * np.pi, size=ncomp)
+                    for fk, pk in zip(f, phases):
+                        idx.append(flat(agent, axis))
+                        amp.append(rms * np.sqrt(2.0 / ncomp))
+                        om.append(2.0 * np.pi * fk)
+                        ph.append(pk)
+                        cos.append(False)
+        else:
+            raise ScenarioError(f"{p}.type", f"must be one of sinusoid, constant, random; got {kind!r}")
+    return Profile(shape, const, np.asarray(idx, dtype=np.intp), np.asarray(amp, dtype=float),
+                   np.asarray(om, dtype=float), np.asarray(ph, dtype=float), np.asarray(cos, dtype=bool))

@@ -1,0 +1,127 @@
+"""The control laws, written once, over per-edge and per-agent arrays.
+
+Each law is split in two layers that every caller shares:
+1. an *edge gain* g_ij(eta_ij, t) (scalar per edge, frame independent), and
+2. an *assembly* u_i = -sum_j k_ij g_ij q~_ij, either per agent in its local frame
+   (eq. u_single_decen_frame: `local_command`) or stacked for all agents (eq. u_single:
+   `stacked_command`, literally -R^T (k g)).
+
+Laws:
+- "ppc_exact": the paper's law, g = xi sigma (eq. u_single). NaN outside the funnel.
+- "ppc": the sampled-data-aware PPC law (docs/sampled_data_law.md); in continuous time (dt = 0)
+  it is exactly "ppc_exact".
+- "conventional": u = -k R^T eta (Cai & Huang 2014), g = eta.
+- "robust_conventional": eq. (contr_normal_robus) of §6.2, with its adaptive state D_hat.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from . import funnel as fn
+
+LAWS = ("ppc", "ppc_exact", "conventional", "robust_conventional")
+PPC_LAWS = ("ppc", "ppc_exact")
+
+
+@dataclass(frozen=True)
+class RobustParams:
+    """eq. (contr_normal_robus): k, epsilon, theta and the adaptation weight w (W = w I)."""
+
+    k: float
+    epsilon: float
+    theta: float
+    w: float
+
+
+# ---------------------------------------------------------------------------------- edge gains
+
+def ppc_exact_edge_gain(eta, t, f: fn.Funnel):
+    """g_ij = xi_ij sigma_ij (eq. u_single_decen); NaN where the sample is outside the funnel."""
+    rho = f.rho(t)
+    eta_hat = fn.modulated_error(eta, rho)
+    return fn.xi(eta_hat, rho, f.b_up, f.b_lo) * fn.transform(eta_hat, f.b_up, f.b_lo)
+
+
+def conventional_edge_gain(eta):
+    return np.asarray(eta, dtype=float)
+
+
+#: c in the gain cap k G <= c / (2 dt ||q~||^2 (deg_i + deg_j)); c < 1 keeps the linearized
+#: sampled loop stable, c = 1/2 keeps it monotone (no sign flip per step). docs/sampled_data_law.md.
+CAP_FACTOR = 0.5
+_MIN_SQ_DIST = 1e-12
+
+
+def ppc_gain_cap(qtilde_sq, k, dt, degree_sum, c: float = CAP_FACTOR):
+    """Largest secant gain g/eta an edge may use at control period dt (local quantities only)."""
+    return c / (2.0 * dt * np.asarray(k) * np.maximum(qtilde_sq, _MIN_SQ_DIST) * degree_sum)
+
+
+def ppc_aware_edge_gain(eta, t, f: fn.Funnel, qtilde_sq, k, dt, degree_sum):
+    """The sampled-data-aware PPC gain: the paper's g = xi sigma, with its secant gain g/eta
+    capped so that the zero-order-hold loop at period dt stays stable. Outside the funnel
+    (where the paper's law is undefined) it uses the capped gain, which pushes the error back
+    towards zero with the largest stable effort. Always finite for finite inputs."""
+    g = ppc_exact_edge_gain(eta, t, f)
+    cap = ppc_gain_cap(qtilde_sq, k, dt, degree_sum) * eta
+    limited = np.where(np.isfinite(g) & (np.abs(g) <= np.abs(cap)), g, cap)
+    return np.where(np.isfinite(limited), limited, 0.0)
+
+
+def edge_gain(law: str, eta, t, f: fn.Funnel, *, qtilde_sq=None, k=None, dt=0.0, degree_sum=None):
+    """g_ij for any law but robust_conventional (whose per-agent term is not an edge gain:
+    it uses g = eta and adds `robust_command`). dt = 0 means continuous time."""
+    if law == "ppc" and dt > 0.0:
+        return ppc_aware_edge_gain(eta, t, f, qtilde_sq, k, dt, degree_sum)
+    if law in PPC_LAWS:
+        return ppc_exact_edge_gain(eta, t, f)
+    if law in ("conventional", "robust_conventional"):
+        return conventional_edge_gain(eta)
+    raise ValueError(f"unknown law {law!r}; expected one of {LAWS}")
+
+
+# ---------------------------------------------------------------------------------- assemblies
+
+def local_command(qtilde_local, k, g):
+    """eq. (u_single_decen_frame): u_i^i = -sum_j k_ij g_ij q~_ij^i; qtilde_local is (deg, m)."""
+    return -np.einsum("e,ek->k", np.asarray(k) * g, qtilde_local)
+
+
+def stacked_command(qtilde, edge_index, n, k, g):
+    """eq. (u_single): u = -R(q)^T (K g), returned as (n, m) (R^T applied edge by edge)."""
+    return -agent_edge_sum(np.asarray(k) * g, qtilde, edge_index, n)
+
+
+def agent_edge_sum(values_e, qtilde, edge_index, n):
+    """(R(q)^T v) as (n, m): agent i sums v_e q~_ij over its edges (q~_ji = -q~_ij at j)."""
+    i, j = edge_index
+    w = values_e[:, None] * qtilde
+    out = np.zeros((n, qtilde.shape[1]))
+    np.add.at(out, i, w)
+    np.add.at(out, j, -w)
+    return out
+
+
+# ---------------------------------------------------------------------- robust conventional law
+
+def robust_command(s, d_hat, p: RobustParams):
+    """u_i = -k s_i - D_i * tanh(D_i * k s_i / eps), element-wise; s_i = (R^T eta)_i.
+
+    The tanh and |.| act on coordinates, so this baseline depends on each agent's frame
+    orientation (unlike the PPC and conventional laws). It is evaluated in the agent's frame.
+    """
+    ks = p.k * s
+    return -ks - d_hat * np.tanh(d_hat * ks / p.epsilon)
+
+
+def robust_dhat_rate(s, d_hat, p: RobustParams):
+    """D_hat' = W |k R^T eta| - theta D_hat."""
+    return p.w * np.abs(p.k * s) - p.theta * d_hat
+
+
+def robust_dhat_step(s, d_hat, p: RobustParams, dt: float):
+    """Exact solution of D_hat' = w|k s| - theta D_hat over dt with s held (zero-order hold)."""
+    decay = np.exp(-p.theta * dt)
+    return decay * d_hat + (1.0 - decay) / p.theta * (p.w * np.abs(p.k * s))

@@ -1,0 +1,68 @@
+"""Trajectory -> the summary.json figures. One implementation for offline, live and bag runs."""
+from __future__ import annotations
+
+import json
+import math
+
+import numpy as np
+
+from . import funnel as fn
+from .formation import pairwise_distances
+
+#: exactly the keys of summary.json, in order (README "summary.json")
+SUMMARY_KEYS = (
+    "scenario", "controller", "method", "rate_hz", "duration_s", "n_agents", "dimension",
+    "disturbance_scale", "final_shape_error", "final_max_abs_edge_error", "min_funnel_margin",
+    "funnel_violation_samples", "max_centroid_velocity_error", "steps", "wall_time_s",
+    "real_time_factor",
+)
+
+
+def funnel_margins(traj) -> np.ndarray:
+    """(T, l) margins min(e - e_lower, e_upper - e) / (e_upper - e_lower); > 0 iff inside."""
+    return fn.funnel_margin(traj.e, traj.e_upper, -traj.e_lower)
+
+
+def summarize(traj, extra: dict | None = None) -> dict:
+    """The summary of a run. `traj.meta` supplies the run description (scenario ... wall_time_s).
+
+    - final_shape_error: max over ALL pairs of | ||q_i - q_j|| - ||q*_i - q*_j|| | at the end;
+    - min_funnel_margin: min over edges and samples of the margin (NaN samples count as -inf);
+    - funnel_violation_samples: the number of samples at which at least one edge is not
+      strictly inside its bounds;
+    - max_centroid_velocity_error: max_k ||c'(t_k) - v_d(t_k)|| (None without a leader).
+    """
+    meta = traj.meta
+    q_end = traj.q[-1]
+    star = pairwise_distances(np.asarray(traj.q_star))
+    margins = np.nan_to_num(funnel_margins(traj), nan=-np.inf)
+    cv_err = None
+    if traj.centroid_velocity is not None:
+        cv_err = float(np.max(np.linalg.norm(traj.centroid_velocity - traj.v_d, axis=1)))
+    wall = float(meta["wall_time_s"])
+    out = dict(
+        scenario=meta["scenario"], controller=meta["controller"], method=meta["method"],
+        rate_hz=meta["rate_hz"], duration_s=float(meta["duration_s"]), n_agents=int(meta["n_agents"]),
+        dimension=int(meta["dimension"]), disturbance_scale=float(meta["disturbance_scale"]),
+        final_shape_error=float(np.max(np.abs(pairwise_distances(q_end) - star))),
+        final_max_abs_edge_error=float(np.max(np.abs(traj.e[-1]))),
+        min_funnel_margin=float(np.min(margins)),
+        funnel_violation_samples=int(np.sum(np.any(margins <= 0, axis=1))),
+        max_centroid_velocity_error=cv_err, steps=int(meta["steps"]), wall_time_s=wall,
+        real_time_factor=float(meta["duration_s"]) / wall if wall > 0 else None,
+    )
+    if extra:
+        out.update(extra)
+    return out
+
+
+def _json_safe(v):
+    if isinstance(v, float) and not math.isfinite(v):
+        return None if math.isnan(v) else ("inf" if v > 0 else "-inf")
+    return v
+
+
+def write_summary(summary: dict, path) -> None:
+    with open(path, "w") as fh:
+        json.dump({k: _json_safe(v) for k, v in summary.items()}, fh, indent=2)
+        fh.write("\n")

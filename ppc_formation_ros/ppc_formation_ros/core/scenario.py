@@ -1,0 +1,370 @@
+"""Scenario YAML -> a validated, frozen `Scenario`. Every problem is one `ScenarioError` line.
+
+The schema is documented in config/README.md; keep the two in step.
+"""
+from __future__ import annotations
+
+import dataclasses
+import math
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import yaml
+
+from . import funnel as fn
+from .disturbance import Profile, parse_profile
+from .errors import ScenarioError
+from .formation import Formation, edge_vectors, rigidity_report
+from .laws import LAWS, RobustParams
+
+METHODS = ("continuous", "sampled")
+TOP_KEYS = {"name", "description", "dimension", "agents", "radii", "target", "edges", "performance",
+            "controller", "disturbance", "leader", "simulation", "frame_seed"}
+
+
+@dataclass(frozen=True, eq=False)
+class Scenario:
+    name: str
+    formation: Formation
+    q0: np.ndarray  # (n, m) initial world positions
+    r_s: np.ndarray  # (n,) safety (geometric) radii
+    r_c: np.ndarray  # (n,) sensing radii
+    performance: fn.PerformanceSpec
+    law: str
+    k_ppc: float
+    k_conventional: float
+    robust: RobustParams
+    disturbance: Profile  # unscaled; the run uses disturbance.scaled(disturbance_scale)
+    disturbance_scale: float
+    leader: int | None  # agent id, or None
+    v_d: Profile | None  # (m,) desired centroid velocity
+    duration: float
+    rate_hz: float
+    method: str
+    frame_seed: int | None
+    source: str = ""
+
+    @property
+    def n(self) -> int:
+        return self.formation.n
+
+    @property
+    def m(self) -> int:
+        return self.formation.m
+
+    @property
+    def dt(self) -> float:
+        return 1.0 / self.rate_hz
+
+    @property
+    def steps(self) -> int:
+        """Number of control periods in the run: N = round(duration * rate)."""
+        return int(round(self.duration * self.rate_hz))
+
+    def edge_radii(self):
+        """(r_sij, r_cij) per edge, by the scenario's rc_rule."""
+        i, j = self.formation.edge_index
+        return fn.combined_radii(self.r_s[i], self.r_s[j], self.r_c[i], self.r_c[j],
+                                 self.performance.rc_rule)
+
+    def initial_funnel(self) -> fn.Funnel:
+        """Algorithm 1 at t = 0, from the initial world positions (as every agent computes it)."""
+        q = self.q0
+        e0 = np.linalg.norm(edge_vectors(q, self.formation.edge_index), axis=1) - self.formation.d
+        r_sij, r_cij = self.edge_radii()
+        return fn.funnel_from_initial_errors(e0, self.formation.d, r_sij, r_cij, self.performance)
+
+    def k_for(self, law: str | None = None) -> float:
+        law = law or self.law
+        return {"ppc": self.k_ppc, "ppc_exact": self.k_ppc, "conventional": self.k_conventional,
+                "robust_conventional": self.robust.k}[law]
+
+    def scaled_disturbance(self) -> Profile:
+        return self.disturbance.scaled(self.disturbance_scale)
+
+    def with_overrides(self, *, law=None, disturbance_scale=None, method=None, rate_hz=None,
+                       duration=None, frame_seed=None) -> "Scenario":
+        """A copy with command-line overrides, validated like the YAML fields they replace."""
+        changes = {}
+        if law is not None:
+            if law not in LAWS:
+                raise ScenarioError("controller.law", f"must be one of {list(LAWS)}, got {law!r}")
+            changes["law"] = law
+        if disturbance_scale is not None:
+            changes["disturbance_scale"] = _finite(disturbance_scale, "disturbance.scale", nonneg=True)
+        if method is not None:
+            if method not in METHODS:
+                raise ScenarioError("simulation.method", f"must be one of {list(METHODS)}, got {method!r}")
+            changes["method"] = method
+        if rate_hz is not None:
+            changes["rate_hz"] = _finite(rate_hz, "simulation.rate_hz", positive=True)
+        if duration is not None:
+            changes["duration"] = _finite(duration, "simulation.duration", positive=True)
+        if frame_seed is not None:
+            changes["frame_seed"] = _seed(frame_seed, "frame_seed")
+        out = dataclasses.replace(self, **changes)
+        _check_steps(out)
+        return out
+
+
+# ------------------------------------------------------------------------------------ helpers
+
+def _finite(v, field, positive=False, nonneg=False) -> float:
+    if isinstance(v, bool) or not isinstance(v, (int, float)):
+        raise ScenarioError(field, f"must be a number, got {v!r}")
+    v = float(v)
+    if not math.isfinite(v):
+        raise ScenarioError(field, f"must be finite, got {v}")
+    if positive and v <= 0:
+        raise ScenarioError(field, f"must be > 0, got {v}")
+    if nonneg and v < 0:
+        raise ScenarioError(field, f"must be >= 0, got {v}")
+    return v
+
+
+def _seed(v, field):
+    if v is None:
+        return None
+    if isinstance(v, bool) or not isinstance(v, int) or v < 0:
+        raise ScenarioError(field, f"must be a non-negative integer or null, got {v!r}")
+    return v
+
+
+def _vector(v, m, field) -> np.ndarray:
+    if not isinstance(v, (list, tuple)) or len(v) != m:
+        raise ScenarioError(field, f"must be a list of {m} numbers (dimension is {m}), got {v!r}")
+    return np.array([_finite(x, f"{field}[{k}]") for k, x in enumerate(v)])
+
+
+def _mapping(data, field, allowed) -> dict:
+    if data is None:
+        return {}
+    if not isinstance(data, dict):
+        raise ScenarioError(field, f"must be a mapping, got {type(data).__name__}")
+    extra = set(data) - set(allowed)
+    if extra:
+        raise ScenarioError(field, f"unknown key(s) {sorted(map(str, extra))}; allowed: {sorted(allowed)}")
+    return data
+
+
+def _check_steps(s: Scenario) -> None:
+    n = s.duration * s.rate_hz
+    if s.method == "sampled" and abs(n - round(n)) > 1e-9 * max(1.0, n):
+        raise ScenarioError("simulation.duration",
+                            f"duration x rate_hz must be a whole number of periods, got {n:.6g}")
+
+
+def _target(data, n, m) -> np.ndarray:
+    field = "target"
+    if not isinstance(data, dict) or len(data) != 1:
+        raise ScenarioError(field, "must have exactly one of `positions`, `distances`, `regular_polygon`")
+    (kind, v), = data.items()
+    if kind == "positions":
+        if not isinstance(v, list) or len(v) != n:
+            raise ScenarioError("target.positions", f"must list {n} positions (one per agent)")
+        return np.array([_vector(p, m, f"target.positions[{k}]") for k, p in enumerate(v)])
+    if kind == "regular_polygon":
+        v = _mapping(v, "target.regular_polygon", {"circumradius"})
+        if m != 2:
+            raise ScenarioError("target.regular_polygon", "needs dimension 2")
+        r = _finite(v.get("circumradius"), "target.regular_polygon.circumradius", positive=True)
+        ang = 2.0 * np.pi * np.arange(n) / n
+        return r * np.column_stack([np.cos(ang), np.sin(ang)])
+    if kind == "distances":
+        return _embed_distances(v, n, m)
+    raise ScenarioError(field, f"unknown target kind {kind!r}; expected positions, distances or regular_polygon")
+
+
+def _embed_distances(v, n, m) -> np.ndarray:
+    """Classical multidimensional scaling of a complete distance table "i-j": d."""
+    field = "target.distances"
+    if not isinstance(v, dict):
+        raise ScenarioError(field, 'must map every pair "i-j" (i < j) to its distance')
+    dist = np.full((n, n), np.nan)
+    np.fill_diagonal(dist, 0.0)
+    for key, val in v.items():
+        parts = str(key).split("-")
+        try:
+            i, j = (int(p) for p in parts)
+        except ValueError:
+            raise ScenarioError(f"{field}.{key}", 'keys must read "i-j" with agent ids') from None
+        if not (1 <= i <= n and 1 <= j <= n) or i == j:
+            raise ScenarioError(f"{field}.{key}", f"unknown agent id or i == j (agents are 1..{n})")
+        if not np.isnan(dist[i - 1, j - 1]):
+            raise ScenarioError(f"{field}.{key}", "pair given twice")
+        dist[i - 1, j - 1] = dist[j - 1, i - 1] = _finite(val, f"{field}.{key}", positive=True)
+    if np.isnan(dist).any():
+        i, j = np.argwhere(np.isnan(dist))[0] + 1
+        raise ScenarioError(field, f'missing pair "{min(i, j)}-{max(i, j)}": every pair is needed to fix the shape')
+    c = np.eye(n) - np.ones((n, n)) / n
+    gram = -0.5 * c @ (dist ** 2) @ c
+    w, vec = np.linalg.eigh(gram)
+    order = np.argsort(w)[::-1]
+    w, vec = w[order], vec[:, order]
+    q = vec[:, :m] * np.sqrt(np.clip(w[:m], 0.0, None))
+    recon = np.sqrt(((q[:, None, :] - q[None, :, :]) ** 2).sum(-1))
+    err = np.max(np.abs(recon - dist))
+    if err > 1e-9 * max(1.0, dist.max()):
+        raise ScenarioError(field, f"the distances are not realizable in {m}D (embedding error {err:.3g})")
+    return q
+
+
+# --------------------------------------------------------------------------------------- load
+
+def load_scenario(path: str | Path) -> Scenario:
+    path = Path(path)
+    try:
+        text = path.read_text()
+    except OSError as exc:
+        raise ScenarioError(str(path), f"cannot read: {exc.strerror}") from None
+    try:
+        data = yaml.safe_load(text)
+    except yaml.YAMLError as exc:
+        raise ScenarioError(str(path), f"invalid YAML: {str(exc).splitlines()[0]}") from None
+    return scenario_from_dict(data, source=str(path))
+
+
+def scenario_from_dict(data, source: str = "") -> Scenario:
+    data = _mapping(data, "scenario", TOP_KEYS)
+    m = data.get("dimension")
+    if m not in (2, 3) or isinstance(m, bool):
+        raise ScenarioError("dimension", f"must be 2 or 3, got {m!r}")
+
+    agents = data.get("agents")
+    if not isinstance(agents, list) or len(agents) < m + 1:
+        raise ScenarioError("agents", f"must list at least {m + 1} agents in {m}D")
+    n = len(agents)
+    radii = _mapping(data.get("radii"), "radii", {"safety", "sensing"})
+    rs_default = _finite(radii.get("safety", 0.0), "radii.safety", nonneg=True)
+    rc_default = radii.get("sensing")
+    q0, r_s, r_c = np.zeros((n, m)), np.zeros(n), np.zeros(n)
+    for k, a in enumerate(agents):
+        f = f"agents[{k}]"
+        a = _mapping(a, f, {"id", "initial", "safety_radius", "sensing_radius"})
+        if a.get("id") != k + 1 or isinstance(a.get("id"), bool):
+            raise ScenarioError(f"{f}.id", f"agents must be listed with ids 1..{n} in order; expected {k + 1}, got {a.get('id')!r}")
+        q0[k] = _vector(a.get("initial"), m, f"{f}.initial")
+        r_s[k] = _finite(a.get("safety_radius", rs_default), f"{f}.safety_radius", nonneg=True)
+        rc = a.get("sensing_radius", rc_default)
+        if rc is None:
+            raise ScenarioError(f"{f}.sensing_radius", "is required (or set radii.sensing)")
+        r_c[k] = _finite(rc, f"{f}.sensing_radius", positive=True)
+        if r_c[k] <= r_s[k]:
+            raise ScenarioError(f"{f}.sensing_radius", f"must exceed the safety radius ({r_c[k]} <= {r_s[k]})")
+
+    edges_raw = data.get("edges")
+    if not isinstance(edges_raw, list) or not edges_raw:
+        raise ScenarioError("edges", "must be a non-empty list of [i, j] pairs")
+    edges, seen = [], set()
+    for k, e in enumerate(edges_raw):
+        f = f"edges[{k}]"
+        if (not isinstance(e, (list, tuple)) or len(e) != 2
+                or any(isinstance(x, bool) or not isinstance(x, int) for x in e)):
+            raise ScenarioError(f, f"must be a pair of agent ids, got {e!r}")
+        i, j = e
+        if not (1 <= i <= n and 1 <= j <= n):
+            raise ScenarioError(f, f"unknown agent id in {e} (agents are 1..{n})")
+        if i == j:
+            raise ScenarioError(f, f"self-loop {e}")
+        key = (min(i, j), max(i, j))
+        if key in seen:
+            raise ScenarioError(f, f"duplicate edge {list(key)}")
+        seen.add(key)
+        edges.append(key)
+
+    q_star = _target(data.get("target"), n, m)
+    formation = Formation(q_star=q_star, edges=tuple(edges))
+    if np.any(formation.all_distances[~np.eye(n, dtype=bool)] <= 1e-12):
+        raise ScenarioError("target", "two agents share a target position (some d_ij = 0)")
+    rep = rigidity_report(q_star, formation.edges)
+    if not rep.minimally_rigid:
+        raise ScenarioError("edges", f"the graph is not minimally rigid: {formation.l} edges, "
+                                     f"a minimally rigid graph in {m}D with {n} agents has {rep.expected_rank}")
+    if not rep.infinitesimally_rigid:
+        raise ScenarioError("edges", f"the target framework is not infinitesimally rigid: rank R(q*) = "
+                                     f"{rep.rank} < {rep.expected_rank}")
+    init_rep = rigidity_report(q0, formation.edges)
+    if not init_rep.infinitesimally_rigid:
+        raise ScenarioError("agents[*].initial", f"the initial framework is not infinitesimally rigid: rank R(q(0)) = "
+                                                 f"{init_rep.rank} < {init_rep.expected_rank}")
+
+    perf_d = _mapping(data.get("performance"), "performance",
+                      {"mu", "mu_upper", "mu_lower", "rho0", "rho_inf", "a", "rc_rule"})
+    perf = fn.PerformanceSpec(
+        mu=_finite(perf_d.get("mu"), "performance.mu", positive=True),
+        mu_upper=_finite(perf_d.get("mu_upper"), "performance.mu_upper", positive=True),
+        mu_lower=_finite(perf_d.get("mu_lower"), "performance.mu_lower", positive=True),
+        rho0=_finite(perf_d.get("rho0", 1.0), "performance.rho0", positive=True),
+        rho_inf=_finite(perf_d.get("rho_inf"), "performance.rho_inf", positive=True),
+        a=_finite(perf_d.get("a"), "performance.a", positive=True),
+        rc_rule=perf_d.get("rc_rule", "algorithm"))
+    if perf.rc_rule not in fn.RC_RULES:
+        raise ScenarioError("performance.rc_rule", f"must be one of {list(fn.RC_RULES)}, got {perf.rc_rule!r}")
+    if perf.rho_inf >= perf.rho0:
+        raise ScenarioError("performance.rho_inf", f"must be < rho0 ({perf.rho_inf} >= {perf.rho0})")
+
+    ctrl = _mapping(data.get("controller"), "controller", {"law", "k", "conventional", "robust_conventional"})
+    law = ctrl.get("law", "ppc")
+    if law not in LAWS:
+        raise ScenarioError("controller.law", f"must be one of {list(LAWS)}, got {law!r}")
+    conv = _mapping(ctrl.get("conventional"), "controller.conventional", {"k"})
+    rob = _mapping(ctrl.get("robust_conventional"), "controller.robust_conventional", {"k", "epsilon", "theta", "w"})
+    robust = RobustParams(
+        k=_finite(rob.get("k", 0.3), "controller.robust_conventional.k", positive=True),
+        epsilon=_finite(rob.get("epsilon", 0.01), "controller.robust_conventional.epsilon", positive=True),
+        theta=_finite(rob.get("theta", 0.01), "controller.robust_conventional.theta", positive=True),
+        w=_finite(rob.get("w", 1.5), "controller.robust_conventional.w", positive=True))
+
+    dist = _mapping(data.get("disturbance"), "disturbance", {"scale", "components"})
+    disturbance = parse_profile(dist.get("components"), n=n, m=m, path="disturbance.components")
+
+    leader, v_d = None, None
+    if data.get("leader") is not None:
+        ld = _mapping(data.get("leader"), "leader", {"agent", "velocity"})
+        leader = ld.get("agent")
+        if isinstance(leader, bool) or not isinstance(leader, int) or not 1 <= leader <= n:
+            raise ScenarioError("leader.agent", f"must be an agent id in 1..{n}, got {leader!r}")
+        v_d = parse_profile(ld.get("velocity"), n=None, m=m, path="leader.velocity")
+
+    sim = _mapping(data.get("simulation"), "simulation", {"duration", "rate_hz", "method"})
+    method = sim.get("method", "continuous")
+    if method not in METHODS:
+        raise ScenarioError("simulation.method", f"must be one of {list(METHODS)}, got {method!r}")
+
+    s = Scenario(
+        name=str(data.get("name") or Path(source).stem or "scenario"),
+        formation=formation, q0=q0, r_s=r_s, r_c=r_c, performance=perf, law=law,
+        k_ppc=_finite(ctrl.get("k"), "controller.k", positive=True),
+        k_conventional=_finite(conv.get("k", 0.3), "controller.conventional.k", positive=True),
+        robust=robust, disturbance=disturbance,
+        disturbance_scale=_finite(dist.get("scale", 1.0), "disturbance.scale", nonneg=True),
+        leader=leader, v_d=v_d,
+        duration=_finite(sim.get("duration"), "simulation.duration", positive=True),
+        rate_hz=_finite(sim.get("rate_hz", 1000.0), "simulation.rate_hz", positive=True),
+        method=method, frame_seed=_seed(data.get("frame_seed"), "frame_seed"), source=source)
+    _check_steps(s)
+    _check_edges(s)
+    return s
+
+
+def _check_edges(s: Scenario) -> None:
+    """Radius feasibility, the robustness constants, and Algorithm 1 at t = 0."""
+    d = s.formation.d
+    r_sij, r_cij = s.edge_radii()
+    p = s.performance
+    for k, (i, j) in enumerate(s.formation.edges):
+        f = f"edges[{k}] ({i},{j})"
+        if d[k] <= r_sij[k]:
+            raise ScenarioError(f, f"d_ij = {d[k]:.6g} <= r_si + r_sj = {r_sij[k]:.6g}: the agents would collide")
+        if d[k] >= r_cij[k]:
+            raise ScenarioError(f, f"d_ij = {d[k]:.6g} >= r_cij = {r_cij[k]:.6g}: the agents cannot sense each other")
+        if p.mu_upper > r_cij[k] - d[k]:
+            raise ScenarioError("performance.mu_upper", f"must be <= r_cij - d_ij = {r_cij[k] - d[k]:.6g} on {f}")
+        if p.mu_lower > d[k] - r_sij[k]:
+            raise ScenarioError("performance.mu_lower", f"must be <= d_ij - r_sij = {d[k] - r_sij[k]:.6g} on {f}")
+    try:
+        s.initial_funnel()
+    except fn.InadmissibleInitialState as exc:
+        i, j = s.formation.edges[exc.edge]
+        raise ScenarioError(f"edges[{exc.edge}] ({i},{j})", str(exc).split(": ", 1)[1]) from None
