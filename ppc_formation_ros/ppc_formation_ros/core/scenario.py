@@ -368,3 +368,23 @@ def _check_edges(s: Scenario) -> None:
     except fn.InadmissibleInitialState as exc:
         i, j = s.formation.edges[exc.edge]
         raise ScenarioError(f"edges[{exc.edge}] ({i},{j})", str(exc).split(": ", 1)[1]) from None
+
+
+def random_formation_scenario(n: int, m: int, seed: int, law: str = "ppc", noise: float = 0.05,
+                              rate_hz: float = 1000.0, duration: float = 1.0) -> Scenario:
+    """A synthetic scenario: a random minimally rigid (Henneberg) formation of n agents in mD,
+    started off its target by Gaussian noise; no disturbance. For benchmarks and property tests."""
+    from .formation import henneberg_formation
+
+    f = henneberg_formation(n, m, seed, spread=1.5 * n ** (1 / m))
+    rng = np.random.default_rng(seed + 1)
+    q0 = f.q_star + rng.normal(scale=noise, size=f.q_star.shape)
+    mu_lo = min(0.3, 0.5 * (float(f.d.min()) - 0.02))
+    return scenario_from_dict(dict(
+        name=f"random_{m}d_{n}", dimension=m,
+        agents=[dict(id=i + 1, initial=q0[i].tolist()) for i in range(n)],
+        radii=dict(safety=0.01, sensing=100.0), target=dict(positions=f.q_star.tolist()),
+        edges=[list(e) for e in f.edges],
+        performance=dict(mu=0.12, mu_upper=0.3, mu_lower=mu_lo, rho0=1.0, rho_inf=0.03, a=1.0),
+        controller=dict(law=law, k=0.3),
+        simulation=dict(duration=duration, rate_hz=rate_hz, method="sampled")))

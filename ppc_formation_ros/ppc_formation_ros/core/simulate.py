@@ -150,14 +150,16 @@ def _continuous(sc: Scenario) -> Trajectory:
 
     x0 = np.concatenate([sc.q0.ravel(), np.zeros(n * m)]) if robust else sc.q0.ravel()
     n_out = int(round(sc.duration * sc.rate_hz))
-    t_out = np.linspace(0.0, sc.duration, n_out + 1)
+    t_out = np.minimum(np.arange(n_out + 1) / sc.rate_hz, sc.duration)  # the sampled method's t_k
     t_start = time.perf_counter()
     sol = solve_ivp(rhs, (0.0, sc.duration), x0, method="LSODA", rtol=RTOL, atol=ATOL,
                     max_step=MAX_STEP, dense_output=True)
     if sol.status != 0:
         raise FunnelExit(f"the solver stopped at t = {sol.t[-1]:.6g} s: {sol.message}")
     x = sol.sol(t_out).T
-    x[0], x[-1] = x0, sol.y[:, -1]
+    x[0] = x0
+    if t_out[-1] == sol.t[-1]:
+        x[-1] = sol.y[:, -1]
     wall = time.perf_counter() - t_start
     q = x[:, : n * m].reshape(-1, n, m)
     views = [ctrl.command(tk, qk, None if not robust else xk[n * m:].reshape(n, m))[1]

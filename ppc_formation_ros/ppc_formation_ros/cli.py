@@ -1,0 +1,49 @@
+"""Shared pieces of the command-line front ends in scripts/ (argparse, errors, exit codes).
+
+Exit codes: 0 success; 1 the run failed (e.g. the exact law left its funnel); 2 bad input
+(a one-line message naming the field, no traceback, nothing written).
+"""
+from __future__ import annotations
+
+import argparse
+import sys
+
+from .core.errors import ScenarioError
+from .core.laws import LAWS
+from .core.scenario import METHODS, Scenario, load_scenario
+
+EXIT_OK, EXIT_FAILED, EXIT_BAD_INPUT = 0, 1, 2
+
+
+def add_scenario_args(p: argparse.ArgumentParser, methods: bool = True) -> None:
+    p.add_argument("config", help="scenario YAML (see config/README.md)")
+    p.add_argument("--controller", choices=LAWS, help="control law (default: the scenario's)")
+    p.add_argument("--disturbance-scale", type=float, help="multiply the scenario's disturbance")
+    if methods:
+        p.add_argument("--method", choices=METHODS, help="continuous (scipy LSODA) or sampled (ZOH)")
+    p.add_argument("--rate", type=float, help="control rate in Hz (sampled) / output rate (continuous)")
+    p.add_argument("--duration", type=float, help="simulated seconds")
+
+
+def scenario_from_args(args) -> Scenario:
+    """Load and validate; raises ScenarioError with a one-line message."""
+    sc = load_scenario(args.config)
+    return sc.with_overrides(law=args.controller, disturbance_scale=args.disturbance_scale,
+                             method=getattr(args, "method", None), rate_hz=args.rate,
+                             duration=args.duration, frame_seed=getattr(args, "frame_seed", None))
+
+
+def bad_input(err: Exception) -> int:
+    print(f"error: {err}", file=sys.stderr)
+    return EXIT_BAD_INPUT
+
+
+def run_main(main) -> None:
+    """Call main() and exit with its code; ScenarioError becomes exit 2, Ctrl-C exit 130."""
+    try:
+        code = main()
+    except ScenarioError as err:
+        code = bad_input(err)
+    except KeyboardInterrupt:
+        code = 130
+    sys.exit(code)

@@ -1,0 +1,27 @@
+from setuptools import find_packages, setup
+
+package_name = "ppc_formation_ros"
+
+setup(
+    name=package_name,
+    version="0.1.0",
+    packages=find_packages(exclude=["test"]),
+    data_files=[
+        ("share/ament_index/resource_index/packages", ["resource/" + package_name]),
+        ("share/" + package_name, ["package.xml"]),
+    ],
+    install_requires=["setuptools"],
+    zip_safe=True,
+    maintainer="ppc-formation developers",
+    maintainer_email="ppc-formation@users.noreply.github.com",
+    description="Prescribed performance distance-based formation control (Mehdifar et al.): "
+                "pure core, offline simulator and ROS 2 nodes.",
+    license="Apache-2.0",
+    entry_points={
+        "console_scripts": [
+            "agent = ppc_formation_ros.nodes.agent:main",
+            "world = ppc_formation_ros.nodes.world:main",
+            "leader = ppc_formation_ros.nodes.leader:main",
+        ],
+    },
+)

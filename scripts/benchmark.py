@@ -1,0 +1,43 @@
+#!/usr/bin/env python3
+"""Measure and print (never assert): offline simulator speed, and, with --ros, the ROS system.
+
+Figures on this shared machine are noisy; compare ratios measured in one run.
+"""
+import argparse
+import time
+from pathlib import Path
+
+from ppc_formation_ros import cli
+from ppc_formation_ros.core.scenario import load_scenario, random_formation_scenario
+from ppc_formation_ros.core.simulate import simulate
+
+ROOT = Path(__file__).resolve().parent.parent
+
+
+def offline(repeat: int) -> dict:
+    pent = load_scenario(ROOT / "config" / "pentagon.yaml")
+    out = {}
+    walls = []
+    for _ in range(repeat):
+        t0 = time.perf_counter()
+        simulate(pent)
+        walls.append(time.perf_counter() - t0)
+    out["continuous pentagon 20 s, wall [s] (best of %d)" % repeat] = min(walls)
+    for label, sc in (("sampled pentagon n=5 2D, 1 kHz", pent.with_overrides(method="sampled", duration=5.0)),
+                      ("sampled random n=100 3D, 1 kHz", random_formation_scenario(100, 3, seed=1, duration=1.0))):
+        best = max(r.meta["steps"] / r.meta["wall_time_s"] for r in (simulate(sc) for _ in range(repeat)))
+        out[f"{label}, steps/s (best of {repeat})"] = best
+    return out
+
+
+def main(argv=None) -> int:
+    p = argparse.ArgumentParser(description=__doc__)
+    p.add_argument("--repeat", type=int, default=3)
+    args = p.parse_args(argv)
+    for k, v in offline(args.repeat).items():
+        print(f"{k:<60} {v:12.4g}")
+    return cli.EXIT_OK
+
+
+if __name__ == "__main__":
+    cli.run_main(main)

@@ -1,0 +1,33 @@
+#!/usr/bin/env python3
+"""Offline simulation of a scenario: writes DIR/summary.json, DIR/trajectory.npz, DIR/plots/."""
+import argparse
+import sys
+
+from ppc_formation_ros import cli
+from ppc_formation_ros.core.simulate import FunnelExit, simulate
+from ppc_formation_ros.run_io import write_run
+
+
+def main(argv=None) -> int:
+    p = argparse.ArgumentParser(description=__doc__)
+    cli.add_scenario_args(p)
+    p.add_argument("--out", default="runs/simulate", help="output directory (default: %(default)s)")
+    p.add_argument("--no-plots", action="store_true", help="skip the PNG figures")
+    args = p.parse_args(argv)
+    sc = cli.scenario_from_args(args)
+    try:
+        traj = simulate(sc)
+    except FunnelExit as err:
+        print(f"failed: {err}", file=sys.stderr)
+        return cli.EXIT_FAILED
+    s = write_run(traj, args.out, plots=not args.no_plots)
+    rate = f" at {s['rate_hz']:g} Hz" if s["rate_hz"] else ""
+    print(f"{s['scenario']}: {s['controller']} ({s['method']}{rate}), disturbance x{s['disturbance_scale']:g}, "
+          f"{s['duration_s']:g} s: final shape error {s['final_shape_error']:.3g}, "
+          f"min funnel margin {s['min_funnel_margin']:.3g}, wall {s['wall_time_s']:.2f} s")
+    print(f"wrote {args.out}/summary.json, {args.out}/trajectory.npz" + ("" if args.no_plots else f" and figures in {args.out}/plots/"))
+    return cli.EXIT_OK
+
+
+if __name__ == "__main__":
+    cli.run_main(main)

@@ -1,0 +1,87 @@
+"""A malformed or infeasible scenario: exit 2, one line naming the field, no traceback, no output."""
+import copy
+import subprocess
+import sys
+
+import pytest
+import yaml
+
+from conftest import CONFIG, ROOT
+
+BASE = yaml.safe_load((CONFIG / "pentagon.yaml").read_text())
+
+
+def mutate(fn):
+    data = copy.deepcopy(BASE)
+    fn(data)
+    return data
+
+
+def _set(path, value):
+    def f(d):
+        node = d
+        for key in path[:-1]:
+            node = node[key]
+        node[path[-1]] = value
+    return f
+
+
+CASES = {
+    "not minimally rigid": (lambda d: d["edges"].pop(), "edges", "not minimally rigid"),
+    "not infinitesimally rigid": (
+        _set(["target"], {"positions": [[0, 0], [1, 0], [2, 0], [3, 0], [4, 0]]}), "edges", "not infinitesimally rigid"),
+    "d <= r_si + r_sj": (_set(["radii", "safety"], 0.6), "edges[0]", "collide"),
+    "d >= r_cij": (_set(["radii", "sensing"], 1.5), "edges[1]", "cannot sense"),
+    "wrong dimension of a position": (_set(["agents", 0, "initial"], [0.1, 0.2, 0.3]), "agents[0].initial", "dimension is 2"),
+    "wrong dimension": (_set(["dimension"], 4), "dimension", "2 or 3"),
+    "unknown agent id in an edge": (_set(["edges", 0], [1, 9]), "edges[0]", "unknown agent id"),
+    "unknown agent id": (_set(["agents", 2, "id"], 7), "agents[2].id", "ids 1..5"),
+    "duplicate edge": (_set(["edges", 6], [2, 1]), "edges[6]", "duplicate edge"),
+    "NaN value": (_set(["agents", 1, "initial"], [float("nan"), 0.0]), "agents[1].initial[0]", "finite"),
+    "inf value": (_set(["performance", "a"], float("inf")), "performance.a", "finite"),
+    "no admissible funnel": (_set(["agents", 4, "initial"], [7.5, 1.2388]), "edges[3] (1,5)", "connectivity"),
+    "mu_lower too large": (_set(["performance", "mu_lower"], 0.9), "performance.mu_lower", "d_ij - r_sij"),
+    "unknown key": (_set(["controler"], {}), "scenario", "unknown key"),
+    "bad law": (_set(["controller", "law"], "pid"), "controller.law", "must be one of"),
+    "eval attempt": (_set(["disturbance", "components", 0, "amplitude"], "__import__('os')"), "amplitude", "number"),
+}
+
+
+def run(script, *args):
+    return subprocess.run([sys.executable, str(ROOT / "scripts" / script), *map(str, args)],
+                          capture_output=True, text=True, timeout=120)
+
+
+@pytest.mark.parametrize("case", list(CASES))
+@pytest.mark.parametrize("script", ["simulate.py", "check.py"])
+def test_bad_scenario_exits_2_with_one_line_and_writes_nothing(case, script, tmp_path):
+    fn, field, problem = CASES[case]
+    cfg = tmp_path / "bad.yaml"
+    cfg.write_text(yaml.safe_dump(mutate(fn)))
+    out = tmp_path / "out"
+    args = [cfg] + (["--out", out] if script == "simulate.py" else [])
+    r = run(script, *args)
+    assert r.returncode == 2, r.stderr
+    lines = r.stderr.strip().splitlines()
+    assert len(lines) == 1, r.stderr
+    assert "Traceback" not in r.stderr
+    assert field in lines[0] and problem in lines[0], lines[0]
+    assert not out.exists()
+
+
+def test_missing_file_and_invalid_yaml(tmp_path):
+    r = run("simulate.py", tmp_path / "nope.yaml", "--out", tmp_path / "o")
+    assert r.returncode == 2 and "cannot read" in r.stderr
+    bad = tmp_path / "bad.yaml"
+    bad.write_text("agents: [1, 2\n")
+    r = run("simulate.py", bad, "--out", tmp_path / "o")
+    assert r.returncode == 2 and "invalid YAML" in r.stderr and len(r.stderr.strip().splitlines()) == 1
+
+
+def test_bad_command_line_override(tmp_path):
+    r = run("simulate.py", CONFIG / "pentagon.yaml", "--rate", "-5", "--out", tmp_path / "o")
+    assert r.returncode == 2 and "simulation.rate_hz" in r.stderr
+    r = run("simulate.py", CONFIG / "pentagon.yaml", "--method", "sampled", "--rate", "333", "--duration", "0.01",
+            "--out", tmp_path / "o")
+    assert r.returncode == 2 and "whole number of periods" in r.stderr
+    assert not (tmp_path / "o").exists()
