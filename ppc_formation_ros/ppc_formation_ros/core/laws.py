@@ -7,7 +7,8 @@ Each law is split in two layers that every caller shares:
    `stacked_command`, literally -R^T (k g)).
 
 Laws:
-- "ppc_exact": the paper's law, g = xi sigma (eq. u_single). NaN outside the funnel.
+- "ppc_exact": the paper's law, g = xi sigma (eq. u_single). Undefined outside the funnel: NaN
+  in continuous time; sampled, the edges outside fall back to the capped gain of "ppc".
 - "ppc": the sampled-data-aware PPC law (docs/sampled_data_law.md); in continuous time (dt = 0)
   it is exactly "ppc_exact".
 - "conventional": u = -k R^T eta (Cai & Huang 2014), g = eta.
@@ -72,9 +73,19 @@ def ppc_aware_edge_gain(eta, t, f: fn.Funnel, qtilde_sq, k, dt, degree_sum):
 
 def edge_gain(law: str, eta, t, f: fn.Funnel, *, qtilde_sq=None, k=None, dt=0.0, degree_sum=None):
     """g_ij for any law but robust_conventional (whose per-agent term is not an edge gain:
-    it uses g = eta and adds `robust_command`). dt = 0 means continuous time."""
-    if law == "ppc" and dt > 0.0:
-        return ppc_aware_edge_gain(eta, t, f, qtilde_sq, k, dt, degree_sum)
+    it uses g = eta and adds `robust_command`). dt = 0 means continuous time.
+
+    Sampled (dt > 0), "ppc_exact" is the paper's law wherever it is defined; on an edge whose
+    sample left the funnel (where it is undefined) it falls back to the capped gain of "ppc",
+    so that a naive law fails safely: a bounded command, and the exit is reported by the caller.
+    """
+    if law in PPC_LAWS and dt > 0.0:
+        if law == "ppc":
+            return ppc_aware_edge_gain(eta, t, f, qtilde_sq, k, dt, degree_sum)
+        g = ppc_exact_edge_gain(eta, t, f)
+        if np.all(np.isfinite(g)):
+            return g
+        return np.where(np.isfinite(g), g, ppc_aware_edge_gain(eta, t, f, qtilde_sq, k, dt, degree_sum))
     if law in PPC_LAWS:
         return ppc_exact_edge_gain(eta, t, f)
     if law in ("conventional", "robust_conventional"):

@@ -33,7 +33,8 @@ MAX_STEP = 0.01
 
 
 class FunnelExit(RuntimeError):
-    """The exact PPC law left its domain (an error sample outside the funnel): it is undefined there."""
+    """The run cannot go on: in continuous time the exact PPC law left its domain (an error
+    outside the funnel, where it is undefined), or a sampled run produced a non-finite command."""
 
 
 @dataclass
@@ -93,38 +94,44 @@ def _meta(sc: Scenario, steps: int, wall: float) -> dict:
                 steps=steps, wall_time_s=wall)
 
 
-def _sampled(sc: Scenario) -> Trajectory:
-    ctrl = FormationController(sc, sc.law, sc.dt)
-    dist = sc.scaled_disturbance()
-    n_steps = sc.steps
-    l = sc.formation.l
-    t = np.array([sample_time(k, sc.rate_hz) for k in range(n_steps + 1)])
-    q = np.empty((n_steps + 1, sc.n, sc.m))
-    e, up, lo = (np.empty((n_steps + 1, l)) for _ in range(3))
-    q[0] = sc.q0
-    d_hat = np.zeros((sc.n, sc.m))
-    t_start = time.perf_counter()
-    for k in range(n_steps + 1):
-        u, view, s = ctrl.command(t[k], q[k], d_hat)
-        e[k], up[k], lo[k] = view.e, view.e_upper, view.e_lower
-        if k == n_steps:
-            break
-        if sc.law == "robust_conventional":
-            d_hat = laws.robust_dhat_step(s, d_hat, sc.robust, t[k + 1] - t[k])
-        u = u + leader_term(sc, t[k])
-        if not np.all(np.isfinite(u)):
-            raise FunnelExit(f"the {sc.law} law is undefined at t = {t[k]:.6g} s: an edge error left "
-                             f"the funnel (min margin {np.nanmin(view.margin):.3g})")
-        q[k + 1] = plant_step(q[k], t[k], t[k + 1], u, dist)
-    wall = time.perf_counter() - t_start
-    traj = Trajectory(t=t, q=q, e=e, e_upper=up, e_lower=lo, edges=sc.formation.edges,
-                      q_star=np.asarray(sc.formation.q_star), meta=_meta(sc, n_steps, wall))
+def make_trajectory(sc: Scenario, t: np.ndarray, q: np.ndarray, meta: dict) -> Trajectory:
+    """A sampled run's Trajectory from its states q(t_k): edge errors, the bounds (Algorithm 1
+    from q(0), as the agents compute them) and, with a leader, the centroid velocity of each
+    period against v_d(t_k). The offline `sampled` method and the ROS world both end here."""
+    f = sc.initial_funnel()
+    i, j = sc.formation.edge_index
+    dist = np.linalg.norm(q[:, i] - q[:, j], axis=2)
+    tt = t[:, None]
+    traj = Trajectory(t=t, q=q, e=dist - f.d, e_upper=f.e_upper(tt), e_lower=-f.e_lower(tt),
+                      edges=sc.formation.edges, q_star=np.asarray(sc.formation.q_star), meta=meta)
     if sc.leader is not None:
         c = q.mean(axis=1)
         traj.cv_t = t[:-1]
         traj.centroid_velocity = np.diff(c, axis=0) / np.diff(t)[:, None]
         traj.v_d = np.array([sc.v_d.value(tk) for tk in t[:-1]])
     return traj
+
+
+def _sampled(sc: Scenario) -> Trajectory:
+    ctrl = FormationController(sc, sc.law, sc.dt)
+    dist = sc.scaled_disturbance()
+    n_steps = sc.steps
+    t = np.array([sample_time(k, sc.rate_hz) for k in range(n_steps + 1)])
+    q = np.empty((n_steps + 1, sc.n, sc.m))
+    q[0] = sc.q0
+    d_hat = np.zeros((sc.n, sc.m))
+    t_start = time.perf_counter()
+    for k in range(n_steps):
+        u, view, s = ctrl.command(t[k], q[k], d_hat)
+        if sc.law == "robust_conventional":
+            d_hat = laws.robust_dhat_step(s, d_hat, sc.robust, t[k + 1] - t[k])
+        u = u + leader_term(sc, t[k])
+        if not np.all(np.isfinite(u)):
+            raise FunnelExit(f"the {sc.law} law gave a non-finite command at t = {t[k]:.6g} s: the run "
+                             f"diverged (min funnel margin {np.nanmin(view.margin):.3g})")
+        q[k + 1] = plant_step(q[k], t[k], t[k + 1], u, dist)
+    wall = time.perf_counter() - t_start
+    return make_trajectory(sc, t, q, _meta(sc, n_steps, wall))
 
 
 def _continuous(sc: Scenario) -> Trajectory:

@@ -1,0 +1,169 @@
+"""numpy <-> message converters, over standard common_interfaces types.
+
+Sign convention (docs/conventions.md "Frames"): a neighbour measurement is the neighbour's
+position relative to the agent, in the agent's frame, z_ij = R_i^T (q_j - q_i). The paper's
+q~_ij^i = q_i - q_j is its NEGATIVE; `AgentController` applies the sign, nothing here does.
+
+Times: a stamp carries t_k rounded to the nanosecond; `stamp_to_time` returns ns / 1e9, which
+is exactly k / rate whenever k / rate is a whole number of nanoseconds.
+"""
+from __future__ import annotations
+
+import numpy as np
+from builtin_interfaces.msg import Time
+from geometry_msgs.msg import Point, Pose, PoseArray, Quaternion, TwistStamped
+from rosgraph_msgs.msg import Clock
+from sensor_msgs.msg import PointCloud2, PointField
+from std_msgs.msg import Header
+
+# ---------------------------------------------------------------------------------------- time
+
+
+def time_to_ns(t: float) -> int:
+    if not np.isfinite(t) or t < 0:
+        raise ValueError(f"sim time must be finite and >= 0, got {t!r}")
+    return int(round(t * 1e9))
+
+
+def ns_to_stamp(ns: int) -> Time:
+    return Time(sec=ns // 1_000_000_000, nanosec=ns % 1_000_000_000)
+
+
+def time_to_stamp(t: float) -> Time:
+    return ns_to_stamp(time_to_ns(t))
+
+
+def stamp_to_ns(stamp: Time) -> int:
+    return stamp.sec * 1_000_000_000 + stamp.nanosec
+
+
+def stamp_to_time(stamp: Time) -> float:
+    return stamp_to_ns(stamp) / 1e9
+
+
+def clock_msg(t: float) -> Clock:
+    return Clock(clock=time_to_stamp(t))
+
+
+# ------------------------------------------------------------------------------ point clouds
+
+NEIGHBOR_FIELDS = (("x", PointField.FLOAT64), ("y", PointField.FLOAT64), ("z", PointField.FLOAT64),
+                   ("id", PointField.UINT32))
+EDGE_FIELDS = (("id", PointField.UINT32), ("e", PointField.FLOAT64), ("e_lower", PointField.FLOAT64),
+               ("e_upper", PointField.FLOAT64), ("margin", PointField.FLOAT64))
+_NP = {PointField.FLOAT64: "<f8", PointField.UINT32: "<u4"}
+
+
+def _dtype(fields) -> np.dtype:
+    return np.dtype([(name, _NP[kind]) for name, kind in fields])
+
+
+def _cloud(stamp: Time, frame: str, fields, records: np.ndarray) -> PointCloud2:
+    dt = _dtype(fields)
+    msg = PointCloud2()
+    msg.header = Header(stamp=stamp, frame_id=frame)
+    msg.height, msg.width = 1, len(records)
+    msg.fields = [PointField(name=name, offset=dt.fields[name][1], datatype=kind, count=1)
+                  for name, kind in fields]
+    msg.is_bigendian, msg.point_step = False, dt.itemsize
+    msg.row_step = dt.itemsize * len(records)
+    msg.data = records.astype(dt, copy=False).tobytes()
+    msg.is_dense = True
+    return msg
+
+
+def _records(msg: PointCloud2, fields) -> np.ndarray:
+    dt = _dtype(fields)
+    got = [(f.name, f.offset, f.datatype, f.count) for f in msg.fields]
+    want = [(name, dt.fields[name][1], kind, 1) for name, kind in fields]
+    if got != want or msg.point_step != dt.itemsize or msg.is_bigendian or msg.height != 1:
+        raise ValueError(f"unexpected PointCloud2 layout {got} (point_step {msg.point_step}); expected {want}")
+    if len(msg.data) != msg.width * dt.itemsize:
+        raise ValueError(f"PointCloud2 data has {len(msg.data)} bytes for {msg.width} points of {dt.itemsize}")
+    return np.frombuffer(bytes(msg.data), dtype=dt)
+
+
+def neighbors_to_msg(stamp: Time, frame: str, ids, relative: np.ndarray) -> PointCloud2:
+    """One point per neighbour j: x, y, z = R_i^T (q_j - q_i) (z = 0 in 2D), id = j."""
+    rel = np.asarray(relative, dtype=float)
+    rec = np.zeros(len(ids), dtype=_dtype(NEIGHBOR_FIELDS))
+    for c, name in enumerate("xyz"[: rel.shape[1]]):
+        rec[name] = rel[:, c]
+    rec["id"] = ids
+    return _cloud(stamp, frame, NEIGHBOR_FIELDS, rec)
+
+
+def msg_to_neighbors(msg: PointCloud2, m: int) -> tuple[np.ndarray, np.ndarray]:
+    """(ids (k,), relative positions (k, m)) from a neighbours cloud."""
+    rec = _records(msg, NEIGHBOR_FIELDS)
+    rel = np.column_stack([rec[name] for name in "xyz"[:m]])
+    return rec["id"].astype(int), rel
+
+
+def edges_to_msg(stamp: Time, frame: str, ids, e, e_lower, e_upper, margin) -> PointCloud2:
+    """An agent's view of its edges: neighbour id, error, signed lower bound, upper bound, margin."""
+    rec = np.zeros(len(ids), dtype=_dtype(EDGE_FIELDS))
+    rec["id"], rec["e"], rec["e_lower"], rec["e_upper"], rec["margin"] = ids, e, e_lower, e_upper, margin
+    return _cloud(stamp, frame, EDGE_FIELDS, rec)
+
+
+def msg_to_edges(msg: PointCloud2) -> np.ndarray:
+    return _records(msg, EDGE_FIELDS)
+
+
+# ------------------------------------------------------------------------------------ twists
+
+def vector_to_twist(stamp: Time, frame: str, v) -> TwistStamped:
+    """`linear` = v (z = 0 in 2D); angular = 0."""
+    msg = TwistStamped()
+    msg.header = Header(stamp=stamp, frame_id=frame)
+    v = [float(x) for x in v]
+    msg.twist.linear.x, msg.twist.linear.y = v[0], v[1]
+    msg.twist.linear.z = v[2] if len(v) > 2 else 0.0
+    return msg
+
+
+def twist_to_vector(msg: TwistStamped, m: int) -> np.ndarray:
+    lin = msg.twist.linear
+    return np.array([lin.x, lin.y, lin.z][:m])
+
+
+# ------------------------------------------------------------------------------------- poses
+
+def rotation_to_quaternion(r: np.ndarray) -> tuple[float, float, float, float]:
+    """(x, y, z, w) of a rotation matrix; a 2D rotation is a rotation about z."""
+    from scipy.spatial.transform import Rotation
+
+    if r.shape == (2, 2):
+        r3 = np.eye(3)
+        r3[:2, :2] = r
+        r = r3
+    x, y, z, w = Rotation.from_matrix(r).as_quat()
+    return float(x), float(y), float(z), float(w)
+
+
+def quaternion_to_rotation(q: Quaternion, m: int) -> np.ndarray:
+    from scipy.spatial.transform import Rotation
+
+    r = Rotation.from_quat([q.x, q.y, q.z, q.w]).as_matrix()
+    return r[:m, :m]
+
+
+def poses_to_msg(stamp: Time, frame: str, q: np.ndarray, rotations, quaternions=None) -> PoseArray:
+    """poses[i-1]: agent i's world position and, as orientation, its frame's rotation R_i."""
+    msg = PoseArray()
+    msg.header = Header(stamp=stamp, frame_id=frame)
+    quats = quaternions or [rotation_to_quaternion(r) for r in rotations]
+    for p, (x, y, z, w) in zip(np.asarray(q, dtype=float), quats):
+        pose = Pose()
+        pose.position = Point(x=float(p[0]), y=float(p[1]), z=float(p[2]) if len(p) > 2 else 0.0)
+        pose.orientation = Quaternion(x=x, y=y, z=z, w=w)
+        msg.poses.append(pose)
+    return msg
+
+
+def msg_to_poses(msg: PoseArray, m: int) -> tuple[np.ndarray, np.ndarray]:
+    """(q (n, m), R (n, m, m)) from a PoseArray."""
+    q = np.array([[p.position.x, p.position.y, p.position.z][:m] for p in msg.poses])
+    r = np.array([quaternion_to_rotation(p.orientation, m) for p in msg.poses])
+    return q, r

@@ -1,0 +1,20 @@
+"""Named QoS profiles, defined once.
+
+- CONTROL: measurements, commands and feed-forward. Reliable and volatile, with a queue deep
+  enough that a lockstep run never drops a sample (a subscription with many publishers on one
+  topic needs depth >= n: shared/notes/ros2_performance.md).
+- STATE: /world/poses and the agents' edge views, the same reliability.
+- CLOCK: /clock is published reliably. It is compatible with rclpy's own best-effort clock
+  subscription, and a recorder that asks for reliable delivery gets every tick.
+- DIAGNOSTICS: reliable, depth 100.
+"""
+from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+
+CONTROL = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=100, reliability=ReliabilityPolicy.RELIABLE,
+                     durability=DurabilityPolicy.VOLATILE)
+STATE = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=100, reliability=ReliabilityPolicy.RELIABLE,
+                   durability=DurabilityPolicy.VOLATILE)
+CLOCK = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=100, reliability=ReliabilityPolicy.RELIABLE,
+                   durability=DurabilityPolicy.VOLATILE)
+DIAGNOSTICS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=100, reliability=ReliabilityPolicy.RELIABLE,
+                         durability=DurabilityPolicy.VOLATILE)

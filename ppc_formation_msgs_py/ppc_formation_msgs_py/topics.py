@@ -1,0 +1,44 @@
+"""Topic names. Absolute names are built here and nowhere else.
+
+| topic | type | from -> to |
+|---|---|---|
+| /clock | rosgraph_msgs/msg/Clock | world -> all |
+| /world/poses | geometry_msgs/msg/PoseArray | world -> tools (and the leader) |
+| /agent_<i>/neighbors | sensor_msgs/msg/PointCloud2 | world -> agent i |
+| /agent_<i>/cmd_vel | geometry_msgs/msg/TwistStamped | agent i -> world |
+| /agent_<L>/feedforward | geometry_msgs/msg/TwistStamped | leader -> agent L |
+| /agent_<i>/edges | sensor_msgs/msg/PointCloud2 | agent i -> tools (its view of its edges) |
+| /diagnostics | diagnostic_msgs/msg/DiagnosticArray | agents -> tools (funnel exits, errors) |
+"""
+
+CLOCK = "/clock"
+WORLD_POSES = "/world/poses"
+DIAGNOSTICS = "/diagnostics"
+
+# relative names, resolved under the agent's namespace /agent_<i>
+NEIGHBORS = "neighbors"
+CMD_VEL = "cmd_vel"
+FEEDFORWARD = "feedforward"
+EDGES = "edges"
+
+
+def agent_namespace(agent: int) -> str:
+    if isinstance(agent, bool) or not isinstance(agent, int) or agent < 1:
+        raise ValueError(f"agent ids are integers >= 1, got {agent!r}")
+    return f"/agent_{agent}"
+
+
+def neighbors(agent: int) -> str:
+    return f"{agent_namespace(agent)}/{NEIGHBORS}"
+
+
+def cmd_vel(agent: int) -> str:
+    return f"{agent_namespace(agent)}/{CMD_VEL}"
+
+
+def feedforward(agent: int) -> str:
+    return f"{agent_namespace(agent)}/{FEEDFORWARD}"
+
+
+def edges(agent: int) -> str:
+    return f"{agent_namespace(agent)}/{EDGES}"

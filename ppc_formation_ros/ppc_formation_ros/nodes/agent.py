@@ -1,0 +1,199 @@
+"""The agent node: one robot. It sees only its neighbours' relative positions in its own frame.
+
+Subscribes `/agent_<i>/neighbors` (PointCloud2) and, for the leader, `/agent_<i>/feedforward`
+(TwistStamped). It publishes `/agent_<i>/cmd_vel` (TwistStamped, stamped with the measurement it
+answers), `/agent_<i>/edges` (its view of its edges: error, bounds, margin) and, when an edge
+leaves or re-enters its funnel, a DiagnosticArray on `/diagnostics`. The math is the core's
+`AgentController`; this node only converts messages.
+"""
+from __future__ import annotations
+
+import sys
+
+import numpy as np
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
+from geometry_msgs.msg import TwistStamped
+from rclpy.node import Node
+from rclpy.task import Future
+from sensor_msgs.msg import PointCloud2
+
+from ppc_formation_msgs_py import convert, frames, qos, topics
+
+from ..core import funnel as fn
+from ..core.controller import AgentController, AgentSpec
+from ..core.laws import LAWS, RobustParams
+from .params import declare, reject_changes
+from .spin import NodeFailed, run_node
+
+
+class AgentNode(Node):
+    def __init__(self, **kwargs):
+        super().__init__("agent", **kwargs)
+        self.done = Future()
+        self.failure = None
+        self.spec = self._spec_from_parameters()
+        i = self.spec.agent
+        self.frame = frames.agent_frame(i)
+        self.controller = AgentController(self.spec)
+        self.leader = declare(self, "leader", False, "this agent receives n v_d on feedforward and adds it")
+        self.wait_ff = declare(self, "wait_for_feedforward", True,
+                               "leader only: compute step k only once the feedforward stamped t_k arrived "
+                               "(lockstep); false uses the latest one (realtime)")
+        reject_changes(self)
+        self.cmd_pub = self.create_publisher(TwistStamped, topics.CMD_VEL, qos.CONTROL)
+        self.edges_pub = self.create_publisher(PointCloud2, topics.EDGES, qos.STATE)
+        self.diag_pub = self.create_publisher(DiagnosticArray, topics.DIAGNOSTICS, qos.DIAGNOSTICS)
+        self.create_subscription(PointCloud2, topics.NEIGHBORS, self._on_neighbors, qos.CONTROL)
+        self._pending_meas: dict[int, np.ndarray] = {}
+        self._pending_ff: dict[int, np.ndarray] = {}
+        self._latest_ff = np.zeros(self.spec.m)
+        self._outside = np.zeros(len(self.spec.neighbors), dtype=bool)
+        if self.leader:
+            self.create_subscription(TwistStamped, topics.FEEDFORWARD, self._on_feedforward, qos.CONTROL)
+        self._index = {j: k for k, j in enumerate(self.spec.neighbors)}
+        self.get_logger().info(
+            f"agent {i}: neighbours {list(self.spec.neighbors)}, law {self.spec.law}, "
+            f"control period {self.spec.dt * 1e3:g} ms{', leader' if self.leader else ''}")
+
+    # ------------------------------------------------------------------------------ parameters
+    def _spec_from_parameters(self) -> AgentSpec:
+        agent = declare(self, "agent_id", 1, "this agent's id i (1..n)", min_value=1)
+        m = declare(self, "dimension", 2, "space dimension m", min_value=2, max_value=3)
+        neighbors = declare(self, "neighbors", [0], "neighbour ids j, in edge order")
+        d = declare(self, "distances", [0.0], "desired distances d_ij, one per neighbour")
+        nrs = declare(self, "neighbor_safety_radii", [0.0], "r_sj of each neighbour (exchanged at t = 0)")
+        nrc = declare(self, "neighbor_sensing_radii", [0.0], "r_cj of each neighbour (exchanged at t = 0)")
+        ndeg = declare(self, "neighbor_degrees", [0], "number of neighbours of each neighbour (static)")
+        rs = declare(self, "safety_radius", 0.0, "own geometric radius r_si", min_value=0.0)
+        rc = declare(self, "sensing_radius", 1.0, "own sensing radius r_ci", min_value=0.0)
+        law = declare(self, "law", "ppc", f"control law: one of {', '.join(LAWS)}")
+        k = declare(self, "k", 0.3, "gain k_ij of the law", min_value=0.0)
+        mu = declare(self, "mu", 0.12, "Algorithm 1: mu", min_value=0.0)
+        mu_up = declare(self, "mu_upper", 0.3, "Algorithm 1: formation robustness constant mu_bar", min_value=0.0)
+        mu_lo = declare(self, "mu_lower", 0.3, "Algorithm 1: formation robustness constant mu_underbar", min_value=0.0)
+        rho0 = declare(self, "rho0", 1.0, "rho_ij(0)", min_value=0.0)
+        rho_inf = declare(self, "rho_inf", 0.03, "rho_ij(infinity)", min_value=0.0)
+        a = declare(self, "a", 1.0, "convergence rate a_ij of rho_ij", min_value=0.0)
+        rc_rule = declare(self, "rc_rule", "algorithm", f"r_cij rule: one of {', '.join(fn.RC_RULES)}")
+        eps = declare(self, "robust_epsilon", 0.01, "robust_conventional: epsilon", min_value=0.0)
+        theta = declare(self, "robust_theta", 0.01, "robust_conventional: theta", min_value=0.0)
+        w = declare(self, "robust_w", 1.5, "robust_conventional: adaptation weight w", min_value=0.0)
+        dt = declare(self, "control_period", 0.001, "control period dt in s (the sampled-aware law uses it)",
+                     min_value=0.0)
+        deg = len(neighbors)
+        problems = []
+        if law not in LAWS:
+            problems.append(f"law: must be one of {list(LAWS)}, got {law!r}")
+        if rc_rule not in fn.RC_RULES:
+            problems.append(f"rc_rule: must be one of {list(fn.RC_RULES)}, got {rc_rule!r}")
+        for name, vals in (("distances", d), ("neighbor_safety_radii", nrs), ("neighbor_sensing_radii", nrc),
+                           ("neighbor_degrees", ndeg)):
+            if len(vals) != deg:
+                problems.append(f"{name}: needs one value per neighbour ({deg}), got {len(vals)}")
+        if any(j < 1 or j == agent for j in neighbors) or len(set(neighbors)) != deg:
+            problems.append(f"neighbors: must be distinct ids >= 1 other than {agent}, got {list(neighbors)}")
+        if not all(np.isfinite(x) and x > 0 for x in d):
+            problems.append("distances: must be finite and > 0")
+        if law == "ppc" and dt <= 0:
+            problems.append("control_period: the sampled-aware law 'ppc' needs a period > 0")
+        if problems:
+            raise NodeFailed("invalid parameters: " + "; ".join(problems), code=2)
+        return AgentSpec(
+            agent=agent, neighbors=tuple(neighbors), d=tuple(d), r_s=rs, r_c=rc, neighbor_r_s=tuple(nrs),
+            neighbor_r_c=tuple(nrc), degree=deg, neighbor_degrees=tuple(ndeg),
+            performance=fn.PerformanceSpec(mu=mu, mu_upper=mu_up, mu_lower=mu_lo, rho0=rho0, rho_inf=rho_inf,
+                                           a=a, rc_rule=rc_rule),
+            law=law, k=k, robust=RobustParams(k=k, epsilon=eps, theta=theta, w=w), dt=dt, m=m)
+
+    # -------------------------------------------------------------------------------- callbacks
+    def _fail(self, message: str, code: int = 1) -> None:
+        if self.failure is None:
+            self.failure = NodeFailed(message, code)
+            self.done.set_result(code)
+
+    def _on_neighbors(self, msg: PointCloud2) -> None:
+        ns = convert.stamp_to_ns(msg.header.stamp)
+        try:
+            ids, rel = convert.msg_to_neighbors(msg, self.spec.m)
+        except ValueError as err:
+            return self._fail(f"bad neighbors message at {ns} ns: {err}")
+        if len(ids) != len(self._index) or set(ids.tolist()) != set(self._index):
+            return self._fail(f"measurement at {ns} ns has neighbours {ids.tolist()}, expected "
+                              f"{list(self.spec.neighbors)}")
+        ordered = np.empty_like(rel)
+        ordered[[self._index[j] for j in ids.tolist()]] = rel
+        if not np.all(np.isfinite(ordered)):
+            return self._fail(f"non-finite measurement at {ns} ns")
+        if self.leader and self.wait_ff:
+            self._pending_meas[ns] = ordered
+            self._try_step(ns)
+        else:
+            self._step(ns, ordered, self._latest_ff)
+
+    def _on_feedforward(self, msg: TwistStamped) -> None:
+        ns = convert.stamp_to_ns(msg.header.stamp)
+        ff = convert.twist_to_vector(msg, self.spec.m)
+        self._latest_ff = ff
+        if self.wait_ff:
+            self._pending_ff[ns] = ff
+            self._try_step(ns)
+
+    def _try_step(self, ns: int) -> None:
+        if ns in self._pending_meas and ns in self._pending_ff:
+            self._step(ns, self._pending_meas.pop(ns), self._pending_ff.pop(ns))
+            # anything older can never be completed: drop it
+            for pending in (self._pending_meas, self._pending_ff):
+                for old in [s for s in pending if s < ns]:
+                    del pending[old]
+
+    def _step(self, ns: int, relative: np.ndarray, feedforward: np.ndarray) -> None:
+        t = ns / 1e9
+        try:
+            u, view = self.controller.command(t, relative)
+        except fn.InadmissibleInitialState as err:
+            return self._fail(f"Algorithm 1 at t = {t:g} s: {err}", code=3)
+        u = u + feedforward
+        stamp = convert.ns_to_stamp(ns)
+        if not np.all(np.isfinite(u)):
+            self._report(stamp, t, view, diverged=True)
+            u = np.zeros_like(u)
+        self.cmd_pub.publish(convert.vector_to_twist(stamp, self.frame, u))
+        self.edges_pub.publish(convert.edges_to_msg(stamp, self.frame, self.spec.neighbors, view.e,
+                                                    view.e_lower, view.e_upper, view.margin))
+        outside = view.outside
+        if np.any(outside != self._outside):
+            self._report(stamp, t, view)
+            self._outside = outside
+
+    def _report(self, stamp, t, view, diverged=False) -> None:
+        """A DiagnosticStatus per edge whose inside/outside state changed (or all, if diverged)."""
+        arr = DiagnosticArray()
+        arr.header.stamp = stamp
+        i = self.spec.agent
+        for k, j in enumerate(self.spec.neighbors):
+            out = bool(view.outside[k])
+            if not diverged and out == bool(self._outside[k]):
+                continue
+            excess = max(view.e_lower[k] - view.e[k], view.e[k] - view.e_upper[k], 0.0)
+            st = DiagnosticStatus(
+                level=DiagnosticStatus.ERROR if diverged else (DiagnosticStatus.WARN if out else DiagnosticStatus.OK),
+                name=f"agent_{i}/funnel/{min(i, j)}-{max(i, j)}", hardware_id=self.frame,
+                message=("non-finite command: published zero" if diverged else
+                         ("edge left its funnel" if out else "edge back inside its funnel")))
+            st.values = [KeyValue(key=key, value=f"{val:.9g}") for key, val in (
+                ("t", t), ("e", view.e[k]), ("e_lower", view.e_lower[k]), ("e_upper", view.e_upper[k]),
+                ("margin", view.margin[k]), ("excess", excess))]
+            arr.status.append(st)
+            if out and not diverged:
+                self.get_logger().warning(f"t = {t:.4f} s: edge ({i},{j}) left its funnel by {excess:.3g} m "
+                                          f"(e = {view.e[k]:.4g}, bounds [{view.e_lower[k]:.4g}, {view.e_upper[k]:.4g}])")
+        if arr.status:
+            self.diag_pub.publish(arr)
+
+
+def main(args=None):
+    sys.exit(run_node(AgentNode, args))
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,51 @@
+"""The one main() every node uses (the demo_nodes_py talker pattern, on the EventsExecutor).
+
+rclpy's MultiThreadedExecutor stalls on Jazzy (ros2/rclpy#1452); the EventsExecutor was 4-5x
+faster than the SingleThreadedExecutor for lockstep (shared/notes/ros2_performance.md).
+"""
+from __future__ import annotations
+
+import sys
+
+import rclpy
+from rclpy.executors import ExternalShutdownException
+from rclpy.experimental import EventsExecutor
+
+
+class NodeFailed(RuntimeError):
+    """A node cannot go on; main() logs it and exits with `code`."""
+
+    def __init__(self, message: str, code: int = 1):
+        super().__init__(message)
+        self.code = code
+
+
+def run_node(factory, args=None) -> int:
+    """Build the node, spin it until its `done` Future completes (with the exit code) or the
+    process is interrupted, then clean up. Returns the process exit code."""
+    rclpy.init(args=args)
+    node = None
+    code = 0
+    try:
+        node = factory()
+        executor = EventsExecutor()
+        executor.add_node(node)
+        done = node.done
+        # rclpy 7.1.6's EventsExecutor.spin_until_future_complete(f) with no timeout never
+        # returns and never runs a callback (measured); with a timeout it works.
+        while not done.done():
+            executor.spin_until_future_complete(done, timeout_sec=0.5)
+        code = done.result()
+        failure = getattr(node, "failure", None)
+        if failure is not None:
+            raise failure
+    except (KeyboardInterrupt, ExternalShutdownException):
+        pass
+    except NodeFailed as err:
+        print(f"[{getattr(node, 'get_name', lambda: 'node')()}] error: {err}", file=sys.stderr, flush=True)
+        code = err.code
+    finally:
+        if node is not None:
+            node.destroy_node()
+        rclpy.try_shutdown()
+    return code
