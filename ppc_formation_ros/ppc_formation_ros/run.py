@@ -102,19 +102,27 @@ def stop_all(procs: list[Proc], report) -> None:
                               (signal.SIGKILL, 5.0, "SIGKILL")):
         if not live:
             return
+        if sig == signal.SIGKILL:  # first ask for every stack, for the log (nodes/spin.py)
+            for p in live:
+                _signal(p, signal.SIGUSR1)
+            time.sleep(0.5)
         for p in live:
             if label:
                 p.killed_with = label
-            try:
-                os.killpg(p.popen.pid, sig)
-            except ProcessLookupError:
-                pass
+            _signal(p, sig)
         deadline = time.monotonic() + grace
         while live and time.monotonic() < deadline:
             live = [p for p in live if p.returncode is None]
             time.sleep(0.02)
         if label and (escalated := [p for p in procs if p.killed_with == label]):
             report(f"had to send {label} to: {', '.join(p.name for p in escalated)}")
+
+
+def _signal(p: Proc, sig) -> None:
+    try:
+        os.killpg(p.popen.pid, sig)
+    except ProcessLookupError:
+        pass
 
 
 def _tail(path: Path, lines: int = 8) -> str:
@@ -183,8 +191,8 @@ def run_formation(sc: Scenario, mode: str, out: Path, plots: bool = True, extra_
                 if result.exit_code == 0 or p.name == "world":
                     say(f"{p.name} failed with exit code {code}:\n{_tail(p.log)}")
                 result.exit_code = 1
-            elif p.killed_with is not None and not interrupted:
-                result.exit_code = result.exit_code or 1
+            # a process that needed SIGTERM/SIGKILL after the run ended is reported by stop_all;
+            # the run's data is complete, so that alone does not fail it
     if interrupted:
         result.exit_code = 130
     if result.exit_code == 0 and world_out.exists():

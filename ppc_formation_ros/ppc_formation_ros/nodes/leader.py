@@ -11,6 +11,7 @@ from __future__ import annotations
 import sys
 
 from geometry_msgs.msg import PoseArray, TwistStamped
+from rclpy.clock import Clock, ClockType
 from rclpy.node import Node
 from rclpy.task import Future
 
@@ -39,7 +40,9 @@ class LeaderNode(Node):
         self.agent = sc.leader
         self.frame = frames.agent_frame(self.agent)
         self.pub = self.create_publisher(TwistStamped, topics.feedforward(self.agent), qos.CONTROL)
-        self._wait = self.create_timer(0.02, self._subscribe_when_matched)
+        # a steady-clock timer: with use_sim_time, a ROS-time timer would wait for /clock, which
+        # the world publishes only once this link is up
+        self._wait = self.create_timer(0.02, self._subscribe_when_matched, clock=Clock(clock_type=ClockType.STEADY_TIME))
         self.get_logger().info(f"leader: agent {self.agent}, n = {sc.n}")
 
     def _subscribe_when_matched(self) -> None:

@@ -5,6 +5,8 @@ faster than the SingleThreadedExecutor for lockstep (shared/notes/ros2_performan
 """
 from __future__ import annotations
 
+import faulthandler
+import signal
 import sys
 
 import rclpy
@@ -23,8 +25,9 @@ class NodeFailed(RuntimeError):
 def run_node(factory, args=None) -> int:
     """Build the node, spin it until its `done` Future completes (with the exit code) or the
     process is interrupted, then clean up. Returns the process exit code."""
+    faulthandler.register(signal.SIGUSR1, all_threads=True)  # `kill -USR1` dumps every stack to stderr
     rclpy.init(args=args)
-    node = None
+    node = executor = None
     code = 0
     try:
         node = factory()
@@ -45,6 +48,12 @@ def run_node(factory, args=None) -> int:
         print(f"[{getattr(node, 'get_name', lambda: 'node')()}] error: {err}", file=sys.stderr, flush=True)
         code = err.code
     finally:
+        # Stop the executor before destroying the node: destroying entities that the
+        # EventsExecutor still holds can block forever in rclpy 7.1.6 (seen: a hang in
+        # EventHandler.__exit__ during destroy_node after SIGINT).
+        if executor is not None:
+            executor.remove_node(node)
+            executor.shutdown(timeout_sec=2.0)
         if node is not None:
             node.destroy_node()
         rclpy.try_shutdown()

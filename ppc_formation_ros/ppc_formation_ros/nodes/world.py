@@ -20,9 +20,10 @@ import time
 
 import numpy as np
 from geometry_msgs.msg import PoseArray, TwistStamped
+from rclpy.clock import Clock, ClockType
 from rclpy.node import Node
 from rclpy.task import Future
-from rosgraph_msgs.msg import Clock
+from rosgraph_msgs.msg import Clock as ClockMsg
 from sensor_msgs.msg import PointCloud2
 
 from ppc_formation_msgs_py import convert, frames, qos, topics
@@ -83,18 +84,19 @@ class WorldNode(Node):
         self.started = False
         self.wall_start = self.wall_end = None
 
-        self.clock_pub = self.create_publisher(Clock, topics.CLOCK, qos.CLOCK)
+        self.clock_pub = self.create_publisher(ClockMsg, topics.CLOCK, qos.CLOCK)
         self.poses_pub = self.create_publisher(PoseArray, topics.WORLD_POSES, qos.STATE)
         self.meas_pubs = [self.create_publisher(PointCloud2, topics.neighbors(i), qos.CONTROL)
                           for i in range(1, n + 1)]
         self.cmd_subs = [self.create_subscription(TwistStamped, topics.cmd_vel(i),
                                                   lambda msg, a=i: self._on_cmd(a, msg), qos.CONTROL)
                          for i in range(1, n + 1)]
+        self._steady = Clock(clock_type=ClockType.STEADY_TIME)  # the world is the clock: its timers are wall time
         self._t_created = time.monotonic()
         self._last_progress_wall = None
         self._last_step_change = time.monotonic()
-        self._start_timer = self.create_timer(0.02, self._check_matched)
-        self._watch = self.create_timer(0.5, self._watchdog)
+        self._start_timer = self.create_timer(0.02, self._check_matched, clock=self._steady)
+        self._watch = self.create_timer(0.5, self._watchdog, clock=self._steady)
         self.get_logger().info(
             f"{sc.name}: n = {n}, {m}D, {self.mode} at {sc.rate_hz:g} Hz for {sc.duration:g} s "
             f"({self.n_steps} steps), frames {'identity' if sc.frame_seed is None else f'seed {sc.frame_seed}'}, "
@@ -125,7 +127,7 @@ class WorldNode(Node):
                 self._publish_step(0)
             else:
                 self._publish_step(0)
-                self._tick_timer = self.create_timer(self.sc.dt, self._tick)
+                self._tick_timer = self.create_timer(self.sc.dt, self._tick, clock=self._steady)
         elif time.monotonic() - self._t_created > self.start_timeout:
             self._fail(f"timed out after {self.start_timeout:g} s waiting for endpoints to match: "
                        f"{', '.join(missing)}")
@@ -134,7 +136,7 @@ class WorldNode(Node):
     def _publish_step(self, k: int) -> None:
         stamp = convert.ns_to_stamp(self.ns[k])
         q = self.q[k]
-        self.clock_pub.publish(Clock(clock=stamp))
+        self.clock_pub.publish(ClockMsg(clock=stamp))
         self.poses_pub.publish(convert.poses_to_msg(stamp, frames.WORLD, q, None, self.quaternions))
         self.sent_wall[k] = time.perf_counter()
         if k == self.n_steps:

@@ -1,0 +1,149 @@
+"""The decentralized ROS 2 system, with real processes (issue: the decentralized ROS 2 system)."""
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+
+import numpy as np
+import pytest
+
+from conftest import CONFIG, ROOT
+from ppc_formation_ros.core.metrics import SUMMARY_KEYS
+from ppc_formation_ros.core.simulate import simulate
+from ros_helpers import ros_run
+
+pytestmark = pytest.mark.ros
+
+
+@pytest.fixture(scope="session")
+def runs(tmp_path_factory):
+    return tmp_path_factory.mktemp("ros_runs")
+
+
+def test_lockstep_pentagon_matches_the_offline_sampled_oracle(runs, pentagon):
+    sc, summary, z = ros_run(runs, "pentagon.yaml", duration=2.0, rate_hz=1000.0)
+    offline = simulate(pentagon.with_overrides(method="sampled", duration=2.0, rate_hz=1000.0))
+    assert z["q"].shape == offline.q.shape == (2001, 5, 2)
+    np.testing.assert_array_equal(z["t"], offline.t)
+    err = np.max(np.abs(z["q"] - offline.q), axis=(1, 2))
+    assert np.all(err <= 1e-9), f"max |q_ros - q_offline| = {err.max():.3g} at step {err.argmax()}"
+    assert tuple(summary)[: len(SUMMARY_KEYS)] == SUMMARY_KEYS
+    assert summary["steps"] == 2000 and summary["method"] == "sampled" and summary["rate_hz"] == 1000.0
+    for key in ("e", "e_upper", "e_lower"):
+        np.testing.assert_allclose(z[key], getattr(offline, key), atol=1e-9)
+
+
+@pytest.mark.parametrize("config,duration", [("pentagon.yaml", 2.0), ("tetrahedron.yaml", 2.0)])
+def test_world_trajectories_do_not_depend_on_the_agents_frames(runs, config, duration):
+    """The decentralized law is invariant to every agent's frame rotation (paper Remark 6)."""
+    ref = ros_run(runs, config, duration=duration)[2]["q"]
+    for seed in (1, 2):
+        q = ros_run(runs, config, duration=duration, frame_seed=seed)[2]["q"]
+        err = np.max(np.abs(q - ref))
+        assert err <= 1e-9, f"seed {seed}: world trajectories differ by {err:.3g}"
+
+
+def test_lockstep_maneuver_centroid_moves_by_dt_v_d_each_step(runs, maneuver):
+    sc, summary, z = ros_run(runs, "maneuver.yaml", duration=2.0, frame_seed=3)
+    c = z["q"].mean(axis=1)
+    v_d = np.array([maneuver.v_d.value(t) for t in z["t"][:-1]])
+    np.testing.assert_allclose(np.diff(c, axis=0), v_d * 1e-3, atol=1e-9, rtol=0)
+    assert summary["max_centroid_velocity_error"] < 1e-6
+
+
+def test_realtime_mode_reports_latency(runs):
+    sc, summary, z = ros_run(runs, "pentagon.yaml", mode="realtime", duration=2.0, rate_hz=100.0)
+    assert summary["steps"] == 200
+    assert 0 < summary["latency_p50_ms"] <= summary["latency_p99_ms"] < 10.0  # well inside a 10 ms period
+    assert 0.8 < summary["real_time_factor"] < 1.2
+    assert np.all(np.isfinite(z["q"]))
+
+
+def test_no_agent_subscribes_to_world_topics(tmp_path):
+    """An agent never receives a world-frame quantity: check the live ROS graph."""
+    import rclpy
+    from rclpy.context import Context
+
+    from ppc_formation_ros.core.scenario import load_scenario
+    from ppc_formation_ros.ros_env import isolated_env, unique_domain
+    from ppc_formation_ros.run import _start, stop_all, write_parameters
+
+    sc = load_scenario(CONFIG / "maneuver.yaml").with_overrides(method="sampled")
+    with unique_domain() as domain:
+        env = isolated_env(domain)
+        params = write_parameters(sc, "lockstep", tmp_path, tmp_path / "w.npz")
+        procs = [_start(f"agent_{i}", "ppc_formation_ros.nodes.agent",
+                        ["-r", f"__ns:=/agent_{i}", "--params-file", str(params)], env, tmp_path)
+                 for i in range(1, sc.n + 1)]
+        old = dict(os.environ)
+        os.environ.update(env)
+        ctx = Context()
+        try:
+            rclpy.init(context=ctx)
+            node = rclpy.create_node("graph_probe", context=ctx)
+            deadline = time.monotonic() + 30
+            subs = {}
+            while time.monotonic() < deadline:
+                names = {(ns, n) for n, ns in node.get_node_names_and_namespaces()}
+                if all((f"/agent_{i}", "agent") in names for i in range(1, sc.n + 1)):
+                    subs = {i: dict(node.get_subscriber_names_and_types_by_node("agent", f"/agent_{i}"))
+                            for i in range(1, sc.n + 1)}
+                    if all(f"/agent_{i}/neighbors" in subs[i] for i in subs):
+                        break
+                time.sleep(0.1)
+            assert subs, "the agents did not appear in the graph"
+            for i, topics in subs.items():
+                assert not [t for t in topics if t.startswith("/world")], f"agent {i} subscribes {topics}"
+                assert topics[f"/agent_{i}/neighbors"] == ["sensor_msgs/msg/PointCloud2"]
+                expected = {f"/agent_{i}/neighbors", "/clock"}
+                if i == sc.leader:
+                    expected.add(f"/agent_{i}/feedforward")
+                assert set(topics) == expected, topics
+            node.destroy_node()
+        finally:
+            ctx.try_shutdown()
+            os.environ.clear()
+            os.environ.update(old)
+            stop_all(procs, lambda m: None)
+    assert all(p.returncode == 0 for p in procs), [(p.name, p.returncode) for p in procs]
+
+
+def _launcher(*args, **kw):
+    return subprocess.Popen([sys.executable, str(ROOT / "scripts" / "run_formation.py"), *map(str, args)],
+                            stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, **kw)
+
+
+def test_launcher_bad_input_exits_2_and_writes_nothing(tmp_path):
+    p = _launcher(CONFIG / "pentagon.yaml", "--rate", "0", "--out", tmp_path / "o")
+    out, _ = p.communicate(timeout=60)
+    assert p.returncode == 2 and "simulation.rate_hz" in out and "Traceback" not in out
+    assert not (tmp_path / "o").exists()
+
+
+def test_launcher_stops_cleanly_on_ctrl_c(tmp_path):
+    p = _launcher(CONFIG / "pentagon.yaml", "--duration", "60", "--out", tmp_path / "o", "--no-plots")
+    deadline = time.monotonic() + 60
+    lines = []
+    while time.monotonic() < deadline:  # wait until the run is stepping
+        line = p.stdout.readline()
+        lines.append(line)
+        if "[world] t =" in line:
+            break
+    p.send_signal(signal.SIGINT)
+    out, _ = p.communicate(timeout=60)
+    text = "".join(lines) + out
+    assert p.returncode == 130, text
+    assert "interrupted" in text
+    assert "had to send SIGKILL" not in text
+    leftover = subprocess.run(["pgrep", "-f", str(tmp_path / "o")], capture_output=True, text=True).stdout
+    assert leftover.strip() == "", f"processes left running: {leftover}"
+
+
+def test_launcher_writes_the_run_directory(runs):
+    sc, summary, z = ros_run(runs, "pentagon.yaml", duration=2.0, rate_hz=1000.0)
+    run_dir = next(p for p in runs.iterdir() if p.name.startswith("pentagon_lockstep_duration2.0_rate_hz1000.0"))
+    on_disk = json.loads((run_dir / "summary.json").read_text())
+    assert on_disk["steps"] == 2000 and on_disk["wall_time_s"] > 0
+    assert (run_dir / "params.yaml").exists() and (run_dir / "logs" / "world.log").exists()
