@@ -30,12 +30,39 @@ def offline(repeat: int) -> dict:
     return out
 
 
+def ros(duration: float) -> dict:
+    """Lockstep steps per second of the multi-process pentagon, and the 2-process round trip."""
+    import tempfile
+
+    from ppc_formation_ros.pingpong import round_trips
+    from ppc_formation_ros.run import run_formation
+
+    out = {}
+    rtt = round_trips(2000)
+    out["ping-pong round trip, 2 processes, median [us]"] = rtt["median_us"]
+    out["ping-pong round trip, 2 processes, p99 [us]"] = rtt["p99_us"]
+    sc = load_scenario(ROOT / "config" / "pentagon.yaml").with_overrides(method="sampled", duration=duration)
+    with tempfile.TemporaryDirectory() as tmp:
+        res = run_formation(sc, "lockstep", Path(tmp), plots=False, report=lambda m: None)
+    if res.exit_code != 0:
+        raise SystemExit("the ROS run failed:\n" + "\n".join(res.messages))
+    steps_per_s = res.summary["steps"] / res.summary["wall_time_s"]
+    out["lockstep pentagon (6 processes), steps/s"] = steps_per_s
+    out["lockstep step time / round trip (ratio)"] = (1e6 / steps_per_s) / rtt["median_us"]
+    return out
+
+
 def main(argv=None) -> int:
     p = argparse.ArgumentParser(description=__doc__)
     p.add_argument("--repeat", type=int, default=3)
+    p.add_argument("--no-ros", action="store_true", help="offline figures only")
+    p.add_argument("--ros-duration", type=float, default=5.0, help="simulated seconds of the lockstep run")
     args = p.parse_args(argv)
     for k, v in offline(args.repeat).items():
-        print(f"{k:<60} {v:12.4g}")
+        print(f"{k:<60} {v:12.4g}", flush=True)
+    if not args.no_ros:
+        for k, v in ros(args.ros_duration).items():
+            print(f"{k:<60} {v:12.4g}", flush=True)
     return cli.EXIT_OK
 
 

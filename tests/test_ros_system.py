@@ -147,3 +147,36 @@ def test_launcher_writes_the_run_directory(runs):
     on_disk = json.loads((run_dir / "summary.json").read_text())
     assert on_disk["steps"] == 2000 and on_disk["wall_time_s"] > 0
     assert (run_dir / "params.yaml").exists() and (run_dir / "logs" / "world.log").exists()
+
+
+@pytest.mark.parametrize("config,seed", [("pentagon.yaml", 1), ("tetrahedron.yaml", 2)])
+def test_seeded_frames_really_rotate_what_each_agent_measures(tmp_path, config, seed):
+    """What agent i receives differs from the world-frame relative position and equals
+    R_i^T (q_j - q_i) of the truth (R_i and q from /world/poses at the same stamp)."""
+    from ppc_formation_ros.core.scenario import load_scenario
+    from ppc_formation_ros.run import _start, run_formation
+
+    sc = load_scenario(CONFIG / config).with_overrides(method="sampled", duration=0.1, frame_seed=seed)
+    probe_out = tmp_path / "probe.npz"
+
+    def probe(env, logs):
+        return _start("probe", None, ["-p", f"n:={sc.n}", "-p", f"m:={sc.m}", "-p", "steps:=20",
+                                      "-p", f"output:={probe_out}"], env, logs, script=ROOT / "tests" / "probe_node.py")
+
+    res = run_formation(sc, "lockstep", tmp_path / "run", plots=False, extra_processes=[probe])
+    assert res.exit_code == 0, res.messages
+    z = np.load(probe_out)
+    stamps = sorted(int(k[2:]) for k in z.files if k.startswith("q_"))
+    assert len(stamps) == 20
+    checked = 0
+    for ns in stamps:
+        q, rots = z[f"q_{ns}"], z[f"r_{ns}"]
+        for i in range(1, sc.n + 1):
+            ids, rel = z[f"ids_{i}_{ns}"], z[f"rel_{i}_{ns}"]
+            assert str(z[f"frame_{i}_{ns}"]) == f"agent_{i}"
+            assert list(ids) == sc.formation.neighbors(i)
+            world_rel = q[ids - 1] - q[i - 1]
+            np.testing.assert_allclose(rel, world_rel @ rots[i - 1], atol=1e-12)
+            assert np.max(np.abs(rel - world_rel)) > 1e-3, f"agent {i}'s frame is not rotated"
+            checked += 1
+    assert checked == 20 * sc.n

@@ -37,6 +37,7 @@ class Proc:
     popen: subprocess.Popen
     log: Path
     killed_with: str | None = None
+    asked_to_stop: bool = False  # we sent it SIGINT: dying of that signal is a clean stop
 
     @property
     def returncode(self):
@@ -67,13 +68,13 @@ def agent_parameters(sc: Scenario, agent: int, law: str, dt: float, wait_for_fee
     }
 
 
-def write_parameters(sc: Scenario, mode: str, out: Path, world_output: Path, extra_wait=()) -> Path:
+def write_parameters(sc: Scenario, mode: str, out: Path, world_output: Path, extra_subscribers: int = 0) -> Path:
     params = {
         "/world": {"ros__parameters": {
             "scenario": str(Path(sc.source).resolve()), "mode": mode, "rate_hz": float(sc.rate_hz),
             "duration": float(sc.duration), "disturbance_scale": float(sc.disturbance_scale),
             "frame_seed": -1 if sc.frame_seed is None else int(sc.frame_seed), "output": str(world_output),
-            "wait_for_subscribers": list(extra_wait) or [""]}},
+            "extra_subscribers": int(extra_subscribers)}},
     }
     if sc.leader is not None:
         params["/leader"] = {"ros__parameters": {"scenario": str(Path(sc.source).resolve()), "use_sim_time": True}}
@@ -85,10 +86,11 @@ def write_parameters(sc: Scenario, mode: str, out: Path, world_output: Path, ext
     return path
 
 
-def _start(name, module, ros_args, env, logs: Path, stdout=None) -> Proc:
+def _start(name, module, ros_args, env, logs: Path, stdout=None, script: Path | None = None) -> Proc:
+    """Start `python -m module --ros-args ...` (or `python script ...`) in its own session."""
     log = logs / f"{name}.log"
     fh = open(log, "w")
-    cmd = [sys.executable, "-m", module, "--ros-args", *ros_args]
+    cmd = [sys.executable, *([str(script)] if script else ["-m", module]), "--ros-args", *ros_args]
     popen = subprocess.Popen(cmd, env=env, stdout=stdout if stdout is not None else fh, stderr=fh,
                              stdin=subprocess.DEVNULL, start_new_session=True)
     fh.close()
@@ -109,6 +111,7 @@ def stop_all(procs: list[Proc], report) -> None:
         for p in live:
             if label:
                 p.killed_with = label
+            p.asked_to_stop = True
             _signal(p, sig)
         deadline = time.monotonic() + grace
         while live and time.monotonic() < deadline:
@@ -135,7 +138,9 @@ def _tail(path: Path, lines: int = 8) -> str:
 def run_formation(sc: Scenario, mode: str, out: Path, plots: bool = True, extra_processes=(),
                   timeout_s: float | None = None, report=print) -> RunResult:
     """Run the multi-process system. `extra_processes` are callables (env, logs) -> Proc started
-    with the nodes (e.g. a recorder); their topics in `wait_for` hold back the first step."""
+    with the nodes: recorders or probes that subscribe to every world topic (/clock,
+    /world/poses and every /agent_<i>/neighbors); the world holds back the first step until
+    they are matched."""
     out.mkdir(parents=True, exist_ok=True)
     logs = out / "logs"
     logs.mkdir(exist_ok=True)
@@ -150,7 +155,7 @@ def run_formation(sc: Scenario, mode: str, out: Path, plots: bool = True, extra_
 
     with unique_domain() as domain:
         env = isolated_env(domain)
-        params = write_parameters(sc, mode, out, world_out)
+        params = write_parameters(sc, mode, out, world_out, len(extra_processes))
         common = ["--params-file", str(params)]
         procs = []
         interrupted = False
@@ -187,7 +192,7 @@ def run_formation(sc: Scenario, mode: str, out: Path, plots: bool = True, extra_
             stop_all(procs, say)
         for p in procs:
             code = p.returncode
-            if p.killed_with is None and code not in (0, None) and not (interrupted and code in (-2, 130)):
+            if p.killed_with is None and code not in (0, None) and not (p.asked_to_stop and code in (-2, 130)):
                 if result.exit_code == 0 or p.name == "world":
                     say(f"{p.name} failed with exit code {code}:\n{_tail(p.log)}")
                 result.exit_code = 1

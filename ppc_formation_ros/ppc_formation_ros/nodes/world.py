@@ -53,8 +53,8 @@ class WorldNode(Node):
         self.start_timeout = declare(self, "start_timeout", 60.0, "s to wait for every endpoint to match")
         self.step_timeout = declare(self, "step_timeout", 20.0, "lockstep: s without progress before failing")
         self.progress_period = declare(self, "progress_period", 2.0, "s between progress lines (0: none)")
-        self.wait_for = declare(self, "wait_for_subscribers", [""], "extra topics (e.g. a recorder's) that "
-                                "must have a subscriber before the first step")
+        self.extra_subs = declare(self, "extra_subscribers", 0, "nodes besides the agents and the leader (a recorder) "
+                                  "that subscribe to every world topic; the first step waits for them", min_value=0)
         reject_changes(self)
         if self.mode not in MODES:
             raise NodeFailed(f"mode: must be one of {list(MODES)}, got {self.mode!r}", code=2)
@@ -104,15 +104,19 @@ class WorldNode(Node):
 
     # ------------------------------------------------------------------------------ start-up
     def _unmatched(self) -> list[str]:
-        out = [topics.neighbors(i + 1) for i, p in enumerate(self.meas_pubs) if p.get_subscription_count() < 1]
+        """Endpoints not matched yet. Each of our publishers must have its matched subscriptions:
+        the agent (neighbours), the leader (poses), every sim-time node (clock), plus extras."""
+        extra, leader = self.extra_subs, int(self.sc.leader is not None)
+        out = [topics.neighbors(i + 1) for i, p in enumerate(self.meas_pubs) if p.get_subscription_count() < 1 + extra]
         out += [topics.cmd_vel(i + 1) for i, s in enumerate(self.cmd_subs) if s.get_publisher_count() < 1]
+        if self.poses_pub.get_subscription_count() < leader + extra:
+            out.append(topics.WORLD_POSES)
+        if self.clock_pub.get_subscription_count() < self.sc.n + leader + extra:
+            out.append(topics.CLOCK)
         if self.sc.leader is not None:
-            if self.poses_pub.get_subscription_count() < 1:
-                out.append(topics.WORLD_POSES + " (leader)")
             ff = topics.feedforward(self.sc.leader)
             if self.count_publishers(ff) < 1 or self.count_subscribers(ff) < 1:
                 out.append(ff)
-        out += [t for t in self.wait_for if t and self.count_subscribers(t) < 1]
         return out
 
     def _check_matched(self) -> None:

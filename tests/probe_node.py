@@ -1,0 +1,60 @@
+"""A test probe: it records what each agent received on /agent_<i>/neighbors, and /world/poses,
+for the first `steps` steps, and writes them to an npz file when it has them all."""
+import sys
+
+import numpy as np
+import rclpy
+from geometry_msgs.msg import PoseArray
+from rclpy.node import Node
+from rclpy.task import Future
+from rosgraph_msgs.msg import Clock
+from sensor_msgs.msg import PointCloud2
+
+from ppc_formation_msgs_py import convert, qos, topics
+from ppc_formation_ros.nodes.params import declare
+from ppc_formation_ros.nodes.spin import run_node
+
+
+class Probe(Node):
+    def __init__(self):
+        super().__init__("probe")
+        self.done = Future()
+        self.n = declare(self, "n", 1, "agents")
+        self.m = declare(self, "m", 2, "dimension")
+        self.steps = declare(self, "steps", 10, "steps to keep")
+        self.out = declare(self, "output", "", "npz")
+        self.meas = {i: {} for i in range(1, self.n + 1)}
+        self.poses = {}
+        for i in range(1, self.n + 1):
+            self.create_subscription(PointCloud2, topics.neighbors(i), lambda msg, a=i: self._on_meas(a, msg), qos.CONTROL)
+        self.create_subscription(PoseArray, topics.WORLD_POSES, self._on_poses, qos.STATE)
+        self.create_subscription(Clock, topics.CLOCK, lambda msg: None, qos.CLOCK)  # the world waits for it
+
+    def _on_meas(self, agent, msg):
+        ns = convert.stamp_to_ns(msg.header.stamp)
+        if len(self.meas[agent]) < self.steps:
+            ids, rel = convert.msg_to_neighbors(msg, self.m)
+            self.meas[agent][ns] = (ids, rel, msg.header.frame_id)
+        self._maybe_done()
+
+    def _on_poses(self, msg):
+        if len(self.poses) < self.steps:
+            self.poses[convert.stamp_to_ns(msg.header.stamp)] = convert.msg_to_poses(msg, self.m)
+        self._maybe_done()
+
+    def _maybe_done(self):
+        if self.done.done() or len(self.poses) < self.steps or any(len(v) < self.steps for v in self.meas.values()):
+            return
+        arrays = {}
+        for ns, (q, r) in self.poses.items():
+            arrays[f"q_{ns}"], arrays[f"r_{ns}"] = q, r
+        for i, per in self.meas.items():
+            for ns, (ids, rel, frame) in per.items():
+                arrays[f"ids_{i}_{ns}"], arrays[f"rel_{i}_{ns}"] = ids, rel
+                arrays[f"frame_{i}_{ns}"] = np.array(frame)
+        np.savez(self.out, **arrays)
+        self.done.set_result(0)
+
+
+if __name__ == "__main__":
+    sys.exit(run_node(Probe, sys.argv[1:]))
