@@ -1,8 +1,11 @@
 #!/usr/bin/env python3
-"""The main demo: the paper's §6.2 comparison (pentagon, disturbance x1, x2, x4), offline.
+"""The main demo.
 
-PPC keeps the right shape at every level; the robust conventional law ends in the wrong
-(ambiguous, flipped) shape at x2 and x4, although its edge errors are small.
+1. The decentralized ROS 2 system in real time: one process per agent, each in its own randomly
+   rotated frame, at 100 Hz, on a pentagon that the feasibility analysis passes at 100 Hz.
+2. The paper's §6.2 comparison offline (pentagon, disturbance x1, x2, x4): PPC keeps the right
+   shape at every level; the robust conventional law ends in the wrong (ambiguous, flipped)
+   shape at x2 and x4, although its edge errors are small.
 """
 import argparse
 from pathlib import Path
@@ -18,7 +21,23 @@ ROOT = Path(__file__).resolve().parent.parent
 def main(argv=None) -> int:
     p = argparse.ArgumentParser(description=__doc__)
     p.add_argument("--out", default="runs/demo", help="output directory (default: %(default)s)")
+    p.add_argument("--no-ros", action="store_true", help="skip the real-time ROS 2 part")
     args = p.parse_args(argv)
+    if not args.no_ros:
+        from ppc_formation_ros.run import run_formation
+
+        rt = load_scenario(ROOT / "config" / "pentagon_realtime.yaml").with_overrides(frame_seed=7)
+        print(f"== 1. ROS 2, real time at {rt.rate_hz:g} Hz, {rt.n} agent processes in rotated frames, {rt.duration:g} s")
+        res = run_formation(rt, "realtime", Path(args.out) / "ros_realtime")
+        if res.exit_code != 0:
+            return res.exit_code
+        s = res.summary
+        print(f"final shape error {s['final_shape_error']:.4f}, min funnel margin {s['min_funnel_margin']:.3f} "
+              f"({'inside the funnel throughout' if s['min_funnel_margin'] > 0 else 'LEFT the funnel'}), "
+              f"latency p50 {s['latency_p50_ms']:.2f} ms / p99 {s['latency_p99_ms']:.2f} ms, "
+              f"real-time factor {s['real_time_factor']:.2f}")
+        print(f"figures: {args.out}/ros_realtime/plots/*.png\n")
+        print("== 2. The paper's §6.2 table, offline (continuous time)")
     base = load_scenario(ROOT / "config" / "pentagon.yaml")
     print(f"{'law':<22}{'scale':>6}{'final shape error':>20}{'max |e| at end':>16}{'min funnel margin':>19}")
     for law, scales in (("conventional", (0.0,)), ("robust_conventional", (1.0, 2.0, 4.0)), ("ppc", (1.0, 2.0, 4.0))):

@@ -22,6 +22,7 @@ import yaml
 from ppc_formation_msgs_py import topics
 
 from .core.controller import AgentSpec
+from .core.feasibility import analyze
 from .core.scenario import Scenario
 from .core.simulate import make_trajectory
 from .ros_env import isolated_env, unique_domain
@@ -63,7 +64,7 @@ def agent_parameters(sc: Scenario, agent: int, law: str, dt: float, wait_for_fee
         "sensing_radius": float(s.r_c), "law": law, "k": float(s.k), "mu": p.mu, "mu_upper": p.mu_upper,
         "mu_lower": p.mu_lower, "rho0": p.rho0, "rho_inf": p.rho_inf, "a": p.a, "rc_rule": p.rc_rule,
         "robust_epsilon": sc.robust.epsilon, "robust_theta": sc.robust.theta, "robust_w": sc.robust.w,
-        "control_period": float(dt), "leader": sc.leader == agent, "wait_for_feedforward": wait_for_feedforward,
+        "control_period": float(dt), "gain_cap_scale": float(s.gain_cap_scale), "leader": sc.leader == agent, "wait_for_feedforward": wait_for_feedforward,
         "use_sim_time": True,
     }
 
@@ -74,7 +75,7 @@ def write_parameters(sc: Scenario, mode: str, out: Path, world_output: Path, ext
             "scenario": str(Path(sc.source).resolve()), "mode": mode, "rate_hz": float(sc.rate_hz),
             "duration": float(sc.duration), "disturbance_scale": float(sc.disturbance_scale),
             "frame_seed": -1 if sc.frame_seed is None else int(sc.frame_seed), "output": str(world_output),
-            "extra_subscribers": int(extra_subscribers)}},
+            "extra_subscribers": int(extra_subscribers), "law": sc.law}},
     }
     if sc.leader is not None:
         params["/leader"] = {"ros__parameters": {"scenario": str(Path(sc.source).resolve()), "use_sim_time": True}}
@@ -153,6 +154,8 @@ def run_formation(sc: Scenario, mode: str, out: Path, plots: bool = True, extra_
         result.messages.append(msg)
         report(msg)
 
+    for line in analyze(sc).lines():
+        say(line)
     with unique_domain() as domain:
         env = isolated_env(domain)
         params = write_parameters(sc, mode, out, world_out, len(extra_processes))

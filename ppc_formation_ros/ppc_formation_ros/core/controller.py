@@ -56,6 +56,7 @@ class AgentSpec:
     robust: laws.RobustParams
     dt: float  # control period; 0 = continuous time
     m: int
+    gain_cap_scale: float = 0.75  # c of the aware law's cap (laws.gain_cap_scale); static scenario data
 
     @staticmethod
     def from_scenario(sc: Scenario, agent: int, law: str | None = None, dt: float | None = None) -> "AgentSpec":
@@ -70,7 +71,7 @@ class AgentSpec:
             neighbor_r_c=tuple(float(sc.r_c[j - 1]) for j in nb),
             degree=deg[agent], neighbor_degrees=tuple(deg[j] for j in nb),
             performance=sc.performance, law=law, k=sc.k_for(law), robust=sc.robust,
-            dt=sc.dt if dt is None else dt, m=sc.m)
+            dt=sc.dt if dt is None else dt, m=sc.m, gain_cap_scale=sc.gain_cap_scale)
 
 
 @dataclass
@@ -84,6 +85,8 @@ class AgentController:
     def __post_init__(self):
         if self.d_hat is None:
             self.d_hat = np.zeros(self.spec.m)
+        self.cap_weight = self.spec.gain_cap_scale * laws.metropolis_weights(
+            self.spec.degree, np.asarray(self.spec.neighbor_degrees))
 
     def command(self, t: float, relative: np.ndarray) -> tuple[np.ndarray, EdgeView]:
         """u_i^i from the neighbours' relative positions R_i^T (q_j - q_i), (deg, m), in
@@ -100,7 +103,7 @@ class AgentController:
             self.funnel = fn.funnel_from_initial_errors(dist - d, d, r_sij, r_cij, s.performance)
         eta = sq - d * d
         g = laws.edge_gain(s.law, eta, t, self.funnel, qtilde_sq=sq, k=s.k, dt=s.dt,
-                           degree_sum=s.degree + np.asarray(s.neighbor_degrees))
+                           cap_weight=self.cap_weight)
         if s.law == "robust_conventional":
             sum_eta = np.einsum("e,ek->k", eta, qtilde)
             u = laws.robust_command(sum_eta, self.d_hat, s.robust)
@@ -125,7 +128,7 @@ class FormationController:
         self.k = sc.k_for(self.law)
         self.edge_index = sc.formation.edge_index
         deg = np.bincount(np.concatenate(self.edge_index), minlength=sc.n)
-        self.degree_sum = deg[self.edge_index[0]] + deg[self.edge_index[1]]
+        self.cap_weight = sc.gain_cap_scale * laws.metropolis_weights(deg[self.edge_index[0]], deg[self.edge_index[1]])
         self.d = sc.formation.d
 
     def command(self, t, q, d_hat=None):
@@ -137,7 +140,7 @@ class FormationController:
         sq = np.einsum("ek,ek->e", qtilde, qtilde)
         eta = sq - self.d * self.d
         g = laws.edge_gain(self.law, eta, t, self.funnel, qtilde_sq=sq, k=self.k, dt=self.dt,
-                           degree_sum=self.degree_sum)
+                           cap_weight=self.cap_weight)
         view = edge_view(t, np.sqrt(sq), self.funnel)
         if self.law == "robust_conventional":
             s = laws.agent_edge_sum(eta, qtilde, self.edge_index, q.shape[0])

@@ -21,6 +21,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from . import funnel as fn
+from .formation import rigidity_matrix
 
 LAWS = ("ppc", "ppc_exact", "conventional", "robust_conventional")
 PPC_LAWS = ("ppc", "ppc_exact")
@@ -49,29 +50,50 @@ def conventional_edge_gain(eta):
     return np.asarray(eta, dtype=float)
 
 
-#: c in the gain cap k G <= c / (2 dt ||q~||^2 (deg_i + deg_j)); c < 1 keeps the linearized
-#: sampled loop stable, c = 1/2 keeps it monotone (no sign flip per step). docs/sampled_data_law.md.
-CAP_FACTOR = 0.5
+#: The aware law's design target: near the target formation, the fastest mode of the linearized
+#: zero-order-hold loop contracts by |1 - KAPPA| per period (stable for 0 < KAPPA < 2; 1 is
+#: deadbeat). docs/sampled_data_law.md.
+KAPPA = 1.5
 _MIN_SQ_DIST = 1e-12
 
 
-def ppc_gain_cap(qtilde_sq, k, dt, degree_sum, c: float = CAP_FACTOR):
-    """Largest secant gain g/eta an edge may use at control period dt (local quantities only)."""
-    return c / (2.0 * dt * np.asarray(k) * np.maximum(qtilde_sq, _MIN_SQ_DIST) * degree_sum)
+def metropolis_weights(degree_i, degree_j):
+    """1 / max(deg_i, deg_j) per edge: the weights of an agent's edges sum to at most 1."""
+    return 1.0 / np.maximum(degree_i, degree_j)
 
 
-def ppc_aware_edge_gain(eta, t, f: fn.Funnel, qtilde_sq, k, dt, degree_sum):
+def gain_cap_scale(formation, kappa: float = KAPPA) -> float:
+    """The scenario constant c of the gain cap, so that with D_e = c w_e / ||q~_e||^2 the loop
+    matrix R^T D R at the target q* has largest eigenvalue kappa. Static scenario data: every
+    agent is given the same c. Without it (c = kappa / 2) Gershgorin guarantees lambda <= kappa
+    for any geometry; at the target, the real lambda is smaller, and c recovers the difference."""
+    i, j = formation.edge_index
+    deg = np.bincount(np.concatenate([i, j]), minlength=formation.n)
+    q = formation.q_star
+    sq = np.sum((q[i] - q[j]) ** 2, axis=1)
+    r = rigidity_matrix(q, formation.edges)
+    lam = np.linalg.eigvalsh(r.T @ (r * (metropolis_weights(deg[i], deg[j]) / sq)[:, None])).max()
+    return float(kappa / lam)
+
+
+def ppc_gain_cap(qtilde_sq, k, dt, cap_weight):
+    """Largest secant gain g/eta an edge may use at control period dt: 2 dt k G <= w / ||q~||^2,
+    with w = c / max(deg_i, deg_j) (local and static quantities only)."""
+    return cap_weight / (2.0 * dt * np.asarray(k) * np.maximum(qtilde_sq, _MIN_SQ_DIST))
+
+
+def ppc_aware_edge_gain(eta, t, f: fn.Funnel, qtilde_sq, k, dt, cap_weight):
     """The sampled-data-aware PPC gain: the paper's g = xi sigma, with its secant gain g/eta
     capped so that the zero-order-hold loop at period dt stays stable. Outside the funnel
     (where the paper's law is undefined) it uses the capped gain, which pushes the error back
     towards zero with the largest stable effort. Always finite for finite inputs."""
     g = ppc_exact_edge_gain(eta, t, f)
-    cap = ppc_gain_cap(qtilde_sq, k, dt, degree_sum) * eta
+    cap = ppc_gain_cap(qtilde_sq, k, dt, cap_weight) * eta
     limited = np.where(np.isfinite(g) & (np.abs(g) <= np.abs(cap)), g, cap)
     return np.where(np.isfinite(limited), limited, 0.0)
 
 
-def edge_gain(law: str, eta, t, f: fn.Funnel, *, qtilde_sq=None, k=None, dt=0.0, degree_sum=None):
+def edge_gain(law: str, eta, t, f: fn.Funnel, *, qtilde_sq=None, k=None, dt=0.0, cap_weight=None):
     """g_ij for any law but robust_conventional (whose per-agent term is not an edge gain:
     it uses g = eta and adds `robust_command`). dt = 0 means continuous time.
 
@@ -81,11 +103,11 @@ def edge_gain(law: str, eta, t, f: fn.Funnel, *, qtilde_sq=None, k=None, dt=0.0,
     """
     if law in PPC_LAWS and dt > 0.0:
         if law == "ppc":
-            return ppc_aware_edge_gain(eta, t, f, qtilde_sq, k, dt, degree_sum)
+            return ppc_aware_edge_gain(eta, t, f, qtilde_sq, k, dt, cap_weight)
         g = ppc_exact_edge_gain(eta, t, f)
         if np.all(np.isfinite(g)):
             return g
-        return np.where(np.isfinite(g), g, ppc_aware_edge_gain(eta, t, f, qtilde_sq, k, dt, degree_sum))
+        return np.where(np.isfinite(g), g, ppc_aware_edge_gain(eta, t, f, qtilde_sq, k, dt, cap_weight))
     if law in PPC_LAWS:
         return ppc_exact_edge_gain(eta, t, f)
     if law in ("conventional", "robust_conventional"):

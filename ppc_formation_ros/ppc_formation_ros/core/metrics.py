@@ -13,7 +13,7 @@ from .formation import pairwise_distances
 SUMMARY_KEYS = (
     "scenario", "controller", "method", "rate_hz", "duration_s", "n_agents", "dimension",
     "disturbance_scale", "final_shape_error", "final_max_abs_edge_error", "min_funnel_margin",
-    "funnel_violation_samples", "max_centroid_velocity_error", "steps", "wall_time_s",
+    "funnel_violation_samples", "funnel_exit_events", "max_centroid_velocity_error", "steps", "wall_time_s",
     "real_time_factor",
 )
 
@@ -23,6 +23,11 @@ def funnel_margins(traj) -> np.ndarray:
     return fn.funnel_margin(traj.e, traj.e_upper, -traj.e_lower)
 
 
+def funnel_exit_events(margins: np.ndarray) -> int:
+    outside = margins <= 0
+    return int(np.sum(outside[0]) + np.sum(outside[1:] & ~outside[:-1]))
+
+
 def summarize(traj, extra: dict | None = None) -> dict:
     """The summary of a run. `traj.meta` supplies the run description (scenario ... wall_time_s).
 
@@ -30,6 +35,8 @@ def summarize(traj, extra: dict | None = None) -> dict:
     - min_funnel_margin: min over edges and samples of the margin (NaN samples count as -inf);
     - funnel_violation_samples: the number of samples at which at least one edge is not
       strictly inside its bounds;
+    - funnel_exit_events: the number of times an edge went from inside to outside (an edge
+      outside at t = 0 counts once);
     - max_centroid_velocity_error: max_k ||c'(t_k) - v_d(t_k)|| (None without a leader).
     """
     meta = traj.meta
@@ -48,6 +55,7 @@ def summarize(traj, extra: dict | None = None) -> dict:
         final_max_abs_edge_error=float(np.max(np.abs(traj.e[-1]))),
         min_funnel_margin=float(np.min(margins)),
         funnel_violation_samples=int(np.sum(np.any(margins <= 0, axis=1))),
+        funnel_exit_events=funnel_exit_events(margins),
         max_centroid_velocity_error=cv_err, steps=int(meta["steps"]), wall_time_s=wall,
         real_time_factor=float(meta["duration_s"]) / wall if wall > 0 else None,
     )

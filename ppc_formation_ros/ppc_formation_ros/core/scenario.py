@@ -7,6 +7,7 @@ from __future__ import annotations
 import dataclasses
 import math
 from dataclasses import dataclass
+from functools import cached_property
 from pathlib import Path
 
 import numpy as np
@@ -37,6 +38,8 @@ class Scenario:
     robust: RobustParams
     disturbance: Profile  # unscaled; the run uses disturbance.scaled(disturbance_scale)
     disturbance_scale: float
+    #: a declared bound on ||delta_i(t)|| in m/s (for real robots), or None: use the model
+    disturbance_bound: float | None
     leader: int | None  # agent id, or None
     v_d: Profile | None  # (m,) desired centroid velocity
     duration: float
@@ -74,6 +77,13 @@ class Scenario:
         e0 = np.linalg.norm(edge_vectors(q, self.formation.edge_index), axis=1) - self.formation.d
         r_sij, r_cij = self.edge_radii()
         return fn.funnel_from_initial_errors(e0, self.formation.d, r_sij, r_cij, self.performance)
+
+    @cached_property
+    def gain_cap_scale(self) -> float:
+        """c of the sampled-data-aware law's gain cap (laws.gain_cap_scale), from q* and the graph."""
+        from .laws import gain_cap_scale
+
+        return gain_cap_scale(self.formation)
 
     def k_for(self, law: str | None = None) -> float:
         law = law or self.law
@@ -316,7 +326,7 @@ def scenario_from_dict(data, source: str = "") -> Scenario:
         theta=_finite(rob.get("theta", 0.01), "controller.robust_conventional.theta", positive=True),
         w=_finite(rob.get("w", 1.5), "controller.robust_conventional.w", positive=True))
 
-    dist = _mapping(data.get("disturbance"), "disturbance", {"scale", "components"})
+    dist = _mapping(data.get("disturbance"), "disturbance", {"scale", "components", "bound"})
     disturbance = parse_profile(dist.get("components"), n=n, m=m, path="disturbance.components")
 
     leader, v_d = None, None
@@ -339,6 +349,8 @@ def scenario_from_dict(data, source: str = "") -> Scenario:
         k_conventional=_finite(conv.get("k", 0.3), "controller.conventional.k", positive=True),
         robust=robust, disturbance=disturbance,
         disturbance_scale=_finite(dist.get("scale", 1.0), "disturbance.scale", nonneg=True),
+        disturbance_bound=(None if dist.get("bound") is None
+                           else _finite(dist.get("bound"), "disturbance.bound", nonneg=True)),
         leader=leader, v_d=v_d,
         duration=_finite(sim.get("duration"), "simulation.duration", positive=True),
         rate_hz=_finite(sim.get("rate_hz", 1000.0), "simulation.rate_hz", positive=True),

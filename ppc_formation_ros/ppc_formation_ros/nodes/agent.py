@@ -80,6 +80,8 @@ class AgentNode(Node):
         w = declare(self, "robust_w", 1.5, "robust_conventional: adaptation weight w", min_value=0.0)
         dt = declare(self, "control_period", 0.001, "control period dt in s (the sampled-aware law uses it)",
                      min_value=0.0)
+        cap = declare(self, "gain_cap_scale", 0.75, "c of the sampled-data-aware law's gain cap (static, from "
+                      "the target formation: docs/sampled_data_law.md)", min_value=0.0)
         deg = len(neighbors)
         problems = []
         if law not in LAWS:
@@ -103,7 +105,7 @@ class AgentNode(Node):
             neighbor_r_c=tuple(nrc), degree=deg, neighbor_degrees=tuple(ndeg),
             performance=fn.PerformanceSpec(mu=mu, mu_upper=mu_up, mu_lower=mu_lo, rho0=rho0, rho_inf=rho_inf,
                                            a=a, rc_rule=rc_rule),
-            law=law, k=k, robust=RobustParams(k=k, epsilon=eps, theta=theta, w=w), dt=dt, m=m)
+            law=law, k=k, robust=RobustParams(k=k, epsilon=eps, theta=theta, w=w), dt=dt, m=m, gain_cap_scale=cap)
 
     # -------------------------------------------------------------------------------- callbacks
     def _fail(self, message: str, code: int = 1) -> None:

@@ -29,6 +29,7 @@ from sensor_msgs.msg import PointCloud2
 from ppc_formation_msgs_py import convert, frames, qos, topics
 
 from ..core.errors import ScenarioError
+from ..core.feasibility import analyze
 from ..core.rotations import draw_rotations, local_measurements
 from ..core.scenario import load_scenario
 from ..core.simulate import plant_step, sample_time
@@ -55,6 +56,7 @@ class WorldNode(Node):
         self.progress_period = declare(self, "progress_period", 2.0, "s between progress lines (0: none)")
         self.extra_subs = declare(self, "extra_subscribers", 0, "nodes besides the agents and the leader (a recorder) "
                                   "that subscribe to every world topic; the first step waits for them", min_value=0)
+        law = declare(self, "law", "", "the agents' law, for the feasibility report (empty: the scenario's)")
         reject_changes(self)
         if self.mode not in MODES:
             raise NodeFailed(f"mode: must be one of {list(MODES)}, got {self.mode!r}", code=2)
@@ -97,6 +99,8 @@ class WorldNode(Node):
         self._last_step_change = time.monotonic()
         self._start_timer = self.create_timer(0.02, self._check_matched, clock=self._steady)
         self._watch = self.create_timer(0.5, self._watchdog, clock=self._steady)
+        for line in analyze(sc, sc.rate_hz, law or None).lines():
+            self.get_logger().info(line)
         self.get_logger().info(
             f"{sc.name}: n = {n}, {m}D, {self.mode} at {sc.rate_hz:g} Hz for {sc.duration:g} s "
             f"({self.n_steps} steps), frames {'identity' if sc.frame_seed is None else f'seed {sc.frame_seed}'}, "
