@@ -13,7 +13,10 @@ from ppc_formation_ros.run import run_formation
 
 @functools.lru_cache(maxsize=None)
 def _cached(config: str, mode: str, overrides: tuple, out: str):
-    sc = load_scenario(CONFIG / config).with_overrides(method="sampled", **dict(overrides))
+    kw = dict(overrides)
+    if "controller" in kw:
+        kw["law"] = kw.pop("controller")
+    sc = load_scenario(CONFIG / config).with_overrides(method="sampled", **kw)
     res = run_formation(sc, mode, Path(out), plots=False)
     assert res.exit_code == 0, "\n".join(res.messages)
     z = np.load(Path(out) / "trajectory.npz")

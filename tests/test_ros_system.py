@@ -180,3 +180,24 @@ def test_seeded_frames_really_rotate_what_each_agent_measures(tmp_path, config, 
             assert np.max(np.abs(rel - world_rel)) > 1e-3, f"agent {i}'s frame is not rotated"
             checked += 1
     assert checked == 20 * sc.n
+
+
+def test_a_naive_law_fails_safely_through_ros(tmp_path):
+    """ppc_exact at 100 Hz leaves its funnel: the agents report each exit (diagnostics and log),
+    their commands stay finite, and the launcher and the summary report it."""
+    from ppc_formation_ros.core.scenario import load_scenario
+    from ppc_formation_ros.run import run_formation
+
+    sc = load_scenario(CONFIG / "pentagon.yaml").with_overrides(method="sampled", law="ppc_exact", rate_hz=100.0,
+                                                                duration=3.0)
+    said = []
+    res = run_formation(sc, "lockstep", tmp_path, plots=False, report=said.append)
+    assert res.exit_code == 0, said
+    s = res.summary
+    assert s["funnel_exit_events"] > 0 and s["funnel_violation_samples"] > 0
+    assert any("funnel:" in line and "exit events" in line for line in said)
+    assert any("UNSTABLE" in line for line in said)  # predicted before the run
+    z = np.load(tmp_path / "trajectory.npz")
+    assert np.all(np.isfinite(z["q"])) and np.max(np.abs(z["q"])) < 100
+    logs = "".join((tmp_path / "logs" / f"agent_{i}.log").read_text() for i in range(1, 6))
+    assert "left its funnel by" in logs

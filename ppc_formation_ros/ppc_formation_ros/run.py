@@ -204,7 +204,11 @@ def run_formation(sc: Scenario, mode: str, out: Path, plots: bool = True, extra_
     if interrupted:
         result.exit_code = 130
     if result.exit_code == 0 and world_out.exists():
-        result.summary = write_live_run(sc, world_out, out, plots)
+        result.summary = s = write_live_run(sc, world_out, out, plots)
+        if s["funnel_exit_events"]:
+            say(f"funnel: {s['funnel_exit_events']} exit events; {s['funnel_violation_samples']} of {s['steps'] + 1} "
+                f"samples had an edge outside its bounds (min margin {s['min_funnel_margin']:.3g}); the agents "
+                f"reported each exit on /diagnostics and in their logs")
     elif result.exit_code == 0:
         say("the world finished without writing its output")
         result.exit_code = 1

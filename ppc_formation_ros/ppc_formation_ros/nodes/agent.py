@@ -160,8 +160,9 @@ class AgentNode(Node):
             self._report(stamp, t, view, diverged=True)
             u = np.zeros_like(u)
         self.cmd_pub.publish(convert.vector_to_twist(stamp, self.frame, u))
-        self.edges_pub.publish(convert.edges_to_msg(stamp, self.frame, self.spec.neighbors, view.e,
-                                                    view.e_lower, view.e_upper, view.margin))
+        if self.edges_pub.get_subscription_count() > 0:  # monitoring: only built when someone listens
+            self.edges_pub.publish(convert.edges_to_msg(stamp, self.frame, self.spec.neighbors, view.e,
+                                                        view.e_lower, view.e_upper, view.margin))
         outside = view.outside
         if np.any(outside != self._outside):
             self._report(stamp, t, view)

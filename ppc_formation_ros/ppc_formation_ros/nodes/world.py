@@ -1,7 +1,8 @@
 """The world-simulator node: it owns the truth (positions, frame rotations, disturbances, clock).
 
-Each control step k it publishes /clock = t_k, /world/poses (positions and frame rotations)
-and every agent's measurement R_i^T (q_j - q_i) on /agent_<i>/neighbors, stamped t_k. It turns
+Each control step k it publishes /world/poses (positions and frame rotations) and every agent's
+measurement R_i^T (q_j - q_i) on /agent_<i>/neighbors, stamped t_k, and /clock = t_k at
+clock_rate_hz of sim time (every step if 0), as `ros2 bag play --clock` does. It turns
 each local command back into world motion with the offline `sampled` method's own step
 function, `plant_step` (docs/conventions.md "Step semantics").
 
@@ -53,6 +54,8 @@ class WorldNode(Node):
         self.output = declare(self, "output", "", "npz file written at the end (empty: none)")
         self.start_timeout = declare(self, "start_timeout", 60.0, "s to wait for every endpoint to match")
         self.step_timeout = declare(self, "step_timeout", 20.0, "lockstep: s without progress before failing")
+        clock_rate = declare(self, "clock_rate_hz", 100.0, "sim-time rate of /clock (0: every step); like "
+                             "`ros2 bag play --clock HZ`, since nodes only need it for their ROS time", min_value=0.0)
         self.progress_period = declare(self, "progress_period", 2.0, "s between progress lines (0: none)")
         self.extra_subs = declare(self, "extra_subscribers", 0, "nodes besides the agents and the leader (a recorder) "
                                   "that subscribe to every world topic; the first step waits for them", min_value=0)
@@ -78,6 +81,7 @@ class WorldNode(Node):
         self.q[0] = sc.q0
         self.t = np.array([sample_time(k, sc.rate_hz) for k in range(self.n_steps + 1)])
         self.ns = [convert.time_to_ns(tk) for tk in self.t]
+        self.clock_every = max(1, int(np.ceil(sc.rate_hz / clock_rate))) if clock_rate > 0 else 1
         self.k = 0
         self.u = np.zeros((n, m))  # latest world-frame command of each agent
         self.received = np.zeros(n, dtype=bool)
@@ -144,7 +148,8 @@ class WorldNode(Node):
     def _publish_step(self, k: int) -> None:
         stamp = convert.ns_to_stamp(self.ns[k])
         q = self.q[k]
-        self.clock_pub.publish(ClockMsg(clock=stamp))
+        if k % self.clock_every == 0 or k == self.n_steps:
+            self.clock_pub.publish(ClockMsg(clock=stamp))
         self.poses_pub.publish(convert.poses_to_msg(stamp, frames.WORLD, q, None, self.quaternions))
         self.sent_wall[k] = time.perf_counter()
         if k == self.n_steps:

@@ -1,0 +1,50 @@
+"""The paper's claims through the real multi-process ROS system, for the full durations, with
+the sampled-data-aware law (issue: make the paper's guarantees hold in the sampled system)."""
+import numpy as np
+import pytest
+
+from ppc_formation_ros.core.feasibility import analyze
+from ros_helpers import ros_run
+
+pytestmark = [pytest.mark.ros, pytest.mark.slow]
+
+
+@pytest.fixture(scope="module")
+def runs(tmp_path_factory):
+    return tmp_path_factory.mktemp("ros_paper")
+
+
+@pytest.mark.parametrize("scale", [1.0, 2.0, 4.0])
+def test_pentagon_ppc_20s_at_1khz_through_ros(runs, scale, pentagon):
+    sc, s, z = ros_run(runs, "pentagon.yaml", disturbance_scale=scale, rate_hz=1000.0, duration=20.0)
+    assert s["duration_s"] == 20.0 and s["steps"] == 20000
+    assert np.all(np.isfinite(z["q"]))
+    assert s["final_shape_error"] < 0.01
+    rep = analyze(pentagon.with_overrides(disturbance_scale=scale), 1000.0)
+    if scale < 4.0:
+        assert s["min_funnel_margin"] > 0 and rep.funnel_feasible
+    else:  # flagged before the run, and the violations it then sees are counted
+        assert not rep.funnel_feasible
+        assert s["funnel_violation_samples"] > 0 and s["funnel_exit_events"] > 0
+
+
+@pytest.mark.parametrize("scale", [2.0, 4.0])
+def test_pentagon_robust_conventional_20s_through_ros_reaches_the_wrong_shape(runs, scale):
+    sc, s, z = ros_run(runs, "pentagon.yaml", controller="robust_conventional", disturbance_scale=scale,
+                       rate_hz=1000.0, duration=20.0)
+    assert s["final_shape_error"] > 0.5
+
+
+def test_tetrahedron_full_run_through_ros(runs):
+    sc, s, z = ros_run(runs, "tetrahedron.yaml", rate_hz=1000.0, frame_seed=5)
+    assert s["duration_s"] == 10.0 and np.all(np.isfinite(z["q"]))
+    assert s["min_funnel_margin"] > 0
+
+
+def test_maneuver_full_run_through_ros(runs, maneuver):
+    sc, s, z = ros_run(runs, "maneuver.yaml", rate_hz=1000.0, frame_seed=6)
+    assert s["duration_s"] == 20.0 and np.all(np.isfinite(z["q"]))
+    c = z["q"].mean(axis=1)
+    v_d = np.array([maneuver.v_d.value(t) for t in z["t"][:-1]])
+    np.testing.assert_allclose(np.diff(c, axis=0), 1e-3 * v_d, atol=1e-9, rtol=0)
+    assert s["max_centroid_velocity_error"] < 1e-6
