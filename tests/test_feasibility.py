@@ -38,7 +38,7 @@ def test_aware_law_cap_puts_the_fastest_mode_at_kappa(pentagon, tetrahedron):
 
 
 CASES = [("pentagon", s, r) for s in (1.0, 2.0, 4.0) for r in (100.0, 500.0, 1000.0, 2000.0)] + \
-        [("tetrahedron", 1.0, r) for r in (100.0, 1000.0)] + [("maneuver", 1.0, r) for r in (1000.0, 2000.0)]
+        [("tetrahedron", 1.0, r) for r in (100.0, 200.0, 500.0, 1000.0)] + [("maneuver", 1.0, r) for r in (500.0, 1000.0, 2000.0)]
 
 
 @pytest.mark.parametrize("name,scale,rate", CASES)

@@ -7,8 +7,9 @@ for what the disturbance can do in one period? (docs/sampled_data_law.md)
    law's A grows like 1/rho^2, so it goes unstable at some t*; "ppc" caps G so that
    dt lambda_max <= KAPPA < 2 (laws.gain_cap_scale). "conventional" has G = 1.
 2. Funnel width. During one period the disturbance moves an edge's length by up to
-   dt * max_t ||delta_i(t) - delta_j(t)|| before any controller can react (the leader's n v_d
-   counts as a disturbance for its neighbours). If that drift reaches the funnel's half-width
+   dt * max_t |u_ij . (delta_i(t) - delta_j(t))| before any controller can react, u_ij the edge
+   direction along the continuous-time solution (the leader's n v_d counts as a disturbance
+   for its neighbours; a declared bound B gives 2B). If that drift reaches the funnel's half-width
    min(e_up(t), e_lo(t)), no sampled controller can keep the error inside: the edge is
    infeasible from that t. Below MARGINAL_RATIO x the drift the aware law's finite per-step
    contraction leaves little room: "marginal".
@@ -32,7 +33,7 @@ GRID_HZ = 200.0  # time grid of the disturbance maximum and of the stability sca
 @dataclass(frozen=True)
 class EdgeReport:
     edge: tuple[int, int]
-    disturbance: float  # max_t ||delta_i - delta_j|| [m/s]
+    disturbance: float  # max_t |u_ij . (delta_i - delta_j)| [m/s]
     drift: float  # per period [m]
     width_inf: float  # min(e_up, e_lo) as t -> infinity [m]
     infeasible_from: float | None  # first t with width(t) <= drift, or None
@@ -86,7 +87,7 @@ class Feasibility:
             out.append(f"  discrete loop: UNSTABLE from t = {self.unstable_from:.3g} s (dt*lambda_max reaches "
                        f"{self.lambda_end:.3g} >= 2); needs a rate above {self.rate_needed_for_stability:.4g} Hz, "
                        f"or the sampled-data-aware law 'ppc'")
-        out.append("  edge      max|d_i-d_j|  drift/period  funnel width(inf)  width/drift  verdict")
+        out.append("  edge      disturbance   drift/period  funnel width(inf)  width/drift  verdict")
         for e in self.edges:
             tail = ""
             if e.infeasible_from is not None:
@@ -99,18 +100,36 @@ class Feasibility:
 
 
 def edge_disturbance_bound(sc: Scenario, declared: float | None = None) -> tuple[np.ndarray, str]:
-    """max_t ||delta_i(t) - delta_j(t)|| per edge over the run (plus the leader's n v_d), from
-    the model on a GRID_HZ grid, or 2 x a declared per-agent bound ||delta_i|| <= declared."""
+    """Per edge, how fast the disturbance can change the edge's length, in m/s.
+
+    From the model: max_t |u_ij(t) . (delta_i(t) - delta_j(t))|, with u_ij the edge direction
+    along the continuous-time PPC solution (the paper's ground truth) on a GRID_HZ grid; the
+    leader's n v_d counts as a disturbance of the leader. Declared (real robots, no model):
+    2 x declared (both ends pushing apart at full strength), plus the leader's n max||v_d||."""
+    from .simulate import FunnelExit, simulate
+
     i, j = sc.formation.edge_index
-    ts = np.arange(0.0, sc.duration + 0.5 / GRID_HZ, 1.0 / GRID_HZ)
-    lead = np.zeros((len(ts), sc.n, sc.m))
-    if sc.leader is not None:
-        lead[:, sc.leader - 1] = sc.n * sc.v_d.values(ts)
     if declared is not None:
-        lead_rel = np.max(np.linalg.norm(lead[:, i] - lead[:, j], axis=2), axis=0)
-        return 2.0 * declared + lead_rel, "a declared bound of %g m/s per agent" % declared
-    d = sc.scaled_disturbance().values(ts) + lead
-    return np.max(np.linalg.norm(d[:, i] - d[:, j], axis=2), axis=0), "the disturbance model"
+        lead = 0.0
+        if sc.leader is not None:
+            ts = np.arange(0.0, sc.duration + 0.5 / GRID_HZ, 1.0 / GRID_HZ)
+            lead = sc.n * float(np.max(np.linalg.norm(sc.v_d.values(ts), axis=1)))
+        on_leader = (i == (sc.leader or 0) - 1) | (j == (sc.leader or 0) - 1)
+        return 2.0 * declared + lead * on_leader, f"a declared bound of {declared:g} m/s per agent"
+    try:
+        nominal = simulate(sc.with_overrides(method="continuous", rate_hz=GRID_HZ, law="ppc"))
+    except FunnelExit:
+        nominal = None
+    ts = nominal.t if nominal is not None else np.arange(0.0, sc.duration + 0.5 / GRID_HZ, 1.0 / GRID_HZ)
+    d = sc.scaled_disturbance().values(ts)
+    if sc.leader is not None:
+        d[:, sc.leader - 1] += sc.n * sc.v_d.values(ts)
+    rel = d[:, i] - d[:, j]
+    if nominal is None:  # no nominal path: the worst case over all directions
+        return np.max(np.linalg.norm(rel, axis=2), axis=0), "the disturbance model (worst-case direction)"
+    qt = nominal.q[:, i] - nominal.q[:, j]
+    u = qt / np.linalg.norm(qt, axis=2, keepdims=True)
+    return np.max(np.abs(np.sum(u * rel, axis=2)), axis=0), "the disturbance model along the nominal path"
 
 
 def _secant_gain(funnel, t):

@@ -55,6 +55,9 @@ def run_node(factory, args=None) -> int:
             executor.remove_node(node)
             executor.shutdown(timeout_sec=2.0)
         if node is not None:
+            closing = getattr(node, "on_shutdown", None)  # e.g. the recorder closes its bag
+            if closing is not None:
+                closing()
             node.destroy_node()
         rclpy.try_shutdown()
     return code

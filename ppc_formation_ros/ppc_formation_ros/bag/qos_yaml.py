@@ -1,0 +1,54 @@
+"""QoS profiles as rosbag2 writes them (`offered_qos_profiles`, enum strings as in
+rmw/src/qos_string_conversions.c), and back to rclpy profiles for replay."""
+from __future__ import annotations
+
+import yaml
+
+INFINITE = {"sec": 9223372036, "nsec": 854775807}
+_HISTORY = {0: "system_default", 1: "keep_last", 2: "keep_all", 3: "unknown"}
+_RELIABILITY = {0: "system_default", 1: "reliable", 2: "best_effort", 3: "unknown", 4: "best_available"}
+_DURABILITY = {0: "system_default", 1: "transient_local", 2: "volatile", 3: "unknown", 4: "best_available"}
+_LIVELINESS = {0: "system_default", 1: "automatic", 3: "manual_by_topic", 4: "unknown", 5: "best_available"}
+
+
+def _duration(d) -> dict:
+    ns = d.nanoseconds
+    if ns <= 0 or ns >= 2 ** 63 - 1:
+        return dict(INFINITE)
+    return {"sec": ns // 1_000_000_000, "nsec": ns % 1_000_000_000}
+
+
+def profile_dict(qos) -> dict:
+    return {
+        "history": _HISTORY[int(qos.history)], "depth": int(qos.depth),
+        "reliability": _RELIABILITY[int(qos.reliability)], "durability": _DURABILITY[int(qos.durability)],
+        "deadline": _duration(qos.deadline), "lifespan": _duration(qos.lifespan),
+        "liveliness": _LIVELINESS[int(qos.liveliness)],
+        "liveliness_lease_duration": _duration(qos.liveliness_lease_duration),
+        "avoid_ros_namespace_conventions": bool(qos.avoid_ros_namespace_conventions),
+    }
+
+
+def profiles_yaml(profiles: list[dict]) -> str:
+    return yaml.safe_dump(profiles, sort_keys=False)
+
+
+def rclpy_profile(d: dict):
+    """An rclpy QoSProfile from one recorded profile (for replay)."""
+    from rclpy.duration import Duration
+    from rclpy.qos import DurabilityPolicy, HistoryPolicy, LivelinessPolicy, QoSProfile, ReliabilityPolicy
+
+    def dur(x):
+        if x == INFINITE or x is None:
+            return Duration()
+        return Duration(seconds=x["sec"], nanoseconds=x["nsec"])
+
+    inv = lambda table, v: {s: k for k, s in table.items()}[v]  # noqa: E731
+    return QoSProfile(
+        history=HistoryPolicy(inv(_HISTORY, d["history"])), depth=max(1, int(d.get("depth", 10))),
+        reliability=ReliabilityPolicy(inv(_RELIABILITY, d["reliability"])),
+        durability=DurabilityPolicy(inv(_DURABILITY, d["durability"])),
+        deadline=dur(d.get("deadline")), lifespan=dur(d.get("lifespan")),
+        liveliness=LivelinessPolicy(inv(_LIVELINESS, d["liveliness"])),
+        liveliness_lease_duration=dur(d.get("liveliness_lease_duration")),
+        avoid_ros_namespace_conventions=bool(d.get("avoid_ros_namespace_conventions", False)))

@@ -1,0 +1,115 @@
+"""The recorder node: every topic of the system, discovered from the graph, to a rosbag2 bag.
+
+It subscribes with `raw=True` and writes the CDR bytes as received, never re-encoded:
+- log_time = the receive time on the sim clock (this node uses sim time): a bag of a lockstep
+  run then replays at sim-time pace, whatever the wall-clock speed of the run was;
+- publish_time = the DDS source timestamp of the message (wall clock), as rosbag2 does.
+Queues are KEEP_ALL, so nothing is dropped while the writer catches up. Every `flush_period`
+it finishes the current chunk, so a hard kill loses at most the last period (bag/reader.recover).
+
+Start-up: it subscribes first to every topic it is told to expect, and only when those are
+matched to the world's topics (/clock, /world/poses, /agent_<i>/neighbors); the world waits for
+that, so the first step is recorded. It stops by itself once it has seen /world/poses stamped
+`end_stamp_ns` and no message for `quiet_period`, or on SIGINT/SIGTERM; either way it closes the
+bag and writes metadata.yaml.
+"""
+from __future__ import annotations
+
+import sys
+import time
+from pathlib import Path
+
+from rclpy.clock import Clock, ClockType
+from rclpy.node import Node
+from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+from rclpy.serialization import deserialize_message
+from rclpy.task import Future
+
+from ppc_formation_msgs_py import convert, topics
+
+from ..bag.qos_yaml import profile_dict
+from ..bag.schema import message_class as get_message
+from ..bag.writer import BagWriter
+from .params import declare, reject_changes
+from .spin import run_node
+
+
+class RecorderNode(Node):
+    def __init__(self, **kwargs):
+        super().__init__("recorder", **kwargs)
+        self.done = Future()
+        self.failure = None
+        out = declare(self, "output", "", "bag directory to create")
+        self.expect = set(declare(self, "expect_topics", [""], "topics to be subscribed before the world's") or [])
+        self.expect.discard("")
+        self.world_topics = set(declare(self, "world_topics", [""], "the world's topics (subscribed last)")) - {""}
+        self.end_ns = declare(self, "end_stamp_ns", -1, "stop after /world/poses with this stamp (-1: never)")
+        self.quiet = declare(self, "quiet_period", 0.5, "s without messages before stopping at the end")
+        flush = declare(self, "flush_period", 1.0, "s between chunk flushes", min_value=0.01)
+        scenario_file = declare(self, "scenario", "", "scenario YAML, stored in the bag")
+        run_json = declare(self, "run", "{}", "JSON run description, stored in the bag")
+        reject_changes(self)
+        self.writer = BagWriter(Path(out))
+        if scenario_file:
+            import json
+
+            self.writer.add_run_metadata(Path(scenario_file).read_text(), json.loads(run_json))
+        self.subs = {}
+        self.received = 0
+        self._last_rx = time.monotonic()
+        self._seen_end = False
+        self._steady = Clock(clock_type=ClockType.STEADY_TIME)
+        self.create_timer(0.05, self._discover, clock=self._steady)
+        self.create_timer(flush, self.writer.flush, clock=self._steady)
+        self.create_timer(0.1, self._maybe_finish, clock=self._steady)
+        self._pose_type = None
+
+    def _qos_for(self, infos) -> QoSProfile:
+        reliable = all(i.qos_profile.reliability == ReliabilityPolicy.RELIABLE for i in infos)
+        return QoSProfile(history=HistoryPolicy.KEEP_ALL, depth=1000,
+                          reliability=ReliabilityPolicy.RELIABLE if reliable else ReliabilityPolicy.BEST_EFFORT,
+                          durability=DurabilityPolicy.VOLATILE)
+
+    def _discover(self) -> None:
+        others_ready = self.expect <= set(self.subs) and all(
+            self.subs[t].get_publisher_count() >= 1 for t in self.expect)
+        for name, types in self.get_topic_names_and_types():
+            if name in self.subs or (name in self.world_topics and not others_ready):
+                continue
+            infos = [i for i in self.get_publishers_info_by_topic(name) if i.node_name != self.get_name()]
+            if not infos:
+                continue
+            type_name = types[0]
+            self.writer.add_topic(name, type_name, [profile_dict(i.qos_profile) for i in infos],
+                                  str(infos[0].topic_type_hash))
+            self.subs[name] = self.create_subscription(
+                get_message(type_name), name, lambda data, info, t=name: self._on_msg(t, data, info),
+                self._qos_for(infos), raw=True)
+
+    def _on_msg(self, topic: str, data: bytes, info) -> None:
+        self.writer.write(topic, data, self.get_clock().now().nanoseconds, int(info["source_timestamp"]))
+        self.received += 1
+        self._last_rx = time.monotonic()
+        if topic == topics.WORLD_POSES and self.end_ns >= 0 and not self._seen_end:
+            if self._pose_type is None:
+                self._pose_type = get_message("geometry_msgs/msg/PoseArray")
+            stamp = convert.stamp_to_ns(deserialize_message(data, self._pose_type).header.stamp)
+            self._seen_end = stamp >= self.end_ns
+
+    def _maybe_finish(self) -> None:
+        if self._seen_end and time.monotonic() - self._last_rx > self.quiet and not self.done.done():
+            self.done.set_result(0)
+
+    def on_shutdown(self) -> None:
+        """Close the bag: the end of the MCAP file and metadata.yaml (also after SIGINT/SIGTERM)."""
+        self.writer.close()
+        print(f"[recorder] {self.writer.count} messages on {len(self.writer.topics)} topics -> "
+              f"{self.writer.directory}", flush=True)
+
+
+def main(args=None):
+    sys.exit(run_node(RecorderNode, args))
+
+
+if __name__ == "__main__":
+    main()
