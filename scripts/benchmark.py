@@ -42,13 +42,23 @@ def ros(duration: float) -> dict:
     out["ping-pong round trip, 2 processes, median [us]"] = rtt["median_us"]
     out["ping-pong round trip, 2 processes, p99 [us]"] = rtt["p99_us"]
     sc = load_scenario(ROOT / "config" / "pentagon.yaml").with_overrides(method="sampled", duration=duration)
-    with tempfile.TemporaryDirectory() as tmp:
-        res = run_formation(sc, "lockstep", Path(tmp), plots=False, report=lambda m: None)
-    if res.exit_code != 0:
-        raise SystemExit("the ROS run failed:\n" + "\n".join(res.messages))
-    steps_per_s = res.summary["steps"] / res.summary["wall_time_s"]
-    out["lockstep pentagon (6 processes), steps/s"] = steps_per_s
-    out["lockstep step time / round trip (ratio)"] = (1e6 / steps_per_s) / rtt["median_us"]
+    rates = {}
+    for record in (False, True):
+        with tempfile.TemporaryDirectory() as tmp:
+            res = run_formation(sc, "lockstep", Path(tmp), plots=False, report=lambda m: None, record=record)
+            if res.exit_code != 0:
+                raise SystemExit("the ROS run failed:\n" + "\n".join(res.messages))
+            rates[record] = res.summary["steps"] / res.summary["wall_time_s"]
+            if record:
+                import yaml
+
+                meta = yaml.safe_load((Path(tmp) / "bag" / "metadata.yaml").read_text())["rosbag2_bagfile_information"]
+                msgs = meta["message_count"]
+    out["lockstep pentagon (6 processes), steps/s"] = rates[False]
+    out["lockstep step time / round trip (ratio)"] = (1e6 / rates[False]) / rtt["median_us"]
+    out["lockstep pentagon + recorder (7 processes), steps/s"] = rates[True]
+    out["recording slow-down (steps/s without / with)"] = rates[False] / rates[True]
+    out["recorder, messages/s (all topics)"] = msgs / (sc.steps / rates[True])
     return out
 
 

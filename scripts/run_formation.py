@@ -2,7 +2,8 @@
 """Run the decentralized ROS 2 system: a world simulator, a leader and one process per agent.
 
 Writes DIR/summary.json and DIR/trajectory.npz (the offline `sampled` layout) from the world's
-ground truth, DIR/plots/, DIR/params.yaml and DIR/logs/.
+ground truth, DIR/bag/ (every topic, a rosbag2 MCAP bag; --no-record skips it), DIR/plots/,
+DIR/params.yaml and DIR/logs/.
 """
 import argparse
 import sys
@@ -22,9 +23,11 @@ def main(argv=None) -> int:
     p.add_argument("--out", default="runs/formation", help="output directory (default: %(default)s)")
     p.add_argument("--no-plots", action="store_true", help="skip the PNG figures")
     p.add_argument("--timeout", type=float, help="give up after this many wall seconds")
+    p.add_argument("--no-record", action="store_true", help="do not record the run to DIR/bag (rosbag2 MCAP)")
     args = p.parse_args(remove_ros_args(argv))
     sc = cli.scenario_from_args(args).with_overrides(method="sampled")
-    res = run_formation(sc, args.mode, Path(args.out), plots=not args.no_plots, timeout_s=args.timeout)
+    res = run_formation(sc, args.mode, Path(args.out), plots=not args.no_plots, timeout_s=args.timeout,
+                        record=not args.no_record)
     if res.summary:
         s = res.summary
         lat = (f", latency p50 {s['latency_p50_ms']:.3f} ms / p99 {s['latency_p99_ms']:.3f} ms"

@@ -69,14 +69,40 @@ def agent_parameters(sc: Scenario, agent: int, law: str, dt: float, wait_for_fee
     }
 
 
-def write_parameters(sc: Scenario, mode: str, out: Path, world_output: Path, extra_subscribers: int = 0) -> Path:
+def run_description(sc: Scenario, mode: str) -> dict:
+    """What the recorder stores in the bag, so that a bag alone can be re-analyzed."""
+    return dict(scenario=sc.name, law=sc.law, mode=mode, rate_hz=sc.rate_hz, duration=sc.duration,
+                disturbance_scale=sc.disturbance_scale, frame_seed=sc.frame_seed, n_agents=sc.n, dimension=sc.m)
+
+
+def recorder_parameters(sc: Scenario, mode: str, bag_dir: Path) -> dict:
+    import json
+
+    expect = [topics.cmd_vel(i) for i in range(1, sc.n + 1)] + [topics.edges(i) for i in range(1, sc.n + 1)]
+    expect.append(topics.DIAGNOSTICS)
+    if sc.leader is not None:
+        expect.append(topics.feedforward(sc.leader))
+    world = [topics.CLOCK, topics.WORLD_POSES] + [topics.neighbors(i) for i in range(1, sc.n + 1)]
+    from ppc_formation_msgs_py.convert import time_to_ns
+
+    return {"output": str(bag_dir), "expect_topics": expect, "world_topics": world,
+            "end_stamp_ns": time_to_ns(sc.steps / sc.rate_hz), "scenario": str(Path(sc.source).resolve()),
+            "run": json.dumps(run_description(sc, mode)), "use_sim_time": True}
+
+
+def write_parameters(sc: Scenario, mode: str, out: Path, world_output: Path, extra_subscribers: int = 0,
+                     record_to: Path | None = None) -> Path:
     params = {
         "/world": {"ros__parameters": {
             "scenario": str(Path(sc.source).resolve()), "mode": mode, "rate_hz": float(sc.rate_hz),
             "duration": float(sc.duration), "disturbance_scale": float(sc.disturbance_scale),
             "frame_seed": -1 if sc.frame_seed is None else int(sc.frame_seed), "output": str(world_output),
-            "extra_subscribers": int(extra_subscribers), "law": sc.law}},
+            "extra_subscribers": int(extra_subscribers) + int(record_to is not None), "law": sc.law,
+            # a recorder's log_time is its sim clock at receipt: /clock every step keeps it exact
+            "clock_rate_hz": 0.0 if record_to is not None else 100.0}},
     }
+    if record_to is not None:
+        params["/recorder"] = {"ros__parameters": recorder_parameters(sc, mode, record_to)}
     if sc.leader is not None:
         params["/leader"] = {"ros__parameters": {"scenario": str(Path(sc.source).resolve()), "use_sim_time": True}}
     for i in range(1, sc.n + 1):
@@ -137,11 +163,11 @@ def _tail(path: Path, lines: int = 8) -> str:
 
 
 def run_formation(sc: Scenario, mode: str, out: Path, plots: bool = True, extra_processes=(),
-                  timeout_s: float | None = None, report=print) -> RunResult:
+                  timeout_s: float | None = None, report=print, record: bool = False) -> RunResult:
     """Run the multi-process system. `extra_processes` are callables (env, logs) -> Proc started
     with the nodes: recorders or probes that subscribe to every world topic (/clock,
     /world/poses and every /agent_<i>/neighbors); the world holds back the first step until
-    they are matched."""
+    they are matched. With `record`, a recorder node writes every topic to DIR/bag/."""
     out.mkdir(parents=True, exist_ok=True)
     logs = out / "logs"
     logs.mkdir(exist_ok=True)
@@ -158,7 +184,12 @@ def run_formation(sc: Scenario, mode: str, out: Path, plots: bool = True, extra_
         say(line)
     with unique_domain() as domain:
         env = isolated_env(domain)
-        params = write_parameters(sc, mode, out, world_out, len(extra_processes))
+        bag_dir = out / "bag"
+        if record and bag_dir.exists():
+            import shutil
+
+            shutil.rmtree(bag_dir)
+        params = write_parameters(sc, mode, out, world_out, len(extra_processes), bag_dir if record else None)
         common = ["--params-file", str(params)]
         procs = []
         interrupted = False
@@ -171,6 +202,10 @@ def run_formation(sc: Scenario, mode: str, out: Path, plots: bool = True, extra_
                 procs.append(_start("leader", "ppc_formation_ros.nodes.leader", common, env, logs))
             for factory in extra_processes:
                 procs.append(factory(env, logs))
+            recorder = None
+            if record:
+                recorder = _start("recorder", "ppc_formation_ros.nodes.recorder", common, env, logs)
+                procs.append(recorder)
             world = _start("world", "ppc_formation_ros.nodes.world", common, env, logs, stdout=sys.stdout)
             procs.append(world)
             say(f"started {len(procs)} processes on ROS_DOMAIN_ID {domain} ({mode}, {sc.rate_hz:g} Hz, "
@@ -188,6 +223,10 @@ def run_formation(sc: Scenario, mode: str, out: Path, plots: bool = True, extra_
                     result.exit_code = 1
                     break
                 time.sleep(0.05)
+            if recorder is not None and world.returncode == 0:
+                deadline = time.monotonic() + 60.0  # the recorder drains its queues and stops by itself
+                while recorder.returncode is None and time.monotonic() < deadline:
+                    time.sleep(0.05)
         except KeyboardInterrupt:
             interrupted = True
             say("interrupted: stopping every process")

@@ -228,11 +228,15 @@ def load_scenario(path: str | Path) -> Scenario:
         text = path.read_text()
     except OSError as exc:
         raise ScenarioError(str(path), f"cannot read: {exc.strerror}") from None
+    return scenario_from_text(text, source=str(path))
+
+
+def scenario_from_text(text: str, source: str = "") -> Scenario:
     try:
         data = yaml.safe_load(text)
     except yaml.YAMLError as exc:
-        raise ScenarioError(str(path), f"invalid YAML: {str(exc).splitlines()[0]}") from None
-    return scenario_from_dict(data, source=str(path))
+        raise ScenarioError(source or "scenario", f"invalid YAML: {str(exc).splitlines()[0]}") from None
+    return scenario_from_dict(data, source=source)
 
 
 def scenario_from_dict(data, source: str = "") -> Scenario:

@@ -3,7 +3,10 @@
 It subscribes with `raw=True` and writes the CDR bytes as received, never re-encoded:
 - log_time = the receive time on the sim clock (this node uses sim time): a bag of a lockstep
   run then replays at sim-time pace, whatever the wall-clock speed of the run was;
-- publish_time = the DDS source timestamp of the message (wall clock), as rosbag2 does.
+- publish_time = the wall-clock (system) time at receipt. rosbag2 uses the DDS source timestamp,
+  but rclpy 7.1.6's EventsExecutor cannot deliver MessageInfo to a callback (a 2-argument
+  callback raises "SystemError: null argument to internal routine"), and the
+  SingleThreadedExecutor is several times slower (shared/notes/ros2_performance.md).
 Queues are KEEP_ALL, so nothing is dropped while the writer catches up. Every `flush_period`
 it finishes the current chunk, so a hard kill loses at most the last period (bag/reader.recover).
 
@@ -83,11 +86,11 @@ class RecorderNode(Node):
             self.writer.add_topic(name, type_name, [profile_dict(i.qos_profile) for i in infos],
                                   str(infos[0].topic_type_hash))
             self.subs[name] = self.create_subscription(
-                get_message(type_name), name, lambda data, info, t=name: self._on_msg(t, data, info),
+                get_message(type_name), name, lambda data, t=name: self._on_msg(t, data),
                 self._qos_for(infos), raw=True)
 
-    def _on_msg(self, topic: str, data: bytes, info) -> None:
-        self.writer.write(topic, data, self.get_clock().now().nanoseconds, int(info["source_timestamp"]))
+    def _on_msg(self, topic: str, data: bytes) -> None:
+        self.writer.write(topic, data, self.get_clock().now().nanoseconds, time.time_ns())
         self.received += 1
         self._last_rx = time.monotonic()
         if topic == topics.WORLD_POSES and self.end_ns >= 0 and not self._seen_end:

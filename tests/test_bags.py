@@ -1,0 +1,177 @@
+"""Recording to real rosbag2 MCAP bags, read back by two independent readers (rosbags and
+mcap_ros2), figures from the bag alone, and what survives SIGINT and SIGKILL."""
+import collections
+import json
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+import yaml
+
+from conftest import CONFIG, ROOT
+from ppc_formation_ros.core.metrics import SUMMARY_KEYS
+
+pytestmark = pytest.mark.ros
+
+N_STEPS = 1000
+
+
+@pytest.fixture(scope="module")
+def recorded(tmp_path_factory):
+    """A recorded lockstep pentagon run (1 s at 1 kHz) in rotated frames."""
+    from ppc_formation_ros.core.scenario import load_scenario
+    from ppc_formation_ros.run import run_formation
+
+    out = tmp_path_factory.mktemp("recorded")
+    sc = load_scenario(CONFIG / "pentagon.yaml").with_overrides(method="sampled", duration=N_STEPS / 1000.0,
+                                                                frame_seed=4)
+    res = run_formation(sc, "lockstep", out, plots=False, record=True)
+    assert res.exit_code == 0, res.messages
+    return sc, out, res.summary
+
+
+def expected_counts(n, steps):
+    c = {"/clock": steps + 1, "/world/poses": steps + 1}
+    for i in range(1, n + 1):
+        c.update({f"/agent_{i}/neighbors": steps, f"/agent_{i}/cmd_vel": steps, f"/agent_{i}/edges": steps})
+    return c
+
+
+def test_rosbags_reads_every_message_with_the_bags_own_schemas(recorded):
+    from rosbags.highlevel import AnyReader
+
+    sc, out, _ = recorded
+    counts = collections.Counter()
+    with AnyReader([out / "bag"]) as r:  # no default typestore: the definitions come from the bag
+        for conn, _, raw in r.messages():
+            r.deserialize(raw, conn.msgtype)
+            counts[conn.topic] += 1
+    meta = yaml.safe_load((out / "bag" / "metadata.yaml").read_text())["rosbag2_bagfile_information"]
+    in_meta = {t["topic_metadata"]["name"]: t["message_count"] for t in meta["topics_with_message_count"]}
+    for topic, n in expected_counts(sc.n, N_STEPS).items():
+        assert counts[topic] == n == in_meta[topic], topic
+    assert meta["message_count"] == sum(counts.values()) and meta["version"] == 9
+    assert meta["storage_identifier"] == "mcap" and meta["ros_distro"] == "jazzy"
+
+
+def test_mcap_ros2_decodes_every_message_and_poses_equal_the_trajectory(recorded):
+    from mcap_ros2.reader import read_ros2_messages
+
+    sc, out, _ = recorded
+    counts = collections.Counter()
+    poses = []
+    for m in read_ros2_messages(str(out / "bag" / "bag_0.mcap")):
+        counts[m.channel.topic] += 1
+        if m.channel.topic == "/world/poses":
+            poses.append([[p.position.x, p.position.y] for p in m.ros_msg.poses])
+        if m.channel.topic == "/agent_3/neighbors":
+            assert m.ros_msg.header.frame_id == "agent_3"
+    for topic, n in expected_counts(sc.n, N_STEPS).items():
+        assert counts[topic] == n, topic
+    z = np.load(out / "trajectory.npz")
+    np.testing.assert_allclose(np.array(poses), z["q"], atol=1e-12, rtol=0)
+
+
+def test_channels_carry_qos_and_type_hash_and_match_metadata(recorded):
+    from ppc_formation_ros.bag import reader
+
+    _, out, _ = recorded
+    info = reader.topics(out / "bag")
+    meta = yaml.safe_load((out / "bag" / "metadata.yaml").read_text())["rosbag2_bagfile_information"]
+    for t in meta["topics_with_message_count"]:
+        tm = t["topic_metadata"]
+        ch = info[tm["name"]]
+        assert ch.profiles == tm["offered_qos_profiles"] and ch.profiles
+        assert ch.type == tm["type"] and ch.type_hash == tm["type_description_hash"]
+        assert ch.type_hash.startswith("RIHS01_")
+    assert info["/agent_1/cmd_vel"].profiles[0]["reliability"] == "reliable"
+
+
+def test_plot_run_from_the_bag_alone_reproduces_the_live_summary(recorded, tmp_path):
+    _, out, live = recorded
+    r = subprocess.run([sys.executable, str(ROOT / "scripts" / "plot_run.py"), str(out), "--out", str(tmp_path)],
+                       capture_output=True, text=True, timeout=120)
+    assert r.returncode == 0, r.stderr
+    s = json.loads((tmp_path / "summary.json").read_text())
+    assert tuple(s) == SUMMARY_KEYS
+    for key in SUMMARY_KEYS:
+        if key in ("wall_time_s", "real_time_factor"):
+            continue  # from the bag's wall-clock stamps, not the world's own timer
+        if isinstance(live[key], float):
+            assert s[key] == pytest.approx(live[key], abs=1e-12), key
+        else:
+            assert s[key] == live[key], key
+    for png in ("edge_errors", "trajectories", "error_norm"):
+        assert (tmp_path / "plots" / f"{png}.png").exists()
+
+
+def _bag_counts(bag: Path):
+    from rosbags.highlevel import AnyReader
+
+    counts = collections.Counter()
+    with AnyReader([bag]) as r:
+        for conn, _, raw in r.messages():
+            r.deserialize(raw, conn.msgtype)
+            counts[conn.topic] += 1
+    return counts
+
+
+def test_sigint_to_the_launcher_leaves_a_complete_bag(tmp_path):
+    out = tmp_path / "run"
+    p = subprocess.Popen([sys.executable, str(ROOT / "scripts" / "run_formation.py"), str(CONFIG / "pentagon.yaml"),
+                          "--duration", "60", "--out", str(out), "--no-plots"],
+                         stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    deadline = time.monotonic() + 90
+    while time.monotonic() < deadline:
+        if "[world] t =" in p.stdout.readline():
+            break
+    p.send_signal(signal.SIGINT)
+    text, _ = p.communicate(timeout=90)
+    assert p.returncode == 130, text
+    meta = yaml.safe_load((out / "bag" / "metadata.yaml").read_text())["rosbag2_bagfile_information"]
+    in_meta = {t["topic_metadata"]["name"]: t["message_count"] for t in meta["topics_with_message_count"]}
+    counts = _bag_counts(out / "bag")
+    assert {t: c for t, c in counts.items()} == {t: c for t, c in in_meta.items() if c}
+    k = counts["/agent_1/neighbors"]
+    assert k > 100
+    # what was published up to the stop: one measurement, command and edge view per agent per
+    # step (the last step may be cut between them), one pose and clock per step
+    for i in range(1, 6):
+        assert abs(counts[f"/agent_{i}/neighbors"] - k) <= 1
+        assert counts[f"/agent_{i}/neighbors"] - 1 <= counts[f"/agent_{i}/cmd_vel"] <= counts[f"/agent_{i}/neighbors"]
+    assert abs(counts["/world/poses"] - k) <= 1 and abs(counts["/clock"] - k) <= 1
+
+
+def test_sigkill_of_the_recorder_keeps_what_was_flushed(tmp_path):
+    """Killed hard, the recorder leaves an .mcap without its summary; `bag/reader.recover` (and
+    scripts/recover_bag.py) turns every complete chunk, up to the last flush, into a bag."""
+    from ppc_formation_ros.bag import reader
+    from ppc_formation_ros.core.scenario import load_scenario
+    from ppc_formation_ros.run import run_formation
+
+    sc = load_scenario(CONFIG / "pentagon.yaml").with_overrides(method="sampled", duration=60.0)
+    import threading
+
+    result = {}
+    t = threading.Thread(target=lambda: result.setdefault("r", run_formation(sc, "lockstep", tmp_path / "run", plots=False,
+                                                                             record=True, report=lambda m: None)))
+    t.start()
+    log = tmp_path / "run" / "logs" / "world.log"
+    deadline = time.monotonic() + 90
+    while time.monotonic() < deadline and not (log.exists() and "starting" in log.read_text()):
+        time.sleep(0.2)
+    time.sleep(3.0)  # let it record a few flush periods (1 s each)
+    pid = int(subprocess.run(["pgrep", "-f", f"nodes.recorder.*{tmp_path}"], capture_output=True, text=True).stdout.split()[0])
+    subprocess.run(["kill", "-9", str(pid)])
+    t.join(timeout=120)
+    assert result["r"].exit_code == 1  # the launcher reports the recorder's death
+    mcap = tmp_path / "run" / "bag" / "bag_0.mcap"
+    assert not (tmp_path / "run" / "bag" / "metadata.yaml").exists()
+    n = reader.recover(mcap, tmp_path / "recovered")
+    assert n > 1000
+    counts = _bag_counts(tmp_path / "recovered")
+    assert sum(counts.values()) == n and counts["/agent_1/cmd_vel"] > 100
