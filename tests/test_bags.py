@@ -175,3 +175,92 @@ def test_sigkill_of_the_recorder_keeps_what_was_flushed(tmp_path):
     assert n > 1000
     counts = _bag_counts(tmp_path / "recovered")
     assert sum(counts.values()) == n and counts["/agent_1/cmd_vel"] > 100
+
+
+def test_replay_round_trip_gives_byte_identical_payloads(recorded, tmp_path):
+    """Replaying a bag while a second recorder records it gives, per topic, the same payloads
+    in the same order."""
+    from ppc_formation_ros.bag import reader
+    from ppc_formation_ros.ros_env import isolated_env, unique_domain
+    from ppc_formation_ros.run import _start, stop_all
+
+    sc, out, _ = recorded
+    bag = out / "bag"
+    replayed = sorted(expected_counts(sc.n, N_STEPS))
+    last_pose = max(int(round(k / 1000.0 * 1e9)) for k in range(N_STEPS + 1))
+    params = tmp_path / "rec.yaml"
+    params.write_text(yaml.safe_dump({"/recorder": {"ros__parameters": {
+        "output": str(tmp_path / "again"), "expect_topics": replayed, "world_topics": [""],
+        "end_stamp_ns": last_pose, "use_sim_time": True}}}))
+    with unique_domain() as domain:
+        env = isolated_env(domain)
+        rec = _start("recorder", "ppc_formation_ros.nodes.recorder", ["--params-file", str(params)], env, tmp_path)
+        try:
+            play = subprocess.run([sys.executable, str(ROOT / "scripts" / "replay_bag.py"), str(bag), "--rate", "0.5",
+                                   "--topics", *replayed, "--wait-for-subscribers", "1"],
+                                  env=env, capture_output=True, text=True, timeout=180)
+            assert play.returncode == 0, play.stdout + play.stderr
+            rec.popen.wait(timeout=60)  # it stops by itself after the last pose
+        finally:
+            stop_all([rec], lambda m: None)
+    assert rec.returncode == 0, (tmp_path / "recorder.log").read_text()
+
+    def payloads(b):
+        per = collections.defaultdict(list)
+        for topic, _, data, _, _ in reader.messages(b, replayed):
+            per[topic].append(bytes(data))
+        return per
+
+    a, b = payloads(bag), payloads(tmp_path / "again")
+    for topic in replayed:
+        assert len(b[topic]) == len(a[topic]), topic
+        assert b[topic] == a[topic], topic
+
+
+def test_fresh_agents_fed_from_the_bag_reproduce_every_recorded_command(recorded, tmp_path):
+    """Controller regression: the recorded measurements, replayed into fresh agent processes
+    (with the run's own params.yaml), give back every recorded cmd_vel byte for byte."""
+    from ppc_formation_ros.bag import reader
+    from ppc_formation_ros.ros_env import isolated_env, unique_domain
+    from ppc_formation_ros.run import _start, stop_all
+
+    sc, out, _ = recorded
+    bag = out / "bag"
+    inputs = [f"/agent_{i}/neighbors" for i in range(1, sc.n + 1)]
+    if sc.leader is not None:
+        inputs.append(f"/agent_{sc.leader}/feedforward")
+    outputs = [f"/agent_{i}/cmd_vel" for i in range(1, sc.n + 1)]
+    last_cmd = int(round((N_STEPS - 1) / 1000.0 * 1e9))
+    params = tmp_path / "rec.yaml"
+    params.write_text(yaml.safe_dump({"/recorder": {"ros__parameters": {
+        # the recorder subscribes to the inputs only once its command subscriptions are matched,
+        # and the player waits for that: the first command is recorded too
+        "output": str(tmp_path / "commands"), "expect_topics": outputs, "world_topics": inputs,
+        "end_topic": f"/agent_{sc.n}/cmd_vel", "end_stamp_ns": last_cmd, "quiet_period": 1.0,
+        "use_sim_time": True}}}))
+    with unique_domain() as domain:
+        env = isolated_env(domain)
+        procs = [_start(f"agent_{i}", "ppc_formation_ros.nodes.agent",
+                        ["-r", f"__ns:=/agent_{i}", "--params-file", str(out / "params.yaml")], env, tmp_path)
+                 for i in range(1, sc.n + 1)]
+        rec = _start("recorder", "ppc_formation_ros.nodes.recorder", ["--params-file", str(params)], env, tmp_path)
+        procs.append(rec)
+        try:
+            play = subprocess.run([sys.executable, str(ROOT / "scripts" / "replay_bag.py"), str(bag), "--rate", "0.2",
+                                   "--topics", *inputs, "--wait-for-subscribers", "2"],
+                                  env=env, capture_output=True, text=True, timeout=180)
+            assert play.returncode == 0, play.stdout + play.stderr
+            rec.popen.wait(timeout=60)
+        finally:
+            stop_all(procs, lambda m: None)
+    assert rec.returncode == 0, (tmp_path / "recorder.log").read_text()
+
+    def payloads(b):
+        per = collections.defaultdict(list)
+        for topic, _, data, _, _ in reader.messages(b, outputs):
+            per[topic].append(bytes(data))
+        return per
+
+    a, b = payloads(bag), payloads(tmp_path / "commands")
+    for topic in outputs:
+        assert len(a[topic]) == N_STEPS and b[topic] == a[topic], topic

@@ -33,8 +33,15 @@ def profiles_yaml(profiles: list[dict]) -> str:
     return yaml.safe_dump(profiles, sort_keys=False)
 
 
+#: discovery does not carry a writer's history, so recorded profiles say `history: unknown,
+#: depth: 0` (rosbag2 writes the same); replay then publishes KEEP_LAST with this depth
+REPLAY_DEPTH = 1000
+
+
 def rclpy_profile(d: dict):
-    """An rclpy QoSProfile from one recorded profile (for replay)."""
+    """An rclpy QoSProfile from one recorded profile (for replay): the recorded reliability,
+    durability, deadline, lifespan and liveliness; an unknown history becomes KEEP_LAST
+    REPLAY_DEPTH."""
     from rclpy.duration import Duration
     from rclpy.qos import DurabilityPolicy, HistoryPolicy, LivelinessPolicy, QoSProfile, ReliabilityPolicy
 
@@ -44,8 +51,10 @@ def rclpy_profile(d: dict):
         return Duration(seconds=x["sec"], nanoseconds=x["nsec"])
 
     inv = lambda table, v: {s: k for k, s in table.items()}[v]  # noqa: E731
+    known = d.get("history") in ("keep_last", "keep_all") and int(d.get("depth", 0)) > 0
+    history = HistoryPolicy(inv(_HISTORY, d["history"])) if known else HistoryPolicy.KEEP_LAST
     return QoSProfile(
-        history=HistoryPolicy(inv(_HISTORY, d["history"])), depth=max(1, int(d.get("depth", 10))),
+        history=history, depth=int(d["depth"]) if known else REPLAY_DEPTH,
         reliability=ReliabilityPolicy(inv(_RELIABILITY, d["reliability"])),
         durability=DurabilityPolicy(inv(_DURABILITY, d["durability"])),
         deadline=dur(d.get("deadline")), lifespan=dur(d.get("lifespan")),

@@ -12,8 +12,8 @@ it finishes the current chunk, so a hard kill loses at most the last period (bag
 
 Start-up: it subscribes first to every topic it is told to expect, and only when those are
 matched to the world's topics (/clock, /world/poses, /agent_<i>/neighbors); the world waits for
-that, so the first step is recorded. It stops by itself once it has seen /world/poses stamped
-`end_stamp_ns` and no message for `quiet_period`, or on SIGINT/SIGTERM; either way it closes the
+that, so the first step is recorded. It stops by itself once it has seen `end_topic` (default
+/world/poses) stamped `end_stamp_ns` and no message for `quiet_period`, or on SIGINT/SIGTERM; either way it closes the
 bag and writes metadata.yaml.
 """
 from __future__ import annotations
@@ -46,7 +46,9 @@ class RecorderNode(Node):
         self.expect = set(declare(self, "expect_topics", [""], "topics to be subscribed before the world's") or [])
         self.expect.discard("")
         self.world_topics = set(declare(self, "world_topics", [""], "the world's topics (subscribed last)")) - {""}
-        self.end_ns = declare(self, "end_stamp_ns", -1, "stop after /world/poses with this stamp (-1: never)")
+        self.end_ns = declare(self, "end_stamp_ns", -1, "stop after a message on end_topic with this header "
+                              "stamp (-1: never)")
+        self.end_topic = declare(self, "end_topic", topics.WORLD_POSES, "the topic whose stamp ends the recording")
         self.quiet = declare(self, "quiet_period", 0.5, "s without messages before stopping at the end")
         flush = declare(self, "flush_period", 1.0, "s between chunk flushes", min_value=0.01)
         scenario_file = declare(self, "scenario", "", "scenario YAML, stored in the bag")
@@ -93,9 +95,9 @@ class RecorderNode(Node):
         self.writer.write(topic, data, self.get_clock().now().nanoseconds, time.time_ns())
         self.received += 1
         self._last_rx = time.monotonic()
-        if topic == topics.WORLD_POSES and self.end_ns >= 0 and not self._seen_end:
+        if topic == self.end_topic and self.end_ns >= 0 and not self._seen_end:
             if self._pose_type is None:
-                self._pose_type = get_message("geometry_msgs/msg/PoseArray")
+                self._pose_type = get_message(self.writer.topics[topic].type)
             stamp = convert.stamp_to_ns(deserialize_message(data, self._pose_type).header.stamp)
             self._seen_end = stamp >= self.end_ns
 
