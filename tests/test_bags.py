@@ -109,6 +109,16 @@ def test_plot_run_from_the_bag_alone_reproduces_the_live_summary(recorded, tmp_p
         assert (tmp_path / "plots" / f"{png}.png").exists()
 
 
+def _payloads(bag, topic_names):
+    """Per topic, the raw payloads in log-time order."""
+    from ppc_formation_ros.bag import reader
+
+    per = collections.defaultdict(list)
+    for topic, _, data, _, _ in reader.messages(bag, topic_names):
+        per[topic].append(bytes(data))
+    return per
+
+
 def _bag_counts(bag: Path):
     from rosbags.highlevel import AnyReader
 
@@ -180,7 +190,6 @@ def test_sigkill_of_the_recorder_keeps_what_was_flushed(tmp_path):
 def test_replay_round_trip_gives_byte_identical_payloads(recorded, tmp_path):
     """Replaying a bag while a second recorder records it gives, per topic, the same payloads
     in the same order."""
-    from ppc_formation_ros.bag import reader
     from ppc_formation_ros.ros_env import isolated_env, unique_domain
     from ppc_formation_ros.run import _start, stop_all
 
@@ -205,13 +214,7 @@ def test_replay_round_trip_gives_byte_identical_payloads(recorded, tmp_path):
             stop_all([rec], lambda m: None)
     assert rec.returncode == 0, (tmp_path / "recorder.log").read_text()
 
-    def payloads(b):
-        per = collections.defaultdict(list)
-        for topic, _, data, _, _ in reader.messages(b, replayed):
-            per[topic].append(bytes(data))
-        return per
-
-    a, b = payloads(bag), payloads(tmp_path / "again")
+    a, b = _payloads(bag, replayed), _payloads(tmp_path / "again", replayed)
     for topic in replayed:
         assert len(b[topic]) == len(a[topic]), topic
         assert b[topic] == a[topic], topic
@@ -220,7 +223,6 @@ def test_replay_round_trip_gives_byte_identical_payloads(recorded, tmp_path):
 def test_fresh_agents_fed_from_the_bag_reproduce_every_recorded_command(recorded, tmp_path):
     """Controller regression: the recorded measurements, replayed into fresh agent processes
     (with the run's own params.yaml), give back every recorded cmd_vel byte for byte."""
-    from ppc_formation_ros.bag import reader
     from ppc_formation_ros.ros_env import isolated_env, unique_domain
     from ppc_formation_ros.run import _start, stop_all
 
@@ -255,12 +257,6 @@ def test_fresh_agents_fed_from_the_bag_reproduce_every_recorded_command(recorded
             stop_all(procs, lambda m: None)
     assert rec.returncode == 0, (tmp_path / "recorder.log").read_text()
 
-    def payloads(b):
-        per = collections.defaultdict(list)
-        for topic, _, data, _, _ in reader.messages(b, outputs):
-            per[topic].append(bytes(data))
-        return per
-
-    a, b = payloads(bag), payloads(tmp_path / "commands")
+    a, b = _payloads(bag, outputs), _payloads(tmp_path / "commands", outputs)
     for topic in outputs:
         assert len(a[topic]) == N_STEPS and b[topic] == a[topic], topic

@@ -53,12 +53,22 @@ def test_lockstep_maneuver_centroid_moves_by_dt_v_d_each_step(runs, maneuver):
     assert summary["max_centroid_velocity_error"] < 1e-6
 
 
-def test_realtime_mode_reports_latency(runs):
-    sc, summary, z = ros_run(runs, "pentagon.yaml", mode="realtime", duration=2.0, rate_hz=100.0)
-    assert summary["steps"] == 200
+def test_realtime_demo_holds_its_funnel_at_100hz_and_reports_latency(runs):
+    """The README demo's ROS part: realtime at 100 Hz, rotated frames, on a scenario that the
+    feasibility analysis passes at 100 Hz; it holds its funnel; latency is in summary.json."""
+    from ppc_formation_ros.core.feasibility import analyze
+    from ppc_formation_ros.core.scenario import load_scenario
+
+    assert "pentagon_realtime.yaml" in (ROOT / "scripts" / "demo.py").read_text()
+    sc0 = load_scenario(CONFIG / "pentagon_realtime.yaml")
+    assert sc0.rate_hz == 100.0 and analyze(sc0, 100.0).verdict == "feasible"
+    sc, summary, z = ros_run(runs, "pentagon_realtime.yaml", mode="realtime", frame_seed=7)
+    assert summary["steps"] == 1000 and summary["rate_hz"] == 100.0
     assert 0 < summary["latency_p50_ms"] <= summary["latency_p99_ms"] < 10.0  # well inside a 10 ms period
     assert 0.8 < summary["real_time_factor"] < 1.2
     assert np.all(np.isfinite(z["q"]))
+    assert summary["min_funnel_margin"] > 0 and summary["funnel_violation_samples"] == 0
+    assert summary["final_shape_error"] < 0.01
 
 
 def test_no_agent_subscribes_to_world_topics(tmp_path):
