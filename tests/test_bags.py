@@ -260,3 +260,18 @@ def test_fresh_agents_fed_from_the_bag_reproduce_every_recorded_command(recorded
     a, b = _payloads(bag, outputs), _payloads(tmp_path / "commands", outputs)
     for topic in outputs:
         assert len(a[topic]) == N_STEPS and b[topic] == a[topic], topic
+
+
+def test_replay_shows_progress_and_stops_cleanly_on_ctrl_c(recorded):
+    from ppc_formation_ros.ros_env import isolated_env, unique_domain
+
+    _, out, _ = recorded
+    with unique_domain() as domain:
+        p = subprocess.Popen([sys.executable, str(ROOT / "scripts" / "replay_bag.py"), str(out), "--rate", "0.1",
+                              "--clock", "50"], env=isolated_env(domain), stdout=subprocess.PIPE,
+                             stderr=subprocess.STDOUT, text=True)
+        first = p.stdout.readline()  # a progress line after 2 s of playing
+        p.send_signal(signal.SIGINT)
+        rest, _ = p.communicate(timeout=30)
+    assert "[replay] bag time" in first, first + rest
+    assert p.returncode == 130 and "replay interrupted" in rest, rest

@@ -136,6 +136,18 @@ def _secant_gain(funnel, t):
     return 0.5 * (1.0 / funnel.b_lo + 1.0 / funnel.b_up) ** 2 / funnel.rho(t) ** 2
 
 
+def cap_binds_from(f, qtilde_sq, k, dt, cap_weight) -> np.ndarray:
+    """Per edge, the first t at which the exact law's secant gain near eta = 0 exceeds the aware
+    law's cap at edge length^2 qtilde_sq (inf: never; 0: from the start). Local data only, so
+    an agent can report it for its own edges."""
+    cap = laws.ppc_gain_cap(qtilde_sq, k, dt, cap_weight)
+    rho_star = np.sqrt(0.5 * (1.0 / f.b_lo + 1.0 / f.b_up) ** 2 / cap)  # G(t) > cap <=> rho(t) < rho_star
+    frac = (rho_star - f.rho_inf) / (f.rho0 - f.rho_inf)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        t = np.where(frac >= 1.0, 0.0, -np.log(np.clip(frac, 1e-300, None)) / f.a)
+    return np.where(rho_star <= f.rho_inf, np.inf, t)
+
+
 def _lambda_max(q, edges, weights) -> float:
     r = rigidity_matrix(q, edges)
     return float(np.linalg.eigvalsh(2.0 * r.T @ (r * weights[:, None])).max())
@@ -160,9 +172,8 @@ def analyze(sc: Scenario, rate_hz: float | None = None, law: str | None = None,
         i, j = sc.formation.edge_index
         sq = np.sum((q[i] - q[j]) ** 2, axis=1)
         deg = np.bincount(np.concatenate([i, j]), minlength=sc.n)
-        cap = laws.ppc_gain_cap(sq, k, dt, sc.gain_cap_scale * laws.metropolis_weights(deg[i], deg[j]))
-        binds = [t for t in ts if np.any(_secant_gain(f, t) > cap)]
-        cap_from = float(binds[0]) if binds else None
+        first = float(np.min(cap_binds_from(f, sq, k, dt, sc.gain_cap_scale * laws.metropolis_weights(deg[i], deg[j]))))
+        cap_from = first if first <= sc.duration else None
         if law == "ppc":
             stable, unstable_from = True, None
         else:

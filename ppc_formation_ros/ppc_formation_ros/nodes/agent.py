@@ -21,6 +21,7 @@ from ppc_formation_msgs_py import convert, frames, qos, topics
 
 from ..core import funnel as fn
 from ..core.controller import AgentController, AgentSpec
+from ..core.feasibility import cap_binds_from
 from ..core.laws import LAWS, RobustParams
 from .params import declare, reject_changes
 from .spin import NodeFailed, run_node
@@ -150,10 +151,13 @@ class AgentNode(Node):
 
     def _step(self, ns: int, relative: np.ndarray, feedforward: np.ndarray) -> None:
         t = ns / 1e9
+        first = self.controller.funnel is None
         try:
             u, view = self.controller.command(t, relative)
         except fn.InadmissibleInitialState as err:
             return self._fail(f"Algorithm 1 at t = {t:g} s: {err}", code=3)
+        if first:
+            self._log_funnel()
         u = u + feedforward
         stamp = convert.ns_to_stamp(ns)
         if not np.all(np.isfinite(u)):
@@ -167,6 +171,22 @@ class AgentNode(Node):
         if np.any(outside != self._outside):
             self._report(stamp, t, view)
             self._outside = outside
+
+    def _log_funnel(self) -> None:
+        """At start-up (after Algorithm 1): each edge's bounds and, for the PPC laws, from when
+        the exact law's gain exceeds what is stable at this control period."""
+        f, s = self.controller.funnel, self.spec
+        binds = None
+        if s.law in ("ppc", "ppc_exact") and s.dt > 0:
+            binds = cap_binds_from(f, f.d ** 2, s.k, s.dt, self.controller.cap_weight)
+        for k, j in enumerate(s.neighbors):
+            line = (f"edge ({s.agent},{j}): Algorithm 1 bounds -{f.e_lo0[k]:.4g} < e < {f.e_up0[k]:.4g} at t = 0, "
+                    f"-{f.e_lower(np.inf)[k]:.4g} < e < {f.e_upper(np.inf)[k]:.4g} in steady state")
+            if binds is not None:
+                when = "never" if not np.isfinite(binds[k]) else f"from t = {binds[k]:.3g} s"
+                line += (f"; at dt = {s.dt * 1e3:g} ms the exact law's gain exceeds the stable cap {when}"
+                         + (" (the aware law caps it there)" if s.law == "ppc" else " (ppc_exact: expect oscillation)"))
+            self.get_logger().info(line)
 
     def _report(self, stamp, t, view, diverged=False) -> None:
         """A DiagnosticStatus per edge whose inside/outside state changed (or all, if diverged)."""
