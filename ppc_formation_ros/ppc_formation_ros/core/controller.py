@@ -61,7 +61,7 @@ class AgentSpec:
     @staticmethod
     def from_scenario(sc: Scenario, agent: int, law: str | None = None, dt: float | None = None) -> "AgentSpec":
         nb = sc.formation.neighbors(agent)
-        deg = {a: len(sc.formation.neighbors(a)) for a in range(1, sc.n + 1)}
+        deg = sc.formation.degrees
         law = law or sc.law
         return AgentSpec(
             agent=agent, neighbors=tuple(nb),
@@ -69,7 +69,7 @@ class AgentSpec:
             r_s=float(sc.r_s[agent - 1]), r_c=float(sc.r_c[agent - 1]),
             neighbor_r_s=tuple(float(sc.r_s[j - 1]) for j in nb),
             neighbor_r_c=tuple(float(sc.r_c[j - 1]) for j in nb),
-            degree=deg[agent], neighbor_degrees=tuple(deg[j] for j in nb),
+            degree=int(deg[agent - 1]), neighbor_degrees=tuple(int(deg[j - 1]) for j in nb),
             performance=sc.performance, law=law, k=sc.k_for(law), robust=sc.robust,
             dt=sc.dt if dt is None else dt, m=sc.m, gain_cap_scale=sc.gain_cap_scale)
 
@@ -127,8 +127,7 @@ class FormationController:
         self.funnel = self.funnel or sc.initial_funnel()
         self.k = sc.k_for(self.law)
         self.edge_index = sc.formation.edge_index
-        deg = np.bincount(np.concatenate(self.edge_index), minlength=sc.n)
-        self.cap_weight = sc.gain_cap_scale * laws.metropolis_weights(deg[self.edge_index[0]], deg[self.edge_index[1]])
+        self.cap_weight = sc.gain_cap_scale * laws.edge_metropolis_weights(sc.formation)
         self.d = sc.formation.d
 
     def command(self, t, q, d_hat=None):

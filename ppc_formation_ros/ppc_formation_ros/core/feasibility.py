@@ -171,8 +171,7 @@ def analyze(sc: Scenario, rate_hz: float | None = None, law: str | None = None,
         unstable = np.nonzero(lam >= 2.0)[0]
         i, j = sc.formation.edge_index
         sq = np.sum((q[i] - q[j]) ** 2, axis=1)
-        deg = np.bincount(np.concatenate([i, j]), minlength=sc.n)
-        first = float(np.min(cap_binds_from(f, sq, k, dt, sc.gain_cap_scale * laws.metropolis_weights(deg[i], deg[j]))))
+        first = float(np.min(cap_binds_from(f, sq, k, dt, sc.gain_cap_scale * laws.edge_metropolis_weights(sc.formation))))
         cap_from = first if first <= sc.duration else None
         if law == "ppc":
             stable, unstable_from = True, None

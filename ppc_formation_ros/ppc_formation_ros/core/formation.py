@@ -81,6 +81,12 @@ class Formation:
         i, j = self.edge_index
         return self.all_distances[i, j]
 
+    @cached_property
+    def degrees(self) -> np.ndarray:
+        """(n,) number of neighbours of each agent."""
+        i, j = self.edge_index
+        return np.bincount(np.concatenate([i, j]), minlength=self.n)
+
     def neighbors(self, agent: int) -> list[int]:
         """Neighbour ids of `agent` (1-based), in edge order."""
         out = []

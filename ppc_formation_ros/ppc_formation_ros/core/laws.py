@@ -62,17 +62,22 @@ def metropolis_weights(degree_i, degree_j):
     return 1.0 / np.maximum(degree_i, degree_j)
 
 
+def edge_metropolis_weights(formation) -> np.ndarray:
+    """(l,) metropolis_weights of every edge of a formation."""
+    i, j = formation.edge_index
+    return metropolis_weights(formation.degrees[i], formation.degrees[j])
+
+
 def gain_cap_scale(formation, kappa: float = KAPPA) -> float:
     """The scenario constant c of the gain cap, so that with D_e = c w_e / ||q~_e||^2 the loop
     matrix R^T D R at the target q* has largest eigenvalue kappa. Static scenario data: every
     agent is given the same c. Without it (c = kappa / 2) Gershgorin guarantees lambda <= kappa
     for any geometry; at the target, the real lambda is smaller, and c recovers the difference."""
     i, j = formation.edge_index
-    deg = np.bincount(np.concatenate([i, j]), minlength=formation.n)
     q = formation.q_star
     sq = np.sum((q[i] - q[j]) ** 2, axis=1)
     r = rigidity_matrix(q, formation.edges)
-    lam = np.linalg.eigvalsh(r.T @ (r * (metropolis_weights(deg[i], deg[j]) / sq)[:, None])).max()
+    lam = np.linalg.eigvalsh(r.T @ (r * (edge_metropolis_weights(formation) / sq)[:, None])).max()
     return float(kappa / lam)
 
 
@@ -87,9 +92,13 @@ def ppc_aware_edge_gain(eta, t, f: fn.Funnel, qtilde_sq, k, dt, cap_weight):
     capped so that the zero-order-hold loop at period dt stays stable. Outside the funnel
     (where the paper's law is undefined) it uses the capped gain, which pushes the error back
     towards zero with the largest stable effort. Always finite for finite inputs."""
-    g = ppc_exact_edge_gain(eta, t, f)
-    cap = ppc_gain_cap(qtilde_sq, k, dt, cap_weight) * eta
-    limited = np.where(np.isfinite(g) & (np.abs(g) <= np.abs(cap)), g, cap)
+    return _limit(ppc_exact_edge_gain(eta, t, f), ppc_gain_cap(qtilde_sq, k, dt, cap_weight) * eta, True)
+
+
+def _limit(g, cap, everywhere: bool):
+    """g where it is finite (and, if `everywhere`, no larger than cap), else cap; never NaN."""
+    keep = np.isfinite(g) & (np.abs(g) <= np.abs(cap)) if everywhere else np.isfinite(g)
+    limited = np.where(keep, g, cap)
     return np.where(np.isfinite(limited), limited, 0.0)
 
 
@@ -107,7 +116,7 @@ def edge_gain(law: str, eta, t, f: fn.Funnel, *, qtilde_sq=None, k=None, dt=0.0,
         g = ppc_exact_edge_gain(eta, t, f)
         if np.all(np.isfinite(g)):
             return g
-        return np.where(np.isfinite(g), g, ppc_aware_edge_gain(eta, t, f, qtilde_sq, k, dt, cap_weight))
+        return _limit(g, ppc_gain_cap(qtilde_sq, k, dt, cap_weight) * eta, False)
     if law in PPC_LAWS:
         return ppc_exact_edge_gain(eta, t, f)
     if law in ("conventional", "robust_conventional"):

@@ -67,7 +67,7 @@ class RecorderNode(Node):
         self.create_timer(0.05, self._discover, clock=self._steady)
         self.create_timer(flush, self.writer.flush, clock=self._steady)
         self.create_timer(0.1, self._maybe_finish, clock=self._steady)
-        self._pose_type = None
+        self._end_type = None
 
     def _qos_for(self, infos) -> QoSProfile:
         reliable = all(i.qos_profile.reliability == ReliabilityPolicy.RELIABLE for i in infos)
@@ -96,9 +96,9 @@ class RecorderNode(Node):
         self.received += 1
         self._last_rx = time.monotonic()
         if topic == self.end_topic and self.end_ns >= 0 and not self._seen_end:
-            if self._pose_type is None:
-                self._pose_type = get_message(self.writer.topics[topic].type)
-            stamp = convert.stamp_to_ns(deserialize_message(data, self._pose_type).header.stamp)
+            if self._end_type is None:
+                self._end_type = get_message(self.writer.topics[topic].type)
+            stamp = convert.stamp_to_ns(deserialize_message(data, self._end_type).header.stamp)
             self._seen_end = stamp >= self.end_ns
 
     def _maybe_finish(self) -> None:

@@ -135,10 +135,8 @@ class WorldNode(Node):
             self.started = True
             self.wall_start = time.perf_counter()
             self._last_progress_wall = self.wall_start
-            if self.mode == "lockstep":
-                self._publish_step(0)
-            else:
-                self._publish_step(0)
+            self._publish_step(0)
+            if self.mode == "realtime":
                 self._tick_timer = self.create_timer(self.sc.dt, self._tick, clock=self._steady)
         elif time.monotonic() - self._t_created > self.start_timeout:
             self._fail(f"timed out after {self.start_timeout:g} s waiting for endpoints to match: "
