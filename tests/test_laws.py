@@ -135,3 +135,28 @@ def test_aware_law_equals_the_exact_law_below_its_cap_and_is_finite_everywhere(p
     wild = np.array([-1e9, -50.0, 50.0, 1e9, np.inf, -np.inf, np.nan])
     g = laws.ppc_aware_edge_gain(wild, 0.0, dataclasses.replace(f.select(slice(0, 1))), 1.0, 0.3, 1e-3, 0.3)
     assert np.all(np.isfinite(g))
+
+
+@settings(max_examples=60, deadline=None)
+@given(seed=st.integers(0, 10_000), m=st.sampled_from([2, 3]),
+       law=st.sampled_from(["ppc", "ppc_exact", "conventional"]), dt=st.sampled_from([0.0, 1e-3, 0.01]),
+       t=st.floats(0.0, 30.0), spread=st.sampled_from([0.01, 0.3, 3.0]))
+def test_the_float_path_of_an_agent_equals_its_array_path(seed, m, law, dt, t, spread):
+    """An agent evaluates its few edges on Python floats (laws.edge_gain_scalar); that must give
+    the array law's numbers, inside the funnel and outside it (large spreads leave it)."""
+    if law == "ppc" and dt == 0.0:
+        dt = 1e-3  # the aware law is sampled by definition (its continuous form is ppc_exact)
+    sc = random_scenario(m + 3, m, seed, law)
+    rng = np.random.default_rng(seed)
+    for agent in range(1, sc.n + 1):
+        spec = AgentSpec.from_scenario(sc, agent, dt=dt)
+        rel0 = local_measurements(sc, sc.q0, [np.eye(m)] * sc.n, agent)
+        floats, arrays = AgentController(spec), AgentController(spec)
+        floats.command(0.0, rel0), arrays.command(0.0, rel0)  # Algorithm 1 (array path) in both
+        rel = rel0 + spread * rng.standard_normal(rel0.shape)
+        u_f, v_f = floats.command(t, rel)
+        u_a, v_a = arrays._command_arrays(t, rel)
+        scale = max(1.0, np.nanmax(np.abs(u_a)) if np.isfinite(u_a).any() else 1.0)
+        np.testing.assert_allclose(u_f, u_a, rtol=1e-12, atol=1e-12 * scale)
+        for name in ("e", "e_upper", "e_lower", "margin"):
+            np.testing.assert_allclose(getattr(v_f, name), getattr(v_a, name), rtol=1e-12, atol=1e-14)

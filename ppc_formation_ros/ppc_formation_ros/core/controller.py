@@ -7,6 +7,7 @@ tests check that the two agree (tests/test_laws.py).
 """
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -31,9 +32,11 @@ class EdgeView:
         return ~(self.margin > 0)
 
 
-def edge_view(t, dist, f: fn.Funnel) -> EdgeView:
+def edge_view(t, dist, f: fn.Funnel, rho=None) -> EdgeView:
+    """The view at time t from the edge lengths; `rho` = f.rho(t) if the caller has it."""
     e = dist - f.d
-    up, lo = f.e_upper(t), f.e_lower(t)
+    rho = f.rho(t) if rho is None else rho
+    up, lo = fn.upper_bound(f.d, f.b_up, rho), fn.lower_bound(f.d, f.b_lo, rho)
     return EdgeView(t=float(t), e=e, e_upper=up, e_lower=-lo, margin=fn.funnel_margin(e, up, lo))
 
 
@@ -87,11 +90,18 @@ class AgentController:
             self.d_hat = np.zeros(self.spec.m)
         self.cap_weight = self.spec.gain_cap_scale * laws.metropolis_weights(
             self.spec.degree, np.asarray(self.spec.neighbor_degrees))
+        self._edges = None  # per-edge constants as floats, once the funnel is known
 
-    def command(self, t: float, relative: np.ndarray) -> tuple[np.ndarray, EdgeView]:
+    def command(self, t: float, relative) -> tuple[np.ndarray, EdgeView]:
         """u_i^i from the neighbours' relative positions R_i^T (q_j - q_i), (deg, m), in
         `spec.neighbors` order. The first call runs Algorithm 1 (and may raise
         InadmissibleInitialState)."""
+        s = self.spec
+        if self.funnel is None or s.law == "robust_conventional":
+            return self._command_arrays(t, relative)
+        return self._command_floats(t, relative)
+
+    def _command_arrays(self, t, relative):
         s = self.spec
         qtilde = -np.asarray(relative, dtype=float)  # q~_ij = q_i - q_j = -(q_j - q_i)
         sq = np.einsum("ek,ek->e", qtilde, qtilde)
@@ -112,6 +122,34 @@ class AgentController:
             u = laws.local_command(qtilde, s.k, g)
         return u, edge_view(t, dist, self.funnel)
 
+    def _command_floats(self, t, relative):
+        """The same law and view as `_command_arrays`, on Python floats (an agent's few edges)."""
+        s = self.spec
+        if self._edges is None:
+            f = self.funnel
+            self._edges = list(zip(*(np.asarray(a, dtype=float).tolist() for a in (
+                f.d, f.b_up, f.b_lo, f.rho0, f.rho_inf, f.a, self.cap_weight))))
+        rows = relative.tolist() if isinstance(relative, np.ndarray) else relative
+        law, k, dt = s.law, float(s.k), float(s.dt)
+        acc = [0.0] * s.m
+        e, up, lo, margin = [], [], [], []
+        for (d, b_up, b_lo, rho0, rho_inf, a, w), row in zip(self._edges, rows):
+            qt = [-x for x in row]  # q~_ij = -(q_j - q_i)
+            sq = 0.0
+            for x in qt:
+                sq += x * x
+            rho = fn.rho_value(t, rho0, rho_inf, a, math.exp)
+            g = laws.edge_gain_scalar(law, sq - d * d, rho, b_up, b_lo, qtilde_sq=sq, k=k, dt=dt, cap_weight=w)
+            kg = k * g
+            for c, x in enumerate(qt):
+                acc[c] += kg * x
+            ei, upi, loi = math.sqrt(sq) - d, fn.upper_bound(d, b_up, rho, math.sqrt), fn.lower_bound(d, b_lo, rho, math.sqrt)
+            e.append(ei), up.append(upi), lo.append(-loi)
+            margin.append(fn.funnel_margin(ei, upi, loi, min))
+        u = np.array([-x for x in acc])  # laws.local_command: u = -sum_j k g q~_ij
+        return u, EdgeView(t=float(t), e=np.array(e), e_upper=np.array(up), e_lower=np.array(lo),
+                           margin=np.array(margin))
+
 
 @dataclass
 class FormationController:
@@ -129,6 +167,8 @@ class FormationController:
         self.edge_index = sc.formation.edge_index
         self.cap_weight = sc.gain_cap_scale * laws.edge_metropolis_weights(sc.formation)
         self.d = sc.formation.d
+        self.edge_sum = laws.edge_sum_operator(self.edge_index, sc.n)
+        self.rho = _rho_function(self.funnel)
 
     def command(self, t, q, d_hat=None):
         """World-frame commands (n, m) without the leader term, and the edge view.
@@ -138,10 +178,22 @@ class FormationController:
         qtilde = q[i] - q[j]
         sq = np.einsum("ek,ek->e", qtilde, qtilde)
         eta = sq - self.d * self.d
+        rho = self.rho(t)
         g = laws.edge_gain(self.law, eta, t, self.funnel, qtilde_sq=sq, k=self.k, dt=self.dt,
-                           cap_weight=self.cap_weight)
-        view = edge_view(t, np.sqrt(sq), self.funnel)
+                           cap_weight=self.cap_weight, rho=rho)
+        view = edge_view(t, np.sqrt(sq), self.funnel, rho)
         if self.law == "robust_conventional":
-            s = laws.agent_edge_sum(eta, qtilde, self.edge_index, q.shape[0])
+            s = laws.agent_edge_sum(eta, qtilde, self.edge_index, q.shape[0], self.edge_sum)
             return laws.robust_command(s, d_hat, self.scenario.robust), view, s
-        return laws.stacked_command(qtilde, self.edge_index, q.shape[0], self.k, g), view, None
+        return laws.stacked_command(qtilde, self.edge_index, q.shape[0], self.k, g, self.edge_sum), view, None
+
+
+def _rho_function(f: fn.Funnel):
+    """t -> rho(t) of every edge. The performance parameters are scenario-wide, so rho is one
+    number per sample, computed once on floats (as each agent does, with math.exp) instead of
+    once per edge."""
+    r0, ri, a = (np.asarray(x, dtype=float) for x in (f.rho0, f.rho_inf, f.a))
+    if r0.size and all(np.all(x == x.flat[0]) for x in (r0, ri, a)):
+        r0, ri, a = float(r0.flat[0]), float(ri.flat[0]), float(a.flat[0])
+        return lambda t: fn.rho_value(float(t), r0, ri, a, math.exp)
+    return f.rho

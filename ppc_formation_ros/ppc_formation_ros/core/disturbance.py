@@ -44,9 +44,8 @@ class Profile:
                        self.omega, self.phase, self.is_cos)
 
     def _accumulate(self, per_term) -> np.ndarray:
-        out = np.zeros(int(np.prod(self.shape)))
-        np.add.at(out, self.index, per_term)
-        return out.reshape(self.shape)
+        size = int(np.prod(self.shape))
+        return np.bincount(self.index, weights=per_term, minlength=size).reshape(self.shape)
 
     def value(self, t: float) -> np.ndarray:
         x = self.omega * t + self.phase

@@ -95,22 +95,41 @@ class Funnel:
 
     def rho(self, t):
         """eq. (rho_ij): rho(t) = (rho0 - rho_inf) exp(-a t) + rho_inf."""
-        return (self.rho0 - self.rho_inf) * np.exp(-self.a * t) + self.rho_inf
+        return rho_value(t, self.rho0, self.rho_inf, self.a)
 
     def rho_dot(self, t):
         return -self.a * (self.rho0 - self.rho_inf) * np.exp(-self.a * t)
 
     def e_upper(self, t):
         """eq. (ppb_e): the upper error bound e_bar(t) (positive)."""
-        return -self.d + np.sqrt(self.d * self.d + self.b_up * self.rho(t))
+        return upper_bound(self.d, self.b_up, self.rho(t))
 
     def e_lower(self, t):
         """eq. (ppb_e): the magnitude of the lower bound e_underbar(t); the bound is -e_lower."""
-        return self.d - np.sqrt(self.d * self.d - self.b_lo * self.rho(t))
+        return lower_bound(self.d, self.b_lo, self.rho(t))
 
     def select(self, idx) -> "Funnel":
         """The funnel of a subset of edges (an agent's own edges)."""
         return Funnel(**{k: np.asarray(getattr(self, k))[idx] for k in _FUNNEL_FIELDS})
+
+
+# The formulas below take arrays (numpy, the default) or Python floats: pass math's exp, sqrt,
+# log and the builtin min for floats. An agent's few edges are evaluated on floats, where
+# numpy's per-call overhead would dominate (laws.edge_gain_scalar); both use these lines.
+
+def rho_value(t, rho0, rho_inf, a, exp=np.exp):
+    """eq. (rho_ij)."""
+    return (rho0 - rho_inf) * exp(-a * t) + rho_inf
+
+
+def upper_bound(d, b_up, rho, sqrt=np.sqrt):
+    """eq. (ppb_e): e_bar = -d + sqrt(d^2 + b_up rho)."""
+    return -d + sqrt(d * d + b_up * rho)
+
+
+def lower_bound(d, b_lo, rho, sqrt=np.sqrt):
+    """eq. (ppb_e): the magnitude e_underbar = d - sqrt(d^2 - b_lo rho)."""
+    return d - sqrt(d * d - b_lo * rho)
 
 
 _FUNNEL_FIELDS = ("d", "b_up", "b_lo", "rho0", "rho_inf", "a", "e_up0", "e_lo0")
@@ -140,17 +159,23 @@ def modulated_error(eta, rho):
     return eta / rho
 
 
-def transform(eta_hat, b_up, b_lo):
+def transform(eta_hat, b_up, b_lo, log=None):
     """eq. (sigmaij): sigma = 1/2 ln((b_up eta_hat + b_up b_lo) / (b_up b_lo - b_lo eta_hat)).
 
-    Defined only for -b_lo < eta_hat < b_up; outside it returns NaN (numpy's log of a negative).
+    Defined only for -b_lo < eta_hat < b_up. On arrays (log=None: numpy's) it returns NaN
+    outside; with a float `log` (math.log) the caller must check `inside` first.
     """
+    if log is not None:
+        return 0.5 * log((b_up * (eta_hat + b_lo)) / (b_lo * (b_up - eta_hat)))
     with np.errstate(invalid="ignore", divide="ignore"):
         return 0.5 * np.log((b_up * (eta_hat + b_lo)) / (b_lo * (b_up - eta_hat)))
 
 
 def xi(eta_hat, rho, b_up, b_lo):
-    """eq. (xi_ij): xi = (1/rho) [1/(eta_hat + b_lo) - 1/(eta_hat - b_up)]."""
+    """eq. (xi_ij): xi = (1/rho) [1/(eta_hat + b_lo) - 1/(eta_hat - b_up)] (arrays or floats;
+    on floats, only inside the funnel)."""
+    if isinstance(eta_hat, float):
+        return (1.0 / (eta_hat + b_lo) + 1.0 / (b_up - eta_hat)) / rho
     with np.errstate(divide="ignore"):
         return (1.0 / (eta_hat + b_lo) + 1.0 / (b_up - eta_hat)) / rho
 
@@ -159,6 +184,6 @@ def inside(eta_hat, b_up, b_lo):
     return (eta_hat > -b_lo) & (eta_hat < b_up)
 
 
-def funnel_margin(e, e_upper, e_lower_mag):
+def funnel_margin(e, e_upper, e_lower_mag, minimum=np.minimum):
     """min(e + e_lo, e_up - e) / (e_up + e_lo): > 0 iff -e_lo < e < e_up (per element)."""
-    return np.minimum(e + e_lower_mag, e_upper - e) / (e_upper + e_lower_mag)
+    return minimum(e + e_lower_mag, e_upper - e) / (e_upper + e_lower_mag)

@@ -16,6 +16,7 @@ Laws:
 """
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -39,9 +40,10 @@ class RobustParams:
 
 # ---------------------------------------------------------------------------------- edge gains
 
-def ppc_exact_edge_gain(eta, t, f: fn.Funnel):
-    """g_ij = xi_ij sigma_ij (eq. u_single_decen); NaN where the sample is outside the funnel."""
-    rho = f.rho(t)
+def ppc_exact_edge_gain(eta, t, f: fn.Funnel, rho=None):
+    """g_ij = xi_ij sigma_ij (eq. u_single_decen); NaN where the sample is outside the funnel.
+    `rho` = f.rho(t) may be given by a caller that already has it."""
+    rho = f.rho(t) if rho is None else rho
     eta_hat = fn.modulated_error(eta, rho)
     return fn.xi(eta_hat, rho, f.b_up, f.b_lo) * fn.transform(eta_hat, f.b_up, f.b_lo)
 
@@ -76,8 +78,23 @@ def gain_cap_scale(formation, kappa: float = KAPPA) -> float:
     i, j = formation.edge_index
     q = formation.q_star
     sq = np.sum((q[i] - q[j]) ** 2, axis=1)
-    r = rigidity_matrix(q, formation.edges)
-    lam = np.linalg.eigvalsh(r.T @ (r * (edge_metropolis_weights(formation) / sq)[:, None])).max()
+    w = edge_metropolis_weights(formation) / sq
+    n, m = q.shape
+    if n * m <= 300:
+        r = rigidity_matrix(q, formation.edges)
+        lam = np.linalg.eigvalsh(r.T @ (r * w[:, None])).max()
+    else:  # large formations: R is sparse (2m entries a row), and only the top eigenvalue is needed
+        from scipy.sparse import csr_matrix
+        from scipy.sparse.linalg import eigsh
+
+        l = len(i)  # noqa: E741
+        v = q[i] - q[j]
+        rows = np.repeat(np.arange(l), 2 * m)
+        cols = np.concatenate([(i[:, None] * m + np.arange(m)), (j[:, None] * m + np.arange(m))], axis=1).ravel()
+        vals = np.concatenate([v, -v], axis=1).ravel()
+        r = csr_matrix((vals, (rows, cols)), shape=(l, n * m))
+        lam = float(eigsh((r.T @ r.multiply(w[:, None])).tocsc(), k=1, which="LA", tol=1e-10,
+                          v0=np.ones(n * m))[0][0])
     return float(kappa / lam)
 
 
@@ -87,12 +104,12 @@ def ppc_gain_cap(qtilde_sq, k, dt, cap_weight):
     return cap_weight / (2.0 * dt * np.asarray(k) * np.maximum(qtilde_sq, _MIN_SQ_DIST))
 
 
-def ppc_aware_edge_gain(eta, t, f: fn.Funnel, qtilde_sq, k, dt, cap_weight):
+def ppc_aware_edge_gain(eta, t, f: fn.Funnel, qtilde_sq, k, dt, cap_weight, rho=None):
     """The sampled-data-aware PPC gain: the paper's g = xi sigma, with its secant gain g/eta
     capped so that the zero-order-hold loop at period dt stays stable. Outside the funnel
     (where the paper's law is undefined) it uses the capped gain, which pushes the error back
     towards zero with the largest stable effort. Always finite for finite inputs."""
-    return _limit(ppc_exact_edge_gain(eta, t, f), ppc_gain_cap(qtilde_sq, k, dt, cap_weight) * eta, True)
+    return _limit(ppc_exact_edge_gain(eta, t, f, rho), ppc_gain_cap(qtilde_sq, k, dt, cap_weight) * eta, True)
 
 
 def _limit(g, cap, everywhere: bool):
@@ -102,7 +119,7 @@ def _limit(g, cap, everywhere: bool):
     return np.where(np.isfinite(limited), limited, 0.0)
 
 
-def edge_gain(law: str, eta, t, f: fn.Funnel, *, qtilde_sq=None, k=None, dt=0.0, cap_weight=None):
+def edge_gain(law: str, eta, t, f: fn.Funnel, *, qtilde_sq=None, k=None, dt=0.0, cap_weight=None, rho=None):
     """g_ij for any law but robust_conventional (whose per-agent term is not an edge gain:
     it uses g = eta and adds `robust_command`). dt = 0 means continuous time.
 
@@ -112,16 +129,43 @@ def edge_gain(law: str, eta, t, f: fn.Funnel, *, qtilde_sq=None, k=None, dt=0.0,
     """
     if law in PPC_LAWS and dt > 0.0:
         if law == "ppc":
-            return ppc_aware_edge_gain(eta, t, f, qtilde_sq, k, dt, cap_weight)
-        g = ppc_exact_edge_gain(eta, t, f)
+            return ppc_aware_edge_gain(eta, t, f, qtilde_sq, k, dt, cap_weight, rho)
+        g = ppc_exact_edge_gain(eta, t, f, rho)
         if np.all(np.isfinite(g)):
             return g
         return _limit(g, ppc_gain_cap(qtilde_sq, k, dt, cap_weight) * eta, False)
     if law in PPC_LAWS:
-        return ppc_exact_edge_gain(eta, t, f)
+        return ppc_exact_edge_gain(eta, t, f, rho)
     if law in ("conventional", "robust_conventional"):
         return conventional_edge_gain(eta)
     raise ValueError(f"unknown law {law!r}; expected one of {LAWS}")
+
+
+def edge_gain_scalar(law: str, eta: float, rho: float, b_up: float, b_lo: float, *, qtilde_sq: float = 0.0,
+                     k: float = 0.0, dt: float = 0.0, cap_weight: float = 0.0) -> float:
+    """`edge_gain` of one edge, on Python floats, with rho = rho_ij(t) given.
+
+    An agent has a handful of edges, where numpy's per-call overhead would cost several times
+    the arithmetic (measured: docs/performance.md). The formulas are funnel.py's, the same as
+    `edge_gain`'s, and so are the branches; tests/test_laws.py checks that the two agree.
+    """
+    if law in ("conventional", "robust_conventional"):
+        return eta
+    if law not in PPC_LAWS:
+        raise ValueError(f"unknown law {law!r}; expected one of {LAWS}")
+    eta_hat = fn.modulated_error(eta, rho)
+    if -b_lo < eta_hat < b_up:
+        g = fn.xi(eta_hat, rho, b_up, b_lo) * fn.transform(eta_hat, b_up, b_lo, math.log)
+    else:
+        g = math.nan  # outside the funnel the paper's law is undefined
+    if dt <= 0.0:
+        return g
+    finite = math.isfinite(g)
+    if law == "ppc_exact" and finite:
+        return g
+    cap = cap_weight / (2.0 * dt * k * max(qtilde_sq, _MIN_SQ_DIST)) * eta  # ppc_gain_cap(...) * eta
+    limited = g if finite and (law == "ppc_exact" or abs(g) <= abs(cap)) else cap
+    return limited if math.isfinite(limited) else 0.0
 
 
 # ---------------------------------------------------------------------------------- assemblies
@@ -131,19 +175,30 @@ def local_command(qtilde_local, k, g):
     return -np.einsum("e,ek->k", np.asarray(k) * g, qtilde_local)
 
 
-def stacked_command(qtilde, edge_index, n, k, g):
+def stacked_command(qtilde, edge_index, n, k, g, operator=None):
     """eq. (u_single): u = -R(q)^T (K g), returned as (n, m) (R^T applied edge by edge)."""
-    return -agent_edge_sum(np.asarray(k) * g, qtilde, edge_index, n)
+    return -agent_edge_sum(np.asarray(k) * g, qtilde, edge_index, n, operator)
 
 
-def agent_edge_sum(values_e, qtilde, edge_index, n):
-    """(R(q)^T v) as (n, m): agent i sums v_e q~_ij over its edges (q~_ji = -q~_ij at j)."""
+def edge_sum_operator(edge_index, n):
+    """The sparse (n x l) signed incidence S with S[i, e] = +1 and S[j, e] = -1 for e = (i, j), so
+    that S @ (v q~) sums v_e q~_ij over each agent's edges (q~_ji = -q~_ij at j). Build it once
+    per formation: applying it costs O(l), like R(q)^T, without forming R(q)."""
+    from scipy.sparse import csr_matrix
+
     i, j = edge_index
-    w = values_e[:, None] * qtilde
-    out = np.zeros((n, qtilde.shape[1]))
-    np.add.at(out, i, w)
-    np.add.at(out, j, -w)
-    return out
+    l = len(i)  # noqa: E741
+    rows = np.concatenate([i, j])
+    cols = np.concatenate([np.arange(l), np.arange(l)])
+    vals = np.concatenate([np.ones(l), -np.ones(l)])
+    return csr_matrix((vals, (rows, cols)), shape=(n, l))
+
+
+def agent_edge_sum(values_e, qtilde, edge_index, n, operator=None):
+    """(R(q)^T v) as (n, m): agent i sums v_e q~_ij over its edges (q~_ji = -q~_ij at j).
+    `operator` is edge_sum_operator(edge_index, n), when the caller keeps one."""
+    op = edge_sum_operator(edge_index, n) if operator is None else operator
+    return np.asarray(op @ (values_e[:, None] * qtilde))
 
 
 # ---------------------------------------------------------------------- robust conventional law
