@@ -35,7 +35,7 @@ def ros(duration: float) -> dict:
     import tempfile
 
     from ppc_formation_ros.pingpong import round_trips
-    from ppc_formation_ros.run import run_formation
+    from ppc_formation_ros.launcher import run_formation
 
     out = {}
     rtt = round_trips(2000)

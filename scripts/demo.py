@@ -24,7 +24,7 @@ def main(argv=None) -> int:
     p.add_argument("--no-ros", action="store_true", help="skip the real-time ROS 2 part")
     args = p.parse_args(argv)
     if not args.no_ros:
-        from ppc_formation_ros.run import run_formation
+        from ppc_formation_ros.launcher import run_formation
 
         rt = load_scenario(ROOT / "config" / "pentagon_realtime.yaml").with_overrides(frame_seed=7)
         print(f"== 1. ROS 2, real time at {rt.rate_hz:g} Hz, {rt.n} agent processes in rotated frames, {rt.duration:g} s")

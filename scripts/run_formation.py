@@ -3,14 +3,17 @@
 
 Writes DIR/summary.json and DIR/trajectory.npz (the offline `sampled` layout) from the world's
 ground truth, DIR/bag/ (every topic, a rosbag2 MCAP bag; --no-record skips it), DIR/plots/,
-DIR/params.yaml and DIR/logs/.
+DIR/params.yaml, DIR/logs/ and DIR/state/ (each agent's Algorithm 1 funnel, for restarts).
+Exit codes: 0 success, 1 the run failed (its summary and trajectory are still written for the
+steps done), 2 bad input, 130 interrupted.
 """
 import argparse
 import sys
 from pathlib import Path
 
 from ppc_formation_ros import cli
-from ppc_formation_ros.run import run_formation
+from ppc_formation_ros.launcher import discovery, run_formation
+from ppc_formation_ros.launcher.run import EXIT_POLICIES
 
 
 def main(argv=None) -> int:
@@ -24,10 +27,25 @@ def main(argv=None) -> int:
     p.add_argument("--no-plots", action="store_true", help="skip the PNG figures")
     p.add_argument("--timeout", type=float, help="give up after this many wall seconds")
     p.add_argument("--no-record", action="store_true", help="do not record the run to DIR/bag (rosbag2 MCAP)")
+    p.add_argument("--discovery", choices=discovery.MODES, default="auto",
+                   help="LOCALHOST discovery, or a Discovery Server of the run's own; auto: the server past "
+                        f"{discovery.LOCALHOST_MAX_PROCESSES} processes (default: %(default)s)")
+    p.add_argument("--agents-per-process", type=int, default=1, metavar="K",
+                   help="run K agent nodes in each process, for machines with fewer cores than robots (default: 1)")
+    p.add_argument("--on-agent-exit", choices=EXIT_POLICIES, default="fail",
+                   help="when an agent process exits: fail the run, let its robot stop, or restart it "
+                        "(default: %(default)s)")
+    p.add_argument("--max-restarts", type=int, default=3, help="restarts per agent process (default: %(default)s)")
     args = p.parse_args(remove_ros_args(argv))
+    if args.agents_per_process < 1:
+        p.error("--agents-per-process must be >= 1")
+    if args.max_restarts < 0:
+        p.error("--max-restarts must be >= 0")
     sc = cli.scenario_from_args(args).with_overrides(method="sampled")
     res = run_formation(sc, args.mode, Path(args.out), plots=not args.no_plots, timeout_s=args.timeout,
-                        record=not args.no_record)
+                        record=not args.no_record, discovery_mode=args.discovery,
+                        agents_per_process=args.agents_per_process, on_agent_exit=args.on_agent_exit,
+                        max_restarts=args.max_restarts)
     if res.summary:
         s = res.summary
         lat = (f", latency p50 {s['latency_p50_ms']:.3f} ms / p99 {s['latency_p99_ms']:.3f} ms"

@@ -8,6 +8,7 @@ from geometry_msgs.msg import PoseArray
 from rclpy.node import Node
 from rclpy.task import Future
 from rosgraph_msgs.msg import Clock
+from scipy.spatial.transform import Rotation  # noqa: F401 - loaded before the run, not in a callback
 from sensor_msgs.msg import PointCloud2
 
 from ppc_formation_msgs_py import convert, qos, topics

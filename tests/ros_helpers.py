@@ -8,7 +8,7 @@ import numpy as np
 
 from conftest import CONFIG
 from ppc_formation_ros.core.scenario import load_scenario
-from ppc_formation_ros.run import run_formation
+from ppc_formation_ros.launcher import run_formation
 
 
 @functools.lru_cache(maxsize=None)

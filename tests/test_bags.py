@@ -24,7 +24,7 @@ N_STEPS = 1000
 def recorded(tmp_path_factory):
     """A recorded lockstep pentagon run (1 s at 1 kHz) in rotated frames."""
     from ppc_formation_ros.core.scenario import load_scenario
-    from ppc_formation_ros.run import run_formation
+    from ppc_formation_ros.launcher import run_formation
 
     out = tmp_path_factory.mktemp("recorded")
     sc = load_scenario(CONFIG / "pentagon.yaml").with_overrides(method="sampled", duration=N_STEPS / 1000.0,
@@ -161,7 +161,7 @@ def test_sigkill_of_the_recorder_keeps_what_was_flushed(tmp_path):
     scripts/recover_bag.py) turns every complete chunk, up to the last flush, into a bag."""
     from ppc_formation_ros.bag import reader
     from ppc_formation_ros.core.scenario import load_scenario
-    from ppc_formation_ros.run import run_formation
+    from ppc_formation_ros.launcher import run_formation
 
     sc = load_scenario(CONFIG / "pentagon.yaml").with_overrides(method="sampled", duration=60.0)
     import threading
@@ -190,8 +190,8 @@ def test_sigkill_of_the_recorder_keeps_what_was_flushed(tmp_path):
 def test_replay_round_trip_gives_byte_identical_payloads(recorded, tmp_path):
     """Replaying a bag while a second recorder records it gives, per topic, the same payloads
     in the same order."""
-    from ppc_formation_ros.ros_env import isolated_env, unique_domain
-    from ppc_formation_ros.run import _start, stop_all
+    from ppc_formation_ros.launcher.environment import isolated_env, unique_domain
+    from ppc_formation_ros.launcher.processes import start_process as _start, stop_all
 
     sc, out, _ = recorded
     bag = out / "bag"
@@ -223,8 +223,8 @@ def test_replay_round_trip_gives_byte_identical_payloads(recorded, tmp_path):
 def test_fresh_agents_fed_from_the_bag_reproduce_every_recorded_command(recorded, tmp_path):
     """Controller regression: the recorded measurements, replayed into fresh agent processes
     (with the run's own params.yaml), give back every recorded cmd_vel byte for byte."""
-    from ppc_formation_ros.ros_env import isolated_env, unique_domain
-    from ppc_formation_ros.run import _start, stop_all
+    from ppc_formation_ros.launcher.environment import isolated_env, unique_domain
+    from ppc_formation_ros.launcher.processes import start_process as _start, stop_all
 
     sc, out, _ = recorded
     bag = out / "bag"
@@ -263,7 +263,7 @@ def test_fresh_agents_fed_from_the_bag_reproduce_every_recorded_command(recorded
 
 
 def test_replay_shows_progress_and_stops_cleanly_on_ctrl_c(recorded):
-    from ppc_formation_ros.ros_env import isolated_env, unique_domain
+    from ppc_formation_ros.launcher.environment import isolated_env, unique_domain
 
     _, out, _ = recorded
     with unique_domain() as domain:

@@ -77,8 +77,9 @@ def test_no_agent_subscribes_to_world_topics(tmp_path):
     from rclpy.context import Context
 
     from ppc_formation_ros.core.scenario import load_scenario
-    from ppc_formation_ros.ros_env import isolated_env, unique_domain
-    from ppc_formation_ros.run import _start, stop_all, write_parameters
+    from ppc_formation_ros.launcher.environment import isolated_env, unique_domain
+    from ppc_formation_ros.launcher.parameters import write_parameters
+    from ppc_formation_ros.launcher.processes import start_process as _start, stop_all
 
     sc = load_scenario(CONFIG / "maneuver.yaml").with_overrides(method="sampled")
     with unique_domain() as domain:
@@ -164,7 +165,8 @@ def test_seeded_frames_really_rotate_what_each_agent_measures(tmp_path, config, 
     """What agent i receives differs from the world-frame relative position and equals
     R_i^T (q_j - q_i) of the truth (R_i and q from /world/poses at the same stamp)."""
     from ppc_formation_ros.core.scenario import load_scenario
-    from ppc_formation_ros.run import _start, run_formation
+    from ppc_formation_ros.launcher import run_formation
+    from ppc_formation_ros.launcher.processes import start_process as _start
 
     sc = load_scenario(CONFIG / config).with_overrides(method="sampled", duration=0.1, frame_seed=seed)
     probe_out = tmp_path / "probe.npz"
@@ -196,7 +198,7 @@ def test_a_naive_law_fails_safely_through_ros(tmp_path):
     """ppc_exact at 100 Hz leaves its funnel: the agents report each exit (diagnostics and log),
     their commands stay finite, and the launcher and the summary report it."""
     from ppc_formation_ros.core.scenario import load_scenario
-    from ppc_formation_ros.run import run_formation
+    from ppc_formation_ros.launcher import run_formation
 
     sc = load_scenario(CONFIG / "pentagon.yaml").with_overrides(method="sampled", law="ppc_exact", rate_hz=100.0,
                                                                 duration=3.0)

@@ -17,7 +17,7 @@ from rclpy.task import Future
 from ppc_formation_msgs_py import qos
 
 from .nodes.spin import run_node
-from .ros_env import isolated_env, unique_domain
+from .launcher.environment import isolated_env, unique_domain
 
 
 class Pong(Node):

@@ -8,30 +8,31 @@ leaves or re-enters its funnel, a DiagnosticArray on `/diagnostics`. The math is
 """
 from __future__ import annotations
 
+import json
 import sys
+import time
+from pathlib import Path
 
 import numpy as np
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from geometry_msgs.msg import TwistStamped
-from rclpy.node import Node
-from rclpy.task import Future
+from rclpy.clock import Clock, ClockType
 from sensor_msgs.msg import PointCloud2
 
-from ppc_formation_msgs_py import convert, frames, qos, topics
+from ppc_formation_msgs_py import convert, frames, qos, raw, topics
 
 from ..core import funnel as fn
 from ..core.controller import AgentController, AgentSpec
 from ..core.feasibility import cap_binds_from
 from ..core.laws import LAWS, RobustParams
+from .base import PPCNode
 from .params import declare, reject_changes
-from .spin import NodeFailed, run_node
+from .spin import NodeFailed, run_nodes
 
 
-class AgentNode(Node):
+class AgentNode(PPCNode):
     def __init__(self, **kwargs):
         super().__init__("agent", **kwargs)
-        self.done = Future()
-        self.failure = None
         self.spec = self._spec_from_parameters()
         i = self.spec.agent
         self.frame = frames.agent_frame(i)
@@ -40,21 +41,45 @@ class AgentNode(Node):
         self.wait_ff = declare(self, "wait_for_feedforward", True,
                                "leader only: compute step k only once the feedforward stamped t_k arrived "
                                "(lockstep); false uses the latest one (realtime)")
+        self.state_file = declare(self, "state_file", "", "where this agent keeps its Algorithm 1 funnel, so that "
+                                  "a restarted process continues with it (empty: nowhere)")
+        self.meas_timeout = declare(self, "measurement_timeout", 0.0, "real time: s (wall) without a valid "
+                                    "measurement after which the agent commands zero (0: never)", min_value=0.0)
+        lead = declare(self, "stamp_lead", 0.05, "s of sim time a measurement's stamp may be ahead of this node's "
+                       "clock (/clock is published at a finite rate)", min_value=0.0)
         reject_changes(self)
+        self.lead_ns = convert.time_to_ns(lead)
+        self.rate_hz = 1.0 / self.spec.dt if self.spec.dt > 0 else 0.0
+        self.meas_codec = raw.NeighborsCodec(self.frame, self.spec.neighbors, self.spec.m)
+        self.cmd_codec = raw.TwistCodec(self.frame, self.spec.m)
+        self.edges_codec = raw.CloudCodec(self.frame, convert.EDGE_FIELDS, len(self.spec.neighbors))
+        self.ff_codec = raw.TwistCodec(self.frame, self.spec.m)
         self.cmd_pub = self.create_publisher(TwistStamped, topics.CMD_VEL, qos.CONTROL)
         self.edges_pub = self.create_publisher(PointCloud2, topics.EDGES, qos.STATE)
-        self.diag_pub = self.create_publisher(DiagnosticArray, topics.DIAGNOSTICS, qos.DIAGNOSTICS)
-        self.create_subscription(PointCloud2, topics.NEIGHBORS, self._on_neighbors, qos.CONTROL)
-        self._pending_meas: dict[int, np.ndarray] = {}
+        self.meas_topic = self.resolve_topic_name(topics.NEIGHBORS)
+        self.ff_topic = self.resolve_topic_name(topics.FEEDFORWARD)
+        self.create_subscription(PointCloud2, topics.NEIGHBORS, self._on_neighbors, qos.CONTROL, raw=True)
+        self._pending_meas: dict[int, list] = {}
         self._pending_ff: dict[int, np.ndarray] = {}
-        self._latest_ff = np.zeros(self.spec.m)
+        self._latest_ff, self._latest_ff_ns = np.zeros(self.spec.m), -1
+        self._newest_meas = self._newest_ff = -1
         self._outside = np.zeros(len(self.spec.neighbors), dtype=bool)
+        self._cmd_matched = False
+        self._held = None  # a measurement waiting for the command link (after a restart)
+        self._last_meas_wall = None
+        self._stale = self._ff_stale = False
+        self.stale_periods = 0
         if self.leader:
-            self.create_subscription(TwistStamped, topics.FEEDFORWARD, self._on_feedforward, qos.CONTROL)
-        self._index = {j: k for k, j in enumerate(self.spec.neighbors)}
+            self.create_subscription(TwistStamped, topics.FEEDFORWARD, self._on_feedforward, qos.CONTROL, raw=True)
+        steady = Clock(clock_type=ClockType.STEADY_TIME)
+        self.create_timer(0.005, self._release_held, clock=steady)
+        if self.meas_timeout > 0 and self.spec.dt > 0:
+            self.create_timer(self.spec.dt, self._check_stale, clock=steady)
+        resumed = self._load_funnel()
         self.get_logger().info(
             f"agent {i}: neighbours {list(self.spec.neighbors)}, law {self.spec.law}, "
-            f"control period {self.spec.dt * 1e3:g} ms{', leader' if self.leader else ''}")
+            f"control period {self.spec.dt * 1e3:g} ms{', leader' if self.leader else ''}"
+            f"{'; resumed its Algorithm 1 funnel of t = 0 from ' + self.state_file if resumed else ''}")
 
     # ------------------------------------------------------------------------------ parameters
     def _spec_from_parameters(self) -> AgentSpec:
@@ -109,34 +134,57 @@ class AgentNode(Node):
             law=law, k=k, robust=RobustParams(k=k, epsilon=eps, theta=theta, w=w), dt=dt, m=m, gain_cap_scale=cap)
 
     # -------------------------------------------------------------------------------- callbacks
-    def _fail(self, message: str, code: int = 1) -> None:
-        if self.failure is None:
-            self.failure = NodeFailed(message, code)
-            self.done.set_result(code)
-
-    def _on_neighbors(self, msg: PointCloud2) -> None:
-        ns = convert.stamp_to_ns(msg.header.stamp)
+    def _on_neighbors(self, data: bytes) -> None:
         try:
-            ids, rel = convert.msg_to_neighbors(msg, self.spec.m)
-        except ValueError as err:
-            return self._fail(f"bad neighbors message at {ns} ns: {err}")
-        if len(ids) != len(self._index) or set(ids.tolist()) != set(self._index):
-            return self._fail(f"measurement at {ns} ns has neighbours {ids.tolist()}, expected "
-                              f"{list(self.spec.neighbors)}")
-        ordered = np.empty_like(rel)
-        ordered[[self._index[j] for j in ids.tolist()]] = rel
-        if not np.all(np.isfinite(ordered)):
-            return self._fail(f"non-finite measurement at {ns} ns")
+            ns, rows = self.meas_codec.decode(data)
+            if self.rate_hz > 0:
+                raw.check_stamp(ns, self.rate_hz, self._newest_meas, self.get_clock().now().nanoseconds, self.lead_ns)
+        except raw.Invalid as err:
+            return self.drop(self.meas_topic, err)
+        self._newest_meas = ns
+        self._last_meas_wall = time.monotonic()
+        if not self._cmd_matched:  # only after a restart: the world may not hear us yet
+            self._cmd_matched = self.cmd_pub.get_subscription_count() > 0
+            if not self._cmd_matched:
+                self._held = (ns, rows)
+                return
+        self._measured(ns, rows)
+
+    def _release_held(self) -> None:
+        if self._held is not None and self.cmd_pub.get_subscription_count() > 0:
+            self._cmd_matched = True
+            held, self._held = self._held, None
+            self._measured(*held)
+
+    def _measured(self, ns: int, rows) -> None:
         if self.leader and self.wait_ff:
-            self._pending_meas[ns] = ordered
+            self._pending_meas[ns] = rows
             self._try_step(ns)
         else:
-            self._step(ns, ordered, self._latest_ff)
+            self._step(ns, rows, self._feedforward_for(ns))
 
-    def _on_feedforward(self, msg: TwistStamped) -> None:
-        ns = convert.stamp_to_ns(msg.header.stamp)
-        ff = convert.twist_to_vector(msg, self.spec.m)
-        self._latest_ff = ff
+    def _feedforward_for(self, ns: int) -> np.ndarray:
+        """Real time: the latest feedforward while it is fresh (measurement_timeout), else zero."""
+        if not self.leader:
+            return self._latest_ff
+        fresh = self._latest_ff_ns >= 0 and (self.meas_timeout <= 0 or ns - self._latest_ff_ns
+                                             <= convert.time_to_ns(self.meas_timeout))
+        if fresh == self._ff_stale:  # a transition
+            self._ff_stale = not fresh
+            self.publish_status(DiagnosticStatus.WARN if not fresh else DiagnosticStatus.OK,
+                                f"agent_{self.spec.agent}/feedforward",
+                                "stale feedforward: using zero" if not fresh else "feedforward fresh again")
+        return self._latest_ff if fresh else np.zeros(self.spec.m)
+
+    def _on_feedforward(self, data: bytes) -> None:
+        try:
+            ns, ff = self.ff_codec.decode(data)
+            if self.rate_hz > 0:
+                raw.check_stamp(ns, self.rate_hz, self._newest_ff, self.get_clock().now().nanoseconds, self.lead_ns)
+        except raw.Invalid as err:
+            return self.drop(self.ff_topic, err)
+        self._newest_ff = ns
+        self._latest_ff, self._latest_ff_ns = ff, ns
         if self.wait_ff:
             self._pending_ff[ns] = ff
             self._try_step(ns)
@@ -149,28 +197,82 @@ class AgentNode(Node):
                 for old in [s for s in pending if s < ns]:
                     del pending[old]
 
-    def _step(self, ns: int, relative: np.ndarray, feedforward: np.ndarray) -> None:
+    def _check_stale(self) -> None:
+        """Real time: no valid measurement for measurement_timeout -> command zero, every period."""
+        if self._last_meas_wall is None:
+            return
+        stale = time.monotonic() - self._last_meas_wall > self.meas_timeout
+        if stale != self._stale:
+            self._stale = stale
+            self.publish_status(DiagnosticStatus.WARN if stale else DiagnosticStatus.OK,
+                                f"agent_{self.spec.agent}/measurements",
+                                "stale measurements: commanding zero" if stale else "measurements fresh again")
+            if stale:  # one call site per severity: rclpy refuses a site whose severity changes
+                self.get_logger().warning(f"no valid measurement for {self.meas_timeout:g} s: commanding zero")
+            else:
+                self.get_logger().info("measurements fresh again")
+        if stale:
+            self.stale_periods += 1
+            self.cmd_pub.publish(self.cmd_codec.encode(self._newest_meas, (0.0, 0.0, 0.0)))
+
+    def _step(self, ns: int, rows, feedforward: np.ndarray) -> None:
         t = ns / 1e9
         first = self.controller.funnel is None
         try:
-            u, view = self.controller.command(t, relative)
+            u, view = self.controller.command(t, rows)
         except fn.InadmissibleInitialState as err:
             return self._fail(f"Algorithm 1 at t = {t:g} s: {err}", code=3)
         if first:
             self._log_funnel()
+            self._save_funnel()
         u = u + feedforward
-        stamp = convert.ns_to_stamp(ns)
         if not np.all(np.isfinite(u)):
-            self._report(stamp, t, view, diverged=True)
+            self._report(convert.ns_to_stamp(ns), t, view, diverged=True)
             u = np.zeros_like(u)
-        self.cmd_pub.publish(convert.vector_to_twist(stamp, self.frame, u))
+        self.cmd_pub.publish(self.cmd_codec.encode(ns, u))
         if self.edges_pub.get_subscription_count() > 0:  # monitoring: only built when someone listens
-            self.edges_pub.publish(convert.edges_to_msg(stamp, self.frame, self.spec.neighbors, view.e,
-                                                        view.e_lower, view.e_upper, view.margin))
+            rec = self.edges_codec.records
+            rec["id"], rec["e"], rec["e_lower"], rec["e_upper"], rec["margin"] = (
+                self.spec.neighbors, view.e, view.e_lower, view.e_upper, view.margin)
+            if np.all(np.isfinite(view.margin)):  # nothing non-finite is published
+                self.edges_pub.publish(self.edges_codec.encode(ns, rec))
         outside = view.outside
         if np.any(outside != self._outside):
-            self._report(stamp, t, view)
+            self._report(convert.ns_to_stamp(ns), t, view)
             self._outside = outside
+
+    # ---------------------------------------------------------------------- funnel state
+    _FUNNEL_FIELDS = ("d", "b_up", "b_lo", "rho0", "rho_inf", "a", "e_up0", "e_lo0")
+
+    def _save_funnel(self) -> None:
+        """Keep Algorithm 1's result where a restarted process of this agent finds it."""
+        if not self.state_file:
+            return
+        f = self.controller.funnel
+        state = {"agent": self.spec.agent, "neighbors": list(self.spec.neighbors),
+                 "funnel": {k: np.asarray(getattr(f, k), dtype=float).tolist() for k in self._FUNNEL_FIELDS}}
+        path = Path(self.state_file)
+        path.parent.mkdir(parents=True, exist_ok=True)
+        tmp = path.with_suffix(".tmp")
+        tmp.write_text(json.dumps(state))  # floats round-trip exactly (repr)
+        tmp.replace(path)
+
+    def _load_funnel(self) -> bool:
+        path = Path(self.state_file) if self.state_file else None
+        if path is None or not path.exists():
+            return False
+        try:
+            state = json.loads(path.read_text())
+            if state["agent"] != self.spec.agent or state["neighbors"] != list(self.spec.neighbors):
+                raise ValueError("it belongs to another agent or graph")
+            f = fn.Funnel(**{k: np.asarray(state["funnel"][k], dtype=float) for k in self._FUNNEL_FIELDS})
+        except (OSError, ValueError, KeyError, TypeError) as err:
+            raise NodeFailed(f"state_file {path}: unreadable funnel state ({err})", code=2) from None
+        self.controller.funnel = f
+        return True
+
+    def stats(self) -> dict:
+        return {**super().stats(), "stale_measurement_periods": self.stale_periods}
 
     def _log_funnel(self) -> None:
         """At start-up (after Algorithm 1): each edge's bounds and, for the PPC laws, from when
@@ -215,7 +317,23 @@ class AgentNode(Node):
 
 
 def main(args=None):
-    sys.exit(run_node(AgentNode, args))
+    """One agent (namespace given by `-r __ns:=/agent_<i>`), or, with `--agents 1,2,3`, several
+    agent nodes in this one process and executor, each in its own namespace /agent_<i> with
+    its own parameters (agents grouped per process, for machines with fewer cores than robots)."""
+    from rclpy.utilities import remove_ros_args
+
+    argv = sys.argv if args is None else args
+    plain = remove_ros_args(argv)
+    ids = []
+    if "--agents" in plain:
+        try:
+            ids = [int(x) for x in plain[plain.index("--agents") + 1].split(",")]
+        except (IndexError, ValueError):
+            print("error: --agents needs a comma-separated list of agent ids, e.g. --agents 1,2,3", file=sys.stderr)
+            sys.exit(2)
+    if not ids:
+        sys.exit(run_nodes([AgentNode], argv))
+    sys.exit(run_nodes([lambda i=i: AgentNode(namespace=f"/agent_{i}") for i in ids], argv))
 
 
 if __name__ == "__main__":

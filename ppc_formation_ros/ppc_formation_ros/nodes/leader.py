@@ -4,7 +4,8 @@ Like an operator's radio command, it is given the leader's orientation: it reads
 /world/poses and publishes R_L^T n v_d(t_k) on /agent_<L>/feedforward, stamped t_k, for every
 pose message stamped t_k. It is not part of the decentralized law. Its /world/poses
 subscription is created only once the feedforward link is matched, so a world that waits for
-its poses subscriber knows the leader's link is up.
+its poses subscriber knows the leader's link is up. An invalid /world/poses message is dropped
+and counted (nodes/base.py); the leader then publishes nothing for that step.
 """
 from __future__ import annotations
 
@@ -12,26 +13,25 @@ import sys
 
 from geometry_msgs.msg import PoseArray, TwistStamped
 from rclpy.clock import Clock, ClockType
-from rclpy.node import Node
-from rclpy.task import Future
+import numpy as np
 
-from ppc_formation_msgs_py import convert, frames, qos, topics
+from ppc_formation_msgs_py import convert, frames, qos, raw, topics
 
 from ..core.errors import ScenarioError
 from ..core.scenario import load_scenario
+from .base import PPCNode
 from .params import declare, reject_changes
 from .spin import NodeFailed, run_node
 
 
-class LeaderNode(Node):
+class LeaderNode(PPCNode):
     def __init__(self, **kwargs):
         super().__init__("leader", **kwargs)
-        self.done = Future()
-        self.failure = None
         path = declare(self, "scenario", "", "scenario YAML file with a `leader` section")
+        rate = declare(self, "rate_hz", 0.0, "the run's control rate in Hz (0: the scenario's)", min_value=0.0)
         reject_changes(self)
         try:
-            sc = load_scenario(path)
+            sc = load_scenario(path).with_overrides(rate_hz=rate or None)
         except ScenarioError as err:
             raise NodeFailed(str(err), code=2) from None
         if sc.leader is None:
@@ -40,6 +40,8 @@ class LeaderNode(Node):
         self.agent = sc.leader
         self.frame = frames.agent_frame(self.agent)
         self.pub = self.create_publisher(TwistStamped, topics.feedforward(self.agent), qos.CONTROL)
+        self.codec = raw.TwistCodec(self.frame, sc.m)
+        self._newest = -1
         # a steady-clock timer: with use_sim_time, a ROS-time timer would wait for /clock, which
         # the world publishes only once this link is up
         self._wait = self.create_timer(0.02, self._subscribe_when_matched, clock=Clock(clock_type=ClockType.STEADY_TIME))
@@ -48,13 +50,19 @@ class LeaderNode(Node):
     def _subscribe_when_matched(self) -> None:
         if self.pub.get_subscription_count() >= 1:
             self._wait.cancel()
-            self.create_subscription(PoseArray, topics.WORLD_POSES, self._on_poses, qos.STATE)
+            self.create_subscription(PoseArray, topics.WORLD_POSES, self._on_poses, qos.STATE, raw=True)
 
-    def _on_poses(self, msg: PoseArray) -> None:
-        t = convert.stamp_to_time(msg.header.stamp)
-        r = convert.quaternion_to_rotation(msg.poses[self.agent - 1].orientation, self.sc.m)
-        ff_world = self.sc.n * self.sc.v_d.value(t)
-        self.pub.publish(convert.vector_to_twist(msg.header.stamp, self.frame, r.T @ ff_world))
+    def _on_poses(self, data: bytes) -> None:
+        try:
+            ns, _, rot = raw.decode_poses(data, self.sc.n, self.sc.m, frames.WORLD)
+            raw.check_stamp(ns, self.sc.rate_hz, self._newest, ns, 0)  # on the grid and newer
+        except raw.Invalid as err:
+            return self.drop(topics.WORLD_POSES, err)
+        self._newest = ns
+        ff_world = self.sc.n * self.sc.v_d.value(ns / 1e9)
+        ff = rot[self.agent - 1].T @ ff_world
+        if np.all(np.isfinite(ff)):
+            self.pub.publish(self.codec.encode(ns, ff))
 
 
 def main(args=None):

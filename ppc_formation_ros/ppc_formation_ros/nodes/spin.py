@@ -12,6 +12,7 @@ import sys
 import rclpy
 from rclpy.executors import ExternalShutdownException
 from rclpy.experimental import EventsExecutor
+from rclpy.task import Future
 
 
 class NodeFailed(RuntimeError):
@@ -25,39 +26,63 @@ class NodeFailed(RuntimeError):
 def run_node(factory, args=None) -> int:
     """Build the node, spin it until its `done` Future completes (with the exit code) or the
     process is interrupted, then clean up. Returns the process exit code."""
+    return run_nodes([factory], args)
+
+
+def run_nodes(factories, args=None) -> int:
+    """Several nodes in one process and one executor (agents grouped per process): spin until
+    any node's `done` completes (a node that finishes or fails ends the process) or the process
+    is interrupted. Returns the exit code of the first node that finished."""
     faulthandler.register(signal.SIGUSR1, all_threads=True)  # `kill -USR1` dumps every stack to stderr
     rclpy.init(args=args)
-    node = executor = None
+    nodes = []
+    executor = None
     code = 0
     try:
-        node = factory()
+        for factory in factories:
+            nodes.append(factory())
         executor = EventsExecutor()
-        executor.add_node(node)
-        done = node.done
+        for node in nodes:
+            executor.add_node(node)
+        done = nodes[0].done if len(nodes) == 1 else _first_of([n.done for n in nodes])
         # rclpy 7.1.6's EventsExecutor.spin_until_future_complete(f) with no timeout never
         # returns and never runs a callback (measured); with a timeout it works.
         while not done.done():
             executor.spin_until_future_complete(done, timeout_sec=0.5)
         code = done.result()
-        failure = getattr(node, "failure", None)
-        if failure is not None:
-            raise failure
+        for node in nodes:
+            failure = getattr(node, "failure", None)
+            if failure is not None:
+                raise failure
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
     except NodeFailed as err:
-        print(f"[{getattr(node, 'get_name', lambda: 'node')()}] error: {err}", file=sys.stderr, flush=True)
+        name = nodes[-1].get_fully_qualified_name() if nodes else "node"
+        for node in nodes:
+            if getattr(node, "failure", None) is err:
+                name = node.get_fully_qualified_name()
+        print(f"[{name}] error: {err}", file=sys.stderr, flush=True)
         code = err.code
     finally:
-        # Stop the executor before destroying the node: destroying entities that the
+        # Stop the executor before destroying the nodes: destroying entities that the
         # EventsExecutor still holds can block forever in rclpy 7.1.6 (seen: a hang in
         # EventHandler.__exit__ during destroy_node after SIGINT).
         if executor is not None:
-            executor.remove_node(node)
+            for node in nodes:
+                executor.remove_node(node)
             executor.shutdown(timeout_sec=2.0)
-        if node is not None:
+        for node in nodes:
             closing = getattr(node, "on_shutdown", None)  # e.g. the recorder closes its bag
             if closing is not None:
                 closing()
             node.destroy_node()
         rclpy.try_shutdown()
     return code
+
+
+def _first_of(futures) -> Future:
+    """A Future done with the result of whichever of `futures` completes first."""
+    first = Future()
+    for f in futures:
+        f.add_done_callback(lambda g: first.done() or first.set_result(g.result()))
+    return first

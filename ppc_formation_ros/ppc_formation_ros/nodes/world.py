@@ -12,7 +12,18 @@ Modes:
 - realtime: a wall-clock timer at rate_hz; each step holds the latest command of each agent
   (zero-order hold) and the node measures each measurement -> command latency.
 
-At the end it writes `output` (npz: t, q, rotations, wall time, latencies) and exits 0.
+At the end it writes `output` (npz: t, q, rotations, wall time, latencies, stale steps) and
+exits 0. Stopped before the end (SIGINT, a failed agent), it writes the steps done so far,
+marked partial, so that the launcher can still write the run's summary and trajectory.
+
+Faults (docs/reliability.md): every command is validated (ppc_formation_msgs_py.raw) and an
+invalid one is dropped and counted, never applied. In real time a command older than
+`command_timeout` is not applied: that robot's velocity is zero (the disturbance still acts)
+and the steps are counted per agent. In lockstep the world waits for every agent; an agent
+whose process was restarted gets the current step's measurement again once its links are
+matched, so a crash and restart leaves the trajectory unchanged. With `on_agent_loss` =
+`zero`, an agent that has not answered for `agent_loss_timeout` s is taken as stopped: its
+velocity is zero from then on and the others go on.
 """
 from __future__ import annotations
 
@@ -20,31 +31,30 @@ import sys
 import time
 
 import numpy as np
+from diagnostic_msgs.msg import DiagnosticStatus
 from geometry_msgs.msg import PoseArray, TwistStamped
 from rclpy.clock import Clock, ClockType
-from rclpy.node import Node
-from rclpy.task import Future
 from rosgraph_msgs.msg import Clock as ClockMsg
 from sensor_msgs.msg import PointCloud2
 
-from ppc_formation_msgs_py import convert, frames, qos, topics
+from ppc_formation_msgs_py import convert, frames, qos, raw, topics
 
 from ..core.errors import ScenarioError
 from ..core.feasibility import analyze
-from ..core.rotations import draw_rotations, local_measurements
+from ..core.rotations import draw_rotations
 from ..core.scenario import load_scenario
 from ..core.simulate import plant_step, sample_time
+from .base import PPCNode
 from .params import declare, reject_changes
 from .spin import NodeFailed, run_node
 
 MODES = ("lockstep", "realtime")
+LOSS_POLICIES = ("wait", "zero")
 
 
-class WorldNode(Node):
+class WorldNode(PPCNode):
     def __init__(self, **kwargs):
         super().__init__("world", **kwargs)
-        self.done = Future()
-        self.failure = None
         path = declare(self, "scenario", "", "scenario YAML file (config/README.md)")
         self.mode = declare(self, "mode", "lockstep", f"one of {', '.join(MODES)}")
         rate = declare(self, "rate_hz", 0.0, "control rate in Hz (0: the scenario's)", min_value=0.0)
@@ -60,9 +70,17 @@ class WorldNode(Node):
         self.extra_subs = declare(self, "extra_subscribers", 0, "nodes besides the agents and the leader (a recorder) "
                                   "that subscribe to every world topic; the first step waits for them", min_value=0)
         law = declare(self, "law", "", "the agents' law, for the feasibility report (empty: the scenario's)")
+        cmd_timeout = declare(self, "command_timeout", -1.0, "real time: s after which a robot's last command is "
+                              "stale and its velocity zero (< 0: 3 control periods)")
+        self.on_loss = declare(self, "on_agent_loss", "wait", "lockstep: 'wait' for an agent that stopped answering "
+                               "(it may be restarted), or 'zero' its velocity after agent_loss_timeout and go on")
+        self.loss_timeout = declare(self, "agent_loss_timeout", 2.0, "lockstep, on_agent_loss 'zero': s (wall) "
+                                    "without an answer before an agent is taken as stopped", min_value=0.0)
         reject_changes(self)
         if self.mode not in MODES:
             raise NodeFailed(f"mode: must be one of {list(MODES)}, got {self.mode!r}", code=2)
+        if self.on_loss not in LOSS_POLICIES:
+            raise NodeFailed(f"on_agent_loss: must be one of {list(LOSS_POLICIES)}, got {self.on_loss!r}", code=2)
         try:
             sc = load_scenario(path)
             sc = sc.with_overrides(method="sampled", rate_hz=rate or None, duration=duration or None,
@@ -76,6 +94,11 @@ class WorldNode(Node):
         self.quaternions = [convert.rotation_to_quaternion(r) for r in self.rotations]
         self.disturbance = sc.scaled_disturbance()
         self.neighbors = [sc.formation.neighbors(i) for i in range(1, n + 1)]
+        # every agent's measurements at once: rows of (owner, neighbour), owner by owner
+        self._owner = np.concatenate([np.full(len(nb), i) for i, nb in enumerate(self.neighbors)]).astype(np.intp)
+        self._other = np.concatenate([np.asarray(nb, dtype=np.intp) - 1 for nb in self.neighbors])
+        self._slices = np.cumsum([0] + [len(nb) for nb in self.neighbors])
+        self._rot_owner = self.rotations[self._owner]
         self.n_steps = sc.steps
         self.q = np.empty((self.n_steps + 1, n, m))
         self.q[0] = sc.q0
@@ -85,6 +108,12 @@ class WorldNode(Node):
         self.k = 0
         self.u = np.zeros((n, m))  # latest world-frame command of each agent
         self.received = np.zeros(n, dtype=bool)
+        self.gone = np.zeros(n, dtype=bool)  # on_agent_loss 'zero': taken as stopped
+        self.cmd_step = np.full(n, -1)  # real time: the step each held command answers
+        self.cmd_timeout_steps = (3 if cmd_timeout < 0 else cmd_timeout * sc.rate_hz)
+        self.stale = np.zeros(n, dtype=bool)
+        self.stale_steps = np.zeros(n, dtype=np.int64)
+        self._links = None  # lockstep: matched counts per agent, to notice a restarted one
         self.sent_wall = np.full(self.n_steps + 1, np.nan)
         self.latency = np.full((self.n_steps + 1, n), np.nan)
         self.started = False
@@ -92,10 +121,14 @@ class WorldNode(Node):
 
         self.clock_pub = self.create_publisher(ClockMsg, topics.CLOCK, qos.CLOCK)
         self.poses_pub = self.create_publisher(PoseArray, topics.WORLD_POSES, qos.STATE)
+        self.poses_codec = raw.PosesCodec(frames.WORLD, self.quaternions)
         self.meas_pubs = [self.create_publisher(PointCloud2, topics.neighbors(i), qos.CONTROL)
                           for i in range(1, n + 1)]
+        self.meas_codecs = [raw.NeighborsCodec(frames.agent_frame(i), self.neighbors[i - 1], m)
+                            for i in range(1, n + 1)]
+        self.cmd_codecs = [raw.TwistCodec(frames.agent_frame(i), m) for i in range(1, n + 1)]
         self.cmd_subs = [self.create_subscription(TwistStamped, topics.cmd_vel(i),
-                                                  lambda msg, a=i: self._on_cmd(a, msg), qos.CONTROL)
+                                                  lambda data, a=i: self._on_cmd(a, data), qos.CONTROL, raw=True)
                          for i in range(1, n + 1)]
         self._steady = Clock(clock_type=ClockType.STEADY_TIME)  # the world is the clock: its timers are wall time
         self._t_created = time.monotonic()
@@ -103,6 +136,9 @@ class WorldNode(Node):
         self._last_step_change = time.monotonic()
         self._start_timer = self.create_timer(0.02, self._check_matched, clock=self._steady)
         self._watch = self.create_timer(0.5, self._watchdog, clock=self._steady)
+        self._last_wait_check = None
+        if self.mode == "lockstep":
+            self.create_timer(0.02, self._check_waiting, clock=self._steady)
         for line in analyze(sc, sc.rate_hz, law or None).lines():
             self.get_logger().info(line)
         self.get_logger().info(
@@ -144,57 +180,128 @@ class WorldNode(Node):
 
     # ---------------------------------------------------------------------------- stepping
     def _publish_step(self, k: int) -> None:
-        stamp = convert.ns_to_stamp(self.ns[k])
+        ns = self.ns[k]
         q = self.q[k]
         if k % self.clock_every == 0 or k == self.n_steps:
-            self.clock_pub.publish(ClockMsg(clock=stamp))
-        self.poses_pub.publish(convert.poses_to_msg(stamp, frames.WORLD, q, None, self.quaternions))
+            self.clock_pub.publish(raw.clock_bytes(ns))
+        self.poses_pub.publish(self.poses_codec.encode(ns, q))
         self.sent_wall[k] = time.perf_counter()
         if k == self.n_steps:
             return
-        for i in range(1, self.sc.n + 1):
-            rel = local_measurements(q, self.rotations, i, self.neighbors[i - 1])
-            self.meas_pubs[i - 1].publish(convert.neighbors_to_msg(stamp, frames.agent_frame(i),
-                                                                   self.neighbors[i - 1], rel))
+        rel = self._measurements(q)
+        sl = self._slices
+        for a, (pub, codec) in enumerate(zip(self.meas_pubs, self.meas_codecs)):
+            pub.publish(codec.encode(ns, rel[sl[a]:sl[a + 1]]))
+
+    def _measurements(self, q: np.ndarray) -> np.ndarray:
+        """Every agent's z_ij = R_i^T (q_j - q_i), stacked owner by owner (core.rotations'
+        local_measurements, for all agents in one product)."""
+        return np.einsum("ek,ekc->ec", q[self._other] - q[self._owner], self._rot_owner)
 
     def _advance(self) -> None:
         """q_{k+1} from q_k and the held commands; then publish step k+1 (or finish)."""
         k = self.k
-        self.q[k + 1] = plant_step(self.q[k], self.t[k], self.t[k + 1], self.u, self.disturbance)
+        u = self.u
+        if self.mode == "realtime":
+            self._expire_commands()
+        if self.gone.any() or self.stale.any():
+            u = np.where((self.gone | self.stale)[:, None], 0.0, u)
+            self.stale_steps += self.gone | self.stale
+        self.q[k + 1] = plant_step(self.q[k], self.t[k], self.t[k + 1], u, self.disturbance)
         if not np.all(np.isfinite(self.q[k + 1])):
             return self._fail(f"non-finite state at t = {self.t[k + 1]:g} s")
         self.k = k + 1
-        self.received[:] = False
+        self.received[:] = self.gone
         self._last_step_change = time.monotonic()
         self._publish_step(self.k)
         self._progress()
         if self.k == self.n_steps:
-            self._finish()
+            self._finish_run()
 
-    def _on_cmd(self, agent: int, msg: TwistStamped) -> None:
+    def _expire_commands(self) -> None:
+        """Real time: a command answering a step more than command_timeout ago is stale."""
+        stale = (self.k - self.cmd_step) > self.cmd_timeout_steps
+        for a in np.flatnonzero(stale != self.stale):
+            s = bool(stale[a])
+            self.publish_status(DiagnosticStatus.WARN if s else DiagnosticStatus.OK, f"world/command/agent_{a + 1}",
+                                "stale command: velocity zero" if s else "commands fresh again",
+                                stamp=convert.ns_to_stamp(self.ns[self.k]), t=float(self.t[self.k]))
+            line = f"t = {self.t[self.k]:.3f} s: agent {a + 1}'s command is " + ("stale: its velocity is zero" if s
+                                                                                else "fresh again")
+            if s:  # one call site per severity: rclpy refuses a site whose severity changes
+                self.get_logger().warning(line)
+            else:
+                self.get_logger().info(line)
+        self.stale = stale
+
+    def _on_cmd(self, agent: int, data: bytes) -> None:
+        a = agent - 1
+        try:
+            ns, u_local = self.cmd_codecs[a].decode(data)
+            k = self._step_of(ns)
+        except raw.Invalid as err:
+            return self.drop(topics.cmd_vel(agent), err)
         if not self.started or self.k >= self.n_steps:
             return
-        ns = convert.stamp_to_ns(msg.header.stamp)
-        a = agent - 1
-        u_local = convert.twist_to_vector(msg, self.sc.m)
         if self.mode == "realtime":
-            k = self._step_of(ns)
-            if k is not None and np.isnan(self.latency[k, a]):
+            if k > self.k:
+                return self.drop(topics.cmd_vel(agent), raw.Invalid("stamp_future", f"answers step {k}, now {self.k}"))
+            if k <= self.cmd_step[a]:
+                return self.drop(topics.cmd_vel(agent), raw.Invalid("stamp_past", f"answers step {k}, "
+                                                                    f"already have {self.cmd_step[a]}"))
+            if np.isnan(self.latency[k, a]):
                 self.latency[k, a] = time.perf_counter() - self.sent_wall[k]
             self.u[a] = self.rotations[a] @ u_local
+            self.cmd_step[a] = k
             return
-        if ns != self.ns[self.k]:
-            self.get_logger().warning(f"agent {agent}: command stamped {ns} ns ignored (step {self.k} is "
-                                      f"{self.ns[self.k]} ns)")
-            return
+        if k != self.k:
+            reason = "stamp_past" if k < self.k else "stamp_future"
+            return self.drop(topics.cmd_vel(agent), raw.Invalid(reason, f"answers step {k}, the current step is {self.k}"))
+        if self.received[a]:
+            return self.drop(topics.cmd_vel(agent), raw.Invalid("stamp_past", f"a second command for step {k}"))
         self.u[a] = self.rotations[a] @ u_local
         self.received[a] = True
         if self.received.all():
             self._advance()
 
-    def _step_of(self, ns: int):
+    def _step_of(self, ns: int) -> int:
+        """The step a stamp names; Invalid unless it is one of this run's sample times."""
         k = int(round(ns / 1e9 * self.sc.rate_hz))
-        return k if 0 <= k <= self.n_steps and self.ns[k] == ns else None
+        if not (0 <= k <= self.n_steps and self.ns[k] == ns):
+            raise raw.Invalid("stamp_grid", f"stamp {ns} ns is not a sample time of this run")
+        return k
+
+    def _check_waiting(self) -> None:
+        """Lockstep: an agent process that was restarted gets the current step again once its
+        links are matched; with on_agent_loss 'zero', an agent silent for agent_loss_timeout is
+        taken as stopped."""
+        if not self.started or self.k >= self.n_steps or self.received.all():
+            return
+        waited = time.monotonic() - self._last_step_change
+        if waited < 0.05:
+            return
+        if self._links is None:
+            self._links = [self._link_counts(a) for a in range(self.sc.n)]
+        for a in np.flatnonzero(~self.received):
+            counts = self._link_counts(a)
+            if counts[0] > self._links[a][0] and counts[1] > self._links[a][1]:
+                self.get_logger().info(f"agent {a + 1} rejoined (new endpoints matched): sending step {self.k} again")
+                rel = self._measurements(self.q[self.k])[self._slices[a]:self._slices[a + 1]]
+                self.meas_pubs[a].publish(self.meas_codecs[a].encode(self.ns[self.k], rel))
+            self._links[a] = counts
+            if self.on_loss == "zero" and waited > self.loss_timeout and not self.gone[a]:
+                self.gone[a] = True
+                self.publish_status(DiagnosticStatus.WARN, f"world/command/agent_{a + 1}",
+                                    "agent stopped answering: velocity zero", stamp=convert.ns_to_stamp(self.ns[self.k]))
+                self.get_logger().warning(f"agent {a + 1} has not answered step {self.k} for {waited:.1f} s: "
+                                          f"taken as stopped, velocity zero from t = {self.t[self.k]:.3f} s")
+        if self.gone.any():
+            self.received |= self.gone
+            if self.received.all():
+                self._advance()
+
+    def _link_counts(self, a: int) -> tuple[int, int]:
+        return self.meas_pubs[a].get_subscription_count(), self.cmd_subs[a].get_publisher_count()
 
     def _tick(self) -> None:
         if self.k < self.n_steps:
@@ -217,21 +324,34 @@ class WorldNode(Node):
             missing = [i + 1 for i in range(self.sc.n) if not self.received[i]]
             self._fail(f"no progress for {self.step_timeout:g} s at step {self.k}: no command yet from agents {missing}")
 
-    def _finish(self) -> None:
+    def _finish_run(self) -> None:
         self.wall_end = time.perf_counter()
-        if self.output:
-            np.savez(self.output, t=self.t, q=self.q, rotations=self.rotations,
-                     wall_time_s=self.wall_end - self.wall_start, steps=self.n_steps,
-                     latency_s=self.latency if self.mode == "realtime" else np.zeros((0, self.sc.n)),
-                     mode=self.mode, frame_seed=-1 if self.sc.frame_seed is None else self.sc.frame_seed)
+        self._write_output()
         self.get_logger().info(f"done: {self.n_steps} steps in {self.wall_end - self.wall_start:.3f} s")
-        self.done.set_result(0)
+        self._finish(0)
 
-    def _fail(self, message: str, code: int = 1) -> None:
-        if self.failure is None:
-            self.failure = NodeFailed(message, code)
-            if not self.done.done():
-                self.done.set_result(code)
+    def _write_output(self) -> None:
+        """t, q and the figures of the steps done (all of them, unless stopped early: partial)."""
+        if not self.output or self._written:
+            return
+        self._written = True
+        k = self.k
+        end = self.wall_end or time.perf_counter()
+        np.savez(self.output, t=self.t[:k + 1], q=self.q[:k + 1], rotations=self.rotations,
+                 wall_time_s=end - self.wall_start if self.wall_start else 0.0, steps=k,
+                 partial=k < self.n_steps, stale_command_steps=self.stale_steps,
+                 latency_s=self.latency[:k + 1] if self.mode == "realtime" else np.zeros((0, self.sc.n)),
+                 mode=self.mode, frame_seed=-1 if self.sc.frame_seed is None else self.sc.frame_seed)
+
+    _written = False
+
+    def on_shutdown(self) -> None:
+        if self.started:
+            self._write_output()  # stopped early: the steps done so far, marked partial
+        super().on_shutdown()
+
+    def stats(self) -> dict:
+        return {**super().stats(), "stale_command_steps": self.stale_steps.tolist()}
 
 
 def main(args=None):

@@ -1,4 +1,5 @@
-"""Isolating ROS runs: a unique ROS_DOMAIN_ID per run, and discovery limited to this machine.
+"""Isolating ROS runs: a unique ROS_DOMAIN_ID per run, and discovery limited to this machine
+(or, past what LOCALHOST holds, to a Discovery Server of the run's own: discovery.py).
 
 A domain id is held by an exclusive lock on a file under the system's temp directory for as
 long as the run lasts, so two runs or tests on one machine never share a domain. Nothing here
@@ -45,6 +46,8 @@ def isolated_env(domain: int, base: dict | None = None) -> dict:
     env["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
     env.pop("ROS_LOCALHOST_ONLY", None)  # deprecated on Jazzy, and it would override the range
     env.pop("ROS_STATIC_PEERS", None)
+    env.pop("ROS_DISCOVERY_SERVER", None)  # only a run's own server (discovery.py), never an inherited one
+    env.pop("ROS_SUPER_CLIENT", None)
     env.setdefault("RMW_IMPLEMENTATION", "rmw_fastrtps_cpp")
     env["PYTHONUNBUFFERED"] = "1"
     return env

@@ -1,0 +1,268 @@
+"""The hot topics as raw CDR bytes: encoders and validating decoders (docs/conventions.md "Wire").
+
+rclpy's `Publisher.publish(bytes)` sends pre-serialized CDR unchanged, and a subscription
+created with `raw=True` hands its callback the bytes. Building a message object, then
+serializing it, costs several times what the control law does (docs/performance.md), so the
+world, the agents and the leader exchange bytes built here.
+
+The bytes are exactly `rclpy.serialization.serialize_message` of the equivalent message (a test
+checks it byte for byte, and that rosbags decodes them): each codec serializes one prototype
+message with rclpy at construction and then only patches the fields that change (the stamp,
+the point data, the vector). Everything before, between and after is the prototype's, so the
+layout (frame id, PointField list, sizes, flags) can never drift from the standard one.
+
+Decoding is validation: a message whose bytes match the prototype's fixed parts is read in a
+few microseconds; anything else is deserialized with rclpy and classified, and a message that
+is not what the topic's convention says raises `Invalid` with one of `REASONS`.
+"""
+from __future__ import annotations
+
+import math
+import struct
+
+import numpy as np
+from geometry_msgs.msg import PoseArray, TwistStamped
+from rclpy.serialization import deserialize_message, serialize_message
+from sensor_msgs.msg import PointCloud2
+
+from . import convert
+
+#: Why a message was dropped. Every node counts drops per reason (summary.json `dropped_messages`).
+REASONS = {
+    "malformed": "the bytes do not deserialize as the topic's type (truncated or garbage)",
+    "layout": "wrong PointCloud2 fields, types, point size or flags for the topic",
+    "frame_id": "the header's frame_id is not the topic's frame",
+    "empty": "a measurement with no points",
+    "neighbor_ids": "the ids are not exactly the agent's neighbours, each once",
+    "non_finite": "a NaN or infinite number",
+    "stamp_past": "a stamp older than the current step",
+    "stamp_future": "a stamp ahead of the run's clock",
+    "stamp_grid": "a stamp that is not a sample time k / rate of the run",
+    "size": "the wrong number of poses for the formation",
+}
+
+_STAMP = struct.Struct("<iI")  # builtin_interfaces/Time right after the 4-byte encapsulation header
+_STAMP_AT = 4
+_NS = 1_000_000_000
+
+
+class Invalid(ValueError):
+    """A message that must be dropped; `reason` is a key of REASONS."""
+
+    def __init__(self, reason: str, detail: str = ""):
+        super().__init__(f"{reason}: {detail or REASONS[reason]}")
+        self.reason = reason
+
+
+def _stamp_bytes(ns: int) -> bytes:
+    return _STAMP.pack(ns // _NS, ns % _NS)
+
+
+def stamp_ns(data: bytes) -> int:
+    """The header stamp of any of our stamped messages' bytes (it leads the CDR body)."""
+    sec, nsec = _STAMP.unpack_from(data, _STAMP_AT)
+    return sec * _NS + nsec
+
+
+class _Template:
+    """A prototype's bytes split around one patched region [start, end) after the stamp."""
+
+    def __init__(self, proto: bytes, start: int, end: int):
+        self.proto, self.start, self.end = proto, start, end
+        self.head = proto[:_STAMP_AT]
+        self.middle = proto[_STAMP_AT + _STAMP.size:start]
+        self.tail = proto[end:]
+
+    def build(self, ns: int, payload: bytes) -> bytes:
+        return b"".join((self.head, _stamp_bytes(ns), self.middle, payload, self.tail))
+
+    def matches(self, data: bytes) -> bool:
+        """Same length and the same bytes everywhere but the stamp and the patched region."""
+        p, s, e = self.proto, self.start, self.end
+        return (len(data) == len(p) and data[:_STAMP_AT] == self.head
+                and data[_STAMP_AT + _STAMP.size:s] == self.middle and data[e:] == self.tail)
+
+
+# ------------------------------------------------------------------------------ point clouds
+
+class CloudCodec:
+    """A PointCloud2 with a fixed frame, fixed fields (convert.NEIGHBOR_FIELDS or EDGE_FIELDS)
+    and a fixed number of points, as bytes."""
+
+    def __init__(self, frame: str, fields, count: int):
+        self.frame, self.fields, self.count = frame, fields, count
+        self.dtype = convert._dtype(fields)
+        proto = serialize_message(convert._cloud(convert.ns_to_stamp(0), frame, fields,
+                                                 np.zeros(count, dtype=self.dtype)))
+        size = self.dtype.itemsize * count
+        end = len(proto) - 1  # the data are followed only by is_dense (one byte)
+        start = end - size
+        if proto[start - 4:start] != struct.pack("<I", size):
+            raise RuntimeError("unexpected PointCloud2 CDR layout")  # the standard type changed
+        self.template = _Template(proto, start, end)
+        self.records = np.zeros(count, dtype=self.dtype)
+
+    def encode(self, ns: int, records: np.ndarray) -> bytes:
+        return self.template.build(ns, np.ascontiguousarray(records, dtype=self.dtype).tobytes())
+
+    def decode(self, data: bytes) -> tuple[int, np.ndarray]:
+        """(stamp ns, structured records) of a cloud with exactly this codec's layout, frame and
+        point count, else Invalid (malformed, layout, frame_id, empty or neighbor_ids)."""
+        if self.template.matches(data):
+            return stamp_ns(data), np.frombuffer(data, dtype=self.dtype, count=self.count,
+                                                 offset=self.template.start)
+        msg = _deserialize(data, PointCloud2)
+        if msg.header.frame_id != self.frame:
+            raise Invalid("frame_id", f"frame_id {msg.header.frame_id!r}, expected {self.frame!r}")
+        if msg.width * msg.height == 0:
+            raise Invalid("empty")
+        try:
+            rec = convert._records(msg, self.fields)
+        except ValueError as err:
+            raise Invalid("layout", str(err)) from None
+        if len(rec) != self.count:
+            raise Invalid("neighbor_ids", f"{len(rec)} points, expected {self.count}")
+        return convert.stamp_to_ns(msg.header.stamp), rec  # a valid layout we did not build (never seen)
+
+
+class NeighborsCodec:
+    """/agent_<i>/neighbors: one point per neighbour j with x, y, z = R_i^T (q_j - q_i), id = j."""
+
+    def __init__(self, frame: str, neighbors, m: int):
+        self.m = m
+        self.ids = tuple(int(j) for j in neighbors)
+        self.cloud = CloudCodec(frame, convert.NEIGHBOR_FIELDS, len(self.ids))
+        self._rec = np.zeros(len(self.ids), dtype=self.cloud.dtype)
+        self._rec["id"] = self.ids
+        self._values = struct.Struct("<" + "dddI" * len(self.ids))
+        self._order = {j: k for k, j in enumerate(self.ids)}
+
+    def encode(self, ns: int, relative: np.ndarray) -> bytes:
+        rec = self._rec
+        for c, name in enumerate("xyz"[: self.m]):
+            rec[name] = relative[:, c]
+        return self.cloud.encode(ns, rec)
+
+    def decode(self, data: bytes) -> tuple[int, list[list[float]]]:
+        """(stamp ns, rows) with rows[k] = the m coordinates of neighbour self.ids[k], as floats.
+        Raises Invalid for anything but exactly the neighbours, each once, all finite."""
+        if self.cloud.template.matches(data):  # the fast path: our own layout, read as floats
+            ns = stamp_ns(data)
+            v = self._values.unpack_from(data, self.cloud.template.start)
+            ids = v[3::4]
+            rows = [list(v[4 * k: 4 * k + self.m]) for k in range(len(ids))]
+        else:
+            ns, rec = self.cloud.decode(data)
+            ids = tuple(int(x) for x in rec["id"])
+            rows = [[float(rec[name][k]) for name in "xyz"[: self.m]] for k in range(len(ids))]
+        if ids != self.ids:
+            if sorted(ids) != sorted(self.ids):
+                raise Invalid("neighbor_ids", f"ids {list(ids)}, expected {list(self.ids)}")
+            ordered = [None] * len(ids)
+            for j, row in zip(ids, rows):
+                ordered[self._order[j]] = row
+            rows = ordered
+        if not all(math.isfinite(x) for row in rows for x in row):
+            raise Invalid("non_finite")
+        return ns, rows
+
+
+# ------------------------------------------------------------------------------------ twists
+
+class TwistCodec:
+    """TwistStamped with a fixed frame: `linear` carries the vector; angular is zero when we
+    encode and ignored when we decode (it is never applied). In 2D, linear.z is ignored."""
+
+    _VEC = struct.Struct("<3d")
+
+    def __init__(self, frame: str, m: int):
+        self.frame, self.m = frame, m
+        proto = serialize_message(convert.vector_to_twist(convert.ns_to_stamp(0), frame, [0.0] * 3))
+        start = len(proto) - 48  # linear then angular, 3 float64 each, at the end
+        self.template = _Template(proto, start, start + 24)
+
+    def encode(self, ns: int, v) -> bytes:
+        x, y = float(v[0]), float(v[1])
+        z = float(v[2]) if len(v) > 2 else 0.0
+        return self.template.build(ns, self._VEC.pack(x, y, z))
+
+    def decode(self, data: bytes) -> tuple[int, np.ndarray]:
+        """(stamp ns, linear[:m]); Invalid if malformed, of another frame or non-finite."""
+        if self.template.matches(data):
+            ns, lin = stamp_ns(data), self._VEC.unpack_from(data, self.template.start)
+        else:
+            msg = _deserialize(data, TwistStamped)
+            if msg.header.frame_id != self.frame:
+                raise Invalid("frame_id", f"frame_id {msg.header.frame_id!r}, expected {self.frame!r}")
+            lin = (msg.twist.linear.x, msg.twist.linear.y, msg.twist.linear.z)
+            ns = convert.stamp_to_ns(msg.header.stamp)
+        v = lin[: self.m]
+        if not all(math.isfinite(x) for x in v):
+            raise Invalid("non_finite")
+        return ns, np.array(v)
+
+
+# ------------------------------------------------------------------------------------- poses
+
+class PosesCodec:
+    """/world/poses: n poses (positions change, the frames' quaternions are fixed)."""
+
+    def __init__(self, frame: str, quaternions):
+        self.n = len(quaternions)
+        proto = serialize_message(convert.poses_to_msg(convert.ns_to_stamp(0), frame,
+                                                       np.zeros((self.n, 3)), None, list(quaternions)))
+        start = len(proto) - 56 * self.n  # n x (position xyz, orientation xyzw), float64, at the end
+        self.template = _Template(proto, start, len(proto))
+        self._block = np.array([[0.0, 0.0, 0.0, *qt] for qt in quaternions]).reshape(self.n, 7)
+
+    def encode(self, ns: int, q: np.ndarray) -> bytes:
+        block = self._block
+        block[:, : q.shape[1]] = q
+        return self.template.build(ns, block.tobytes())
+
+
+def decode_poses(data: bytes, n: int, m: int, frame: str):
+    """(stamp ns, q (n, m), rotations (n, m, m)) of a /world/poses message, validated."""
+    msg = _deserialize(data, PoseArray)
+    if msg.header.frame_id != frame:
+        raise Invalid("frame_id", f"frame_id {msg.header.frame_id!r}, expected {frame!r}")
+    if len(msg.poses) != n:
+        raise Invalid("size", f"{len(msg.poses)} poses, expected {n}")
+    q, r = convert.msg_to_poses(msg, m)
+    if not (np.all(np.isfinite(q)) and np.all(np.isfinite(r))):
+        raise Invalid("non_finite")
+    return convert.stamp_to_ns(msg.header.stamp), q, r
+
+
+# ------------------------------------------------------------------------------------- clock
+
+_CDR_LE = b"\x00\x01\x00\x00"
+
+
+def clock_bytes(ns: int) -> bytes:
+    """rosgraph_msgs/Clock: just the Time."""
+    return _CDR_LE + _stamp_bytes(ns)
+
+
+def _deserialize(data: bytes, msg_type):
+    try:
+        return deserialize_message(data, msg_type)
+    except Exception as err:  # rclpy raises several types for truncated or garbage CDR
+        raise Invalid("malformed", f"{type(err).__name__}: {err}"[:200]) from None
+
+
+# ------------------------------------------------------------------------------------ stamps
+
+def check_stamp(ns: int, rate_hz: float, newest_ns: int, now_ns: int, lead_ns: int) -> int:
+    """The sample index k of a stamp that is on the run's grid (t_k = k / rate), newer than
+    `newest_ns` (the last accepted one) and at most `lead_ns` ahead of `now_ns` (this node's
+    clock); else Invalid (stamp_grid, stamp_past, stamp_future). A node whose sim clock has not
+    started (now_ns = 0: no /clock yet, e.g. fed from a bag without one) skips the last check."""
+    k = round(ns * rate_hz / _NS)
+    if k < 0 or convert.time_to_ns(k / rate_hz) != ns:
+        raise Invalid("stamp_grid", f"stamp {ns} ns is not a sample time of {rate_hz:g} Hz")
+    if ns <= newest_ns:
+        raise Invalid("stamp_past", f"stamp {ns} ns, newest accepted {newest_ns} ns")
+    if now_ns > 0 and ns > now_ns + lead_ns:
+        raise Invalid("stamp_future", f"stamp {ns} ns is more than {lead_ns} ns ahead of the clock {now_ns} ns")
+    return k

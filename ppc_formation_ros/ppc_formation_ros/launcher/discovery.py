@@ -1,0 +1,111 @@
+"""Discovery for a run: LOCALHOST while it holds, else a Fast DDS Discovery Server of its own.
+
+With ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST, rmw_fastrtps probes only 32 participants per
+host (`maxInitialPeersRange`, no variable raises it), and rclpy makes one participant per
+process: past 32 processes, some never meet (shared/notes/field.md). Past that, the launcher
+starts `fast-discovery-server` (shipped in the venv by the ros-fastrtps wheel) on 127.0.0.1, on
+a port of the run's own, and gives every process ROS_DISCOVERY_SERVER. Tools that must see
+the whole graph (the world, which counts the leader's links; the recorder, which discovers
+topics; test probes) are super clients (ROS_SUPER_CLIENT=TRUE); a plain client learns only
+the endpoints that match its own. The run's unique ROS_DOMAIN_ID still separates it from others.
+"""
+from __future__ import annotations
+
+import os
+import shutil
+import socket
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+from .processes import die_with_parent
+
+#: Participants (processes) that LOCALHOST discovery is sure to connect on one host.
+LOCALHOST_MAX_PROCESSES = 32
+MODES = ("auto", "localhost", "server")
+
+
+def choose(mode: str, processes: int) -> str:
+    """'localhost' or 'server' for a run of `processes` ROS processes."""
+    if mode not in MODES:
+        raise ValueError(f"discovery: must be one of {list(MODES)}, got {mode!r}")
+    if mode == "auto":
+        return "server" if processes > LOCALHOST_MAX_PROCESSES else "localhost"
+    return mode
+
+
+def server_executable() -> str:
+    exe = Path(sys.prefix, "bin", "fast-discovery-server")
+    return str(exe) if exe.exists() else (shutil.which("fast-discovery-server") or "")
+
+
+def _library_path() -> str:
+    """The wheel's server binary needs the venv's lib/ and every bundled *.libs folder."""
+    site = Path(sys.prefix, "lib", f"python{sys.version_info.major}.{sys.version_info.minor}", "site-packages")
+    parts = [str(Path(sys.prefix, "lib"))] + sorted(str(p) for p in site.glob("*.libs"))
+    old = os.environ.get("LD_LIBRARY_PATH")
+    return ":".join(parts + ([old] if old else []))
+
+
+def _free_udp_port() -> int:
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def _udp_port_bound(port: int) -> bool:
+    try:
+        lines = Path("/proc/net/udp").read_text().splitlines()[1:]
+    except OSError:
+        time.sleep(0.5)  # no procfs: give the server a moment
+        return True
+    return any(line.split()[1].endswith(f":{port:04X}") for line in lines)
+
+
+class DiscoveryServer:
+    """A Fast DDS Discovery Server on 127.0.0.1 for one run; its output goes to `log`."""
+
+    def __init__(self, log: Path):
+        exe = server_executable()
+        if not exe:
+            raise RuntimeError("fast-discovery-server is not installed (it ships with the ros-fastrtps wheel)")
+        self.port = _free_udp_port()
+        self.log = log
+        env = dict(os.environ, LD_LIBRARY_PATH=_library_path())
+        fh = open(log, "w")
+        self.popen = subprocess.Popen([exe, "-i", "0", "-l", "127.0.0.1", "-p", str(self.port)], env=env,
+                                      stdout=fh, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL,
+                                      start_new_session=True, preexec_fn=die_with_parent)
+        fh.close()
+        deadline = time.monotonic() + 10.0
+        while time.monotonic() < deadline:  # ready once its UDP port is bound
+            if self.popen.poll() is not None:
+                raise RuntimeError(f"the discovery server exited with code {self.popen.returncode}: "
+                                   f"{log.read_text(errors='replace').strip()[-300:]}")
+            if _udp_port_bound(self.port):
+                return
+            time.sleep(0.02)
+        self.stop()
+        raise RuntimeError(f"the discovery server did not open 127.0.0.1:{self.port} within 10 s (log: {log})")
+
+    @property
+    def address(self) -> str:
+        return f"127.0.0.1:{self.port}"
+
+    def client_env(self, env: dict, super_client: bool = False) -> dict:
+        out = dict(env, ROS_DISCOVERY_SERVER=self.address)
+        if super_client:
+            out["ROS_SUPER_CLIENT"] = "TRUE"
+        else:
+            out.pop("ROS_SUPER_CLIENT", None)
+        return out
+
+    def stop(self) -> None:
+        if self.popen.poll() is None:
+            self.popen.terminate()
+            try:
+                self.popen.wait(timeout=3)
+            except subprocess.TimeoutExpired:
+                self.popen.kill()
+                self.popen.wait()

@@ -1,0 +1,87 @@
+"""Every node's parameters, from the scenario: written once to DIR/params.yaml, which every
+process is given (`--params-file`), so a run's exact configuration is kept with its outputs."""
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import yaml
+
+from ppc_formation_msgs_py import topics
+from ppc_formation_msgs_py.convert import time_to_ns
+
+from ..core.controller import AgentSpec
+from ..core.scenario import Scenario
+
+#: sim-time rate of /clock when nothing needs every tick (like `ros2 bag play --clock 100`)
+CLOCK_RATE_HZ = 100.0
+#: real time: a command or measurement older than this many control periods is stale
+STALE_PERIODS = 3
+
+
+def agent_parameters(sc: Scenario, agent: int, law: str, dt: float, wait_for_feedforward: bool) -> dict:
+    """The agent node's parameters: its own data, its neighbours' static data, the law."""
+    s = AgentSpec.from_scenario(sc, agent, law=law, dt=dt)
+    p = s.performance
+    return {
+        "agent_id": agent, "dimension": sc.m, "neighbors": list(s.neighbors),
+        "distances": [float(x) for x in s.d], "neighbor_safety_radii": [float(x) for x in s.neighbor_r_s],
+        "neighbor_sensing_radii": [float(x) for x in s.neighbor_r_c],
+        "neighbor_degrees": list(s.neighbor_degrees), "safety_radius": float(s.r_s),
+        "sensing_radius": float(s.r_c), "law": law, "k": float(s.k), "mu": p.mu, "mu_upper": p.mu_upper,
+        "mu_lower": p.mu_lower, "rho0": p.rho0, "rho_inf": p.rho_inf, "a": p.a, "rc_rule": p.rc_rule,
+        "robust_epsilon": sc.robust.epsilon, "robust_theta": sc.robust.theta, "robust_w": sc.robust.w,
+        "control_period": float(dt), "gain_cap_scale": float(s.gain_cap_scale), "leader": sc.leader == agent,
+        "wait_for_feedforward": wait_for_feedforward, "use_sim_time": True,
+    }
+
+
+def run_description(sc: Scenario, mode: str) -> dict:
+    """What the recorder stores in the bag, so that a bag alone can be re-analyzed."""
+    return dict(scenario=sc.name, law=sc.law, mode=mode, rate_hz=sc.rate_hz, duration=sc.duration,
+                disturbance_scale=sc.disturbance_scale, frame_seed=sc.frame_seed, n_agents=sc.n, dimension=sc.m)
+
+
+def recorder_parameters(sc: Scenario, mode: str, bag_dir: Path) -> dict:
+    expect = [topics.cmd_vel(i) for i in range(1, sc.n + 1)] + [topics.edges(i) for i in range(1, sc.n + 1)]
+    expect.append(topics.DIAGNOSTICS)
+    if sc.leader is not None:
+        expect.append(topics.feedforward(sc.leader))
+    world = [topics.CLOCK, topics.WORLD_POSES] + [topics.neighbors(i) for i in range(1, sc.n + 1)]
+    return {"output": str(bag_dir), "expect_topics": expect, "world_topics": world,
+            "end_stamp_ns": time_to_ns(sc.steps / sc.rate_hz), "scenario": str(Path(sc.source).resolve()),
+            "run": json.dumps(run_description(sc, mode)), "use_sim_time": True}
+
+
+def write_parameters(sc: Scenario, mode: str, out: Path, world_output: Path, extra_subscribers: int = 0,
+                     record_to: Path | None = None, on_agent_exit: str = "fail") -> Path:
+    logs = out / "logs"
+    stats = logs / "stats"
+    clock_rate = 0.0 if record_to is not None else CLOCK_RATE_HZ  # a recorder's log_time needs every tick
+    # how far a measurement's stamp may lead an agent's sim clock: /clock's period, once more for
+    # the race between topics, and a step
+    clock_period = sc.dt if clock_rate == 0.0 else max(sc.dt, 1.0 / clock_rate)
+    params = {
+        "/world": {"ros__parameters": {
+            "scenario": str(Path(sc.source).resolve()), "mode": mode, "rate_hz": float(sc.rate_hz),
+            "duration": float(sc.duration), "disturbance_scale": float(sc.disturbance_scale),
+            "frame_seed": -1 if sc.frame_seed is None else int(sc.frame_seed), "output": str(world_output),
+            "extra_subscribers": int(extra_subscribers) + int(record_to is not None), "law": sc.law,
+            "clock_rate_hz": clock_rate, "command_timeout": STALE_PERIODS * sc.dt,
+            "on_agent_loss": "zero" if on_agent_exit == "stop" else "wait",
+            "stats_file": str(stats / "world.json")}},
+    }
+    if record_to is not None:
+        params["/recorder"] = {"ros__parameters": recorder_parameters(sc, mode, record_to)}
+    if sc.leader is not None:
+        params["/leader"] = {"ros__parameters": {"scenario": str(Path(sc.source).resolve()), "use_sim_time": True,
+                                                 "rate_hz": float(sc.rate_hz), "stats_file": str(stats / "leader.json")}}
+    for i in range(1, sc.n + 1):
+        p = agent_parameters(sc, i, sc.law, sc.dt, wait_for_feedforward=(mode == "lockstep"))
+        p.update(state_file=str(out / "state" / f"agent_{i}.json"), stats_file=str(stats / f"agent_{i}.json"),
+                 measurement_timeout=STALE_PERIODS * sc.dt if mode == "realtime" else 0.0,
+                 stamp_lead=2.0 * clock_period + sc.dt)
+        params[f"{topics.agent_namespace(i)}/agent"] = {"ros__parameters": p}
+    path = out / "params.yaml"
+    path.write_text(yaml.safe_dump(params, sort_keys=False))
+    return path

@@ -1,0 +1,107 @@
+"""Starting, signalling and stopping a run's processes (each in its own session, so that a
+signal reaches the whole process group).
+
+On Linux every child also asks the kernel for SIGTERM when the launcher dies
+(PR_SET_PDEATHSIG): a launcher killed hard must not leave nodes running on a domain whose lock
+it no longer holds, where the next run would meet them.
+"""
+from __future__ import annotations
+
+import os
+import signal
+import subprocess
+import sys
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+SIGINT_GRACE_S = 5.0
+SIGTERM_GRACE_S = 3.0
+
+
+@dataclass
+class Proc:
+    name: str
+    popen: subprocess.Popen
+    log: Path
+    cmd: list = field(default_factory=list)
+    env: dict = field(default_factory=dict)
+    killed_with: str | None = None
+    asked_to_stop: bool = False  # we sent it SIGINT: dying of that signal is a clean stop
+    agents: tuple = ()  # the agent ids this process runs
+
+    @property
+    def returncode(self):
+        return self.popen.poll()
+
+
+def start_process(name, module, ros_args, env, logs: Path, stdout=None, script: Path | None = None,
+                  extra_args=(), agents=()) -> Proc:
+    """Start `python -m module [extra_args] --ros-args ...` (or `python script ...`) in its own
+    session, its output appended to logs/<name>.log."""
+    cmd = [sys.executable, *([str(script)] if script else ["-m", module]), *extra_args, "--ros-args", *ros_args]
+    return _popen(name, cmd, env, logs / f"{name}.log", stdout, agents)
+
+
+def restart(p: Proc) -> Proc:
+    """The same command and environment again, appending to the same log."""
+    with open(p.log, "a") as fh:
+        fh.write(f"\n--- restarted after exit code {p.returncode} ---\n")
+    return _popen(p.name, p.cmd, p.env, p.log, None, p.agents)
+
+
+def die_with_parent() -> None:
+    """In the child, before exec: SIGTERM when the launcher's thread exits (Linux only)."""
+    try:
+        import ctypes
+
+        ctypes.CDLL("libc.so.6", use_errno=True).prctl(1, signal.SIGTERM)  # PR_SET_PDEATHSIG
+    except (OSError, AttributeError):
+        pass
+
+
+def _popen(name, cmd, env, log: Path, stdout, agents) -> Proc:
+    fh = open(log, "a")
+    popen = subprocess.Popen(cmd, env=env, stdout=stdout if stdout is not None else fh, stderr=fh,
+                             stdin=subprocess.DEVNULL, start_new_session=True,
+                             preexec_fn=die_with_parent if sys.platform.startswith("linux") else None)
+    fh.close()
+    return Proc(name, popen, log, list(cmd), dict(env), agents=tuple(agents))
+
+
+def stop_all(procs: list[Proc], report) -> None:
+    """SIGINT every live process; after a grace period SIGTERM, then SIGKILL. Report escalations."""
+    live = [p for p in procs if p.returncode is None]
+    for sig, grace, label in ((signal.SIGINT, SIGINT_GRACE_S, None), (signal.SIGTERM, SIGTERM_GRACE_S, "SIGTERM"),
+                              (signal.SIGKILL, 5.0, "SIGKILL")):
+        if not live:
+            return
+        if sig == signal.SIGKILL:  # first ask for every stack, for the log (nodes/spin.py)
+            for p in live:
+                send(p, signal.SIGUSR1)
+            time.sleep(0.5)
+        for p in live:
+            if label:
+                p.killed_with = label
+            p.asked_to_stop = True
+            send(p, sig)
+        deadline = time.monotonic() + grace
+        while live and time.monotonic() < deadline:
+            live = [p for p in live if p.returncode is None]
+            time.sleep(0.02)
+        if label and (escalated := [p for p in procs if p.killed_with == label]):
+            report(f"had to send {label} to: {', '.join(p.name for p in escalated)}")
+
+
+def send(p: Proc, sig) -> None:
+    try:
+        os.killpg(p.popen.pid, sig)
+    except ProcessLookupError:
+        pass
+
+
+def tail(path: Path, lines: int = 8) -> str:
+    try:
+        return "\n".join(path.read_text(errors="replace").splitlines()[-lines:])
+    except OSError:
+        return ""

@@ -1,0 +1,238 @@
+"""run_formation(): the multi-process system behind scripts/run_formation.py.
+
+It starts the world, the leader (if the scenario has one), the agents (one process per robot,
+or `agents_per_process` agent nodes per process), a recorder if asked, and any extra processes,
+each as `sys.executable` in its own session, on a unique ROS_DOMAIN_ID, with LOCALHOST
+discovery or, past what that holds, a Discovery Server of the run's own (discovery.py).
+
+While the world runs it supervises the others (docs/reliability.md). An agent process that
+exits is handled by `on_agent_exit`:
+- `fail` stops the run (exit 1), still writing the summary and trajectory of the steps done;
+- `stop` lets its robots stand still (the world zeroes their velocity) and the run goes on;
+- `restart` starts it again, up to `max_restarts` times per process. It continues with its
+  own Algorithm 1 funnel of t = 0, which it kept in DIR/state/agent_<i>.json; in lockstep the
+  world waits for it, so the trajectory is that of an uninterrupted run.
+The world, the leader, the recorder or an extra process exiting with an error fails the run,
+reported within one polling period (50 ms).
+
+At the end it stops everything (SIGINT, then SIGTERM, then SIGKILL after grace periods,
+reporting any process it had to kill) and writes the run directory from the world's ground
+truth with the same code as the offline simulator.
+"""
+from __future__ import annotations
+
+import json
+import shutil
+import sys
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from ppc_formation_msgs_py import topics
+
+from ..core.feasibility import analyze
+from ..core.scenario import Scenario
+from ..core.simulate import make_trajectory
+from ..run_io import write_run
+from . import discovery
+from .environment import isolated_env, unique_domain
+from .parameters import write_parameters
+from .processes import restart, start_process, stop_all, tail
+
+EXIT_POLICIES = ("fail", "stop", "restart")
+POLL_S = 0.05
+
+
+@dataclass
+class RunResult:
+    exit_code: int
+    summary: dict | None = None
+    messages: list[str] = field(default_factory=list)
+
+
+def agent_groups(n: int, per_process: int) -> list[list[int]]:
+    """Agent ids 1..n in consecutive groups of `per_process`."""
+    return [list(range(a, min(a + per_process, n + 1))) for a in range(1, n + 1, per_process)]
+
+
+def run_formation(sc: Scenario, mode: str, out: Path, plots: bool = True, extra_processes=(),
+                  timeout_s: float | None = None, report=print, record: bool = False, discovery_mode: str = "auto",
+                  agents_per_process: int = 1, on_agent_exit: str = "fail", max_restarts: int = 3) -> RunResult:
+    """Run the multi-process system. `extra_processes` are callables (env, logs) -> Proc started
+    with the nodes: recorders or probes that subscribe to every world topic (/clock,
+    /world/poses and every /agent_<i>/neighbors); the world holds back the first step until
+    they are matched. With `record`, a recorder node writes every topic to DIR/bag/."""
+    if on_agent_exit not in EXIT_POLICIES:
+        raise ValueError(f"on_agent_exit: must be one of {list(EXIT_POLICIES)}, got {on_agent_exit!r}")
+    if agents_per_process < 1 or max_restarts < 0:
+        raise ValueError("agents_per_process must be >= 1 and max_restarts >= 0")
+    out.mkdir(parents=True, exist_ok=True)
+    logs = out / "logs"
+    logs.mkdir(exist_ok=True)
+    for stale in (out / "state", logs / "stats"):  # a previous run's funnels and counts are not ours
+        shutil.rmtree(stale, ignore_errors=True)
+    world_out = out / "world.npz"
+    world_out.unlink(missing_ok=True)
+    result = RunResult(exit_code=0)
+
+    def say(msg):
+        result.messages.append(msg)
+        report(msg)
+
+    for line in analyze(sc).lines():
+        say(line)
+    groups = agent_groups(sc.n, agents_per_process)
+    n_procs = len(groups) + 1 + (sc.leader is not None) + int(record) + len(extra_processes)
+    how = discovery.choose(discovery_mode, n_procs)
+    restarts = np.zeros(sc.n, dtype=int)
+    interrupted = False
+    with unique_domain() as domain:
+        env = isolated_env(domain)
+        server = None
+        bag_dir = out / "bag"
+        if record and bag_dir.exists():
+            shutil.rmtree(bag_dir)
+        params = write_parameters(sc, mode, out, world_out, len(extra_processes), bag_dir if record else None,
+                                  on_agent_exit)
+        common = ["--params-file", str(params)]
+        procs = []
+        t0 = time.monotonic()
+        try:
+            if how == "server":
+                server = discovery.DiscoveryServer(logs / "discovery_server.log")
+                say(f"discovery: a Fast DDS Discovery Server on {server.address} for {n_procs} processes "
+                    f"(LOCALHOST holds {discovery.LOCALHOST_MAX_PROCESSES}); its log is {server.log}")
+            agent_env = server.client_env(env) if server else env
+            tool_env = server.client_env(env, super_client=True) if server else env  # they see the whole graph
+            for group in groups:
+                if len(group) == 1:
+                    procs.append(start_process(f"agent_{group[0]}", "ppc_formation_ros.nodes.agent",
+                                               ["-r", f"__ns:={topics.agent_namespace(group[0])}", *common],
+                                               agent_env, logs, agents=group))
+                else:
+                    procs.append(start_process(f"agents_{group[0]}-{group[-1]}", "ppc_formation_ros.nodes.agent",
+                                               common, agent_env, logs, agents=group,
+                                               extra_args=["--agents", ",".join(map(str, group))]))
+            if sc.leader is not None:
+                procs.append(start_process("leader", "ppc_formation_ros.nodes.leader", common, agent_env, logs))
+            for factory in extra_processes:
+                procs.append(factory(tool_env, logs))
+            recorder = None
+            if record:
+                recorder = start_process("recorder", "ppc_formation_ros.nodes.recorder", common, tool_env, logs)
+                procs.append(recorder)
+            world = start_process("world", "ppc_formation_ros.nodes.world", common, tool_env, logs, stdout=sys.stdout)
+            procs.append(world)
+            say(f"started {len(procs)} processes ({len(groups)} for {sc.n} agents) on ROS_DOMAIN_ID {domain} "
+                f"({mode}, {sc.rate_hz:g} Hz, {sc.duration:g} s, discovery {how}); logs in {logs}")
+            limit = timeout_s if timeout_s is not None else 120.0 + 20.0 * sc.duration * max(1.0, sc.rate_hz / 1000.0)
+            gone = set()
+            while world.returncode is None:
+                failed = False
+                for idx, p in enumerate(procs):
+                    if p is world or p.returncode is None or id(p) in gone:
+                        continue
+                    if not p.agents:
+                        if p.returncode != 0:
+                            say(f"{p.name} exited early with code {p.returncode}:\n{tail(p.log)}")
+                            failed = True
+                        continue
+                    code, ids = p.returncode, ", ".join(map(str, p.agents))
+                    if on_agent_exit == "restart" and restarts[p.agents[0] - 1] < max_restarts:
+                        procs[idx] = restart(p)
+                        restarts[np.asarray(p.agents) - 1] += 1
+                        say(f"{p.name} exited with code {code}: restarted it (restart {restarts[p.agents[0] - 1]} "
+                            f"of at most {max_restarts}); agent {ids} continues with its funnel of t = 0")
+                    elif on_agent_exit == "stop":
+                        gone.add(id(p))
+                        say(f"{p.name} exited with code {code}: agent {ids} stands still (--on-agent-exit stop), "
+                            f"the others go on")
+                    else:
+                        why = (f"it was restarted {max_restarts} times already" if on_agent_exit == "restart"
+                               else "--on-agent-exit fail")
+                        say(f"{p.name} exited with code {code} ({why}): stopping the run\n{tail(p.log)}")
+                        failed = True
+                if failed:
+                    result.exit_code = 1
+                    break
+                if time.monotonic() - t0 > limit:
+                    say(f"the run did not finish within {limit:g} s")
+                    result.exit_code = 1
+                    break
+                time.sleep(POLL_S)
+            if recorder is not None and world.returncode == 0:
+                deadline = time.monotonic() + 60.0  # the recorder drains its queues and stops by itself
+                while recorder.returncode is None and time.monotonic() < deadline:
+                    time.sleep(POLL_S)
+        except KeyboardInterrupt:
+            interrupted = True
+            say("interrupted: stopping every process")
+        finally:
+            stop_all(procs, say)
+            if server is not None:
+                server.stop()
+        for p in procs:
+            code = p.returncode
+            if p.agents and on_agent_exit != "fail" and code not in (0, None):
+                continue  # handled by the policy above
+            if p.killed_with is None and code not in (0, None) and not (p.asked_to_stop and code in (-2, 130)):
+                if result.exit_code == 0 or p.name == "world":
+                    say(f"{p.name} failed with exit code {code}:\n{tail(p.log)}")
+                result.exit_code = 1
+            # a process that needed SIGTERM/SIGKILL after the run ended is reported by stop_all;
+            # the run's data is complete, so that alone does not fail it
+    if interrupted:
+        result.exit_code = 130
+    if world_out.exists():
+        result.summary = s = write_live_run(sc, world_out, out, plots, restarts)
+        if not s["complete"]:
+            say(f"the run stopped at t = {s['duration_s']:g} s of {sc.duration:g} s: wrote the summary and "
+                f"trajectory of the {s['steps']} steps done")
+        if s["funnel_exit_events"]:
+            say(f"funnel: {s['funnel_exit_events']} exit events; {s['funnel_violation_samples']} of {s['steps'] + 1} "
+                f"samples had an edge outside its bounds (min margin {s['min_funnel_margin']:.3g}); the agents "
+                f"reported each exit on /diagnostics and in their logs")
+        if s["dropped_messages"]:
+            say(f"dropped invalid messages: {s['dropped_messages']} (reported on /diagnostics and in the logs)")
+        if any(s["stale_command_steps"]):
+            say(f"steps with a stale or absent command (velocity zero), per agent: {s['stale_command_steps']}")
+    elif result.exit_code == 0:
+        say("the world finished without writing its output")
+        result.exit_code = 1
+    return result
+
+
+def collect_stats(logs: Path) -> dict:
+    """The nodes' drop counts (logs/stats/*.json, written at shutdown), added up per reason."""
+    dropped: dict[str, int] = {}
+    for path in sorted((logs / "stats").glob("*.json")):
+        try:
+            stats = json.loads(path.read_text())
+        except (OSError, ValueError):
+            continue
+        for reason, count in stats.get("dropped_messages", {}).items():
+            dropped[reason] = dropped.get(reason, 0) + int(count)
+    return dropped
+
+
+def write_live_run(sc: Scenario, world_npz: Path, out: Path, plots: bool, restarts=None) -> dict:
+    """summary.json and trajectory.npz from the world's ground truth, as the offline simulator
+    writes them (the same `make_trajectory` and `summarize`), plus the run's fault counts."""
+    z = np.load(world_npz)
+    t = z["t"]
+    meta = dict(scenario=sc.name, controller=sc.law, method="sampled", rate_hz=sc.rate_hz,
+                duration_s=float(t[-1]), n_agents=sc.n, dimension=sc.m, disturbance_scale=sc.disturbance_scale,
+                steps=int(z["steps"]), wall_time_s=float(z["wall_time_s"]))
+    traj = make_trajectory(sc, t, z["q"], meta)
+    extra = {}
+    if str(z["mode"]) == "realtime":
+        lat = z["latency_s"][:-1].ravel() * 1e3
+        lat = lat[np.isfinite(lat)]
+        extra = dict(latency_p50_ms=float(np.percentile(lat, 50)) if lat.size else None,
+                     latency_p99_ms=float(np.percentile(lat, 99)) if lat.size else None)
+    extra.update(complete=not bool(z["partial"]), dropped_messages=collect_stats(out / "logs"),
+                 stale_command_steps=[int(x) for x in z["stale_command_steps"]],
+                 agent_restarts=[int(x) for x in (restarts if restarts is not None else np.zeros(sc.n))])
+    return write_run(traj, out, extra=extra, plots=plots)
