@@ -1,6 +1,9 @@
 #!/usr/bin/env python3
 """Check a scenario: rigidity (with margin), radii, Algorithm 1 bounds per edge, admissibility;
-with --rate, the sampled-data feasibility (loop stability and funnel width vs disturbance)."""
+with --rate, the sampled-data feasibility (loop stability and funnel width vs disturbance).
+
+Exit 0: the scenario is valid (and, with --rate, feasible or marginal); 1: with --rate, the
+report says INFEASIBLE; 2: bad input (one line naming the field)."""
 import argparse
 
 from ppc_formation_ros import cli
@@ -12,7 +15,7 @@ from ppc_formation_ros.core.scenario import load_scenario
 
 
 def main(argv=None) -> int:
-    p = argparse.ArgumentParser(description=__doc__)
+    p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("config", help="scenario YAML")
     p.add_argument("--rate", type=float, help="also analyze sampled-data feasibility at this control rate (Hz)")
     p.add_argument("--controller", choices=LAWS, help="law for the feasibility analysis (default: the scenario's)")
@@ -26,7 +29,10 @@ def main(argv=None) -> int:
     if args.rate is not None:
         if args.disturbance_bound is not None and args.disturbance_bound < 0:
             raise ScenarioError("--disturbance-bound", "must be >= 0")
-        print("\n".join(analyze(sc, args.rate, declared_bound=args.disturbance_bound).lines()))
+        report = analyze(sc, args.rate, declared_bound=args.disturbance_bound)
+        print("\n".join(report.lines()))
+        if report.verdict == "infeasible":
+            return cli.EXIT_FAILED
     return cli.EXIT_OK
 
 

@@ -1,25 +1,39 @@
 #!/usr/bin/env python3
 """Recover a bag whose recorder was killed hard: copy every complete record (everything up to
-the recorder's last flush) of its .mcap into a new, complete bag directory."""
+the recorder's last flush) of its .mcap into a new, complete bag directory.
+
+Exit 0: recovered (NEW_BAG is a complete bag); 1: nothing to recover (no complete message;
+nothing is written); 2: bad input (not MCAP, no .mcap, NEW_BAG exists)."""
 import argparse
+import sys
 from pathlib import Path
 
 from ppc_formation_ros import cli
-from ppc_formation_ros.bag.reader import mcap_path, recover
+from ppc_formation_ros.bag.reader import recover
+from ppc_formation_ros.bag.validate import BagError, check_magic, locate
 
 
 def main(argv=None) -> int:
-    p = argparse.ArgumentParser(description=__doc__)
+    p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("bag", help="the damaged bag directory or .mcap")
     p.add_argument("out", help="new bag directory to create")
     args = p.parse_args(argv)
-    src = mcap_path(args.bag)
-    if not src.exists():
-        return cli.bad_input(f"{args.bag}: no .mcap found")
-    if Path(args.out).exists():
-        return cli.bad_input(f"{args.out}: already exists")
-    n = recover(src, Path(args.out))
-    print(f"recovered {n} messages from {src} into {args.out}")
+    bag = locate(args.bag, metadata=False)  # metadata.yaml is what a hard kill leaves out
+    if len(bag.files) != 1:
+        raise BagError(bag.path, f"holds {len(bag.files)} .mcap files; give the one to recover")
+    src = bag.files[0]
+    complete = check_magic(src)
+    out = Path(args.out)
+    if out.exists():
+        raise BagError(out, "already exists")
+    r = recover(src, out)
+    if r.messages == 0:
+        why = f"no complete message before the cut ({r.cut})" if r.cut else "it holds no message"
+        print(f"error: {src}: nothing to recover: {why}; nothing written", file=sys.stderr)
+        return cli.EXIT_FAILED
+    how = "the file was complete" if complete and r.cut is None else f"the rest is cut: {r.cut or 'no footer'}"
+    print(f"recovered {r.messages} messages on {r.topics} topic{'s' if r.topics != 1 else ''} from {src} "
+          f"into {out} ({how})")
     return cli.EXIT_OK
 
 

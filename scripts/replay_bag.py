@@ -2,10 +2,11 @@
 """Replay a rosbag2 MCAP bag (ours or any) with each topic's recorded QoS, paced by log_time.
 
 Like `ros2 bag play BAG [--rate X] [--loop] [--topics T ...] [--clock HZ]`. Ctrl-C stops it.
+A broken bag, or one with no messages on the topics to play, exits 2 with one line before
+anything is published.
 """
 import argparse
 import sys
-from pathlib import Path
 
 from ppc_formation_ros import cli
 
@@ -24,25 +25,25 @@ def main(argv=None) -> int:
     p.add_argument("--wait-for-subscribers", type=int, default=0, metavar="N",
                    help="before playing, wait until every topic has N matched subscribers")
     args = p.parse_args(remove_ros_args(argv))
-    from ppc_formation_ros.from_bag import find_bag
+    from ppc_formation_ros.bag.validate import open_bag
     from ppc_formation_ros.nodes.player import PlayerNode
 
-    bag = find_bag(args.bag)
-    if not bag.exists():
-        return cli.bad_input(f"{args.bag}: no such bag")
-    if args.rate <= 0:
+    if not args.rate > 0:
         return cli.bad_input(f"--rate: must be > 0, got {args.rate}")
+    if not args.clock >= 0:
+        return cli.bad_input(f"--clock: must be >= 0, got {args.clock}")
+    bag = open_bag(args.bag, topics=args.topics, messages=True, types=True)  # BagError: exit 2
     rclpy.init(args=argv)
     node = None
     try:
-        node = PlayerNode(Path(bag), set(args.topics) if args.topics else None, args.clock)
+        node = PlayerNode(bag, set(args.topics) if args.topics else None, args.clock)
         if args.wait_for_subscribers:
             missing = node.wait_for_subscribers(args.wait_for_subscribers, 60.0)
             if missing:
                 print(f"error: no subscribers on {', '.join(missing)} after 60 s", file=sys.stderr)
                 return cli.EXIT_FAILED
         n = node.play(args.rate, args.loop)
-        print(f"replayed {n} messages on {len(node.pubs)} topics from {bag}", flush=True)
+        print(f"replayed {n} messages on {len(node.pubs)} topics from {bag.path}", flush=True)
     except KeyboardInterrupt:
         print("replay interrupted", flush=True)
         return 130

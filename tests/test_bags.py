@@ -181,7 +181,7 @@ def test_sigkill_of_the_recorder_keeps_what_was_flushed(tmp_path):
     assert result["r"].exit_code == 1  # the launcher reports the recorder's death
     mcap = tmp_path / "run" / "bag" / "bag_0.mcap"
     assert not (tmp_path / "run" / "bag" / "metadata.yaml").exists()
-    n = reader.recover(mcap, tmp_path / "recovered")
+    n = reader.recover(mcap, tmp_path / "recovered").messages
     assert n > 1000
     counts = _bag_counts(tmp_path / "recovered")
     assert sum(counts.values()) == n and counts["/agent_1/cmd_vel"] > 100

@@ -1,13 +1,14 @@
 """Shared pieces of the command-line front ends in scripts/ (argparse, errors, exit codes).
 
 Exit codes: 0 success; 1 the run failed (e.g. the exact law left its funnel); 2 bad input
-(a one-line message naming the field, no traceback, nothing written).
+(a one-line message naming the field or the bag file, no traceback, nothing written).
 """
 from __future__ import annotations
 
 import argparse
 import sys
 
+from .bag.validate import BagError
 from .core.errors import ScenarioError
 from .core.laws import LAWS
 from .core.scenario import METHODS, Scenario, load_scenario
@@ -39,10 +40,11 @@ def bad_input(err: Exception) -> int:
 
 
 def run_main(main) -> None:
-    """Call main() and exit with its code; ScenarioError becomes exit 2, Ctrl-C exit 130."""
+    """Call main() and exit with its code; ScenarioError and BagError become exit 2, Ctrl-C
+    exit 130."""
     try:
         code = main()
-    except ScenarioError as err:
+    except (ScenarioError, BagError) as err:
         code = bad_input(err)
     except KeyboardInterrupt:
         code = 130

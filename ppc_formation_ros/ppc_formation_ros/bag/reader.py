@@ -2,6 +2,7 @@
 run metadata, and recovering a file whose writer was killed before it finished."""
 from __future__ import annotations
 
+import heapq
 import json
 from dataclasses import dataclass
 from pathlib import Path
@@ -10,6 +11,7 @@ import yaml
 from mcap.reader import make_reader
 from mcap.stream_reader import StreamReader
 
+from .validate import READ_ERRORS, Bag, BagError, check_file, damaged, locate
 from .writer import RUN_METADATA, write_metadata
 
 
@@ -21,78 +23,132 @@ class TopicInfo:
     type_hash: str
 
 
-def mcap_path(bag) -> Path:
-    """The .mcap of a bag directory (or the path itself if it is a .mcap file)."""
-    bag = Path(bag)
-    if bag.is_dir():
-        meta = bag / "metadata.yaml"
-        if meta.exists():
-            info = yaml.safe_load(meta.read_text())["rosbag2_bagfile_information"]
-            return bag / info["relative_file_paths"][0]
-        found = sorted(bag.glob("*.mcap"))
-        if not found:
-            raise FileNotFoundError(f"no .mcap in {bag}")
-        return found[0]
-    return bag
+def _bag(bag) -> Bag:
+    """A checked Bag as given, or the path located (bag/validate.py checks it fully)."""
+    return bag if isinstance(bag, Bag) else locate(bag)
 
 
 def topics(bag) -> dict[str, TopicInfo]:
-    with open(mcap_path(bag), "rb") as fh:
-        summary = make_reader(fh).get_summary()
+    """Every topic of the bag (the union over its files), from the summary sections."""
+    bag = _bag(bag)
     out = {}
-    for ch in summary.channels.values():
-        schema = summary.schemas[ch.schema_id]
-        profiles = yaml.safe_load(ch.metadata.get("offered_qos_profiles", "[]")) or []
-        out[ch.topic] = TopicInfo(ch.topic, schema.name, profiles, ch.metadata.get("topic_type_hash", ""))
+    for f, summary in zip(bag.files, bag.summaries or [check_file(f) for f in bag.files]):
+        for ch in summary.channels.values():
+            if ch.topic in out:
+                continue
+            schema = summary.schemas.get(ch.schema_id)
+            try:
+                profiles = yaml.safe_load(ch.metadata.get("offered_qos_profiles", "[]")) or []
+            except yaml.YAMLError:
+                raise BagError(f, f"{ch.topic}: offered_qos_profiles is not YAML") from None
+            out[ch.topic] = TopicInfo(ch.topic, schema.name if schema is not None else "", profiles,
+                                      ch.metadata.get("topic_type_hash", ""))
     return out
 
 
+def _file_messages(f: Path, topic_names):
+    try:
+        with open(f, "rb") as fh:
+            for schema, channel, msg in make_reader(fh).iter_messages(topics=topic_names, log_time_order=True):
+                yield msg.log_time, channel.topic, schema.name if schema is not None else "", msg.data, msg.publish_time
+    except READ_ERRORS as exc:
+        raise damaged(f, exc) from None
+
+
 def messages(bag, topic_names=None):
-    """(topic, type, data bytes, log_time_ns, publish_time_ns), in log-time order."""
-    with open(mcap_path(bag), "rb") as fh:
-        reader = make_reader(fh)
-        for schema, channel, msg in reader.iter_messages(topics=topic_names, log_time_order=True):
-            yield channel.topic, schema.name, msg.data, msg.log_time, msg.publish_time
+    """(topic, type, data bytes, log_time_ns, publish_time_ns), in log-time order (over all the
+    bag's files)."""
+    bag = _bag(bag)
+    streams = [_file_messages(f, topic_names) for f in bag.files]
+    for log_ns, topic, type_name, data, publish_ns in heapq.merge(*streams, key=lambda m: m[0]):
+        yield topic, type_name, data, log_ns, publish_ns
 
 
 def run_metadata(bag) -> tuple[str, dict]:
     """(scenario YAML text, run description) that the recorder stored in the bag."""
-    with open(mcap_path(bag), "rb") as fh:
-        for rec in make_reader(fh).iter_metadata():
-            if rec.name == RUN_METADATA:
-                return rec.metadata["scenario_yaml"], json.loads(rec.metadata["run"])
-    raise KeyError(f"{bag}: no '{RUN_METADATA}' metadata record (not recorded by ppc-formation?)")
+    bag = _bag(bag)
+    for f in bag.files:
+        try:
+            with open(f, "rb") as fh:
+                records = [rec for rec in make_reader(fh).iter_metadata() if rec.name == RUN_METADATA]
+        except READ_ERRORS as exc:
+            raise damaged(f, exc) from None
+        for rec in records:
+            try:
+                run = json.loads(rec.metadata["run"])
+                text = rec.metadata["scenario_yaml"]
+            except (KeyError, ValueError):
+                raise BagError(f, f"its '{RUN_METADATA}' record lacks a scenario_yaml or a JSON run") from None
+            if not isinstance(run, dict):
+                raise BagError(f, f"its '{RUN_METADATA}' record's run is not a JSON object")
+            return text, run
+    raise BagError(bag.path, f"not recorded by ppc-formation (no '{RUN_METADATA}' metadata record)")
 
 
-def recover(src_mcap, dst_dir) -> int:
+@dataclass(frozen=True)
+class Recovered:
+    messages: int
+    topics: int
+    cut: str | None  # why reading stopped before the end of the file (None: it was complete)
+
+
+def _records(fh, cut: list):
+    """The file's records up to the first one that is cut short or damaged (its reason is
+    appended to `cut`)."""
+    records = iter(StreamReader(fh, skip_magic=False).records)
+    while True:
+        try:
+            rec = next(records)
+        except StopIteration:
+            return
+        except READ_ERRORS as exc:
+            cut.append(f"{exc.__class__.__name__} at byte {fh.tell()}")
+            return
+        yield rec
+
+
+def recover(src_mcap, dst_dir) -> Recovered:
     """Copy every complete record of a truncated .mcap (its writer was killed) into a new,
-    complete bag directory; returns the number of messages recovered."""
+    complete bag directory: schemas as recorded, channels with their QoS and type hash, every
+    message, our run record. When no message is complete, nothing is left at dst_dir."""
+    import shutil
+
     from mcap.records import Channel, Message, Metadata, Schema
 
     from .writer import BagWriter
 
     out = BagWriter(Path(dst_dir))
     schemas, channels = {}, {}
-    n = 0
-    with open(src_mcap, "rb") as fh:
-        try:
-            for rec in StreamReader(fh, skip_magic=False).records:
+    n, cut = 0, []
+    try:
+        with open(src_mcap, "rb") as fh:
+            for rec in _records(fh, cut):
                 if isinstance(rec, Schema):
                     schemas[rec.id] = rec
-                elif isinstance(rec, Channel):
+                elif isinstance(rec, Channel) and rec.schema_id in schemas:
+                    try:
+                        profiles = yaml.safe_load(rec.metadata.get("offered_qos_profiles", "[]")) or []
+                    except yaml.YAMLError:
+                        profiles = []
+                    s = schemas[rec.schema_id]
+                    out.add_topic(rec.topic, s.name, profiles, rec.metadata.get("topic_type_hash", ""),
+                                  schema=(s.encoding, s.data))
                     channels[rec.id] = rec
-                    profiles = yaml.safe_load(rec.metadata.get("offered_qos_profiles", "[]")) or []
-                    out.add_topic(rec.topic, schemas[rec.schema_id].name, profiles,
-                                  rec.metadata.get("topic_type_hash", ""))
                 elif isinstance(rec, Message) and rec.channel_id in channels:
                     out.write(channels[rec.channel_id].topic, rec.data, rec.log_time, rec.publish_time)
                     n += 1
                 elif isinstance(rec, Metadata) and rec.name == RUN_METADATA:
-                    out.add_run_metadata(rec.metadata["scenario_yaml"], json.loads(rec.metadata["run"]))
-        except Exception:  # the truncated tail: everything before it was copied
-            pass
-    out.close()
-    return n
+                    try:
+                        out.add_run_metadata(rec.metadata["scenario_yaml"], json.loads(rec.metadata["run"]))
+                    except (KeyError, ValueError):
+                        pass  # a damaged run record: the messages are still worth having
+        out.close()
+    except BaseException:
+        shutil.rmtree(out.directory, ignore_errors=True)
+        raise
+    if n == 0:
+        shutil.rmtree(out.directory)
+    return Recovered(n, len(channels), cut[0] if cut else None)
 
 
-__all__ = ["TopicInfo", "mcap_path", "topics", "messages", "run_metadata", "recover", "write_metadata"]
+__all__ = ["TopicInfo", "Recovered", "topics", "messages", "run_metadata", "recover", "write_metadata"]

@@ -51,12 +51,15 @@ class BagWriter:
         self.count = 0
         self.custom_data: dict[str, str] = {}
 
-    def add_topic(self, name: str, type_name: str, profiles: list[dict], type_hash: str = "") -> None:
+    def add_topic(self, name: str, type_name: str, profiles: list[dict], type_hash: str = "",
+                  schema: tuple[str, bytes] | None = None) -> None:
+        """schema: (encoding, data) to copy as recorded (recovery); default: ros2msg from the
+        installed .msg files."""
         if name in self.topics:
             return
         if type_name not in self._schemas:
-            self._schemas[type_name] = self._w.register_schema(
-                name=type_name, encoding="ros2msg", data=ros2msg_schema(type_name).encode())
+            encoding, data = schema if schema is not None else ("ros2msg", ros2msg_schema(type_name).encode())
+            self._schemas[type_name] = self._w.register_schema(name=type_name, encoding=encoding, data=data)
         ch = self._w.register_channel(topic=name, message_encoding="cdr", schema_id=self._schemas[type_name],
                                       metadata={"offered_qos_profiles": profiles_yaml(profiles),
                                                 "topic_type_hash": type_hash})

@@ -39,6 +39,7 @@ class EdgeReport:
     infeasible_from: float | None  # first t with width(t) <= drift, or None
     rate_needed: float  # Hz for drift < width_inf
     rho_inf_needed: float  # rho_inf for width_inf > drift at this rate
+    rho_inf_max: float = float("inf")  # rho0: a larger rho_inf is no funnel (scenario rule)
 
     @property
     def ratio(self) -> float:
@@ -49,6 +50,20 @@ class EdgeReport:
         if self.infeasible_from is not None:
             return "infeasible"
         return "marginal" if self.ratio < MARGINAL_RATIO else "feasible"
+
+    def fixes(self) -> str:
+        """The changes that make this edge feasible, in words (a fix that does not exist is
+        said so, never as inf)."""
+        out = []
+        if np.isfinite(self.rate_needed):
+            out.append(f"rate > {self.rate_needed:.4g} Hz")
+        if self.rho_inf_needed < self.rho_inf_max:
+            out.append(f"rho_inf > {self.rho_inf_needed:.4g}")
+        if not out:
+            return "no rate or rho_inf makes it feasible"
+        if self.rho_inf_needed >= self.rho_inf_max:
+            return f"needs {out[0]} (no rho_inf below rho0 = {self.rho_inf_max:g} is wide enough)"
+        return "needs " + " or ".join(out)
 
 
 @dataclass(frozen=True)
@@ -91,11 +106,11 @@ class Feasibility:
         for e in self.edges:
             tail = ""
             if e.infeasible_from is not None:
-                tail = (f"  from t = {e.infeasible_from:.3g} s; needs rate > {e.rate_needed:.4g} Hz "
-                        f"or rho_inf > {e.rho_inf_needed:.4g}")
+                tail = f"  from t = {e.infeasible_from:.3g} s; {e.fixes()}"
+            ratio = "no drift" if e.drift == 0 else f"{e.ratio:.3g}"
             out.append(f"  ({e.edge[0]},{e.edge[1]}){'':<{5 - len(str(e.edge[0])) - len(str(e.edge[1]))}}"
                        f"{e.disturbance:10.4g} m/s {e.drift * 1e3:9.4g} mm {e.width_inf * 1e3:13.4g} mm"
-                       f"{e.ratio:13.3g}  {e.verdict}{tail}")
+                       f"{ratio:>13}  {e.verdict}{tail}")
         return out
 
 
@@ -206,7 +221,7 @@ def analyze(sc: Scenario, rate_hz: float | None = None, law: str | None = None,
         reports.append(EdgeReport(edge=ij, disturbance=float(db), drift=float(drift), width_inf=float(w_inf[e]),
                                   infeasible_from=infeasible_from,
                                   rate_needed=float(db / w_inf[e]) if w_inf[e] > 0 else float("inf"),
-                                  rho_inf_needed=float(rho_crit)))
+                                  rho_inf_needed=float(rho_crit), rho_inf_max=float(f.rho0[e])))
     return Feasibility(scenario=sc.name, law=law, rate_hz=rate, disturbance_source=source, stable=stable,
                        unstable_from=unstable_from, lambda_end=lam_end, rate_needed_for_stability=rate_stab,
                        cap_active_from=cap_from, edges=tuple(reports))

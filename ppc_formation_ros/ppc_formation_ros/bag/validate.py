@@ -1,0 +1,209 @@
+"""The one place that checks a bag before a tool uses it.
+
+Every bag tool (scripts/plot_run.py, replay_bag.py, recover_bag.py, bag_info.py) calls
+`open_bag` (recover_bag.py: `locate` and `check_magic`) first. A bag it cannot use raises
+`BagError`, whose message is one line naming the file and what is wrong; the front ends turn
+it into exit 2 (cli.run_main). What is checked, in order:
+- the path: a run directory holding bag/, a bag directory, or a bare .mcap file;
+- a bag directory's metadata.yaml: present, YAML, a rosbag2 record, storage mcap, and every
+  file it lists present;
+- each .mcap: the MCAP magic at its start (else it is not MCAP) and at its end (else it was
+  cut short: scripts/recover_bag.py), then a readable summary section;
+- what the tool needs: topics that exist, messages on them, installed message types, or our
+  own `ppc_formation` run record (foreign bags have none).
+"""
+from __future__ import annotations
+
+import struct
+from dataclasses import dataclass
+from pathlib import Path
+
+import yaml
+from mcap.exceptions import McapError
+from mcap.reader import make_reader
+
+from .writer import RUN_METADATA
+
+MAGIC = b"\x89MCAP0\r\n"
+RECOVER = "scripts/recover_bag.py"
+#: what the mcap package raises on bytes that are not what the format says
+READ_ERRORS = (McapError, struct.error, EOFError, ValueError, KeyError, IndexError, OSError)
+
+
+class BagError(ValueError):
+    """A bag a tool cannot use: `<path>: <what is wrong>`, one line."""
+
+    def __init__(self, path, problem: str):
+        super().__init__(f"{path}: {problem}")
+        self.path = Path(path)
+        self.problem = problem
+
+
+def damaged(f, exc: Exception) -> BagError:
+    """The error for a file whose bytes stop making sense part-way (mcap raised exc)."""
+    return BagError(f, f"damaged MCAP ({exc}); recover what it holds with {RECOVER}")
+
+
+@dataclass(frozen=True)
+class Bag:
+    """A located bag: its directory (or the bare .mcap), its .mcap files in order, and
+    metadata.yaml's `rosbag2_bagfile_information` (None for a bare .mcap)."""
+    path: Path
+    files: tuple[Path, ...]
+    info: dict | None = None
+    summaries: tuple = ()  # one mcap Summary per file, once checked
+
+
+def locate(path, metadata: bool = True) -> Bag:
+    """The .mcap file(s) of a run directory holding bag/, a bag directory, or a bare .mcap.
+    With metadata=False a bag directory's .mcap files are found without metadata.yaml (what
+    recovery needs after a hard kill)."""
+    p = Path(path)
+    if p.is_dir() and (p / "bag").is_dir() and not (p / "metadata.yaml").exists():
+        p = p / "bag"
+    if not p.exists():
+        raise BagError(p, "no such file or directory")
+    if p.is_file():
+        return Bag(p, (p,))
+    meta = p / "metadata.yaml"
+    found = sorted(p.glob("*.mcap"))
+    if not metadata or not meta.exists():
+        if not found:
+            other = sorted(x.name for x in p.glob("*.db3"))
+            hint = f" (it holds {other[0]}: a sqlite3 bag; convert it with `ros2 bag convert`)" if other else ""
+            raise BagError(p, f"not a bag directory: no .mcap file in it{hint}")
+        if metadata:
+            raise BagError(p, f"no metadata.yaml (was its recorder killed?): rebuild the bag with {RECOVER}, "
+                              f"or give the file {found[0].name} itself")
+        return Bag(p, tuple(found))
+    info = _read_metadata(meta)
+    storage = info.get("storage_identifier", "mcap")
+    if storage != "mcap":
+        raise BagError(meta, f"storage '{storage}': only MCAP bags are read here (convert it with `ros2 bag convert`)")
+    names = info.get("relative_file_paths")
+    if not isinstance(names, list) or not names or not all(isinstance(n, str) for n in names):
+        raise BagError(meta, "relative_file_paths is not a list of file names")
+    files = tuple(p / n for n in names)
+    for f in files:
+        if not f.is_file():
+            raise BagError(meta, f"lists {f.name}, which is not in {p}")
+    return Bag(p, files, info)
+
+
+def _read_metadata(meta: Path) -> dict:
+    try:
+        doc = yaml.safe_load(meta.read_text())
+    except (OSError, UnicodeDecodeError) as exc:
+        raise BagError(meta, f"cannot read it ({exc.__class__.__name__})") from None
+    except yaml.YAMLError as exc:
+        mark = getattr(exc, "problem_mark", None)
+        problem = getattr(exc, "problem", None) or str(exc).splitlines()[0]
+        raise BagError(meta, f"invalid YAML: {problem}{f' (line {mark.line + 1})' if mark else ''}") from None
+    info = doc.get("rosbag2_bagfile_information") if isinstance(doc, dict) else None
+    if not isinstance(info, dict):
+        raise BagError(meta, "not rosbag2 metadata (no 'rosbag2_bagfile_information' mapping)")
+    return info
+
+
+def check_magic(f: Path) -> bool:
+    """Raise unless f starts as an MCAP file; return whether it also ends as one (complete)."""
+    try:
+        with open(f, "rb") as fh:
+            head = fh.read(len(MAGIC))
+            size = fh.seek(0, 2)
+            if size >= 2 * len(MAGIC):
+                fh.seek(-len(MAGIC), 2)
+            tail = fh.read(len(MAGIC))
+    except OSError as exc:
+        raise BagError(f, f"cannot read it ({exc.strerror})") from None
+    if head != MAGIC:
+        raise BagError(f, "not an MCAP file (bad magic)")
+    return size >= 2 * len(MAGIC) and tail == MAGIC
+
+
+def check_file(f: Path):
+    """The summary of one complete, readable .mcap (raises BagError)."""
+    if not check_magic(f):
+        raise BagError(f, f"truncated (no MCAP footer: its writer was killed or the copy is partial); "
+                          f"recover what it holds with {RECOVER}")
+    try:
+        with open(f, "rb") as fh:
+            summary = make_reader(fh).get_summary()
+    except READ_ERRORS as exc:
+        raise damaged(f, exc) from None
+    if summary is None:
+        raise BagError(f, f"MCAP without a summary section; rewrite it with {RECOVER}")
+    return summary
+
+
+def open_bag(path, topics=None, messages: bool = False, types: bool = False, run: bool = False) -> Bag:
+    """Locate and check a bag for a tool. topics: the ones it will read (each must be in the bag;
+    None: all); messages: they must hold at least one message; types: their message types must
+    be installed (to publish them); run: it must carry our `ppc_formation` run record."""
+    bag = locate(path)
+    summaries = tuple(check_file(f) for f in bag.files)
+    bag = Bag(bag.path, bag.files, bag.info, summaries)
+    channels = {}
+    for s in summaries:
+        for ch in s.channels.values():
+            schema = s.schemas.get(ch.schema_id)
+            channels.setdefault(ch.topic, schema.name if schema is not None else "")
+    if run and not has_run_record(bag):
+        raise BagError(bag.path, f"not recorded by ppc-formation (no '{RUN_METADATA}' metadata record); "
+                                 "replay_bag.py and bag_info.py read any bag")
+    wanted = list(channels) if topics is None else list(topics)
+    missing = [t for t in wanted if t not in channels]
+    if missing:
+        raise BagError(bag.path, f"no topic {', '.join(missing)} in it (it has {len(channels)}: "
+                                 f"{', '.join(sorted(channels)) or 'none'})")
+    if messages:
+        counts = statistics(bag).counts
+        if not any(counts.get(t, 0) for t in wanted):
+            what = "no messages" if topics is None else f"no messages on {', '.join(wanted)}"
+            raise BagError(bag.path, f"{what} (valid, but empty)")
+    if types:
+        from .schema import message_class
+
+        for t in wanted:
+            try:
+                message_class(channels[t])
+            except (ImportError, AttributeError, ValueError):
+                raise BagError(bag.path, f"{t} has type '{channels[t]}', which is not installed here; "
+                                         "leave it out with --topics") from None
+    return bag
+
+
+@dataclass(frozen=True)
+class Stats:
+    counts: dict  # topic -> messages
+    start_ns: int | None  # smallest log_time (None: no messages)
+    end_ns: int | None  # largest log_time
+
+
+def statistics(bag: Bag) -> Stats:
+    """Messages per topic and the log-time span, from the files' Statistics records (from
+    reading the files where a writer left Statistics out)."""
+    counts: dict[str, int] = {}
+    times: list[int] = []
+    for f, s in zip(bag.files, bag.summaries):
+        for ch in s.channels.values():
+            counts.setdefault(ch.topic, 0)
+        if s.statistics is not None:
+            for cid, n in s.statistics.channel_message_counts.items():
+                counts[s.channels[cid].topic] += n
+            if s.statistics.message_count:
+                times += [s.statistics.message_start_time, s.statistics.message_end_time]
+            continue
+        try:
+            with open(f, "rb") as fh:
+                for _, ch, msg in make_reader(fh).iter_messages(log_time_order=False):
+                    counts[ch.topic] += 1
+                    times.append(msg.log_time)
+        except READ_ERRORS as exc:
+            raise damaged(f, exc) from None
+    return Stats(counts, min(times) if times else None, max(times) if times else None)
+
+
+def has_run_record(bag: Bag) -> bool:
+    """Whether the bag carries our `ppc_formation` run record (foreign bags do not)."""
+    return any(ix.name == RUN_METADATA for s in bag.summaries for ix in s.metadata_indexes)

@@ -1,0 +1,355 @@
+"""Every bag tool handed broken, foreign and empty bags: exit 2 with one line naming the file,
+no traceback, nothing written (recover_bag.py: exit 1 when there is nothing to recover).
+A bag written by rosbags replays through scripts/replay_bag.py; check.py's exit codes.
+
+The bags are tiny and built here: a good one with the project's writer (flushed every few
+messages, as the recorder does), broken copies of it, an empty one, and a foreign one
+written by rosbags' own rosbag2 writer."""
+import contextlib
+import io
+import os
+import re
+import runpy
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+import yaml
+
+from conftest import CONFIG, ROOT
+from ppc_formation_ros import cli
+
+N_GOOD, FLUSH_EVERY, N_FOREIGN = 20, 5, 50
+FOREIGN_TOPIC = "/foreign/talk"
+
+
+def _profile():
+    from ppc_formation_ros.bag.qos_yaml import INFINITE
+
+    return {"history": "unknown", "depth": 0, "reliability": "reliable", "durability": "volatile",
+            "deadline": INFINITE, "lifespan": INFINITE, "liveliness": "automatic",
+            "liveliness_lease_duration": INFINITE, "avoid_ros_namespace_conventions": False}
+
+
+def _write_foreign(path: Path, n: int):
+    """A bag by another tool: rosbags' rosbag2 writer, MCAP storage, a topic of its own."""
+    from rosbags.interfaces import Qos, QosDurability, QosHistory, QosLiveliness, QosReliability, QosTime
+    from rosbags.rosbag2 import StoragePlugin, Writer
+    from rosbags.typesys import Stores, get_typestore
+
+    ts = get_typestore(Stores.ROS2_JAZZY)
+    string = ts.types["std_msgs/msg/String"]
+    zero = QosTime(sec=0, nsec=0)
+    qos = Qos(QosHistory.KEEP_LAST, 100, QosReliability.RELIABLE, QosDurability.TRANSIENT_LOCAL, zero, zero,
+              QosLiveliness.AUTOMATIC, zero, False)
+    with Writer(path, version=9, storage_plugin=StoragePlugin.MCAP) as w:
+        conn = w.add_connection(FOREIGN_TOPIC, "std_msgs/msg/String", typestore=ts, offered_qos_profiles=[qos])
+        for k in range(n):
+            w.write(conn, 5 * 10 ** 9 + k * 10 ** 7, ts.serialize_cdr(string(data=f"message {k}"), "std_msgs/msg/String"))
+
+
+@pytest.fixture(scope="module")
+def bags(tmp_path_factory):
+    """name -> a path to hand a tool."""
+    from rclpy.serialization import serialize_message
+    from std_msgs.msg import String
+
+    from ppc_formation_ros.bag.writer import BagWriter
+
+    root = tmp_path_factory.mktemp("bags")
+    run = dict(scenario="pentagon", law="ppc", mode="lockstep", rate_hz=1000.0, duration=1.0,
+               disturbance_scale=1.0, frame_seed=0, n_agents=5, dimension=2)
+    good = BagWriter(root / "good")  # a chunk per flush()
+    good.add_topic("/chatter", "std_msgs/msg/String", [_profile()])
+    good.add_run_metadata((CONFIG / "pentagon.yaml").read_text(), run)
+    for k in range(N_GOOD):
+        good.write("/chatter", serialize_message(String(data=f"hello {k}")), 10 ** 9 + k * 10 ** 7, k)
+        if k % FLUSH_EVERY == FLUSH_EVERY - 1:
+            good.flush()
+    good.close()
+    empty = BagWriter(root / "empty")  # one of ours, valid, no message
+    empty.add_topic("/world/poses", "geometry_msgs/msg/PoseArray", [_profile()])
+    empty.add_run_metadata((CONFIG / "pentagon.yaml").read_text(), run)
+    empty.close()
+    _write_foreign(root / "foreign", 7)
+
+    mcap = root / "good" / "good_0.mcap"
+    meta = root / "good" / "metadata.yaml"
+
+    def variant(name, mcap_bytes=None, meta_text=None):
+        d = root / name
+        d.mkdir()
+        if mcap_bytes is not None:
+            (d / "good_0.mcap").write_bytes(mcap_bytes)
+        if meta_text is not None:
+            (d / "metadata.yaml").write_text(meta_text)
+        return d
+
+    data = mcap.read_bytes()
+    paths = {
+        "missing": root / "no_such_bag",
+        "no .mcap": variant("no_mcap", meta_text=None),
+        "not MCAP": variant("not_mcap", b"this is a text file, not MCAP\n" * 10, meta.read_text()),
+        "not MCAP (bare file)": root / "not_mcap" / "good_0.mcap",
+        "truncated": variant("truncated", data[: int(len(data) * 0.7)], meta.read_text()),
+        "no metadata.yaml": variant("no_metadata", data),
+        "garbled metadata.yaml": variant("garbled", data, "rosbag2_bagfile_information: {version: [9\n"),
+        "metadata.yaml not rosbag2": variant("not_rosbag2", data, "hello: world\n"),
+        "metadata.yaml lists a missing file": variant("lost_file", None, meta.read_text()),
+        "empty": root / "empty",
+        "foreign": root / "foreign",
+        "good": root / "good",
+    }
+    (paths["no .mcap"] / "README.txt").write_text("not a bag\n")
+    return root, paths
+
+
+#: the broken inputs every tool refuses, and what its one line must say
+BROKEN = {
+    "missing": "no such file",
+    "no .mcap": "no .mcap",
+    "not MCAP": "not an MCAP file",
+    "not MCAP (bare file)": "not an MCAP file",
+    "truncated": "recover_bag.py",
+    "no metadata.yaml": "no metadata.yaml",
+    "garbled metadata.yaml": "invalid YAML",
+    "metadata.yaml not rosbag2": "not rosbag2 metadata",
+    "metadata.yaml lists a missing file": "lists good_0.mcap",
+}
+#: what each tool needs beyond a readable bag
+NEEDS = {
+    "plot_run.py": {"empty": "no messages on /world/poses", "foreign": "not recorded by ppc-formation"},
+    "replay_bag.py": {"empty": "no messages"},
+    "bag_info.py": {},
+}
+#: the damage recovery is for, and what it cannot start from
+RECOVER_OK = ("truncated", "no metadata.yaml", "garbled metadata.yaml", "metadata.yaml not rosbag2", "good", "foreign")
+RECOVER_BAD = ("missing", "no .mcap", "not MCAP", "not MCAP (bare file)")
+
+
+def _args(script, bag, out):
+    if script == "plot_run.py":
+        return [bag, "--out", out]
+    if script == "recover_bag.py":
+        return [bag, out]
+    return [bag]
+
+
+def tool(script, *args):
+    """Run a script in this process as `python scripts/<script> ARGS` does (its __main__ block,
+    through cli.run_main): (exit code, stdout, stderr). An exception that escaped would fail
+    the test with its traceback."""
+    path = ROOT / "scripts" / script
+    out, err = io.StringIO(), io.StringIO()
+    argv = sys.argv
+    sys.argv = [str(path), *map(str, args)]
+    try:
+        with contextlib.redirect_stdout(out), contextlib.redirect_stderr(err), pytest.raises(SystemExit) as exc:
+            runpy.run_path(str(path), run_name="__main__")
+    finally:
+        sys.argv = argv
+    return exc.value.code, out.getvalue(), err.getvalue()
+
+
+def tree(root: Path) -> dict:
+    return {p: (p.stat().st_size, p.stat().st_mtime_ns) for p in sorted(root.rglob("*"))}
+
+
+def assert_refused(code, err, expected_code, bag, says):
+    lines = err.strip().splitlines()
+    assert code == expected_code, err
+    assert len(lines) == 1 and "Traceback" not in err, err
+    assert lines[0].startswith("error: ") and says in lines[0], lines[0]
+    assert str(bag) in lines[0] or Path(bag).name in lines[0], lines[0]
+
+
+# replaying the foreign bag starts ROS: test_replay_of_a_bag_written_by_rosbags_...
+CASES = [(s, c) for s in NEEDS for c in [*BROKEN, "empty", "foreign"] if (s, c) != ("replay_bag.py", "foreign")]
+
+
+@pytest.mark.parametrize("script,case", CASES)
+def test_every_bag_tool_refuses_a_broken_bag_in_one_line(script, case, bags, tmp_path):
+    root, paths = bags
+    says = BROKEN.get(case) or NEEDS[script].get(case)
+    out = tmp_path / "out"
+    before = tree(root), tree(tmp_path)
+    code, stdout, err = tool(script, *_args(script, paths[case], out))
+    if says is None:  # a readable bag this tool has all it needs from
+        assert code == 0 and err == "", err
+        assert FOREIGN_TOPIC in stdout or "/world/poses" in stdout, stdout
+        return
+    assert_refused(code, err, cli.EXIT_BAD_INPUT, paths[case] if case != "missing" else "no_such_bag", says)
+    assert stdout == ""
+    assert (tree(root), tree(tmp_path)) == before  # nothing written
+    assert not out.exists()
+
+
+@pytest.mark.parametrize("case", RECOVER_BAD + ("out exists",))
+def test_recover_refuses_what_is_not_mcap(case, bags, tmp_path):
+    root, paths = bags
+    out = tmp_path / "recovered"
+    if case == "out exists":
+        out.mkdir()
+    before = tree(root), tree(tmp_path)
+    code, stdout, err = tool("recover_bag.py", paths["good" if case == "out exists" else case], out)
+    says = "already exists" if case == "out exists" else BROKEN[case]
+    assert_refused(code, err, cli.EXIT_BAD_INPUT, out if case == "out exists" else
+                   (paths[case] if case != "missing" else "no_such_bag"), says)
+    assert (tree(root), tree(tmp_path)) == before and stdout == ""
+
+
+@pytest.mark.parametrize("case", ["empty", "header only"])
+def test_recover_with_nothing_to_recover_exits_1_and_writes_nothing(case, bags, tmp_path):
+    root, paths = bags
+    bag = paths["empty"]
+    if case == "header only":  # killed before its first flush
+        bag = tmp_path / "header_only.mcap"
+        bag.write_bytes((paths["good"] / "good_0.mcap").read_bytes()[:60])
+    out = tmp_path / "recovered"
+    code, stdout, err = tool("recover_bag.py", bag, out)
+    assert_refused(code, err, cli.EXIT_FAILED, bag, "nothing to recover")
+    assert not out.exists() and stdout == ""
+
+
+@pytest.mark.parametrize("case", RECOVER_OK)
+def test_recover_rebuilds_what_rosbags_reads(case, bags, tmp_path):
+    """A copy cut short keeps every chunk flushed before the cut; the rest rebuild whole, a
+    foreign bag with its own schemas."""
+    from rosbags.highlevel import AnyReader
+
+    _, paths = bags
+    out = tmp_path / "recovered"
+    code, stdout, err = tool("recover_bag.py", paths[case], out)
+    assert code == 0 and err == "", err
+    with AnyReader([out]) as r:
+        got = [(c.topic, r.deserialize(raw, c.msgtype).data) for c, _, raw in r.messages()]
+    if case == "foreign":
+        assert got == [(FOREIGN_TOPIC, f"message {k}") for k in range(7)]
+        return
+    n = N_GOOD if case != "truncated" else len(got)
+    assert got == [("/chatter", f"hello {k}") for k in range(n)]
+    if case == "truncated":
+        assert 0 < n < N_GOOD and n % FLUSH_EVERY == 0 and f"recovered {n} messages" in stdout
+    else:
+        assert "the file was complete" in stdout
+
+
+def test_bag_info_lists_a_foreign_bag_and_an_empty_one(bags):
+    _, paths = bags
+    code, stdout, err = tool("bag_info.py", paths["foreign"])
+    assert code == 0, err
+    row = [line for line in stdout.splitlines() if FOREIGN_TOPIC in line]
+    assert len(row) == 1 and row[0].split()[1:4] == ["std_msgs/msg/String", "7", "reliable,"], stdout
+    assert "not by ppc-formation" in stdout and "duration:  0.060000000 s" in stdout
+    code, stdout, err = tool("bag_info.py", paths["good"])
+    assert code == 0 and "by ppc-formation: scenario pentagon" in stdout and f"messages:  {N_GOOD}" in stdout
+    code, stdout, err = tool("bag_info.py", paths["empty"])
+    assert code == 0 and "messages:  0" in stdout and "no messages" in stdout
+
+
+def test_replay_names_topics_it_does_not_have(bags):
+    _, paths = bags
+    code, _, err = tool("replay_bag.py", paths["good"], "--topics", "/nope")
+    assert_refused(code, err, cli.EXIT_BAD_INPUT, paths["good"], "no topic /nope")
+
+
+@pytest.mark.parametrize("script", list(NEEDS) + ["recover_bag.py"])
+def test_as_a_process_a_broken_bag_is_one_line_and_exit_2(script, bags, tmp_path):
+    root, paths = bags
+    out = tmp_path / "out"
+    r = subprocess.run([sys.executable, str(ROOT / "scripts" / script), *map(str, _args(script, paths["not MCAP"], out))],
+                       capture_output=True, text=True, timeout=60)
+    assert r.returncode == 2 and "Traceback" not in r.stderr, r.stderr
+    assert len(r.stderr.strip().splitlines()) == 1 and "not an MCAP file" in r.stderr, r.stderr
+    assert r.stdout == "" and not out.exists()
+
+
+@pytest.mark.ros
+def test_replay_of_a_bag_written_by_rosbags_delivers_every_message(tmp_path):
+    """Another tool's bag, a topic of its own (std_msgs/String, reliable, transient local):
+    replay_bag.py publishes every message, in order, with the recorded QoS."""
+    import rclpy
+    from rclpy.context import Context
+    from rclpy.executors import SingleThreadedExecutor
+    from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
+    from std_msgs.msg import String
+
+    from ppc_formation_ros.ros_env import isolated_process_env
+
+    bag = tmp_path / "foreign"
+    _write_foreign(bag, N_FOREIGN)
+    got = []
+    with isolated_process_env():
+        ctx = Context()
+        ctx.init()
+        node = rclpy.create_node("listener", context=ctx)
+        try:
+            # transient local: it only matches a publisher that offers it (the recorded QoS)
+            node.create_subscription(String, FOREIGN_TOPIC, lambda m: got.append(m.data), QoSProfile(
+                depth=N_FOREIGN, reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.TRANSIENT_LOCAL))
+            ex = SingleThreadedExecutor(context=ctx)
+            ex.add_node(node)
+            play = subprocess.Popen([sys.executable, str(ROOT / "scripts" / "replay_bag.py"), str(bag),
+                                     "--rate", "2", "--wait-for-subscribers", "1"],
+                                    env=dict(os.environ), stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+            deadline = time.monotonic() + 60
+            while time.monotonic() < deadline and (play.poll() is None or len(got) < N_FOREIGN):
+                ex.spin_once(timeout_sec=0.05)
+                if play.poll() is not None and play.returncode != 0:
+                    break
+            stdout, stderr = play.communicate(timeout=30)
+        finally:
+            node.destroy_node()
+            ctx.try_shutdown()
+    assert play.returncode == 0, stdout + stderr
+    assert f"replayed {N_FOREIGN} messages on 1 topics" in stdout, stdout
+    assert got == [f"message {k}" for k in range(N_FOREIGN)]
+
+
+def _check(rate):
+    return subprocess.run([sys.executable, str(ROOT / "scripts" / "check.py"), str(CONFIG / "pentagon.yaml"),
+                           "--rate", rate], capture_output=True, text=True, timeout=120)
+
+
+def test_check_exits_0_when_feasible_and_1_when_infeasible_and_says_missing_fixes_in_words():
+    ok = _check("1000")
+    assert ok.returncode == 0 and "FEASIBLE" in ok.stdout and "INFEASIBLE" not in ok.stdout, ok.stdout + ok.stderr
+    bad = _check("1e-9")
+    assert bad.returncode == 1 and "INFEASIBLE" in bad.stdout and bad.stderr == "", bad.stdout + bad.stderr
+    report = bad.stdout[bad.stdout.index("feasibility of"):]
+    assert not re.search(r"(?<![\w(])inf(?![\w)])", report), report  # names rho_inf, width(inf) aside
+    assert "no rho_inf below rho0 = 1 is wide enough" in report and "needs rate > " in report
+
+
+def test_a_bag_split_over_two_files_is_read_in_log_time_order(tmp_path):
+    """rosbag2 splits long recordings; both files count and their messages interleave by log_time."""
+    from rclpy.serialization import deserialize_message, serialize_message
+    from std_msgs.msg import String
+
+    from ppc_formation_ros.bag import reader
+    from ppc_formation_ros.bag.validate import open_bag
+    from ppc_formation_ros.bag.writer import BagWriter, write_metadata
+
+    parts = []
+    for part, times in enumerate(([1, 3, 5], [2, 4, 6, 8])):
+        w = BagWriter(tmp_path / f"part{part}")
+        w.add_topic("/chatter", "std_msgs/msg/String", [_profile()])
+        for t in times:
+            w.write("/chatter", serialize_message(String(data=str(t))), t, t)
+        w.close()
+        parts.append(w)
+    bag = tmp_path / "split"
+    bag.mkdir()
+    for w in parts:
+        w.path.rename(bag / w.path.name)
+    write_metadata(bag, parts[0].path.name, parts[0].topics.values(), 1, 8, 7)
+    meta = bag / "metadata.yaml"
+    doc = yaml.safe_load(meta.read_text())
+    doc["rosbag2_bagfile_information"]["relative_file_paths"].append(parts[1].path.name)
+    meta.write_text(yaml.safe_dump(doc))
+    got = [deserialize_message(d, String).data for _, _, d, _, _ in reader.messages(open_bag(bag))]
+    assert got == ["1", "2", "3", "4", "5", "6", "8"]
+    code, stdout, err = tool("bag_info.py", bag)
+    assert code == 0 and "messages:  7" in stdout and "(2 files:" in stdout, stdout + err
