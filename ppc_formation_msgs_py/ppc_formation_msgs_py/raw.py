@@ -5,11 +5,14 @@ created with `raw=True` hands its callback the bytes. Building a message object,
 serializing it, costs several times what the control law does (docs/performance.md), so the
 world, the agents and the leader exchange bytes built here.
 
-The bytes are exactly `rclpy.serialization.serialize_message` of the equivalent message (a test
-checks it byte for byte, and that rosbags decodes them): each codec serializes one prototype
-message with rclpy at construction and then only patches the fields that change (the stamp,
-the point data, the vector). Everything before, between and after is the prototype's, so the
-layout (frame id, PointField list, sizes, flags) can never drift from the standard one.
+The bytes are `rclpy.serialization.serialize_message` of the equivalent message with every CDR
+padding byte zero: rclpy leaves whatever was in its buffer there (measured: two processes
+serialize the same message with different padding), so we zero it, which makes our bytes
+deterministic and equal, byte for byte, to rosbags' serializer (tests/test_wire.py checks both,
+and that rosbags decodes them). Each codec serializes one prototype message with rclpy at
+construction, zeroes its padding, and then only patches the fields that change (the stamp, the
+point data, the vector). Everything before, between and after is the prototype's, so the layout
+(frame id, PointField list, sizes, flags) can never drift from the standard one.
 
 Decoding is validation: a message whose bytes match the prototype's fixed parts is read in a
 few microseconds; anything else is deserialized with rclpy and classified, and a message that
@@ -64,6 +67,56 @@ def stamp_ns(data: bytes) -> int:
     return sec * _NS + nsec
 
 
+_SIZES = {"boolean": 1, "octet": 1, "char": 1, "uint8": 1, "int8": 1, "int16": 2, "uint16": 2, "int32": 4,
+          "uint32": 4, "float": 4, "int64": 8, "uint64": 8, "double": 8}
+
+
+def zero_padding(msg) -> bytes:
+    """serialize_message(msg) with its CDR alignment padding set to zero (XCDR1, little endian:
+    each primitive aligned to its size, at most 8, counted from the end of the 4-byte
+    encapsulation header; strings and sequences lead with a uint32)."""
+    from rosidl_parser.definition import (AbstractNestedType, AbstractSequence, AbstractString, BasicType,
+                                          NamespacedType)
+
+    data = bytearray(serialize_message(msg))
+    keep = bytearray(len(data))
+    keep[:4] = b"\x01" * 4
+
+    def mark(pos, size, align):
+        pos += (-(pos - 4)) % align
+        keep[pos:pos + size] = b"\x01" * size
+        return pos + size
+
+    def walk(value, slot_type, pos):
+        if isinstance(slot_type, BasicType):
+            size = _SIZES[slot_type.typename]
+            return mark(pos, size, size)
+        if isinstance(slot_type, AbstractString):
+            return mark(pos, 4 + len(value.encode()) + 1, 4)
+        if isinstance(slot_type, NamespacedType):
+            for name, sub in zip(value.__slots__, value.SLOT_TYPES):
+                pos = walk(getattr(value, name), sub, pos)
+            return pos
+        if isinstance(slot_type, AbstractNestedType):
+            if isinstance(slot_type, AbstractSequence):  # a fixed-size array has no count
+                pos = mark(pos, 4, 4)
+            inner = slot_type.value_type
+            if isinstance(inner, BasicType) and len(value):
+                size = _SIZES[inner.typename]
+                return mark(pos, size * len(value), size)
+            for item in value:
+                pos = walk(item, inner, pos)
+            return pos
+        raise TypeError(f"no CDR layout for {slot_type!r}")
+
+    end = 4
+    for name, sub in zip(msg.__slots__, msg.SLOT_TYPES):
+        end = walk(getattr(msg, name), sub, end)
+    if end != len(data):
+        raise RuntimeError(f"CDR layout of {type(msg).__name__}: {end} bytes walked, {len(data)} serialized")
+    return bytes(b if k else 0 for b, k in zip(data, keep))
+
+
 class _Template:
     """A prototype's bytes split around one patched region [start, end) after the stamp."""
 
@@ -77,10 +130,11 @@ class _Template:
         return b"".join((self.head, _stamp_bytes(ns), self.middle, payload, self.tail))
 
     def matches(self, data: bytes) -> bool:
-        """Same length and the same bytes everywhere but the stamp and the patched region."""
+        """The same bytes everywhere but the stamp and the patched region. DDS may deliver up to
+        3 more bytes (the payload rounded up to a multiple of 4): they are not part of it."""
         p, s, e = self.proto, self.start, self.end
-        return (len(data) == len(p) and data[:_STAMP_AT] == self.head
-                and data[_STAMP_AT + _STAMP.size:s] == self.middle and data[e:] == self.tail)
+        return (0 <= len(data) - len(p) < 4 and data[:_STAMP_AT] == self.head
+                and data[_STAMP_AT + _STAMP.size:s] == self.middle and data[e:len(p)] == self.tail)
 
 
 # ------------------------------------------------------------------------------ point clouds
@@ -92,8 +146,7 @@ class CloudCodec:
     def __init__(self, frame: str, fields, count: int):
         self.frame, self.fields, self.count = frame, fields, count
         self.dtype = convert._dtype(fields)
-        proto = serialize_message(convert._cloud(convert.ns_to_stamp(0), frame, fields,
-                                                 np.zeros(count, dtype=self.dtype)))
+        proto = zero_padding(convert._cloud(convert.ns_to_stamp(0), frame, fields, np.zeros(count, dtype=self.dtype)))
         size = self.dtype.itemsize * count
         end = len(proto) - 1  # the data are followed only by is_dense (one byte)
         start = end - size
@@ -177,7 +230,7 @@ class TwistCodec:
 
     def __init__(self, frame: str, m: int):
         self.frame, self.m = frame, m
-        proto = serialize_message(convert.vector_to_twist(convert.ns_to_stamp(0), frame, [0.0] * 3))
+        proto = zero_padding(convert.vector_to_twist(convert.ns_to_stamp(0), frame, [0.0] * 3))
         start = len(proto) - 48  # linear then angular, 3 float64 each, at the end
         self.template = _Template(proto, start, start + 24)
 
@@ -209,8 +262,8 @@ class PosesCodec:
 
     def __init__(self, frame: str, quaternions):
         self.n = len(quaternions)
-        proto = serialize_message(convert.poses_to_msg(convert.ns_to_stamp(0), frame,
-                                                       np.zeros((self.n, 3)), None, list(quaternions)))
+        proto = zero_padding(convert.poses_to_msg(convert.ns_to_stamp(0), frame, np.zeros((self.n, 3)), None,
+                                                  list(quaternions)))
         start = len(proto) - 56 * self.n  # n x (position xyz, orientation xyzw), float64, at the end
         self.template = _Template(proto, start, len(proto))
         self._block = np.array([[0.0, 0.0, 0.0, *qt] for qt in quaternions]).reshape(self.n, 7)

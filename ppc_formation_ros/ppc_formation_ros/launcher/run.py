@@ -59,11 +59,14 @@ def agent_groups(n: int, per_process: int) -> list[list[int]]:
 
 def run_formation(sc: Scenario, mode: str, out: Path, plots: bool = True, extra_processes=(),
                   timeout_s: float | None = None, report=print, record: bool = False, discovery_mode: str = "auto",
-                  agents_per_process: int = 1, on_agent_exit: str = "fail", max_restarts: int = 3) -> RunResult:
+                  agents_per_process: int = 1, on_agent_exit: str = "fail", max_restarts: int = 3,
+                  side_processes=()) -> RunResult:
     """Run the multi-process system. `extra_processes` are callables (env, logs) -> Proc started
     with the nodes: recorders or probes that subscribe to every world topic (/clock,
     /world/poses and every /agent_<i>/neighbors); the world holds back the first step until
-    they are matched. With `record`, a recorder node writes every topic to DIR/bag/."""
+    they are matched. `side_processes` are started the same way, but the world does not wait
+    for them (e.g. a fault injector). With `record`, a recorder node writes every topic to
+    DIR/bag/."""
     if on_agent_exit not in EXIT_POLICIES:
         raise ValueError(f"on_agent_exit: must be one of {list(EXIT_POLICIES)}, got {on_agent_exit!r}")
     if agents_per_process < 1 or max_restarts < 0:
@@ -84,7 +87,7 @@ def run_formation(sc: Scenario, mode: str, out: Path, plots: bool = True, extra_
     for line in analyze(sc).lines():
         say(line)
     groups = agent_groups(sc.n, agents_per_process)
-    n_procs = len(groups) + 1 + (sc.leader is not None) + int(record) + len(extra_processes)
+    n_procs = len(groups) + 1 + (sc.leader is not None) + int(record) + len(extra_processes) + len(side_processes)
     how = discovery.choose(discovery_mode, n_procs)
     restarts = np.zeros(sc.n, dtype=int)
     interrupted = False
@@ -117,7 +120,7 @@ def run_formation(sc: Scenario, mode: str, out: Path, plots: bool = True, extra_
                                                extra_args=["--agents", ",".join(map(str, group))]))
             if sc.leader is not None:
                 procs.append(start_process("leader", "ppc_formation_ros.nodes.leader", common, agent_env, logs))
-            for factory in extra_processes:
+            for factory in (*extra_processes, *side_processes):
                 procs.append(factory(tool_env, logs))
             recorder = None
             if record:
@@ -162,6 +165,9 @@ def run_formation(sc: Scenario, mode: str, out: Path, plots: bool = True, extra_
                     result.exit_code = 1
                     break
                 time.sleep(POLL_S)
+            if world.returncode not in (None, 0):  # reported now, before the others are stopped
+                say(f"world failed with exit code {world.returncode}:\n{tail(world.log)}")
+                result.exit_code = 1
             if recorder is not None and world.returncode == 0:
                 deadline = time.monotonic() + 60.0  # the recorder drains its queues and stops by itself
                 while recorder.returncode is None and time.monotonic() < deadline:
@@ -178,7 +184,7 @@ def run_formation(sc: Scenario, mode: str, out: Path, plots: bool = True, extra_
             if p.agents and on_agent_exit != "fail" and code not in (0, None):
                 continue  # handled by the policy above
             if p.killed_with is None and code not in (0, None) and not (p.asked_to_stop and code in (-2, 130)):
-                if result.exit_code == 0 or p.name == "world":
+                if result.exit_code == 0:
                     say(f"{p.name} failed with exit code {code}:\n{tail(p.log)}")
                 result.exit_code = 1
             # a process that needed SIGTERM/SIGKILL after the run ended is reported by stop_all;

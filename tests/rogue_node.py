@@ -1,0 +1,99 @@
+"""A rogue participant for the fault tests: during a run it publishes every kind of malformed
+measurement on /agent_<target>/neighbors and malformed commands on /agent_<target>/cmd_vel,
+and records which drop reasons the nodes report on /diagnostics. It writes a JSON file when
+the run's clock reaches `until` (s of sim time)."""
+import json
+import sys
+
+import numpy as np
+from diagnostic_msgs.msg import DiagnosticArray
+from geometry_msgs.msg import TwistStamped
+from rclpy.clock import Clock, ClockType
+from rclpy.node import Node
+from rclpy.serialization import serialize_message
+from rclpy.task import Future
+from rosgraph_msgs.msg import Clock as ClockMsg
+from sensor_msgs.msg import PointCloud2, PointField
+
+from ppc_formation_msgs_py import convert, qos, topics
+from ppc_formation_ros.nodes.params import declare
+from ppc_formation_ros.nodes.spin import run_node
+
+
+class Rogue(Node):
+    def __init__(self):
+        super().__init__("rogue")
+        self.done = Future()
+        self.target = declare(self, "target", 1, "agent id to attack")
+        self.ids = list(declare(self, "neighbors", [0], "the target's neighbour ids"))
+        self.m = declare(self, "m", 2, "dimension")
+        self.start = declare(self, "start", 1.0, "sim s at which to start")
+        self.until = declare(self, "until", 3.0, "sim s at which to write the output")
+        self.out = declare(self, "output", "", "JSON file")
+        self.now_ns = 0
+        self.sent = {}
+        self.reported = set()
+        self.meas = self.create_publisher(PointCloud2, topics.neighbors(self.target), qos.CONTROL)
+        self.cmd = self.create_publisher(TwistStamped, topics.cmd_vel(self.target), qos.CONTROL)
+        self.create_subscription(ClockMsg, topics.CLOCK, self._on_clock, qos.CLOCK)
+        self.create_subscription(DiagnosticArray, topics.DIAGNOSTICS, self._on_diag, qos.DIAGNOSTICS)
+        self.create_timer(0.05, self._attack, clock=Clock(clock_type=ClockType.STEADY_TIME))
+        self._round = 0
+
+    def _on_clock(self, msg):
+        self.now_ns = convert.stamp_to_ns(msg.clock)
+
+    def _on_diag(self, msg):
+        for st in msg.status:
+            values = {kv.key: kv.value for kv in st.values}
+            if "reason" in values:
+                self.reported.add(f"{values['topic']}:{values['reason']}")
+
+    def _attack(self):
+        if self.now_ns < self.start * 1e9:
+            return
+        if self.now_ns >= self.until * 1e9:
+            if not self.done.done():
+                with open(self.out, "w") as fh:
+                    json.dump({"sent": self.sent, "reported": sorted(self.reported)}, fh)
+                self.done.set_result(0)
+            return
+        if self._round >= 5:  # five of each, then listen
+            return
+        self._round += 1
+        frame = f"agent_{self.target}"
+        stamp = convert.ns_to_stamp(self.now_ns)
+        rel = np.ones((len(self.ids), self.m))
+        good = convert.neighbors_to_msg(stamp, frame, self.ids, rel)
+        bad = {}
+        bad["malformed"] = serialize_message(good)[:-9]  # truncated
+        f32 = PointCloud2()
+        f32.header = good.header
+        f32.height, f32.width, f32.point_step = 1, len(self.ids), 16
+        f32.row_step = 16 * len(self.ids)
+        f32.fields = [PointField(name=c, offset=4 * k, datatype=PointField.FLOAT32, count=1) for k, c in enumerate("xyz")]
+        f32.fields.append(PointField(name="id", offset=12, datatype=PointField.UINT32, count=1))
+        f32.data = bytes(16 * len(self.ids))
+        bad["layout"] = serialize_message(f32)  # wrong field types
+        nan = rel.copy()
+        nan[0, 0] = np.nan
+        bad["non_finite"] = serialize_message(convert.neighbors_to_msg(stamp, frame, self.ids, nan))
+        bad["neighbor_ids"] = serialize_message(convert.neighbors_to_msg(stamp, frame, [999] + self.ids[1:], rel))
+        bad["empty"] = serialize_message(convert.neighbors_to_msg(stamp, frame, [], np.zeros((0, self.m))))
+        bad["frame_id"] = serialize_message(convert.neighbors_to_msg(stamp, "agent_999", self.ids, rel))
+        bad["stamp_past"] = serialize_message(convert.neighbors_to_msg(convert.ns_to_stamp(0), frame, self.ids, rel))
+        for reason, data in bad.items():
+            self.meas.publish(data)
+            self.sent[f"{topics.neighbors(self.target)}:{reason}"] = self.sent.get(reason, 0) + 1
+        cmds = {"non_finite": convert.vector_to_twist(stamp, frame, [np.nan, 0.0, 0.0]),
+                "frame_id": convert.vector_to_twist(stamp, "agent_999", [1.0, 0.0, 0.0]),
+                "stamp_future": convert.vector_to_twist(convert.ns_to_stamp(self.now_ns + 10**9), frame, [1.0, 0, 0])}
+        for reason, msg in cmds.items():
+            self.cmd.publish(msg)
+            self.sent[f"{topics.cmd_vel(self.target)}:{reason}"] = 1
+        self.cmd.publish(serialize_message(cmds["frame_id"])[:-5])
+        self.sent[f"{topics.cmd_vel(self.target)}:malformed"] = 1
+
+
+if __name__ == "__main__":
+    sys.exit(run_node(Rogue, sys.argv[1:]))
