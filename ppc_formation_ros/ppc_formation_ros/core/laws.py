@@ -168,6 +168,29 @@ def edge_gain_scalar(law: str, eta: float, rho: float, b_up: float, b_lo: float,
     return limited if math.isfinite(limited) else 0.0
 
 
+def ppc_exact_edge_gain_derivative(eta, t, f: fn.Funnel):
+    """dg/deta of the paper's gain g = xi sigma (eta_hat = eta / rho, rho = rho(t) held):
+    g' = xi' sigma + xi^2 / 2, since d sigma / d eta = xi / 2 and
+    xi' = d xi / d eta = (1/rho^2) [1/(b_up - eta_hat)^2 - 1/(eta_hat + b_lo)^2].
+    NaN where the sample is outside the funnel (like the gain)."""
+    rho = f.rho(t)
+    eta_hat = fn.modulated_error(eta, rho)
+    xi = fn.xi(eta_hat, rho, f.b_up, f.b_lo)
+    with np.errstate(divide="ignore"):
+        xi_prime = (1.0 / (f.b_up - eta_hat) ** 2 - 1.0 / (eta_hat + f.b_lo) ** 2) / (rho * rho)
+    return xi_prime * fn.transform(eta_hat, f.b_up, f.b_lo) + 0.5 * xi * xi
+
+
+def edge_gain_derivative(law: str, eta, t, f: fn.Funnel):
+    """dg_ij/deta_ij of the continuous-time (dt = 0) edge gain of `edge_gain`: the closed
+    loop's Jacobian is built from it (simulate.py). robust_conventional's edge term is g = eta."""
+    if law in PPC_LAWS:
+        return ppc_exact_edge_gain_derivative(eta, t, f)
+    if law in ("conventional", "robust_conventional"):
+        return np.ones_like(np.asarray(eta, dtype=float))
+    raise ValueError(f"unknown law {law!r}; expected one of {LAWS}")
+
+
 # ---------------------------------------------------------------------------------- assemblies
 
 def local_command(qtilde_local, k, g):
@@ -222,3 +245,18 @@ def robust_dhat_step(s, d_hat, p: RobustParams, dt: float):
     """Exact solution of D_hat' = w|k s| - theta D_hat over dt with s held (zero-order hold)."""
     decay = np.exp(-p.theta * dt)
     return decay * d_hat + (1.0 - decay) / p.theta * (p.w * np.abs(p.k * s))
+
+
+def robust_command_partials(s, d_hat, p: RobustParams):
+    """Element-wise partial derivatives (du/ds, du/dD_hat) of `robust_command`:
+    with z = D k s / eps, du/ds = -k - (D^2 k / eps) sech^2 z and du/dD = -tanh z - z sech^2 z."""
+    z = d_hat * (p.k * s) / p.epsilon
+    with np.errstate(over="ignore"):  # cosh overflows to inf for |z| > 710: sech^2 = 0 there
+        sech2 = 1.0 / np.cosh(z) ** 2
+    return -p.k - d_hat * d_hat * (p.k / p.epsilon) * sech2, -np.tanh(z) - z * sech2
+
+
+def robust_dhat_rate_partial(s, p: RobustParams):
+    """Element-wise d(D_hat')/ds of `robust_dhat_rate`: w |k| sign(s) (0 at s = 0, where |.| has
+    no derivative); d(D_hat')/dD_hat is -theta."""
+    return p.w * abs(p.k) * np.sign(s)

@@ -134,33 +134,121 @@ def _sampled(sc: Scenario) -> Trajectory:
     return make_trajectory(sc, t, q, _meta(sc, n_steps, wall))
 
 
-def _continuous(sc: Scenario) -> Trajectory:
-    ctrl = FormationController(sc, sc.law, 0.0)
-    dist = sc.scaled_disturbance()
-    n, m = sc.n, sc.m
-    robust = sc.law == "robust_conventional"
+class _ClosedLoop:
+    """The continuous-time closed loop x' = F(t, x) of a scenario, and its Jacobian dF/dx for
+    LSODA. x = q (n m), plus D_hat (n m) for robust_conventional.
 
-    def velocity(t, x):
-        q = x[: n * m].reshape(n, m)
-        d_hat = x[n * m:].reshape(n, m) if robust else None
-        u, view, s = ctrl.command(t, q, d_hat)
-        qdot = u + leader_term(sc, t) + dist.value(t)
-        return qdot, s, d_hat
+    The vector field is the one `FormationController.command` (dt = 0) applies, from the same
+    `laws` functions, without the edge view the solver does not need; `velocity` also takes a
+    stack of samples (leading time axis), for the post-processing. Near q* the loop is stiff
+    (shared/notes/sampled_data.md §2), so LSODA runs BDF and needs dF/dx: with
+    u = -sum_j k g(eta_ij) q~_ij and eta = ||q~||^2 - d^2, edge (i, j) adds
+    -k [g I + 2 g'(eta) q~ q~^T] to the blocks (i, i) and (j, j) and the opposite to (i, j) and
+    (j, i). The disturbance and the leader's n v_d(t) do not depend on x.
+    """
 
-    def rhs(t, x):
-        qdot, s, d_hat = velocity(t, x)
-        if not np.all(np.isfinite(qdot)):
-            raise FunnelExit(f"the {sc.law} law is undefined at t = {t:.6g} s: an edge error left the funnel")
-        if robust:
-            return np.concatenate([qdot.ravel(), laws.robust_dhat_rate(s, d_hat, sc.robust).ravel()])
+    def __init__(self, sc: Scenario):
+        self.sc = sc
+        self.law = sc.law
+        self.robust = sc.law == "robust_conventional"
+        self.n, self.m = sc.n, sc.m
+        self.funnel = sc.initial_funnel()
+        self.k = sc.k_for(sc.law)
+        self.edge_index = sc.formation.edge_index
+        self.h = sc.formation.incidence()  # (l, n): H q = col(q~_ij)
+        self.h_t = np.ascontiguousarray(self.h.T)
+        self.d_sq = self.funnel.d * self.funnel.d
+        self.dist = sc.scaled_disturbance()
+        i, j = self.edge_index
+        # the (row, column) agent blocks of dF/dq touched by each edge, and their signs
+        self.block_rows = np.concatenate([i, i, j, j])
+        self.block_cols = np.concatenate([i, j, i, j])
+        self.block_signs = np.repeat([1.0, -1.0, -1.0, 1.0], len(i))
+
+    def _edges(self, q):
+        """q~ (..., l, m) and eta (..., l) of positions q (..., n, m)."""
+        qtilde = self.h @ q
+        return qtilde, np.einsum("...ek,...ek->...e", qtilde, qtilde) - self.d_sq
+
+    def _edge_sum(self, values, qtilde):
+        """R(q)^T v as (..., n, m): agent i sums v_e q~_ij over its edges (laws.agent_edge_sum)."""
+        return self.h_t @ (values[..., None] * qtilde)
+
+    def velocity(self, t, q, d_hat=None):
+        """q' (..., n, m) at times t (scalar, or (T,) with q (T, n, m)); also s = R^T eta for
+        robust_conventional (else None)."""
+        qtilde, eta = self._edges(q)
+        tt = np.asarray(t, dtype=float)
+        if self.robust:
+            s = self._edge_sum(eta, qtilde)
+            u = laws.robust_command(s, d_hat, self.sc.robust)
+        else:
+            s = None
+            g = laws.edge_gain(self.law, eta, tt[..., None], self.funnel)
+            u = -self._edge_sum(self.k * g, qtilde)
+        if not self.dist.is_zero:
+            u = u + (self.dist.value(t) if tt.ndim == 0 else self.dist.values(tt))
+        if self.sc.leader is not None:
+            lead = self.sc.n * (self.sc.v_d.value(t) if tt.ndim == 0 else self.sc.v_d.values(tt))
+            u = u.copy()
+            u[..., self.sc.leader - 1, :] += lead
+        return u, s
+
+    def _split(self, x):
+        nm = self.n * self.m
+        return x[:nm].reshape(self.n, self.m), (x[nm:].reshape(self.n, self.m) if self.robust else None)
+
+    def rhs(self, t, x):
+        q, d_hat = self._split(x)
+        qdot, s = self.velocity(t, q, d_hat)
+        if not np.isfinite(qdot).all():
+            raise FunnelExit(f"the {self.law} law is undefined at t = {t:.6g} s: an edge error left the funnel")
+        if self.robust:
+            return np.concatenate([qdot.ravel(), laws.robust_dhat_rate(s, d_hat, self.sc.robust).ravel()])
         return qdot.ravel()
 
+    def _edge_sum_jacobian(self, qtilde, g, g_prime):
+        """d/dq of R(q)^T (g(eta) q~) summed per agent, (n m, n m): edge e adds
+        M_e = g_e I + 2 g'_e q~_e q~_e^T to the blocks (i, i), (j, j) and -M_e to (i, j), (j, i)."""
+        n, m = self.n, self.m
+        blocks = 2.0 * g_prime[:, None, None] * qtilde[:, :, None] * qtilde[:, None, :]
+        blocks[:, np.arange(m), np.arange(m)] += g[:, None]
+        jac = np.zeros((n, m, n, m))
+        np.add.at(jac, (self.block_rows, slice(None), self.block_cols, slice(None)),
+                  self.block_signs[:, None, None] * np.tile(blocks, (4, 1, 1)))
+        return jac.reshape(n * m, n * m)
+
+    def jacobian(self, t, x):
+        """dF/dx (len(x), len(x))."""
+        q, d_hat = self._split(x)
+        qtilde, eta = self._edges(q)
+        if not self.robust:
+            g = laws.edge_gain(self.law, eta, t, self.funnel)
+            g_prime = laws.edge_gain_derivative(self.law, eta, t, self.funnel)
+            return -self.k * self._edge_sum_jacobian(qtilde, g, g_prime)
+        p = self.sc.robust
+        s = self._edge_sum(eta, qtilde).ravel()
+        ds_dq = self._edge_sum_jacobian(qtilde, eta, np.ones_like(eta))
+        du_ds, du_dd = laws.robust_command_partials(s, d_hat.ravel(), p)
+        nm = self.n * self.m
+        jac = np.empty((2 * nm, 2 * nm))
+        jac[:nm, :nm] = du_ds[:, None] * ds_dq
+        jac[:nm, nm:] = np.diag(du_dd)
+        jac[nm:, :nm] = laws.robust_dhat_rate_partial(s, p)[:, None] * ds_dq
+        jac[nm:, nm:] = -p.theta * np.eye(nm)
+        return jac
+
+
+def _continuous(sc: Scenario) -> Trajectory:
+    loop = _ClosedLoop(sc)
+    n, m = sc.n, sc.m
+    robust = loop.robust
     x0 = np.concatenate([sc.q0.ravel(), np.zeros(n * m)]) if robust else sc.q0.ravel()
     n_out = int(round(sc.duration * sc.rate_hz))
     t_out = np.minimum(np.arange(n_out + 1) / sc.rate_hz, sc.duration)  # the sampled method's t_k
     t_start = time.perf_counter()
-    sol = solve_ivp(rhs, (0.0, sc.duration), x0, method="LSODA", rtol=RTOL, atol=ATOL,
-                    max_step=MAX_STEP, dense_output=True)
+    sol = solve_ivp(loop.rhs, (0.0, sc.duration), x0, method="LSODA", rtol=RTOL, atol=ATOL,
+                    max_step=MAX_STEP, dense_output=True, jac=loop.jacobian)
     if sol.status != 0:
         raise FunnelExit(f"the solver stopped at t = {sol.t[-1]:.6g} s: {sol.message}")
     x = sol.sol(t_out).T
@@ -169,15 +257,10 @@ def _continuous(sc: Scenario) -> Trajectory:
         x[-1] = sol.y[:, -1]
     wall = time.perf_counter() - t_start
     q = x[:, : n * m].reshape(-1, n, m)
-    views = [ctrl.command(tk, qk, None if not robust else xk[n * m:].reshape(n, m))[1]
-             for tk, qk, xk in zip(t_out, q, x)]
-    traj = Trajectory(t=t_out, q=q, e=np.array([v.e for v in views]),
-                      e_upper=np.array([v.e_upper for v in views]),
-                      e_lower=np.array([v.e_lower for v in views]), edges=sc.formation.edges,
-                      q_star=np.asarray(sc.formation.q_star),
-                      meta=_meta(sc, len(sol.t) - 1, wall))
+    traj = make_trajectory(sc, t_out, q, _meta(sc, len(sol.t) - 1, wall))
     if sc.leader is not None:
-        traj.cv_t = t_out
-        traj.centroid_velocity = np.array([velocity(tk, xk)[0].mean(axis=0) for tk, xk in zip(t_out, x)])
-        traj.v_d = np.array([sc.v_d.value(tk) for tk in t_out])
+        d_hat = x[:, n * m:].reshape(-1, n, m) if robust else None
+        traj.cv_t = t_out  # the instantaneous centroid velocity at every sample, from the vector field
+        traj.centroid_velocity = loop.velocity(t_out, q, d_hat)[0].mean(axis=1)
+        traj.v_d = np.vstack([traj.v_d, sc.v_d.value(t_out[-1])])  # make_trajectory's v_d(t_k), k < N
     return traj
