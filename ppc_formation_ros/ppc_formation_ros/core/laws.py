@@ -168,12 +168,12 @@ def edge_gain_scalar(law: str, eta: float, rho: float, b_up: float, b_lo: float,
     return limited if math.isfinite(limited) else 0.0
 
 
-def ppc_exact_edge_gain_derivative(eta, t, f: fn.Funnel):
-    """dg/deta of the paper's gain g = xi sigma (eta_hat = eta / rho, rho = rho(t) held):
+def ppc_exact_edge_gain_derivative(eta, t, f: fn.Funnel, rho=None):
+    """dg/deta of the paper's gain g = xi sigma at a fixed t (eta_hat = eta / rho):
     g' = xi' sigma + xi^2 / 2, since d sigma / d eta = xi / 2 and
     xi' = d xi / d eta = (1/rho^2) [1/(b_up - eta_hat)^2 - 1/(eta_hat + b_lo)^2].
-    NaN where the sample is outside the funnel (like the gain)."""
-    rho = f.rho(t)
+    NaN where the sample is outside the funnel (like the gain). `rho` as in ppc_exact_edge_gain."""
+    rho = f.rho(t) if rho is None else rho
     eta_hat = fn.modulated_error(eta, rho)
     xi = fn.xi(eta_hat, rho, f.b_up, f.b_lo)
     with np.errstate(divide="ignore"):
@@ -181,11 +181,11 @@ def ppc_exact_edge_gain_derivative(eta, t, f: fn.Funnel):
     return xi_prime * fn.transform(eta_hat, f.b_up, f.b_lo) + 0.5 * xi * xi
 
 
-def edge_gain_derivative(law: str, eta, t, f: fn.Funnel):
-    """dg_ij/deta_ij of the continuous-time (dt = 0) edge gain of `edge_gain`: the closed
-    loop's Jacobian is built from it (simulate.py). robust_conventional's edge term is g = eta."""
+def edge_gain_derivative(law: str, eta, t, f: fn.Funnel, rho=None):
+    """dg_ij/deta_ij of the continuous-time (dt = 0) `edge_gain`, from which the continuous
+    simulator builds the closed loop's Jacobian. robust_conventional's edge term is g = eta."""
     if law in PPC_LAWS:
-        return ppc_exact_edge_gain_derivative(eta, t, f)
+        return ppc_exact_edge_gain_derivative(eta, t, f, rho)
     if law in ("conventional", "robust_conventional"):
         return np.ones_like(np.asarray(eta, dtype=float))
     raise ValueError(f"unknown law {law!r}; expected one of {LAWS}")

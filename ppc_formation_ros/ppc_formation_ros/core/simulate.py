@@ -135,32 +135,32 @@ def _sampled(sc: Scenario) -> Trajectory:
 
 
 class _ClosedLoop:
-    """The continuous-time closed loop x' = F(t, x) of a scenario, and its Jacobian dF/dx for
+    """The continuous-time closed loop x' = F(t, x) of a scenario, and its Jacobian dF/dx, for
     LSODA. x = q (n m), plus D_hat (n m) for robust_conventional.
 
-    The vector field is the one `FormationController.command` (dt = 0) applies, from the same
-    `laws` functions, without the edge view the solver does not need; `velocity` also takes a
-    stack of samples (leading time axis), for the post-processing. Near q* the loop is stiff
-    (shared/notes/sampled_data.md §2), so LSODA runs BDF and needs dF/dx: with
-    u = -sum_j k g(eta_ij) q~_ij and eta = ||q~||^2 - d^2, edge (i, j) adds
+    F is what `FormationController.command` (dt = 0) computes, from the same `laws` functions
+    and the controller's funnel, gain and rho(t), without the edge view the solver does not
+    need; `velocity` also takes a stack of samples (a leading time axis) for the outputs.
+    Near q* the loop is stiff (shared/notes/sampled_data.md §2), so LSODA runs BDF and needs
+    dF/dx. With u = -sum_j k g(eta_ij) q~_ij and eta = ||q~||^2 - d^2, edge (i, j) adds
     -k [g I + 2 g'(eta) q~ q~^T] to the blocks (i, i) and (j, j) and the opposite to (i, j) and
-    (j, i). The disturbance and the leader's n v_d(t) do not depend on x.
+    (j, i). The disturbance and the leader's n v_d(t) do not depend on x. The edge sums use the
+    dense incidence matrix: faster than a sparse one up to n ~ 50, and the Jacobian LSODA
+    factorizes is dense anyway.
     """
 
     def __init__(self, sc: Scenario):
         self.sc = sc
-        self.law = sc.law
+        self.ctrl = FormationController(sc, sc.law, 0.0)
+        self.law, self.funnel, self.k = sc.law, self.ctrl.funnel, self.ctrl.k
         self.robust = sc.law == "robust_conventional"
         self.n, self.m = sc.n, sc.m
-        self.funnel = sc.initial_funnel()
-        self.k = sc.k_for(sc.law)
-        self.edge_index = sc.formation.edge_index
         self.h = sc.formation.incidence()  # (l, n): H q = col(q~_ij)
         self.h_t = np.ascontiguousarray(self.h.T)
         self.d_sq = self.funnel.d * self.funnel.d
         self.dist = sc.scaled_disturbance()
-        i, j = self.edge_index
-        # the (row, column) agent blocks of dF/dq touched by each edge, and their signs
+        i, j = sc.formation.edge_index
+        # the agent blocks (row, column) of dF/dq that each edge touches, and their signs
         self.block_rows = np.concatenate([i, i, j, j])
         self.block_cols = np.concatenate([i, j, i, j])
         self.block_signs = np.repeat([1.0, -1.0, -1.0, 1.0], len(i))
@@ -171,27 +171,30 @@ class _ClosedLoop:
         return qtilde, np.einsum("...ek,...ek->...e", qtilde, qtilde) - self.d_sq
 
     def _edge_sum(self, values, qtilde):
-        """R(q)^T v as (..., n, m): agent i sums v_e q~_ij over its edges (laws.agent_edge_sum)."""
+        """R(q)^T v as (..., n, m), like laws.agent_edge_sum: agent i sums v_e q~_ij over its edges."""
         return self.h_t @ (values[..., None] * qtilde)
 
+    def _rho(self, t):
+        """rho(t): the controller's (one float) at a scalar t, else (T, l)."""
+        return self.ctrl.rho(t) if np.ndim(t) == 0 else self.funnel.rho(np.asarray(t, dtype=float)[:, None])
+
     def velocity(self, t, q, d_hat=None):
-        """q' (..., n, m) at times t (scalar, or (T,) with q (T, n, m)); also s = R^T eta for
+        """q' (..., n, m) at time t (a float, or (T,) with q (T, n, m)); also s = R^T eta for
         robust_conventional (else None)."""
         qtilde, eta = self._edges(q)
-        tt = np.asarray(t, dtype=float)
+        batch = np.ndim(t) > 0
         if self.robust:
             s = self._edge_sum(eta, qtilde)
             u = laws.robust_command(s, d_hat, self.sc.robust)
         else:
             s = None
-            g = laws.edge_gain(self.law, eta, tt[..., None], self.funnel)
+            g = laws.edge_gain(self.law, eta, t, self.funnel, rho=self._rho(t))
             u = -self._edge_sum(self.k * g, qtilde)
         if not self.dist.is_zero:
-            u = u + (self.dist.value(t) if tt.ndim == 0 else self.dist.values(tt))
+            u = u + (self.dist.values(t) if batch else self.dist.value(t))
         if self.sc.leader is not None:
-            lead = self.sc.n * (self.sc.v_d.value(t) if tt.ndim == 0 else self.sc.v_d.values(tt))
             u = u.copy()
-            u[..., self.sc.leader - 1, :] += lead
+            u[..., self.sc.leader - 1, :] += self.n * (self.sc.v_d.values(t) if batch else self.sc.v_d.value(t))
         return u, s
 
     def _split(self, x):
@@ -208,8 +211,8 @@ class _ClosedLoop:
         return qdot.ravel()
 
     def _edge_sum_jacobian(self, qtilde, g, g_prime):
-        """d/dq of R(q)^T (g(eta) q~) summed per agent, (n m, n m): edge e adds
-        M_e = g_e I + 2 g'_e q~_e q~_e^T to the blocks (i, i), (j, j) and -M_e to (i, j), (j, i)."""
+        """d/dq of sum_j g(eta_ij) q~_ij per agent, (n m, n m): edge e adds
+        M_e = g_e I + 2 g'_e q~_e q~_e^T to the blocks (i, i) and (j, j), and -M_e to (i, j), (j, i)."""
         n, m = self.n, self.m
         blocks = 2.0 * g_prime[:, None, None] * qtilde[:, :, None] * qtilde[:, None, :]
         blocks[:, np.arange(m), np.arange(m)] += g[:, None]
@@ -219,16 +222,17 @@ class _ClosedLoop:
         return jac.reshape(n * m, n * m)
 
     def jacobian(self, t, x):
-        """dF/dx (len(x), len(x))."""
+        """dF/dx (len(x), len(x)) at (t, x)."""
         q, d_hat = self._split(x)
         qtilde, eta = self._edges(q)
         if not self.robust:
-            g = laws.edge_gain(self.law, eta, t, self.funnel)
-            g_prime = laws.edge_gain_derivative(self.law, eta, t, self.funnel)
+            rho = self._rho(t)
+            g = laws.edge_gain(self.law, eta, t, self.funnel, rho=rho)
+            g_prime = laws.edge_gain_derivative(self.law, eta, t, self.funnel, rho=rho)
             return -self.k * self._edge_sum_jacobian(qtilde, g, g_prime)
         p = self.sc.robust
         s = self._edge_sum(eta, qtilde).ravel()
-        ds_dq = self._edge_sum_jacobian(qtilde, eta, np.ones_like(eta))
+        ds_dq = self._edge_sum_jacobian(qtilde, eta, np.ones_like(eta))  # s = R^T eta: g = eta
         du_ds, du_dd = laws.robust_command_partials(s, d_hat.ravel(), p)
         nm = self.n * self.m
         jac = np.empty((2 * nm, 2 * nm))
