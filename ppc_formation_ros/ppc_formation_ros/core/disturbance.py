@@ -8,6 +8,7 @@ No string is ever evaluated: terms are YAML mappings with numeric fields.
 """
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -44,7 +45,7 @@ class Profile:
                        self.omega, self.phase, self.is_cos)
 
     def _accumulate(self, per_term) -> np.ndarray:
-        size = int(np.prod(self.shape))
+        size = math.prod(self.shape)  # np.prod on a tuple: a third of value() (measured)
         return np.bincount(self.index, weights=per_term, minlength=size).reshape(self.shape)
 
     def value(self, t: float) -> np.ndarray:
