@@ -168,21 +168,21 @@ class _ClosedLoop:
     def _edges(self, q):
         """q~ (..., l, m) and eta (..., l) of positions q (..., n, m)."""
         qtilde = self.h @ q
-        return qtilde, np.einsum("...ek,...ek->...e", qtilde, qtilde) - self.d_sq
+        return qtilde, (qtilde * qtilde).sum(axis=-1) - self.d_sq
 
     def _edge_sum(self, values, qtilde):
         """R(q)^T v as (..., n, m), like laws.agent_edge_sum: agent i sums v_e q~_ij over its edges."""
         return self.h_t @ (values[..., None] * qtilde)
 
     def _rho(self, t):
-        """rho(t): the controller's (one float) at a scalar t, else (T, l)."""
-        return self.ctrl.rho(t) if np.ndim(t) == 0 else self.funnel.rho(np.asarray(t, dtype=float)[:, None])
+        """rho(t): the controller's (one float) at a float t, else (T, l) at the (T,) times t."""
+        return self.funnel.rho(t[:, None]) if isinstance(t, np.ndarray) else self.ctrl.rho(t)
 
     def velocity(self, t, q, d_hat=None):
         """q' (..., n, m) at time t (a float, or (T,) with q (T, n, m)); also s = R^T eta for
         robust_conventional (else None)."""
         qtilde, eta = self._edges(q)
-        batch = np.ndim(t) > 0
+        batch = isinstance(t, np.ndarray)
         if self.robust:
             s = self._edge_sum(eta, qtilde)
             u = laws.robust_command(s, d_hat, self.sc.robust)
