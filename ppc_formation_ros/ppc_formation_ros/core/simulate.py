@@ -3,7 +3,8 @@
 Plant (eq. singledyn): q_i' = u_i + delta_i(t), plus n v_d(t) on the leader (eq. u_single_maneuever).
 
 `continuous`: scipy's LSODA on the full state (q, and D_hat for robust_conventional), with
-RTOL/ATOL/MAX_STEP below; the solution is sampled every 1/rate_hz seconds for the outputs.
+RTOL/ATOL/MAX_STEP below and the closed loop's analytic Jacobian (`_ClosedLoop`); the solution
+is sampled every 1/rate_hz seconds for the outputs.
 
 `sampled` (zero-order hold, docs/conventions.md "Step semantics"): with dt = 1/rate_hz,
 t_k = k dt for k = 0..N, N = round(duration * rate_hz):
