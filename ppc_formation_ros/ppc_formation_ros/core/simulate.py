@@ -193,8 +193,7 @@ class _ClosedLoop:
             u = -self._edge_sum(self.k * g, qtilde)
         if not self.dist.is_zero:
             u = u + (self.dist.values(t) if batch else self.dist.value(t))
-        if self.sc.leader is not None:
-            u = u.copy()
+        if self.sc.leader is not None:  # u is a new array here
             u[..., self.sc.leader - 1, :] += self.n * (self.sc.v_d.values(t) if batch else self.sc.v_d.value(t))
         return u, s
 
