@@ -12,9 +12,9 @@ from ppc_formation_ros.core.scenario import random_formation_scenario
 from ppc_formation_ros.core.simulate import ATOL, MAX_STEP, RTOL, _ClosedLoop, leader_term, simulate
 
 
-def state_near_target(sc, t, rng, d_hat_scale=1.0):
-    """x = (q, D_hat) with q = q* (rotated, shifted) plus noise shrunk until every edge is well
-    inside the funnel at t: |eta / rho| <= b / 2."""
+def state_near_target(sc, t, rng):
+    """x = (q, D_hat): q = q* plus noise, shrunk until every edge is well inside the funnel at
+    t (|eta / rho| < b / 2); D_hat in [0.1, 1) for robust_conventional."""
     f = sc.initial_funnel()
     i, j = sc.formation.edge_index
     q_star = np.asarray(sc.formation.q_star)
@@ -24,9 +24,11 @@ def state_near_target(sc, t, rng, d_hat_scale=1.0):
         eta_hat = (np.sum((q[i] - q[j]) ** 2, axis=1) - f.d ** 2) / f.rho(t)
         if np.all((eta_hat < 0.5 * f.b_up) & (eta_hat > -0.5 * f.b_lo)):
             break
+    else:
+        pytest.fail("no state inside the funnel")
     x = q.ravel()
     if sc.law == "robust_conventional":
-        x = np.concatenate([x, d_hat_scale * rng.uniform(0.1, 1.0, size=q.size)])
+        x = np.concatenate([x, rng.uniform(0.1, 1.0, size=q.size)])
     return x
 
 
