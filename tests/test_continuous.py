@@ -77,7 +77,7 @@ def test_the_analytic_jacobian_equals_a_central_difference_of_the_vector_field(s
                                       ("maneuver", "ppc")])
 @pytest.mark.parametrize("t", [0.0, 2.0, 20.0])
 def test_the_paper_scenarios_jacobian_equals_a_central_difference(name, law, t, request):
-    """Also at t = 20 s, where rho = rho_inf and the PPC loop is at its stiffest (-3.6e4 1/s)."""
+    """Also at t = 20 s, where rho ~ rho_inf and the PPC loop is at its stiffest (-3.6e4 1/s)."""
     sc = request.getfixturevalue(name).with_overrides(law=law)
     assert_jacobian_matches(sc, t, state_near_target(sc, t, np.random.default_rng(3)))
 
