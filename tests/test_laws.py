@@ -3,7 +3,7 @@ import dataclasses
 
 import numpy as np
 import pytest
-from hypothesis import given, settings
+from hypothesis import assume, given, settings
 from hypothesis import strategies as st
 from scipy.spatial.transform import Rotation
 
@@ -72,6 +72,7 @@ def test_per_agent_form_stacked_equals_the_stacked_form(seed, m, law, t):
         rho = f.rho(t)
         eh = eta / rho
         g = fn.xi(eh, rho, f.b_up, f.b_lo) * fn.transform(eh, f.b_up, f.b_lo)
+        assume(np.all(np.isfinite(g)))  # the law is defined only inside the funnel (q0 may leave it by t)
     else:
         g = eta
     literal = -(rigidity_matrix(q, sc.formation.edges).T @ (sc.k_for(law) * g)).reshape(sc.n, m)

@@ -239,7 +239,10 @@ def scenario_from_text(text: str, source: str = "") -> Scenario:
     return scenario_from_dict(data, source=source)
 
 
-def scenario_from_dict(data, source: str = "") -> Scenario:
+def scenario_from_dict(data, source: str = "", check_rigidity: bool = True) -> Scenario:
+    """A validated Scenario from YAML data. `check_rigidity=False` skips the SVD rank tests of
+    R(q*) and R(q(0)) (O((mn)^3): minutes at n = 1000) for synthetic formations whose
+    construction makes them rigid; the edge count is still checked."""
     data = _mapping(data, "scenario", TOP_KEYS)
     m = data.get("dimension")
     if m not in (2, 3) or isinstance(m, bool):
@@ -291,15 +294,21 @@ def scenario_from_dict(data, source: str = "") -> Scenario:
     formation = Formation(q_star=q_star, edges=tuple(edges))
     if np.any(formation.all_distances[~np.eye(n, dtype=bool)] <= 1e-12):
         raise ScenarioError("target", "two agents share a target position (some d_ij = 0)")
-    rep = rigidity_report(q_star, formation.edges)
-    if not rep.minimally_rigid:
+    if not check_rigidity:
+        from .formation import expected_rank
+
+        if formation.l != expected_rank(n, m):
+            raise ScenarioError("edges", f"the graph is not minimally rigid: {formation.l} edges, "
+                                         f"a minimally rigid graph in {m}D with {n} agents has {expected_rank(n, m)}")
+    rep = rigidity_report(q_star, formation.edges) if check_rigidity else None
+    if rep is not None and not rep.minimally_rigid:
         raise ScenarioError("edges", f"the graph is not minimally rigid: {formation.l} edges, "
                                      f"a minimally rigid graph in {m}D with {n} agents has {rep.expected_rank}")
-    if not rep.infinitesimally_rigid:
+    if rep is not None and not rep.infinitesimally_rigid:
         raise ScenarioError("edges", f"the target framework is not infinitesimally rigid: rank R(q*) = "
                                      f"{rep.rank} < {rep.expected_rank}")
-    init_rep = rigidity_report(q0, formation.edges)
-    if not init_rep.infinitesimally_rigid:
+    init_rep = rigidity_report(q0, formation.edges) if check_rigidity else None
+    if init_rep is not None and not init_rep.infinitesimally_rigid:
         raise ScenarioError("agents[*].initial", f"the initial framework is not infinitesimally rigid: rank R(q(0)) = "
                                                  f"{init_rep.rank} < {init_rep.expected_rank}")
 
@@ -387,9 +396,10 @@ def _check_edges(s: Scenario) -> None:
 
 
 def random_formation_scenario(n: int, m: int, seed: int, law: str = "ppc", noise: float = 0.05,
-                              rate_hz: float = 1000.0, duration: float = 1.0) -> Scenario:
+                              rate_hz: float = 1000.0, duration: float = 1.0, check_rigidity: bool = True) -> Scenario:
     """A synthetic scenario: a random minimally rigid (Henneberg) formation of n agents in mD,
-    started off its target by Gaussian noise; no disturbance. For benchmarks and property tests."""
+    started off its target by Gaussian noise; no disturbance. For benchmarks and property tests
+    (check_rigidity=False: see scenario_from_dict)."""
     from .formation import henneberg_formation
 
     f = henneberg_formation(n, m, seed, spread=1.5 * n ** (1 / m))
@@ -403,4 +413,4 @@ def random_formation_scenario(n: int, m: int, seed: int, law: str = "ppc", noise
         edges=[list(e) for e in f.edges],
         performance=dict(mu=0.12, mu_upper=0.3, mu_lower=mu_lo, rho0=1.0, rho_inf=0.03, a=1.0),
         controller=dict(law=law, k=0.3),
-        simulation=dict(duration=duration, rate_hz=rate_hz, method="sampled")))
+        simulation=dict(duration=duration, rate_hz=rate_hz, method="sampled")), check_rigidity=check_rigidity)
