@@ -1,11 +1,21 @@
 #!/usr/bin/env python3
-"""Measure and print (never assert): offline simulator speed, and, with --ros, the ROS system.
+"""Measure and print (never assert) every speed figure that issues 8 and 9 name.
 
-Figures on this shared machine are noisy; compare ratios measured in one run.
+Offline: the continuous pentagon, the sampled method at n = 5, 100 and 1000, and the agent's
+command for 4 neighbours. With ROS (default): the 2-process ping-pong, the lockstep pentagon
+without and with recording (its bag's counts checked exactly), the step in round trips, the
+paper's pentagon 20 s at 1 kHz, real time at 100 Hz, and lockstep at n = 5, 20, 50 and 100
+(3D, generated) with one process per agent and grouped.
+
+This machine is shared and noisy: compare ratios measured in one run (docs/performance.md).
 """
 import argparse
+import tempfile
 import time
+import timeit
 from pathlib import Path
+
+import numpy as np
 
 from ppc_formation_ros import cli
 from ppc_formation_ros.core.scenario import load_scenario, random_formation_scenario
@@ -14,65 +24,143 @@ from ppc_formation_ros.core.simulate import simulate
 ROOT = Path(__file__).resolve().parent.parent
 
 
-def offline(repeat: int) -> dict:
+def say(label: str, value, unit: str = "") -> None:
+    text = f"{value:12.4g}" if isinstance(value, (int, float)) else f"{value!s:>12}"
+    print(f"{label:<72} {text} {unit}".rstrip(), flush=True)
+
+
+def offline(repeat: int) -> None:
     pent = load_scenario(ROOT / "config" / "pentagon.yaml")
-    out = {}
-    walls = []
+    walls, calls = [], []
     for _ in range(repeat):
         t0 = time.perf_counter()
-        simulate(pent)
-        walls.append(time.perf_counter() - t0)
-    out["continuous pentagon 20 s, wall [s] (best of %d)" % repeat] = min(walls)
-    for label, sc in (("sampled pentagon n=5 2D, 1 kHz", pent.with_overrides(method="sampled", duration=5.0)),
-                      ("sampled random n=100 3D, 1 kHz", random_formation_scenario(100, 3, seed=1, duration=1.0))):
+        r = simulate(pent)
+        calls.append(time.perf_counter() - t0)
+        walls.append(r.meta["wall_time_s"])
+    say(f"offline continuous pentagon 20 s: integration wall, best of {repeat}", min(walls), "s")
+    say(f"offline continuous pentagon 20 s: whole simulate() call, best of {repeat}", min(calls), "s")
+    cases = (("n=5 2D (pentagon)", pent.with_overrides(method="sampled", duration=5.0)),
+             ("n=100 3D", random_formation_scenario(100, 3, seed=1, duration=1.0)),
+             ("n=1000 3D", random_formation_scenario(1000, 3, seed=1, duration=0.5, check_rigidity=False)))
+    for label, sc in cases:
         best = max(r.meta["steps"] / r.meta["wall_time_s"] for r in (simulate(sc) for _ in range(repeat)))
-        out[f"{label}, steps/s (best of {repeat})"] = best
-    return out
+        say(f"offline sampled {label}, 1 kHz: steps/s, best of {repeat}", best)
+    agent_command()
 
 
-def ros(duration: float) -> dict:
-    """Lockstep steps per second of the multi-process pentagon, and the 2-process round trip."""
-    import tempfile
+def agent_command() -> None:
+    """AgentController.command for the pentagon's agent with 4 neighbours, and the codecs."""
+    from ppc_formation_msgs_py import raw
+    from ppc_formation_ros.core.controller import AgentController, AgentSpec
+    from ppc_formation_ros.core.rotations import local_measurements
 
+    sc = load_scenario(ROOT / "config" / "pentagon.yaml")
+    agent = int(np.argmax(sc.formation.degrees)) + 1
+    spec = AgentSpec.from_scenario(sc, agent)
+    nb = sc.formation.neighbors(agent)
+    rel = local_measurements(sc.q0, np.broadcast_to(np.eye(2), (sc.n, 2, 2)), agent, nb)
+    ctrl = AgentController(spec)
+    ctrl.command(0.0, rel)  # Algorithm 1
+    codec = raw.NeighborsCodec(f"agent_{agent}", nb, 2)
+    data = codec.encode(5_000_000, rel)
+    rows = codec.decode(data)[1]
+    twist = raw.TwistCodec(f"agent_{agent}", 2)
+    n = 20000
+    for label, fn in ((f"agent command, {len(nb)} neighbours (AgentController.command)", lambda: ctrl.command(0.5, rows)),
+                      ("measurement decode + validate (raw.NeighborsCodec.decode)", lambda: codec.decode(data)),
+                      ("measurement encode (raw.NeighborsCodec.encode)", lambda: codec.encode(5_000_000, rel)),
+                      ("command encode (raw.TwistCodec.encode)", lambda: twist.encode(5_000_000, (0.1, 0.2)))):
+        say(label, min(timeit.repeat(fn, number=n, repeat=3)) / n * 1e6, "us")
+
+
+def generated(n: int, tmp: Path) -> Path:
+    from ppc_formation_ros.core.generate import GeneratorOptions, generate
+
+    text, _, _ = generate(n, 3, seed=1, opt=GeneratorOptions(duration=1.0))
+    path = tmp / f"generated_{n}.yaml"
+    path.write_text(text)
+    return path
+
+
+def ros(args) -> None:
+    from ppc_formation_ros.launcher import run_formation
     from ppc_formation_ros.pingpong import round_trips
+
+    def lockstep(sc, **kw):
+        with tempfile.TemporaryDirectory() as tmp:
+            res = run_formation(sc, "lockstep", Path(tmp), plots=False, report=lambda m: None, **kw)
+            if res.exit_code != 0:
+                raise SystemExit("the ROS run failed:\n" + "\n".join(res.messages[-5:]))
+            counts = _bag_check(Path(tmp) / "bag", sc) if kw.get("record") else None
+            return res.summary["steps"] / res.summary["wall_time_s"], counts, res.summary
+
+    rtt = round_trips(2000)
+    say("ping-pong round trip, 2 processes: median", rtt["median_us"], "us")
+    say("ping-pong round trip, 2 processes: p99", rtt["p99_us"], "us")
+    pent = load_scenario(ROOT / "config" / "pentagon.yaml").with_overrides(method="sampled", duration=args.ros_duration)
+    plain, _, _ = lockstep(pent)
+    rec, exact, _ = lockstep(pent, record=True)
+    say("lockstep pentagon n=5 (6 processes): steps/s", plain)
+    say("lockstep step / ping-pong round trip (goal <= 3)", (1e6 / plain) / rtt["median_us"])
+    say("lockstep pentagon + recorder: steps/s", rec)
+    say("recording slow-down: steps/s without / with (goal <= 1.3)", plain / rec)
+    say("recorded bag: every topic's count exact", "yes" if exact else "NO")
+    if not args.quick:
+        paper = load_scenario(ROOT / "config" / "pentagon.yaml").with_overrides(method="sampled")
+        _, _, s = lockstep(paper)
+        say("paper's pentagon 20 s at 1 kHz, lockstep: real-time factor (goal >= 1.5)", s["real_time_factor"])
+        realtime()
+    sizes = args.sizes
+    with tempfile.TemporaryDirectory() as tmp:
+        for n in sizes:
+            sc = load_scenario(generated(n, Path(tmp))).with_overrides(duration=args.scale_duration)
+            for per in (1, 10):
+                if per > 1 and n <= 5:
+                    continue
+                t0 = time.perf_counter()
+                rate, _, _ = lockstep(sc, agents_per_process=per)
+                say(f"lockstep n={n} 3D, {'one process per agent' if per == 1 else f'{per} agents per process'}: "
+                    f"steps/s (run {time.perf_counter() - t0:.0f} s)", rate)
+
+
+def realtime() -> None:
     from ppc_formation_ros.launcher import run_formation
 
-    out = {}
-    rtt = round_trips(2000)
-    out["ping-pong round trip, 2 processes, median [us]"] = rtt["median_us"]
-    out["ping-pong round trip, 2 processes, p99 [us]"] = rtt["p99_us"]
-    sc = load_scenario(ROOT / "config" / "pentagon.yaml").with_overrides(method="sampled", duration=duration)
-    rates = {}
-    for record in (False, True):
-        with tempfile.TemporaryDirectory() as tmp:
-            res = run_formation(sc, "lockstep", Path(tmp), plots=False, report=lambda m: None, record=record)
-            if res.exit_code != 0:
-                raise SystemExit("the ROS run failed:\n" + "\n".join(res.messages))
-            rates[record] = res.summary["steps"] / res.summary["wall_time_s"]
-            if record:
-                import yaml
+    sc = load_scenario(ROOT / "config" / "pentagon_realtime.yaml").with_overrides(method="sampled", duration=5.0)
+    with tempfile.TemporaryDirectory() as tmp:
+        res = run_formation(sc, "realtime", Path(tmp), plots=False, report=lambda m: None)
+        if res.exit_code != 0:
+            raise SystemExit("the real-time run failed:\n" + "\n".join(res.messages[-5:]))
+        say("real time 100 Hz: measurement->command latency p50", res.summary["latency_p50_ms"], "ms")
+        say("real time 100 Hz: measurement->command latency p99 (goal <= 2)", res.summary["latency_p99_ms"], "ms")
 
-                meta = yaml.safe_load((Path(tmp) / "bag" / "metadata.yaml").read_text())["rosbag2_bagfile_information"]
-                msgs = meta["message_count"]
-    out["lockstep pentagon (6 processes), steps/s"] = rates[False]
-    out["lockstep step time / round trip (ratio)"] = (1e6 / rates[False]) / rtt["median_us"]
-    out["lockstep pentagon + recorder (7 processes), steps/s"] = rates[True]
-    out["recording slow-down (steps/s without / with)"] = rates[False] / rates[True]
-    out["recorder, messages/s (all topics)"] = msgs / (sc.steps / rates[True])
-    return out
+
+def _bag_check(bag: Path, sc) -> bool:
+    """Every topic's count in the bag's metadata equals what the run published."""
+    import yaml
+
+    info = yaml.safe_load((bag / "metadata.yaml").read_text())["rosbag2_bagfile_information"]
+    got = {t["topic_metadata"]["name"]: t["message_count"] for t in info["topics_with_message_count"]}
+    want = {"/clock": sc.steps + 1, "/world/poses": sc.steps + 1}
+    for i in range(1, sc.n + 1):
+        want.update({f"/agent_{i}/neighbors": sc.steps, f"/agent_{i}/cmd_vel": sc.steps, f"/agent_{i}/edges": sc.steps})
+    return all(got.get(k) == v for k, v in want.items())
 
 
 def main(argv=None) -> int:
-    p = argparse.ArgumentParser(description=__doc__)
+    p = cli.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--repeat", type=int, default=3)
     p.add_argument("--no-ros", action="store_true", help="offline figures only")
-    p.add_argument("--ros-duration", type=float, default=5.0, help="simulated seconds of the lockstep run")
+    p.add_argument("--quick", action="store_true", help="skip the 20 s paper run and the real-time run")
+    p.add_argument("--ros-duration", type=float, default=3.0, help="simulated seconds of the pentagon runs")
+    p.add_argument("--sizes", type=int, nargs="*", default=[5, 20, 50, 100], help="lockstep n (3D, generated)")
+    p.add_argument("--scale-duration", type=float, default=0.3, help="simulated seconds of the scaling runs")
     args = p.parse_args(argv)
-    for k, v in offline(args.repeat).items():
-        print(f"{k:<60} {v:12.4g}", flush=True)
+    if args.repeat < 1 or args.ros_duration <= 0 or args.scale_duration <= 0 or any(n < 4 for n in args.sizes):
+        p.error("--repeat >= 1, durations > 0 and sizes >= 4")
+    offline(args.repeat)
     if not args.no_ros:
-        for k, v in ros(args.ros_duration).items():
-            print(f"{k:<60} {v:12.4g}", flush=True)
+        ros(args)
     return cli.EXIT_OK
 
 

@@ -1,0 +1,220 @@
+"""Faults injected for real (docs/reliability.md): a rogue node publishing garbage, a SIGKILLed
+agent under each exit policy, and a dead world. Every run is the real multi-process system."""
+import json
+import os
+import re
+import signal
+import threading
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+import yaml
+
+from conftest import CONFIG, ROOT
+from ppc_formation_ros.core.scenario import load_scenario
+from ppc_formation_ros.core.simulate import simulate
+from ppc_formation_ros.launcher import run_formation
+from ppc_formation_ros.launcher.processes import start_process
+
+pytestmark = pytest.mark.ros
+
+MEASUREMENT_REASONS = {"malformed", "layout", "non_finite", "neighbor_ids", "empty", "frame_id", "stamp_past"}
+COMMAND_REASONS = {"malformed", "frame_id", "non_finite", "stamp_future"}
+
+
+def _run_in_thread(**kw):
+    box = {}
+    t = threading.Thread(target=lambda: box.setdefault("r", run_formation(report=lambda m: None, **kw)))
+    t.start()
+    return t, box
+
+
+def _wait_for(pred, timeout, what):
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        if pred():
+            return
+        time.sleep(0.02)
+    raise AssertionError(f"timed out waiting for {what}")
+
+
+def _started_at(out: Path):
+    """The wall time (time.time()) at which the world took its first step, from its log."""
+    log = out / "logs" / "world.log"
+    text = log.read_text(errors="replace") if log.exists() else ""
+    hit = re.search(r"\[(\d+\.\d+)\] \[world\]: all endpoints matched", text)
+    return float(hit.group(1)) if hit else None
+
+
+def _since_start(out: Path) -> float:
+    start = _started_at(out)
+    return -1.0 if start is None else time.time() - start
+
+
+def _agent_pid(out: Path, agent: int) -> int:
+    for pid in os.listdir("/proc"):
+        if not pid.isdigit():
+            continue
+        try:
+            cmd = Path(f"/proc/{pid}/cmdline").read_bytes().split(b"\0")
+        except OSError:
+            continue
+        if f"__ns:=/agent_{agent}".encode() in cmd and str(out / "params.yaml").encode() in cmd:
+            return int(pid)
+    raise AssertionError(f"no process for agent {agent}")
+
+
+def _kill_agent_after(out: Path, agent: int, seconds: float, timeout: float = 120.0) -> float:
+    """SIGKILL the agent's process `seconds` of wall time after the world's first step (in real
+    time, that is its sim time); returns the time since the first step when it was killed."""
+    _wait_for(lambda: _since_start(out) >= seconds, timeout, f"{seconds} s after the first step")
+    os.kill(_agent_pid(out, agent), signal.SIGKILL)
+    return _since_start(out)
+
+
+def _trailing(flags) -> int:
+    return len(flags) - (np.flatnonzero(~np.asarray(flags))[-1] + 1 if (~np.asarray(flags)).any() else 0)
+
+
+def test_rogue_measurements_and_commands_are_dropped_counted_and_reported(tmp_path):
+    """A rogue node publishes every kind of malformed measurement to agent 1 and malformed
+    commands to the world during a real-time run: the run exits 0 with the right shape, and
+    the counts and /diagnostics name each reason."""
+    sc = load_scenario(CONFIG / "pentagon_realtime.yaml").with_overrides(method="sampled", duration=5.0)
+    rogue_out = tmp_path / "rogue.json"
+
+    def rogue(env, logs):
+        return start_process("rogue", None, ["-p", "target:=1", "-p", f"neighbors:={sc.formation.neighbors(1)}",
+                                             "-p", f"m:={sc.m}", "-p", "start:=1.0", "-p", "until:=3.0",
+                                             "-p", f"output:={rogue_out}", "-p", "use_sim_time:=false"],
+                             env, logs, script=ROOT / "tests" / "rogue_node.py")
+
+    res = run_formation(sc, "realtime", tmp_path / "run", plots=False, side_processes=[rogue], report=lambda m: None)
+    assert res.exit_code == 0, res.messages
+    s = res.summary
+    assert s["final_shape_error"] < 0.02 and s["complete"]
+    agent1 = json.loads((tmp_path / "run" / "logs" / "stats" / "agent_1.json").read_text())["dropped_messages"]
+    world = json.loads((tmp_path / "run" / "logs" / "stats" / "world.json").read_text())["dropped_messages"]
+    assert MEASUREMENT_REASONS <= set(agent1), agent1
+    assert COMMAND_REASONS <= set(world), world
+    for reason, count in s["dropped_messages"].items():
+        assert count == agent1.get(reason, 0) + world.get(reason, 0) + _others(tmp_path / "run", reason)
+    reported = set(json.loads(rogue_out.read_text())["reported"])
+    assert {f"/agent_1/neighbors:{r}" for r in MEASUREMENT_REASONS} <= reported, reported
+    assert {f"/agent_1/cmd_vel:{r}" for r in COMMAND_REASONS} <= reported, reported
+    assert "dropped a message on /agent_1/neighbors" in (tmp_path / "run" / "logs" / "agent_1.log").read_text()
+
+
+def _others(out: Path, reason: str) -> int:
+    total = 0
+    for path in (out / "logs" / "stats").glob("*.json"):
+        if path.stem not in ("agent_1", "world"):
+            total += json.loads(path.read_text())["dropped_messages"].get(reason, 0)
+    return total
+
+
+def test_realtime_restart_rejoins_with_the_original_funnel(tmp_path):
+    sc = load_scenario(CONFIG / "pentagon_realtime.yaml").with_overrides(method="sampled", duration=10.0)
+    out = tmp_path / "run"
+    t, box = _run_in_thread(sc=sc, mode="realtime", out=out, plots=False, on_agent_exit="restart")
+    state = out / "state" / "agent_3.json"
+    _wait_for(state.exists, 120, "agent 3's funnel state")
+    before = json.loads(state.read_text())
+    killed_at = _kill_agent_after(out, 3, 3.0)
+    t.join(timeout=180)
+    res = box["r"]
+    assert res.exit_code == 0, res.messages
+    s = res.summary
+    assert s["agent_restarts"] == [0, 0, 1, 0, 0]
+    assert s["final_shape_error"] < 0.01
+    assert 2.9 <= killed_at < 5.0
+    log = (out / "logs" / "agent_3.log").read_text()
+    assert "restarted after exit code -9" in log and "resumed its Algorithm 1 funnel of t = 0" in log
+    assert json.loads(state.read_text()) == before  # the same funnel, never recomputed
+    stale = s["stale_command_steps"]
+    assert stale[2] > 0 and max(stale[:2] + stale[3:]) < 20, stale  # it was gone a while; the others hardly
+
+
+def test_lockstep_kill_and_restart_leaves_the_trajectory_unchanged(tmp_path):
+    sc = load_scenario(CONFIG / "pentagon.yaml").with_overrides(method="sampled", duration=1.5, frame_seed=5)
+    out = tmp_path / "run"
+    t, box = _run_in_thread(sc=sc, mode="lockstep", out=out, plots=False, on_agent_exit="restart")
+    _kill_agent_after(out, 3, 0.3)
+    t.join(timeout=180)
+    res = box["r"]
+    assert res.exit_code == 0, res.messages
+    assert res.summary["agent_restarts"] == [0, 0, 1, 0, 0] and res.summary["complete"]
+    assert "rejoined" in (out / "logs" / "world.log").read_text()
+    q = np.load(out / "trajectory.npz")["q"]
+    assert np.max(np.abs(q - simulate(sc).q)) < 1e-9  # the offline oracle of an uninterrupted run
+
+
+def test_stop_policy_leaves_the_robot_standing_and_the_others_finish(tmp_path):
+    sc = load_scenario(CONFIG / "pentagon_realtime.yaml").with_overrides(method="sampled", duration=5.0)
+    out = tmp_path / "run"
+    t, box = _run_in_thread(sc=sc, mode="realtime", out=out, plots=False, on_agent_exit="stop")
+    _kill_agent_after(out, 3, 2.0)
+    t.join(timeout=180)
+    res = box["r"]
+    assert res.exit_code == 0, res.messages
+    s = res.summary
+    stale = s["stale_command_steps"]
+    assert stale[2] > 100 and max(stale[:2] + stale[3:]) < 20, stale  # agent 3, for the rest of the run
+    z = np.load(out / "trajectory.npz")
+    dist = sc.scaled_disturbance()
+    tk = z["t"]
+    # while it is gone, agent 3 moves only by the disturbance: its velocity is zero
+    moved = np.diff(z["q"][:, 2], axis=0)
+    pushed = np.array([dist.integral(a, b)[2] for a, b in zip(tk[:-1], tk[1:])])
+    still = np.all(np.isclose(moved, pushed, rtol=0, atol=1e-12), axis=1)
+    assert 100 < _trailing(still) <= stale[2]  # standing still from the kill to the end
+    assert not still[:100].all()  # it did move before
+
+
+def test_fail_policy_exits_1_and_keeps_the_partial_run_and_a_complete_bag(tmp_path):
+    from rosbags.highlevel import AnyReader
+
+    sc = load_scenario(CONFIG / "pentagon.yaml").with_overrides(method="sampled", duration=2.0)
+    out = tmp_path / "run"
+    t, box = _run_in_thread(sc=sc, mode="lockstep", out=out, plots=False, record=True, on_agent_exit="fail")
+    _kill_agent_after(out, 3, 0.3)
+    t.join(timeout=180)
+    res = box["r"]
+    assert res.exit_code == 1
+    s = json.loads((out / "summary.json").read_text())
+    assert s["complete"] is False and 0 < s["steps"] < sc.steps
+    z = np.load(out / "trajectory.npz")
+    assert len(z["t"]) == s["steps"] + 1 and np.all(np.isfinite(z["q"]))
+    meta = yaml.safe_load((out / "bag" / "metadata.yaml").read_text())["rosbag2_bagfile_information"]
+    counts = {t["topic_metadata"]["name"]: t["message_count"] for t in meta["topics_with_message_count"]}
+    with AnyReader([out / "bag"]) as reader:
+        assert sum(1 for _ in reader.messages()) == meta["message_count"]
+    assert counts["/world/poses"] >= s["steps"] + 1  # everything the trajectory holds was recorded
+
+
+def test_a_dead_world_is_reported_within_a_second(tmp_path):
+    sc = load_scenario(CONFIG / "pentagon.yaml").with_overrides(method="sampled", duration=20.0)
+    out = tmp_path / "run"
+    said = []
+    box = {}
+    t = threading.Thread(target=lambda: box.setdefault("r", run_formation(
+        sc, "lockstep", out, plots=False, report=lambda m: said.append((time.monotonic(), m)))))
+    t.start()
+    _wait_for(lambda: _since_start(out) >= 0.3, 120, "the world to step")
+    pid = next(int(p) for p in os.listdir("/proc") if p.isdigit() and _is_world(p, out))
+    os.kill(pid, signal.SIGKILL)
+    killed = time.monotonic()
+    t.join(timeout=60)
+    assert box["r"].exit_code == 1
+    when = [at for at, m in said if m.startswith("world failed")]
+    assert when and when[0] - killed < 1.0, said[-3:]
+
+
+def _is_world(pid, out):
+    try:
+        cmd = Path(f"/proc/{pid}/cmdline").read_bytes()
+    except OSError:
+        return False
+    return b"ppc_formation_ros.nodes.world" in cmd and str(out / "params.yaml").encode() in cmd
