@@ -8,12 +8,14 @@
 | /agent_<i>/cmd_vel | geometry_msgs/msg/TwistStamped | agent i -> world |
 | /agent_<L>/feedforward | geometry_msgs/msg/TwistStamped | leader -> agent L |
 | /agent_<i>/edges | sensor_msgs/msg/PointCloud2 | agent i -> tools (its view of its edges) |
-| /diagnostics | diagnostic_msgs/msg/DiagnosticArray | agents -> tools (funnel exits, errors) |
+| /diagnostics | diagnostic_msgs/msg/DiagnosticArray | all nodes -> tools (funnel exits, dropped input, stale data) |
+| /recorder/ready | std_msgs/msg/Empty (never published) | its publisher exists once the recorder hears every world topic |
 """
 
 CLOCK = "/clock"
 WORLD_POSES = "/world/poses"
 DIAGNOSTICS = "/diagnostics"
+RECORDER_READY = "/recorder/ready"
 
 # relative names, resolved under the agent's namespace /agent_<i>
 NEIGHBORS = "neighbors"

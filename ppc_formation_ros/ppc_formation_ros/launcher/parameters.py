@@ -48,8 +48,11 @@ def recorder_parameters(sc: Scenario, mode: str, bag_dir: Path) -> dict:
     if sc.leader is not None:
         expect.append(topics.feedforward(sc.leader))
     world = [topics.CLOCK, topics.WORLD_POSES] + [topics.neighbors(i) for i in range(1, sc.n + 1)]
-    return {"output": str(bag_dir), "expect_topics": expect, "world_topics": world,
-            "end_stamp_ns": time_to_ns(sc.steps / sc.rate_hz), "scenario": str(Path(sc.source).resolve()),
+    end, last = time_to_ns(sc.steps / sc.rate_hz), time_to_ns((sc.steps - 1) / sc.rate_hz)
+    finals = [f"{t}={end}" for t in (topics.CLOCK, topics.WORLD_POSES)]
+    finals += [f"{t}={last}" for i in range(1, sc.n + 1) for t in (topics.neighbors(i), topics.cmd_vel(i), topics.edges(i))]
+    return {"output": str(bag_dir), "expect_topics": expect, "world_topics": world, "final_stamps": finals,
+            "end_stamp_ns": end, "scenario": str(Path(sc.source).resolve()),
             "run": json.dumps(run_description(sc, mode)), "use_sim_time": True}
 
 
@@ -67,6 +70,7 @@ def write_parameters(sc: Scenario, mode: str, out: Path, world_output: Path, ext
             "duration": float(sc.duration), "disturbance_scale": float(sc.disturbance_scale),
             "frame_seed": -1 if sc.frame_seed is None else int(sc.frame_seed), "output": str(world_output),
             "extra_subscribers": int(extra_subscribers) + int(record_to is not None), "law": sc.law,
+            "ready_publishers": int(record_to is not None),
             "clock_rate_hz": clock_rate, "command_timeout": STALE_PERIODS * sc.dt,
             "on_agent_loss": "zero" if on_agent_exit == "stop" else "wait",
             "stats_file": str(stats / "world.json")}},
@@ -75,12 +79,14 @@ def write_parameters(sc: Scenario, mode: str, out: Path, world_output: Path, ext
         params["/recorder"] = {"ros__parameters": recorder_parameters(sc, mode, record_to)}
     if sc.leader is not None:
         params["/leader"] = {"ros__parameters": {"scenario": str(Path(sc.source).resolve()), "use_sim_time": True,
-                                                 "rate_hz": float(sc.rate_hz), "stats_file": str(stats / "leader.json")}}
+                                                 "rate_hz": float(sc.rate_hz), "stats_file": str(stats / "leader.json"),
+                                                 "feedforward_subscribers": 1 + int(record_to is not None)}}
     for i in range(1, sc.n + 1):
         p = agent_parameters(sc, i, sc.law, sc.dt, wait_for_feedforward=(mode == "lockstep"))
         p.update(state_file=str(out / "state" / f"agent_{i}.json"), stats_file=str(stats / f"agent_{i}.json"),
                  measurement_timeout=STALE_PERIODS * sc.dt if mode == "realtime" else 0.0,
-                 stamp_lead=2.0 * clock_period + sc.dt)
+                 stamp_lead=2.0 * clock_period + sc.dt, cmd_subscribers=1 + int(record_to is not None),
+                 edges_subscribers=int(record_to is not None))
         params[f"{topics.agent_namespace(i)}/agent"] = {"ros__parameters": p}
     path = out / "params.yaml"
     path.write_text(yaml.safe_dump(params, sort_keys=False))

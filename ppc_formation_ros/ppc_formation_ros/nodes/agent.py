@@ -45,6 +45,10 @@ class AgentNode(PPCNode):
                                   "a restarted process continues with it (empty: nowhere)")
         self.meas_timeout = declare(self, "measurement_timeout", 0.0, "real time: s (wall) without a valid "
                                     "measurement after which the agent commands zero (0: never)", min_value=0.0)
+        self.need_cmd = declare(self, "cmd_subscribers", 1, "matched subscriptions (the world, a recorder) the "
+                                "command publisher must have before the first command", min_value=0)
+        self.need_edges = declare(self, "edges_subscribers", 0, "matched subscriptions (a recorder) the edges "
+                                  "publisher must have before the first command", min_value=0)
         lead = declare(self, "stamp_lead", 0.05, "s of sim time a measurement's stamp may be ahead of this node's "
                        "clock (/clock is published at a finite rate)", min_value=0.0)
         reject_changes(self)
@@ -54,11 +58,12 @@ class AgentNode(PPCNode):
         self.cmd_codec = raw.TwistCodec(self.frame, self.spec.m)
         self.edges_codec = raw.CloudCodec(self.frame, convert.EDGE_FIELDS, len(self.spec.neighbors))
         self.ff_codec = raw.TwistCodec(self.frame, self.spec.m)
-        self.cmd_pub = self.create_publisher(TwistStamped, topics.CMD_VEL, qos.CONTROL)
+        self.cmd_pub = None  # created once our readers know their writers (_link_up)
         self.edges_pub = self.create_publisher(PointCloud2, topics.EDGES, qos.STATE)
         self.meas_topic = self.resolve_topic_name(topics.NEIGHBORS)
         self.ff_topic = self.resolve_topic_name(topics.FEEDFORWARD)
-        self.create_subscription(PointCloud2, topics.NEIGHBORS, self._on_neighbors, qos.CONTROL, raw=True)
+        self.meas_sub = self.create_subscription(PointCloud2, topics.NEIGHBORS, self._on_neighbors, qos.CONTROL, raw=True)
+        self.ff_sub = None
         self._pending_meas: dict[int, list] = {}
         self._pending_ff: dict[int, np.ndarray] = {}
         self._latest_ff, self._latest_ff_ns = np.zeros(self.spec.m), -1
@@ -70,8 +75,10 @@ class AgentNode(PPCNode):
         self._stale = self._ff_stale = False
         self.stale_periods = 0
         if self.leader:
-            self.create_subscription(TwistStamped, topics.FEEDFORWARD, self._on_feedforward, qos.CONTROL, raw=True)
+            self.ff_sub = self.create_subscription(TwistStamped, topics.FEEDFORWARD, self._on_feedforward, qos.CONTROL,
+                                                   raw=True)
         steady = Clock(clock_type=ClockType.STEADY_TIME)
+        self._link_timer = self.create_timer(0.01, self._link_up, clock=steady)
         self.create_timer(0.005, self._release_held, clock=steady)
         if self.meas_timeout > 0 and self.spec.dt > 0:
             self.create_timer(self.spec.dt, self._check_stale, clock=steady)
@@ -134,6 +141,16 @@ class AgentNode(PPCNode):
             law=law, k=k, robust=RobustParams(k=k, epsilon=eps, theta=theta, w=w), dt=dt, m=m, gain_cap_scale=cap)
 
     # -------------------------------------------------------------------------------- callbacks
+    def _link_up(self) -> None:
+        """Our command publisher appears only once our readers know their writers (the world's
+        measurements, the leader's feedforward). The world waits for it, so it never sends a
+        step we could miss: a volatile reader that has not matched its writer yet loses what is
+        sent meanwhile, although the writer already counts it (seen with a Discovery Server)."""
+        if self.meas_sub.get_publisher_count() < 1 or (self.ff_sub is not None and self.ff_sub.get_publisher_count() < 1):
+            return
+        self._link_timer.cancel()
+        self.cmd_pub = self.create_publisher(TwistStamped, topics.CMD_VEL, qos.CONTROL)
+
     def _on_neighbors(self, data: bytes) -> None:
         try:
             ns, rows = self.meas_codec.decode(data)
@@ -143,15 +160,21 @@ class AgentNode(PPCNode):
             return self.drop(self.meas_topic, err)
         self._newest_meas = ns
         self._last_meas_wall = time.monotonic()
-        if not self._cmd_matched:  # only after a restart: the world may not hear us yet
-            self._cmd_matched = self.cmd_pub.get_subscription_count() > 0
+        if not self._cmd_matched:  # at start and after a restart: not everyone may hear us yet
+            self._cmd_matched = self._heard()
             if not self._cmd_matched:
                 self._held = (ns, rows)
                 return
         self._measured(ns, rows)
 
+    def _heard(self) -> bool:
+        """Our writers know every reader they must (the world and a recorder: a writer sends
+        nothing to a reader it has not matched yet, even when the reader has matched it)."""
+        return (self.cmd_pub is not None and self.cmd_pub.get_subscription_count() >= self.need_cmd
+                and self.edges_pub.get_subscription_count() >= self.need_edges)
+
     def _release_held(self) -> None:
-        if self._held is not None and self.cmd_pub.get_subscription_count() > 0:
+        if self._held is not None and self._heard():
             self._cmd_matched = True
             held, self._held = self._held, None
             self._measured(*held)
@@ -211,7 +234,7 @@ class AgentNode(PPCNode):
                 self.get_logger().warning(f"no valid measurement for {self.meas_timeout:g} s: commanding zero")
             else:
                 self.get_logger().info("measurements fresh again")
-        if stale:
+        if stale and self.cmd_pub is not None:
             self.stale_periods += 1
             self.cmd_pub.publish(self.cmd_codec.encode(self._newest_meas, (0.0, 0.0, 0.0)))
 

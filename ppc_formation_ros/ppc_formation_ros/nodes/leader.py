@@ -29,6 +29,8 @@ class LeaderNode(PPCNode):
         super().__init__("leader", **kwargs)
         path = declare(self, "scenario", "", "scenario YAML file with a `leader` section")
         rate = declare(self, "rate_hz", 0.0, "the run's control rate in Hz (0: the scenario's)", min_value=0.0)
+        self.need_ff = declare(self, "feedforward_subscribers", 1, "matched subscriptions (the leader agent, a "
+                               "recorder) before the leader starts", min_value=1)
         reject_changes(self)
         try:
             sc = load_scenario(path).with_overrides(rate_hz=rate or None)
@@ -48,7 +50,7 @@ class LeaderNode(PPCNode):
         self.get_logger().info(f"leader: agent {self.agent}, n = {sc.n}")
 
     def _subscribe_when_matched(self) -> None:
-        if self.pub.get_subscription_count() >= 1:
+        if self.pub.get_subscription_count() >= self.need_ff:
             self._wait.cancel()
             self.create_subscription(PoseArray, topics.WORLD_POSES, self._on_poses, qos.STATE, raw=True)
 

@@ -27,8 +27,9 @@ from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 from rclpy.serialization import deserialize_message
 from rclpy.task import Future
+from std_msgs.msg import Empty
 
-from ppc_formation_msgs_py import convert, topics
+from ppc_formation_msgs_py import convert, raw, topics
 
 from ..bag.qos_yaml import profile_dict
 from ..bag.schema import message_class as get_message
@@ -50,6 +51,11 @@ class RecorderNode(Node):
                               "stamp (-1: never)")
         self.end_topic = declare(self, "end_topic", topics.WORLD_POSES, "the topic whose stamp ends the recording")
         self.quiet = declare(self, "quiet_period", 0.5, "s without messages before stopping at the end")
+        finals = declare(self, "final_stamps", [""], "TOPIC=NS: also wait, before stopping, until each of these "
+                         "topics delivered its message stamped NS (a run's last step): repairs of samples lost "
+                         "on the way arrive only with the writer's next heartbeat")
+        self.pending = {t: int(ns) for t, _, ns in (f.partition("=") for f in finals if f)}
+        self.drain_timeout = declare(self, "drain_timeout", 30.0, "s after the end at most, waiting for final_stamps")
         flush = declare(self, "flush_period", 1.0, "s between chunk flushes", min_value=0.01)
         scenario_file = declare(self, "scenario", "", "scenario YAML, stored in the bag")
         run_json = declare(self, "run", "{}", "JSON run description, stored in the bag")
@@ -68,6 +74,10 @@ class RecorderNode(Node):
         self.create_timer(flush, self.writer.flush, clock=self._steady)
         self.create_timer(0.1, self._maybe_finish, clock=self._steady)
         self._end_type = None
+        self._ready = None
+        self._end_seen_at = None
+        self._others_ready = False
+        self._ticks = 0
 
     def _qos_for(self, infos) -> QoSProfile:
         reliable = all(i.qos_profile.reliability == ReliabilityPolicy.RELIABLE for i in infos)
@@ -76,8 +86,21 @@ class RecorderNode(Node):
                           durability=DurabilityPolicy.VOLATILE)
 
     def _discover(self) -> None:
-        others_ready = self.expect <= set(self.subs) and all(
-            self.subs[t].get_publisher_count() >= 1 for t in self.expect)
+        """Every 50 ms until the world may start, then every 0.5 s (late topics such as
+        /diagnostics): with hundreds of topics, asking the graph costs milliseconds."""
+        self._ticks += 1
+        if self._ready is not None and self._ticks % 10:
+            return
+        if not self._others_ready:
+            self._others_ready = self.expect <= set(self.subs) and all(
+                self.subs[t].get_publisher_count() >= 1 for t in self.expect)
+        others_ready = self._others_ready
+        if (self._ready is None and others_ready and self.world_topics <= set(self.subs)
+                and all(self.subs[t].get_publisher_count() >= 1 for t in self.world_topics)):
+            # our readers know the world's writers: only now may the world's first step go out
+            # (its writers matching us is not enough: a volatile reader that has not matched
+            # yet loses what is sent meanwhile; seen with a Discovery Server at n = 100)
+            self._ready = self.create_publisher(Empty, topics.RECORDER_READY, 1)
         for name, types in self.get_topic_names_and_types():
             if name in self.subs or (name in self.world_topics and not others_ready):
                 continue
@@ -95,6 +118,9 @@ class RecorderNode(Node):
         self.writer.write(topic, data, self.get_clock().now().nanoseconds, time.time_ns())
         self.received += 1
         self._last_rx = time.monotonic()
+        final = self.pending.get(topic)
+        if final is not None and raw.stamp_ns(data) >= final:
+            del self.pending[topic]
         if topic == self.end_topic and self.end_ns >= 0 and not self._seen_end:
             if self._end_type is None:
                 self._end_type = get_message(self.writer.topics[topic].type)
@@ -102,8 +128,16 @@ class RecorderNode(Node):
             self._seen_end = stamp >= self.end_ns
 
     def _maybe_finish(self) -> None:
-        if self._seen_end and time.monotonic() - self._last_rx > self.quiet and not self.done.done():
-            self.done.set_result(0)
+        if not self._seen_end or self.done.done() or time.monotonic() - self._last_rx <= self.quiet:
+            return
+        if self.pending:
+            if self._end_seen_at is None:
+                self._end_seen_at = time.monotonic()
+            if time.monotonic() - self._end_seen_at < self.drain_timeout:
+                return
+            self.get_logger().warning(f"stopping without the last message of {len(self.pending)} topics "
+                                      f"(e.g. {sorted(self.pending)[:3]}) after {self.drain_timeout:g} s")
+        self.done.set_result(0)
 
     def on_shutdown(self) -> None:
         """Close the bag: the end of the MCAP file and metadata.yaml (also after SIGINT/SIGTERM)."""

@@ -34,6 +34,7 @@ import numpy as np
 from diagnostic_msgs.msg import DiagnosticStatus
 from geometry_msgs.msg import PoseArray, TwistStamped
 from rclpy.clock import Clock, ClockType
+from rclpy.duration import Duration
 from rosgraph_msgs.msg import Clock as ClockMsg
 from sensor_msgs.msg import PointCloud2
 
@@ -69,6 +70,8 @@ class WorldNode(PPCNode):
         self.progress_period = declare(self, "progress_period", 2.0, "s between progress lines (0: none)")
         self.extra_subs = declare(self, "extra_subscribers", 0, "nodes besides the agents and the leader (a recorder) "
                                   "that subscribe to every world topic; the first step waits for them", min_value=0)
+        self.ready_pubs = declare(self, "ready_publishers", 0, "recorders that announce on /recorder/ready that "
+                                  "they hear every world topic; the first step waits for them", min_value=0)
         law = declare(self, "law", "", "the agents' law, for the feasibility report (empty: the scenario's)")
         cmd_timeout = declare(self, "command_timeout", -1.0, "real time: s after which a robot's last command is "
                               "stale and its velocity zero (< 0: 3 control periods)")
@@ -157,6 +160,8 @@ class WorldNode(PPCNode):
             out.append(topics.WORLD_POSES)
         if self.clock_pub.get_subscription_count() < self.sc.n + leader + extra:
             out.append(topics.CLOCK)
+        if self.ready_pubs and self.count_publishers(topics.RECORDER_READY) < self.ready_pubs:
+            out.append(topics.RECORDER_READY)
         if self.sc.leader is not None:
             ff = topics.feedforward(self.sc.leader)
             if self.count_publishers(ff) < 1 or self.count_subscribers(ff) < 1:
@@ -328,7 +333,19 @@ class WorldNode(PPCNode):
         self.wall_end = time.perf_counter()
         self._write_output()
         self.get_logger().info(f"done: {self.n_steps} steps in {self.wall_end - self.wall_start:.3f} s")
+        self._drain()
         self._finish(0)
+
+    def _drain(self, timeout_s: float = 30.0) -> None:
+        """Before exiting, wait until every subscriber (a recorder that is behind, above all)
+        acknowledged everything we published: unacknowledged samples die with our writers."""
+        deadline = time.monotonic() + timeout_s
+        for pub in (self.clock_pub, self.poses_pub, *self.meas_pubs):
+            left = deadline - time.monotonic()
+            if left <= 0 or not pub.wait_for_all_acked(Duration(nanoseconds=int(left * 1e9))):
+                self.get_logger().warning(f"{pub.topic_name}: not every sample was acknowledged within "
+                                          f"{timeout_s:g} s; a slow subscriber may miss the last ones")
+                return
 
     def _write_output(self) -> None:
         """t, q and the figures of the steps done (all of them, unless stopped early: partial)."""
