@@ -15,6 +15,13 @@ from .core.scenario import METHODS, Scenario, load_scenario
 EXIT_OK, EXIT_FAILED, EXIT_BAD_INPUT = 0, 1, 2
 
 
+class ArgumentParser(argparse.ArgumentParser):
+    """argparse whose usage errors are one line on stderr (`error: ...`) and exit 2."""
+
+    def error(self, message):
+        self.exit(EXIT_BAD_INPUT, f"error: {message} (see {self.prog} --help)\n")
+
+
 def add_scenario_args(p: argparse.ArgumentParser, methods: bool = True) -> None:
     p.add_argument("config", help="scenario YAML (see config/README.md)")
     p.add_argument("--controller", choices=LAWS, help="control law (default: the scenario's)")
