@@ -1,0 +1,82 @@
+#!/usr/bin/env python3
+"""The Monte Carlo study of wrong-shape convergence, on Dask: seeded random initial conditions
+for each formation, every law on the same draws, with and without the disturbance, each run
+classified (right shape, wrong shape, not converged, collision, lost connectivity, inadmissible).
+Rows are appended to DIR/results.csv; a restart skips the rows already there."""
+import math
+import sys
+from pathlib import Path
+
+from ppc_formation_ros import cli
+from ppc_formation_ros.core import study
+from ppc_formation_ros.core.errors import ScenarioError
+from ppc_formation_ros.core.scenario import METHODS
+from ppc_formation_ros.study_runner import Plan, load_config, run_study
+
+DEFAULT_SCALES = ("0.1", "0.2", "0.4", "0.8", "box")
+
+
+def main(argv=None) -> int:
+    p = cli.ArgumentParser(description=__doc__)
+    p.add_argument("configs", nargs="+", metavar="CONFIG",
+                   help="scenario YAML, or generated:N:M:SEED (scripts/make_formation.py's scenario)")
+    g = p.add_mutually_exclusive_group(required=True)
+    g.add_argument("--draws", type=int, help="draws 0..N-1 per formation and scale")
+    g.add_argument("--draw", type=int, help="only this draw index (to re-run rows); prints each row's class")
+    p.add_argument("--seed", type=int, required=True, help="master seed (>= 0)")
+    p.add_argument("--scales", nargs="+", default=list(DEFAULT_SCALES),
+                   help="perturbation scales: s gives q* + s L N(0, I) (L: mean edge length); "
+                        "'box' is uniform around q* (default: %(default)s)")
+    p.add_argument("--laws", nargs="+", choices=study.STUDY_LAWS, default=list(study.STUDY_LAWS),
+                   help="default: all three")
+    p.add_argument("--disturbance-scales", nargs="+", type=float,
+                   help="disturbance scales to run (default: 0 and each scenario's own scale)")
+    p.add_argument("--method", choices=METHODS, default="sampled", help="default: %(default)s")
+    p.add_argument("--rate", type=float, default=100.0,
+                   help="control rate in Hz (sampled) / output rate (continuous) (default: %(default)s)")
+    p.add_argument("--duration", type=float, default=10.0, help="horizon in s (default: %(default)s)")
+    p.add_argument("--workers", type=int, default=2, help="LocalCluster worker processes (default: %(default)s)")
+    p.add_argument("--scheduler", help="address of an existing Dask scheduler (instead of a LocalCluster)")
+    p.add_argument("--out", required=True, help="output directory (DIR/results.csv)")
+    p.add_argument("--no-progress", action="store_true", help="no progress line")
+    args = p.parse_args(argv)
+
+    if args.seed < 0:
+        raise ScenarioError("--seed", f"must be >= 0, got {args.seed}")
+    if args.draws is not None and args.draws < 1:
+        raise ScenarioError("--draws", f"must be >= 1, got {args.draws}")
+    if args.draw is not None and args.draw < 0:
+        raise ScenarioError("--draw", f"must be >= 0, got {args.draw}")
+    if args.workers < 1:
+        raise ScenarioError("--workers", f"must be >= 1, got {args.workers}")
+    for s in args.scales:
+        try:
+            study.parse_scale(s)
+        except ValueError:
+            raise ScenarioError("--scales", f"must be numbers >= 0 or 'box', got {s!r}") from None
+    for ds in args.disturbance_scales or ():
+        if not math.isfinite(ds) or ds < 0:
+            raise ScenarioError("--disturbance-scales", f"must be finite and >= 0, got {ds}")
+    configs = tuple(load_config(c) for c in dict.fromkeys(args.configs))
+    for c in configs:  # validates the method, rate and horizon against each scenario
+        c.scenario.with_overrides(method=args.method, rate_hz=args.rate, duration=args.duration)
+    plan = Plan(configs=configs, scales=tuple(dict.fromkeys(args.scales)),
+                draws=tuple(range(args.draws)) if args.draws is not None else (args.draw,),
+                laws=tuple(dict.fromkeys(args.laws)),
+                disturbance_scales=(None if args.disturbance_scales is None
+                                    else tuple(dict.fromkeys(args.disturbance_scales))),
+                master_seed=args.seed, method=args.method, rate_hz=args.rate, duration=args.duration)
+
+    def show(row, existing):
+        print(f"{row['name']} scale {row['scale']} draw {row['draw']} {row['law']} disturbance x{float(row['disturbance_scale']):g}: "
+              f"{row['outcome']}" + (" (already in results.csv)" if existing else ""))
+
+    s = run_study(plan, Path(args.out), workers=args.workers, scheduler=args.scheduler,
+                  progress=not args.no_progress, on_row=show if args.draw is not None else None)
+    print(f"{s['rows_run']} rows run, {s['rows_skipped']} already in {args.out}/results.csv, "
+          f"wall {s['wall_time_s']:.1f} s", file=sys.stderr)
+    return cli.EXIT_OK
+
+
+if __name__ == "__main__":
+    cli.run_main(main)
