@@ -13,7 +13,7 @@ from ppc_formation_ros.core.errors import ScenarioError
 from ppc_formation_ros.core.scenario import METHODS
 from ppc_formation_ros.study_runner import Plan, load_config, run_study
 
-DEFAULT_SCALES = ("0.1", "0.2", "0.4", "0.8", "box")
+DEFAULT_SCALES = ("0.1", "0.3", "0.6", "box")
 
 
 def main(argv=None) -> int:

@@ -225,6 +225,7 @@ def run_study(plan: Plan, out: Path, workers: int = 2, scheduler: str | None = N
             if cluster is not None:
                 cluster.close()
     summary["wall_time_s"] = round(time.monotonic() - t0, 3)
-    with open(out / LOG, "a") as fh:
-        fh.write(json.dumps(summary) + "\n")
+    if summary["rows_run"]:
+        with open(out / LOG, "a") as fh:
+            fh.write(json.dumps(summary) + "\n")
     return summary
