@@ -35,7 +35,8 @@ def main(argv=None) -> int:
     p.add_argument("--rate", type=float, default=100.0,
                    help="control rate in Hz (sampled) / output rate (continuous) (default: %(default)s)")
     p.add_argument("--duration", type=float, default=10.0, help="horizon in s (default: %(default)s)")
-    p.add_argument("--workers", type=int, default=2, help="LocalCluster worker processes (default: %(default)s)")
+    p.add_argument("--workers", type=int, default=2,
+                   help="LocalCluster worker processes; 0 runs in this process without Dask (default: %(default)s)")
     p.add_argument("--scheduler", help="address of an existing Dask scheduler (instead of a LocalCluster)")
     p.add_argument("--out", required=True, help="output directory (DIR/results.csv)")
     p.add_argument("--no-progress", action="store_true", help="no progress line")
@@ -47,8 +48,8 @@ def main(argv=None) -> int:
         raise ScenarioError("--draws", f"must be >= 1, got {args.draws}")
     if args.draw is not None and args.draw < 0:
         raise ScenarioError("--draw", f"must be >= 0, got {args.draw}")
-    if args.workers < 1:
-        raise ScenarioError("--workers", f"must be >= 1, got {args.workers}")
+    if args.workers < 0:
+        raise ScenarioError("--workers", f"must be >= 0, got {args.workers}")
     for s in args.scales:
         try:
             study.parse_scale(s)

@@ -168,19 +168,36 @@ def open_client(workers: int, scheduler: str | None):
 
     if scheduler:
         try:
-            return Client(scheduler, timeout="10s")
+            return Client(scheduler, timeout="5s")
         except (OSError, TimeoutError, ValueError) as exc:
             raise ScenarioError("--scheduler", f"cannot connect to {scheduler}: {exc}") from None
-    cluster = LocalCluster(n_workers=workers, threads_per_worker=1, processes=True,
-                           dashboard_address=None, silence_logs=logging.ERROR)
+    # loopback only; the scheduler's HTTP server (it always runs) on a free port
+    cluster = LocalCluster(n_workers=workers, threads_per_worker=1, processes=True, host="127.0.0.1",
+                           dashboard_address="127.0.0.1:0", silence_logs=logging.ERROR)
     return Client(cluster)
 
 
-def run_study(plan: Plan, out: Path, workers: int = 2, scheduler: str | None = None,
-              progress: bool = True, on_row=None) -> dict:
-    """Run every row of the plan not yet in out/results.csv; returns a summary of this invocation."""
+def _in_process(todo):
+    """The same tasks in this process, in plan order (workers = 0: no Dask, for re-runs)."""
+    for c, rows in todo:
+        yield run_rows(c.spec, c.text, rows)
+
+
+def _on_dask(client, todo):
     from dask.distributed import as_completed
 
+    texts = {c.digest: client.scatter(c.text, broadcast=True) for c, _ in todo}
+    futures = [client.submit(run_rows, c.spec, texts[c.digest], rows, pure=False) for c, rows in todo]
+    for fut in as_completed(futures):
+        yield fut.result()
+
+
+def run_study(plan: Plan, out: Path, workers: int = 2, scheduler: str | None = None,
+              progress: bool = True, on_row=None, client=None) -> dict:
+    """Run every row of the plan not yet in out/results.csv; returns a summary of this invocation.
+
+    workers = 0 runs in this process without Dask. `client`: an open dask Client to use (and
+    leave open) instead of a new cluster."""
     out.mkdir(parents=True, exist_ok=True)
     path = out / RESULTS
     done = {row_key(r): r for r in read_results(path)}
@@ -198,16 +215,16 @@ def run_study(plan: Plan, out: Path, workers: int = 2, scheduler: str | None = N
                    workers=(None if scheduler else workers), scheduler=scheduler)
     if total:
         new_file = not path.exists() or path.stat().st_size == 0
-        client = open_client(workers, scheduler)
+        own = client is None and (workers > 0 or scheduler)
+        if own:
+            client = open_client(workers, scheduler)
         bar = Progress(total) if progress else None
         try:
-            texts = {c.digest: client.scatter(c.text, broadcast=True) for c, _ in todo}
-            futures = [client.submit(run_rows, c.spec, texts[c.digest], rows, pure=False) for c, rows in todo]
+            results = _on_dask(client, todo) if client is not None else _in_process(todo)
             with open(path, "a", newline="") as fh:
                 if new_file:
                     fh.write(format_row(dict(zip(COLUMNS, COLUMNS))))
-                for fut in as_completed(futures):
-                    rows = fut.result()
+                for rows in results:
                     fh.write("".join(format_row(r) for r in rows))
                     fh.flush()
                     os.fsync(fh.fileno())
@@ -220,10 +237,11 @@ def run_study(plan: Plan, out: Path, workers: int = 2, scheduler: str | None = N
             if bar:
                 bar.update(0, final=True)
         finally:
-            cluster = getattr(client, "cluster", None)
-            client.close()
-            if cluster is not None:
-                cluster.close()
+            if own:
+                cluster = getattr(client, "cluster", None)
+                client.close()
+                if cluster is not None:
+                    cluster.close()
     summary["wall_time_s"] = round(time.monotonic() - t0, 3)
     if summary["rows_run"]:
         with open(out / LOG, "a") as fh:

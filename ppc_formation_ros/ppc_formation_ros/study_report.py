@@ -1,0 +1,312 @@
+"""docs/monte_carlo.md and its plot, from a Monte Carlo study's DIR/results.csv.
+
+Everything in the report is computed from the rows: rates, Wilson 95 % intervals, sample sizes,
+the examples and the generation time (DIR/invocations.jsonl). Nothing is typed in by hand.
+"""
+from __future__ import annotations
+
+import json
+from collections import Counter, defaultdict
+from pathlib import Path
+
+from .core import study
+from .study_runner import LOG, RESULTS, read_results
+
+LAW_LABEL = {"ppc": "ppc", "conventional": "conventional", "robust_conventional": "robust conv."}
+
+
+def _scale_order(s: str):
+    return (1, 0.0) if s == "box" else (0, float(s))
+
+
+def _pct(k, n):
+    return f"{100.0 * k / n:.1f}" if n else "–"
+
+
+def _ci(k, n):
+    lo, hi = study.wilson_interval(k, n)
+    return f"{100 * lo:.1f}–{100 * hi:.1f}" if n else "–"
+
+
+def rate_cell(k, n):
+    return f"{_pct(k, n)} % [{_ci(k, n)}]" if n else "–"
+
+
+def _dist_label(ds: float) -> str:
+    return "none" if ds == 0 else f"×{ds:g}"
+
+
+class Study:
+    def __init__(self, out_dir: Path):
+        self.dir = Path(out_dir)
+        self.rows = read_results(self.dir / RESULTS)
+        if not self.rows:
+            raise ValueError(f"{self.dir / RESULTS}: no rows")
+        for r in self.rows:
+            r["disturbance_scale"] = float(r["disturbance_scale"])
+            r["duration"] = float(r["duration"])
+        durations = Counter(r["duration"] for r in self.rows)
+        self.duration = durations.most_common(1)[0][0]  # the main horizon; others are checks
+        self.main = [r for r in self.rows if r["duration"] == self.duration]
+        self.formations = sorted({(r["name"], r["formation"], int(r["n_agents"]), int(r["dimension"]))
+                                  for r in self.main}, key=lambda f: (f[2], f[3], f[0]))
+        self.scales = sorted({r["scale"] for r in self.main}, key=_scale_order)
+        self.laws = [law for law in study.STUDY_LAWS if any(r["law"] == law for r in self.main)]
+        self.cells = defaultdict(Counter)  # (name, law, ds, scale) -> Counter(outcome)
+        for r in self.main:
+            self.cells[(r["name"], r["law"], r["disturbance_scale"], r["scale"])][r["outcome"]] += 1
+        self.invocations = []
+        log = self.dir / LOG
+        if log.exists():
+            self.invocations = [json.loads(line) for line in log.read_text().splitlines() if line.strip()]
+        # show the output directory as it was given to the report, wherever the study ran
+        absolute = str(self.dir.resolve())
+        for inv in self.invocations:
+            inv["argv"] = [str(self.dir) if a == absolute else a for a in inv.get("argv", [])]
+
+    def dists(self, name):
+        return sorted({r["disturbance_scale"] for r in self.main if r["name"] == name})
+
+    def draws_per_cell(self, name):
+        sizes = {sum(c.values()) for (nm, *_), c in self.cells.items() if nm == name}
+        return min(sizes), max(sizes)
+
+    def pooled(self, name, law, ds, outcomes=("wrong_shape",), scales=None):
+        k = n = 0
+        for s in scales or self.scales:
+            c = self.cells.get((name, law, ds, s), Counter())
+            k += sum(c[o] for o in outcomes)
+            n += sum(c.values())
+        return k, n
+
+
+def _rerun_command(r) -> str:
+    return (f"scripts/monte_carlo.py {r['formation']} --draw {r['draw']} --seed {r['master_seed']} "
+            f"--scales {r['scale']} --laws {r['law']} --disturbance-scales {float(r['disturbance_scale']):g} "
+            f"--method {r['method']} --rate {float(r['rate_hz']):g} --duration {float(r['duration']):g} "
+            f"--workers 0 --out /tmp/mc_rerun")
+
+
+def _findings(st: Study) -> list[str]:
+    """Sentences computed from the data: per formation and disturbance, the wrong-shape rates
+    pooled over the scales, and whether the 95 % intervals of the best and worst laws overlap."""
+    out = []
+    for name, *_ in st.formations:
+        for ds in st.dists(name):
+            rates = []
+            for law in st.laws:
+                k, n = st.pooled(name, law, ds)
+                kc, nc = st.pooled(name, law, ds, outcomes=("wrong_shape", "right_shape"))
+                rates.append((k / n if n else float("nan"), law, k, n, kc))
+            rates.sort()
+            lo, hi = rates[0], rates[-1]
+            overlap = study.wilson_interval(lo[2], lo[3])[1] >= study.wilson_interval(hi[2], hi[3])[0]
+            parts = ", ".join(f"{LAW_LABEL[law]} {rate_cell(k, n)} (wrong / converged: "
+                              f"{_pct(k, kc)} %)" for _, law, k, n, kc in rates)
+            verdict = ("the intervals of the lowest and highest overlap: no law is distinguishable here"
+                       if overlap else f"{LAW_LABEL[lo[1]]} is lowest and {LAW_LABEL[hi[1]]} highest, "
+                                       f"with disjoint 95 % intervals")
+            out.append(f"- **{name}, disturbance {_dist_label(ds)}**, all scales pooled: {parts}; {verdict}.")
+    return out
+
+
+def _examples(st: Study) -> list[str]:
+    """One re-runnable row per outcome class: the first in key order, smallest formation first."""
+    order = {f[0]: k for k, f in enumerate(st.formations)}
+    lines = ["| class | formation | scale | draw | law | disturbance | command (prints the class) |",
+             "|---|---|---|---|---|---|---|"]
+    for o in study.OUTCOMES:
+        cand = [r for r in st.main if r["outcome"] == o]
+        if not cand:
+            lines.append(f"| {o} | – | – | – | – | – | not observed |")
+            continue
+        r = min(cand, key=lambda r: (order[r["name"]], _scale_order(r["scale"]), int(r["draw"]),
+                                     study.STUDY_LAWS.index(r["law"]), r["disturbance_scale"]))
+        lines.append(f"| {o} | {r['name']} | {r['scale']} | {r['draw']} | {r['law']} | "
+                     f"{_dist_label(r['disturbance_scale'])} | `{_rerun_command(r)}` |")
+    return lines
+
+
+def _horizon_check(st: Study) -> list[str]:
+    """Agreement of the class between the main horizon and any other horizon run on the same rows."""
+    by_key = defaultdict(dict)
+    for r in st.rows:
+        k = (r["formation"], r["digest"], r["scale"], r["draw"], r["master_seed"], r["law"],
+             r["disturbance_scale"], r["method"], r["rate_hz"])
+        by_key[k][r["duration"]] = r["outcome"]
+    lines = []
+    for other in sorted({r["duration"] for r in st.rows} - {st.duration}):
+        pairs = [(v[st.duration], v[other]) for v in by_key.values() if st.duration in v and other in v]
+        if not pairs:
+            continue
+        same = sum(a == b for a, b in pairs)
+        changes = Counter((a, b) for a, b in pairs if a != b)
+        lines.append(f"- {st.duration:g} s against {other:g} s on the same {len(pairs)} rows: the class agrees on "
+                     f"{same} ({rate_cell(same, len(pairs))}).")
+        for (a, b), c in changes.most_common():
+            lines.append(f"  - {c} × {a} at {st.duration:g} s → {b} at {other:g} s")
+    return lines
+
+
+def plot(st: Study, path: Path) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fs = st.formations
+    cols = min(2, len(fs))
+    rows = (len(fs) + cols - 1) // cols
+    fig, axes = plt.subplots(rows, cols, figsize=(6.0 * cols, 3.8 * rows), squeeze=False, sharey=True)
+    x = range(len(st.scales))
+    colors = {"ppc": "tab:blue", "conventional": "tab:orange", "robust_conventional": "tab:green"}
+    for ax, (name, _, n, m) in zip(axes.flat, fs):
+        for law in st.laws:
+            for ds in st.dists(name):
+                p, lo, hi = [], [], []
+                for s in st.scales:
+                    c = st.cells.get((name, law, ds, s), Counter())
+                    k, tot = c["wrong_shape"], sum(c.values())
+                    a, b = study.wilson_interval(k, tot)
+                    p.append(100 * k / tot if tot else float("nan"))
+                    lo.append(100 * a)
+                    hi.append(100 * b)
+                off = 0.06 * (st.laws.index(law) - 1) + (0.02 if ds else 0.0)
+                xs = [v + off for v in x]
+                below = [max(0.0, pv - lv) if pv == pv else 0.0 for pv, lv in zip(p, lo)]
+                above = [max(0.0, hv - pv) if pv == pv else 0.0 for pv, hv in zip(p, hi)]
+                ax.errorbar(xs, p, yerr=[below, above],
+                            color=colors[law], ls="-" if ds == 0 else "--", marker="o" if ds == 0 else "s",
+                            ms=4, capsize=2, lw=1.2, label=f"{LAW_LABEL[law]}, dist. {_dist_label(ds)}")
+        ax.set_xticks(list(x), st.scales)
+        ax.set_title(f"{name} (n = {n}, {m}D)")
+        ax.set_xlabel("perturbation scale (σ / mean edge length; box: uniform)")
+        ax.grid(alpha=0.3)
+    for ax in axes[:, 0]:
+        ax.set_ylabel("wrong-shape rate [%]")
+    for ax in list(axes.flat)[len(fs):]:
+        ax.axis("off")
+    axes.flat[0].legend(fontsize=7, loc="upper left")
+    fig.suptitle("Wrong-shape rate with Wilson 95 % intervals")
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
+def report(out_dir: Path, md_path: Path, png_path: Path, command: str) -> str:
+    st = Study(out_dir)
+    plot(st, png_path)
+    r0 = st.main[0]
+    wall = sum(float(i.get("wall_time_s", 0.0)) for i in st.invocations)
+    rel_png = Path(png_path).resolve().relative_to(Path(md_path).resolve().parent)
+    L = [
+        "# How often each law reaches the wrong shape: a Monte Carlo study",
+        "",
+        f"Generated by `{command}` from `{out_dir}/{RESULTS}` ({len(st.rows)} rows). Do not edit by hand:",
+        "re-run the study (the commands below; a restart skips rows already done) and the report.",
+        "",
+        "The paper shows one pentagon in which the classical law ends in a flipped shape and PPC does",
+        "not. Here every law runs from the same seeded random initial conditions, and each run is",
+        "classified. The data say what they say; the findings below are computed, not written.",
+        "",
+        "## How the data were made",
+        f"- **Runs.** Offline, `{r0['method']}` method at {float(r0['rate_hz']):g} Hz, horizon {st.duration:g} s "
+        f"(`core/study.py`, `core.simulate`). The sampled `ppc` law is the sampled-data-aware one "
+        f"(docs/sampled_data_law.md); the conventional laws are their zero-order holds.",
+        f"- **Generation time.** {wall:.0f} s of wall time ({wall / 60:.1f} min) over {len(st.invocations)} "
+        f"invocations, at `nice -n 19` on a 2-core machine shared with other work:",
+    ]
+    for inv in st.invocations:
+        argv = " ".join(inv.get("argv", []))
+        L.append(f"  - `{argv}`: {inv.get('rows_run', 0)} rows in {float(inv.get('wall_time_s', 0)):.0f} s "
+                 f"({inv.get('workers') or inv.get('scheduler')} workers)")
+    L += ["- **Formations.**", "", "| formation | config | n | m | draws per cell | disturbance scales |",
+          "|---|---|---|---|---|---|"]
+    for name, spec, n, m in st.formations:
+        lo, hi = st.draws_per_cell(name)
+        L.append(f"| {name} | `{spec}` | {n} | {m} | {lo if lo == hi else f'{lo}–{hi}'} | "
+                 f"{', '.join(_dist_label(d) for d in st.dists(name))} |")
+    L += [
+        "",
+        "  `generated:N:M:SEED` is the scenario of `scripts/make_formation.py --agents N --dimension M "
+        "--seed SEED` (random Henneberg formations with vertex additions and edge splits).",
+        "- **Draws.** L is the formation's mean edge length. Scale s: q(0) = q* + s·L·N(0, I) per "
+        "coordinate; `box`: each agent uniform in a cube around q* (its radius + L/2). A start in "
+        "which two robots overlap is redrawn. Each draw's seed comes from the master seed, the "
+        "formation's YAML digest, the scale and the draw index, so **every law sees the same draws**, "
+        "with and without the disturbance, on any number of workers.",
+        "",
+        "## Classes",
+        f"With L the mean edge length and the final window the last {100 * study.WINDOW:g} % of the horizon "
+        "(the first class that applies):",
+        "1. `inadmissible` (ppc only): Algorithm 1 refuses q(0), i.e. an edge starts at or past r_cij. "
+        "The conventional laws have then `lost_connectivity` at t = 0 (the same draw).",
+        "2. `collision`: some pair, neighbours or not, closer than r_si + r_sj at some sample.",
+        "3. `lost_connectivity`: some edge at least r_cij long at some sample.",
+        f"4. `right_shape`: in the final window every |e_ij| ≤ {study.EDGE_TOL:g}·L and the shape error "
+        f"(max over all pairs of |‖q_i − q_j‖ − ‖q*_i − q*_j‖|) ≤ {study.SHAPE_TOL:g}·L.",
+        f"5. `wrong_shape`: every |e_ij| ≤ {study.EDGE_TOL:g}·L in the final window, but the shape error "
+        f"stays above {study.SHAPE_TOL:g}·L: another realization of the edge lengths (a flip).",
+        "6. `not_converged`: anything else (edge errors still large, a shape still changing, or a "
+        "diverged run).",
+        "",
+        "## Findings (computed)",
+        "Rates are k/n with Wilson 95 % intervals. “wrong / converged” is wrong_shape / (wrong_shape + "
+        "right_shape): the flip rate among the runs that settled, which does not penalize a law for "
+        "not settling.",
+        "",
+    ]
+    L += _findings(st)
+    L += ["", f"![wrong-shape rate against perturbation scale]({rel_png})", ""]
+    L += ["## Wrong-shape rate per law × formation × scale", "",
+          "Each cell: rate [Wilson 95 %], n = draws in the cell.", ""]
+    for name, *_ in st.formations:
+        L += [f"### {name}", "", "| law | disturbance | " + " | ".join(f"scale {s}" for s in st.scales) + " |",
+              "|---|---|" + "---|" * len(st.scales)]
+        for law in st.laws:
+            for ds in st.dists(name):
+                cells = []
+                for s in st.scales:
+                    c = st.cells.get((name, law, ds, s), Counter())
+                    cells.append(f"{rate_cell(c['wrong_shape'], sum(c.values()))}, n = {sum(c.values())}")
+                L.append(f"| {law} | {_dist_label(ds)} | " + " | ".join(cells) + " |")
+        L.append("")
+    L += ["## Every class", "", "Each cell: rate in % [Wilson 95 %]; n per row.", ""]
+    for name, *_ in st.formations:
+        L += [f"### {name}", "", "| scale | law | disturbance | n | " + " | ".join(study.OUTCOMES) + " |",
+              "|---|---|---|---|" + "---|" * len(study.OUTCOMES)]
+        for s in st.scales:
+            for law in st.laws:
+                for ds in st.dists(name):
+                    c = st.cells.get((name, law, ds, s), Counter())
+                    n = sum(c.values())
+                    L.append(f"| {s} | {law} | {_dist_label(ds)} | {n} | "
+                             + " | ".join(f"{_pct(c[o], n)} [{_ci(c[o], n)}]" if c[o] else "0" for o in study.OUTCOMES)
+                             + " |")
+        L.append("")
+    coll = Counter((r["law"], r["event_on_edge"] == "True") for r in st.main if r["outcome"] == "collision")
+    L += ["## Where the collisions are", "",
+          "The paper guarantees collision avoidance between neighbours only. Collisions by law, on an edge "
+          "or between non-neighbours:", "", "| law | on an edge | between non-neighbours |", "|---|---|---|"]
+    for law in st.laws:
+        L.append(f"| {law} | {coll[(law, True)]} | {coll[(law, False)]} |")
+    L += ["", "## One re-runnable example per class", "",
+          "Each command re-runs that row from its seed (from the repository root) and prints its class.", ""]
+    L += _examples(st)
+    hz = _horizon_check(st)
+    L += ["", "## Why this method, rate and horizon", "",
+          f"- The study runs {len(st.main)} simulations within the CPU budget of a shared 2-core machine. "
+          f"The `{r0['method']}` method at {float(r0['rate_hz']):g} Hz costs {float(r0['rate_hz']) * st.duration:g} "
+          f"steps per run, where the continuous method's stiff solver costs several times more.",
+          f"- At {float(r0['rate_hz']):g} Hz the sampled-data-aware `ppc` law is stable by construction, and "
+          "the conventional laws' gains are far from their sampled stability limit at these formations' "
+          "edge lengths.",
+          f"- By {st.duration:g} s, ρ(t) is within a few per cent of ρ∞ (a = 1), and the horizon check "
+          "below measures how many classes a longer horizon would change."]
+    L += hz or ["- (No horizon check in this results file.)"]
+    L += ["", "## Reproduce", "", "```sh"]
+    L += [" ".join(i.get("argv", [])) for i in st.invocations]
+    L += [command, "```", ""]
+    text = "\n".join(L)
+    Path(md_path).write_text(text)
+    return text

@@ -1,0 +1,228 @@
+"""The Monte Carlo study: the classifier on hand-made trajectories, seeds, Dask independence of
+the worker count, resumable output, re-running a row from its seed, and bad input."""
+import csv
+import dataclasses
+import runpy
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+
+from conftest import CONFIG, ROOT
+from ppc_formation_ros.core import study
+from ppc_formation_ros.core.formation import pairwise_distances, shape_error
+from ppc_formation_ros.study_runner import (COLUMNS, RESULTS, Plan, load_config, open_client, read_results, row_key,
+                                           run_study, spec_of)
+
+
+def still(q, seconds=10.0, rate=10.0):
+    """A trajectory that holds q for `seconds`."""
+    t = np.arange(int(seconds * rate) + 1) / rate
+    return t, np.repeat(np.asarray(q, dtype=float)[None], len(t), axis=0)
+
+
+def reflect(p, a, b):
+    """p mirrored across the line through a and b (2D)."""
+    u = (b - a) / np.linalg.norm(b - a)
+    v = p - a
+    return a + 2 * np.dot(v, u) * u - v
+
+
+def flipped_pentagon(pentagon):
+    """Agent 5 has only the neighbours 1 and 4: mirroring it across the line 1-4 keeps every
+    edge length and changes the shape (distances 5-2 and 5-3)."""
+    q = np.array(pentagon.formation.q_star)
+    q[4] = reflect(q[4], q[0], q[3])
+    return q
+
+
+def test_the_flipped_pentagon_is_a_wrong_shape(pentagon):
+    q = flipped_pentagon(pentagon)
+    i, j = pentagon.formation.edge_index
+    assert np.allclose(np.linalg.norm(q[i] - q[j], axis=1), pentagon.formation.d, atol=1e-12)
+    assert shape_error(q, pentagon.formation) > 1.0
+    out = study.classify(*still(q), pentagon)
+    assert out.outcome == "wrong_shape"
+    assert out.window_max_edge_error < 1e-9 and out.window_min_shape_error > 1.0
+
+
+def test_a_rotated_translated_target_is_the_right_shape(pentagon):
+    c, s = np.cos(0.7), np.sin(0.7)
+    q = np.asarray(pentagon.formation.q_star) @ np.array([[c, -s], [s, c]]).T + [3.0, -1.0]
+    assert study.classify(*still(q), pentagon).outcome == "right_shape"
+
+
+def test_a_collision_is_found_with_its_time_and_pair(pentagon):
+    t, q = still(pentagon.formation.q_star)
+    k = 30  # at t = 3 s agent 3 passes 0.1 m from agent 1 (edge 1-3)
+    q[k, 2] = q[k, 0] + [0.1, 0.0]
+    out = study.classify(t, q, pentagon)
+    assert out.outcome == "collision" and out.t_event == pytest.approx(3.0)
+    assert out.event_pair == "1-3" and out.event_on_edge and out.min_clearance < 0
+    # a non-neighbour pair (2, 5) counts too
+    t, q = still(pentagon.formation.q_star)
+    q[50, 4] = q[50, 1] + [0.0, 0.3]
+    out = study.classify(t, q, pentagon)
+    assert out.outcome == "collision" and out.event_pair == "2-5" and not out.event_on_edge
+
+
+def test_a_lost_edge_is_lost_connectivity(pentagon):
+    t, q = still(pentagon.formation.q_star)
+    q[20:40, 4] += [6.0, 0.0]  # edge 4-5 (and 1-5) past r_c = 5 for two seconds, then back
+    out = study.classify(t, q, pentagon)
+    assert out.outcome == "lost_connectivity" and out.t_event == pytest.approx(2.0) and out.event_on_edge
+
+
+def test_runs_that_do_not_settle_are_not_converged(pentagon):
+    q_star = np.asarray(pentagon.formation.q_star)
+    # every edge 20 % long at the end
+    assert study.classify(*still(1.2 * q_star), pentagon).outcome == "not_converged"
+    # edge errors small, but the shape jumps between q* and the flipped pentagon in the window
+    t, q = still(q_star)
+    q[-3:] = flipped_pentagon(pentagon)
+    assert study.classify(t, q, pentagon).outcome == "not_converged"
+    # a diverged run
+    t, q = still(q_star)
+    q[-1] = np.nan
+    out = study.classify(t, q, pentagon)
+    assert out.outcome == "not_converged" and out.diverged
+
+
+def test_a_refused_start_is_inadmissible_for_ppc_only(pentagon):
+    q0 = np.array(pentagon.formation.q_star)
+    q0[4] += [6.0, 0.0]  # edges 1-5 and 4-5 start past r_c
+    for law, outcome in (("ppc", "inadmissible"), ("conventional", "lost_connectivity"),
+                         ("robust_conventional", "lost_connectivity")):
+        sc = dataclasses.replace(pentagon.with_overrides(law=law), q0=q0)
+        out = study.refused_start(sc)
+        assert out.outcome == outcome and not out.simulated and out.t_event == 0.0
+    assert study.refused_start(pentagon) is None
+
+
+def test_draws_are_seeded_by_formation_scale_and_index_only(pentagon):
+    seeds = {study.draw_seed(1, "abc", s, d) for s in ("0.1", "box") for d in range(50)}
+    assert len(seeds) == 100 and all(0 <= x < 2**63 for x in seeds)
+    assert study.draw_seed(1, "abc", "0.1", 3) == study.draw_seed(1, "abc", "0.1", 3)
+    for scale in ("0.1", "0.6", "box"):
+        q0 = study.draw_initial(pentagon, scale, 7)
+        assert np.array_equal(q0, study.draw_initial(pentagon, scale, 7))
+        iu = np.triu_indices(5, 1)
+        assert pairwise_distances(q0)[iu].min() > 0.4  # no two robots overlap
+    rows = [study.RowSpec("p", "d", "0.3", 2, 9, law, ds, "sampled", 100.0, 1.0)
+            for law in study.STUDY_LAWS for ds in (0.0, 1.0)]
+    assert len({r.seed for r in rows}) == 1
+    with pytest.raises(ValueError):
+        study.parse_scale("-1")
+
+
+def test_wilson_interval():
+    assert study.wilson_interval(0, 10) == pytest.approx((0.0, 0.27753), abs=1e-5)
+    assert study.wilson_interval(5, 10) == pytest.approx((0.23659, 0.76341), abs=1e-5)
+    assert study.wilson_interval(200, 200)[1] == 1.0
+
+
+def small_plan(draws=10):
+    return Plan(configs=(load_config(str(CONFIG / "pentagon.yaml")),), scales=("0.3", "box"),
+                draws=tuple(range(draws)), laws=("ppc", "robust_conventional"), disturbance_scales=None,
+                master_seed=5, method="sampled", rate_hz=100.0, duration=2.0)
+
+
+def sorted_rows(path):
+    return sorted((tuple(r.values()) for r in read_results(path)))
+
+
+@pytest.fixture(scope="module")
+def one_worker():
+    client = open_client(1, None)
+    yield client
+    client.cluster.close()
+    client.close()
+
+
+def test_a_small_study_gives_identical_rows_on_one_and_two_workers_resumes_and_reruns(tmp_path, one_worker):
+    plan = small_plan()  # 20 draws (10 per scale) x 2 laws x 2 disturbance scales
+    one, two = tmp_path / "one", tmp_path / "two"
+    assert len(one_worker.scheduler_info()["workers"]) == 1
+    s1 = run_study(plan, one, progress=False, client=one_worker)
+    s2 = run_study(plan, two, workers=2, progress=False)  # its own 2-worker LocalCluster
+    assert s1["rows_run"] == s2["rows_run"] == 80
+    assert sorted_rows(one / RESULTS) == sorted_rows(two / RESULTS)
+    assert run_study(plan, tmp_path / "here", workers=0, progress=False)["rows_run"] == 80  # no Dask
+    assert sorted_rows(tmp_path / "here" / RESULTS) == sorted_rows(two / RESULTS)
+    rows = read_results(one / RESULTS)
+    assert {r["outcome"] for r in rows} <= set(study.OUTCOMES)
+    assert len({row_key(r) for r in rows}) == 80
+
+    # resumable: drop 5 rows and tear the last line; a restart runs exactly the missing rows
+    lines = (one / RESULTS).read_text().splitlines(keepends=True)
+    (one / RESULTS).write_text("".join(lines[:-5]) + lines[-5][:17])
+    s3 = run_study(plan, one, progress=False, client=one_worker)
+    assert s3["rows_run"] == 5 and s3["rows_skipped"] == 75
+    assert sorted_rows(one / RESULTS) == sorted_rows(two / RESULTS)
+
+    # re-running any row from its seed and parameters reproduces it, class and figures
+    base = plan.configs[0].scenario
+    for r in rows[::7]:
+        again = study.run_row(base, spec_of(r))
+        assert again["outcome"] == r["outcome"]
+        assert all(str(again[c]) == r[c] for c in COLUMNS)
+
+
+def run(*args):
+    return subprocess.run([sys.executable, str(ROOT / "scripts" / "monte_carlo.py"), *map(str, args)],
+                          capture_output=True, text=True, timeout=120)
+
+
+def run_here(capsys, *args):
+    """The script's main in this process (no interpreter start): (exit code, stdout, stderr)."""
+    argv = sys.argv
+    sys.argv = ["monte_carlo.py", *map(str, args)]
+    try:
+        runpy.run_path(str(ROOT / "scripts" / "monte_carlo.py"), run_name="__main__")
+        code = 0
+    except SystemExit as exc:
+        code = exc.code
+    finally:
+        sys.argv = argv
+    out = capsys.readouterr()
+    return code, out.out, out.err
+
+
+def test_rerun_command_prints_the_class(tmp_path):
+    r = run(CONFIG / "pentagon.yaml", "--draw", 3, "--seed", 5, "--scales", "0.3", "--laws", "ppc",
+            "--disturbance-scales", 0, "--duration", 2, "--workers", 0, "--out", tmp_path, "--no-progress")
+    assert r.returncode == 0, r.stderr
+    row, = read_results(tmp_path / RESULTS)
+    assert r.stdout.strip() == f"pentagon scale 0.3 draw 3 ppc disturbance x0: {row['outcome']}"
+    assert row["draw_seed"] == str(study.draw_seed(5, row["digest"], "0.3", 3))
+
+
+@pytest.mark.parametrize("args, field", [
+    (["nope.yaml", "--draws", 2, "--seed", 1], "nope.yaml"),
+    (["generated:8:x:1", "--draws", 2, "--seed", 1], "generated:8:x:1"),
+    (["generated:8:4:1", "--draws", 2, "--seed", 1], "--dimension"),
+    (["PENTAGON", "--draws", 0, "--seed", 1], "--draws"),
+    (["PENTAGON", "--draws", 2, "--seed", -3], "--seed"),
+    (["PENTAGON", "--draws", 2, "--seed", 1, "--scales", "big"], "--scales"),
+    (["PENTAGON", "--draws", 2, "--seed", 1, "--laws", "pid"], "--laws"),
+    (["PENTAGON", "--draws", 2, "--seed", 1, "--workers", -1], "--workers"),
+    (["PENTAGON", "--draws", 2, "--seed", 1, "--rate", 0], "simulation.rate_hz"),
+    (["PENTAGON", "--draws", 2, "--seed", 1, "--disturbance-scales", -1], "--disturbance-scales"),
+    (["PENTAGON", "--draws", 2, "--draw", 1, "--seed", 1], "--draw"),
+    (["PENTAGON", "--draws", 2, "--seed", 1, "--scheduler", "tcp://127.0.0.1:9"], "--scheduler"),
+])
+def test_bad_input_exits_2_with_one_line(args, field, tmp_path, capsys):
+    args = [CONFIG / "pentagon.yaml" if a == "PENTAGON" else a for a in args]
+    code, _, err = run_here(capsys, *args, "--out", tmp_path / "out")
+    assert code == 2, err
+    lines = err.strip().splitlines()
+    assert len(lines) == 1 and lines[0].startswith("error:") and field in lines[0], err
+    assert not (tmp_path / "out" / RESULTS).exists()
+
+
+def test_a_results_file_of_another_layout_is_refused(tmp_path):
+    (tmp_path / RESULTS).write_text("a,b\n1,2\n")
+    r = run(CONFIG / "pentagon.yaml", "--draws", 1, "--seed", 1, "--out", tmp_path)
+    assert r.returncode == 2 and "other columns" in r.stderr
+    assert list(csv.reader((tmp_path / RESULTS).open())) == [["a", "b"], ["1", "2"]]
