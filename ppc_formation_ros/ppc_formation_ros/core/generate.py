@@ -1,17 +1,18 @@
 """Random scenarios: a minimally and infinitesimally rigid formation grown by Henneberg moves,
 a perturbed start that Algorithm 1 admits, and sum-of-sinusoid disturbances on some agents.
 
-Growth (paper §2.1; Henneberg moves preserve minimal rigidity in 2D and, for these two moves,
-in 3D). It starts from a simplex of m+1 agents (the complete graph) and adds one agent per move:
+Growth (both Henneberg moves below keep a graph generically minimally rigid, in 2D and in
+3D). It starts from a simplex of m+1 agents (the complete graph) and adds one agent per move:
 - **vertex addition**: the new agent joins m existing agents (+m edges);
 - **edge split**: an edge (a, b) is removed and the new agent joins a, b and m-1 others
   (-1 + (m+1) = +m edges).
 Both keep l = mn - m(m+1)/2. Every new edge length lies in [edge_min, edge_max]. Every pair of
 agents in q* (not only neighbours) is at least edge_min apart. The m edge directions of a
-vertex addition are well spread, so each move keeps the framework infinitesimally rigid. The
-finished q* is then checked with `formation.rigidity_report`, and its relative margin
-(σ_{mn-m(m+1)/2} / σ_max) must reach RIGIDITY_MARGIN. A failed draw is redrawn from the next
-seeded stream.
+vertex addition are well spread, and a split's new agent sits near the split edge, so each
+move keeps the framework infinitesimally rigid with a healthy margin. The finished q* is then
+checked with `formation.rigidity_report`: σ_{mn-m(m+1)/2}(R(q*)) must reach
+RIGIDITY_MARGIN · edge_max. A failed draw is redrawn (the same generator goes on, so the
+result stays deterministic).
 
 Radii: [edge_min, edge_max] must lie inside [r_si + r_sj + μ̲, r_cij - μ̄], so the scenario's
 radius and μ checks hold on every edge. q(0) = q* plus, per agent, a displacement drawn
@@ -134,8 +135,8 @@ def _try_move(rng, q, edges, split: bool, opt: GeneratorOptions):
     or None. A vertex addition is placed edge_min..edge_max from a random agent and joins its m
     nearest agents in range. An edge split is placed near the middle of a random edge (a, b), off
     the segment by at most SPLIT_OFFSET |ab|, and joins a, b and the m-1 nearest others in range.
-    Near the segment, the split provably keeps infinitesimal rigidity (on it, the two new edges
-    replace (a, b)), so the margin stays healthy."""
+    On the segment, a split keeps infinitesimal rigidity (the two new collinear edges do the
+    job of (a, b)); near it, by continuity, with a margin close to the unsplit one."""
     n, m = q.shape
     k = CANDIDATES
     need = min(m, n)
