@@ -148,6 +148,47 @@ def _horizon_check(st: Study) -> list[str]:
     return lines
 
 
+def _rho_at_end(st: Study) -> list[str]:
+    """rho(T) / rho_inf of each formation's performance functions (every edge has the same)."""
+    from .study_runner import load_config
+
+    out = []
+    for name, spec, *_ in st.formations:
+        f = load_config(spec).scenario.initial_funnel()
+        out.append(f"{float(f.rho(st.duration)[0] / f.rho_inf[0]):.3f} ({name})")
+    return out
+
+
+def _paired(st: Study) -> list[str]:
+    """ppc against each other law on the same draws: who reaches the wrong shape where the
+    other does not, with the two-sided exact sign test on the discordant draws."""
+    from scipy.stats import binomtest
+
+    outcome = {}
+    for r in st.main:
+        outcome[(r["name"], r["scale"], r["draw"], r["disturbance_scale"], r["law"])] = r["outcome"]
+    lines = ["| formation | disturbance | ppc vs | draws | both wrong | only ppc wrong | only the other wrong | sign test p |",
+             "|---|---|---|---|---|---|---|---|"]
+    for name, *_ in st.formations:
+        for ds in st.dists(name):
+            for other in (law for law in st.laws if law != "ppc"):
+                both = only_p = only_o = n = 0
+                for (nm, s, d, dd, law), o in outcome.items():
+                    if nm != name or dd != ds or law != "ppc":
+                        continue
+                    o2 = outcome.get((nm, s, d, dd, other))
+                    if o2 is None:
+                        continue
+                    n += 1
+                    a, b = o == "wrong_shape", o2 == "wrong_shape"
+                    both += a and b
+                    only_p += a and not b
+                    only_o += b and not a
+                p = binomtest(only_p, only_p + only_o).pvalue if only_p + only_o else 1.0
+                lines.append(f"| {name} | {_dist_label(ds)} | {other} | {n} | {both} | {only_p} | {only_o} | {p:.2g} |")
+    return lines
+
+
 def plot(st: Study, path: Path) -> None:
     import matplotlib
 
@@ -290,6 +331,11 @@ def report(out_dir: Path, md_path: Path, png_path: Path, command: str) -> str:
           "or between non-neighbours:", "", "| law | on an edge | between non-neighbours |", "|---|---|---|"]
     for law in st.laws:
         L.append(f"| {law} | {coll[(law, True)]} | {coll[(law, False)]} |")
+    L += ["", "## Paired: ppc against the other laws on the same draws", "",
+          "Every law runs from the same draws, so the laws can be compared draw by draw. A small p "
+          "(exact two-sided sign test on the draws where exactly one of the two ends in the wrong "
+          "shape) means the difference is not chance.", ""]
+    L += _paired(st)
     L += ["", "## One re-runnable example per class", "",
           "Each command re-runs that row from its seed (from the repository root) and prints its class.", ""]
     L += _examples(st)
@@ -297,12 +343,14 @@ def report(out_dir: Path, md_path: Path, png_path: Path, command: str) -> str:
     L += ["", "## Why this method, rate and horizon", "",
           f"- The study runs {len(st.main)} simulations within the CPU budget of a shared 2-core machine. "
           f"The `{r0['method']}` method at {float(r0['rate_hz']):g} Hz costs {float(r0['rate_hz']) * st.duration:g} "
-          f"steps per run, where the continuous method's stiff solver costs several times more.",
-          f"- At {float(r0['rate_hz']):g} Hz the sampled-data-aware `ppc` law is stable by construction, and "
-          "the conventional laws' gains are far from their sampled stability limit at these formations' "
-          "edge lengths.",
-          f"- By {st.duration:g} s, ρ(t) is within a few per cent of ρ∞ (a = 1), and the horizon check "
-          "below measures how many classes a longer horizon would change."]
+          f"steps per run; the continuous method's stiff solver (LSODA with max_step 0.01 s) takes at least "
+          f"{st.duration / 0.01:g} steps and more work per step.",
+          f"- At {float(r0['rate_hz']):g} Hz the sampled-data-aware `ppc` law is stable by construction "
+          "(docs/sampled_data_law.md). Runs that diverged (a non-finite state, counted as not_converged), "
+          "per law: " + ", ".join(f"{law} {sum(1 for r in st.main if r['law'] == law and r['diverged'] == 'True')}"
+                                  for law in st.laws) + ".",
+          f"- At {st.duration:g} s, ρ(t)/ρ∞ is " + ", ".join(_rho_at_end(st)) + ": the funnels have "
+          "closed. The horizon check below measures how many classes a longer horizon changes."]
     L += hz or ["- (No horizon check in this results file.)"]
     L += ["", "## Reproduce", "", "```sh"]
     L += [" ".join(i.get("argv", [])) for i in st.invocations]
