@@ -145,7 +145,11 @@ def test_a_small_study_gives_identical_rows_on_one_and_two_workers_resumes_and_r
     one, two = tmp_path / "one", tmp_path / "two"
     assert len(one_worker.scheduler_info()["workers"]) == 1
     s1 = run_study(plan, one, progress=False, client=one_worker)
-    s2 = run_study(plan, two, workers=2, progress=False)  # its own 2-worker LocalCluster
+    # a 2-worker LocalCluster, reached by its address as with --scheduler
+    from dask.distributed import LocalCluster
+
+    with LocalCluster(n_workers=2, threads_per_worker=1, host="127.0.0.1", dashboard_address="127.0.0.1:0") as cl:
+        s2 = run_study(plan, two, scheduler=cl.scheduler_address, progress=False)
     assert s1["rows_run"] == s2["rows_run"] == 80
     assert sorted_rows(one / RESULTS) == sorted_rows(two / RESULTS)
     assert run_study(plan, tmp_path / "here", workers=0, progress=False)["rows_run"] == 80  # no Dask

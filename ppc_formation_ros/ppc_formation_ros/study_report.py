@@ -203,7 +203,7 @@ def plot(st: Study, path: Path) -> None:
     colors = {"ppc": "tab:blue", "conventional": "tab:orange", "robust_conventional": "tab:green"}
     for ax, (name, _, n, m) in zip(axes.flat, fs):
         for law in st.laws:
-            for ds in st.dists(name):
+            for di, ds in enumerate(st.dists(name)):
                 p, lo, hi = [], [], []
                 for s in st.scales:
                     c = st.cells.get((name, law, ds, s), Counter())
@@ -212,12 +212,12 @@ def plot(st: Study, path: Path) -> None:
                     p.append(100 * k / tot if tot else float("nan"))
                     lo.append(100 * a)
                     hi.append(100 * b)
-                off = 0.06 * (st.laws.index(law) - 1) + (0.02 if ds else 0.0)
+                off = 0.08 * (st.laws.index(law) - 1) + 0.025 * di
                 xs = [v + off for v in x]
                 below = [max(0.0, pv - lv) if pv == pv else 0.0 for pv, lv in zip(p, lo)]
                 above = [max(0.0, hv - pv) if pv == pv else 0.0 for pv, hv in zip(p, hi)]
                 ax.errorbar(xs, p, yerr=[below, above],
-                            color=colors[law], ls="-" if ds == 0 else "--", marker="o" if ds == 0 else "s",
+                            color=colors[law], ls=("-", "--", ":", "-.")[di % 4], marker="osD^"[di % 4],
                             ms=4, capsize=2, lw=1.2, label=f"{LAW_LABEL[law]}, dist. {_dist_label(ds)}")
         ax.set_xticks(list(x), st.scales)
         ax.set_title(f"{name} (n = {n}, {m}D)")
