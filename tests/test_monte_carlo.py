@@ -12,6 +12,7 @@ import pytest
 from conftest import CONFIG, ROOT
 from ppc_formation_ros.core import study
 from ppc_formation_ros.core.formation import pairwise_distances, shape_error
+from ppc_formation_ros.study_report import rate_cell, report
 from ppc_formation_ros.study_runner import (COLUMNS, RESULTS, Plan, load_config, open_client, read_results, row_key,
                                            run_study, spec_of)
 
@@ -171,6 +172,26 @@ def test_a_small_study_gives_identical_rows_on_one_and_two_workers_resumes_and_r
         again = study.run_row(base, spec_of(r))
         assert again["outcome"] == r["outcome"]
         assert all(str(again[c]) == r[c] for c in COLUMNS)
+
+    # the report: every class has a line in the examples table, a PNG is written
+    md, png = tmp_path / "report.md", tmp_path / "plot.png"
+    text = report(two, md, png, "scripts/monte_carlo_report.py two")
+    assert png.stat().st_size > 10_000 and md.read_text() == text
+    assert "## Findings (computed)" in text and "80 rows" in text
+    for o in study.OUTCOMES:
+        assert f"| {o} |" in text
+
+    def wrong(scale):  # ppc's wrong shapes without disturbance at a scale, from the rows
+        return sum(r["outcome"] == "wrong_shape" and r["law"] == "ppc" and r["scale"] == scale
+                   and r["disturbance_scale"] == "0.0" for r in rows)
+
+    assert f"| ppc | none | {rate_cell(wrong('0.3'), 10)}, n = 10 | {rate_cell(wrong('box'), 10)}, n = 10 |" in text
+
+
+def test_the_report_of_a_missing_study_exits_2(tmp_path):
+    r = subprocess.run([sys.executable, str(ROOT / "scripts" / "monte_carlo_report.py"), str(tmp_path)],
+                       capture_output=True, text=True, timeout=60)
+    assert r.returncode == 2 and len(r.stderr.strip().splitlines()) == 1 and "results.csv" in r.stderr
 
 
 def run(*args):

@@ -6,6 +6,7 @@ the examples and the generation time (DIR/invocations.jsonl). Nothing is typed i
 from __future__ import annotations
 
 import json
+import os
 from collections import Counter, defaultdict
 from pathlib import Path
 
@@ -239,7 +240,7 @@ def report(out_dir: Path, md_path: Path, png_path: Path, command: str) -> str:
     plot(st, png_path)
     r0 = st.main[0]
     wall = sum(float(i.get("wall_time_s", 0.0)) for i in st.invocations)
-    rel_png = Path(png_path).resolve().relative_to(Path(md_path).resolve().parent)
+    rel_png = os.path.relpath(Path(png_path).resolve(), Path(md_path).resolve().parent)
     L = [
         "# How often each law reaches the wrong shape: a Monte Carlo study",
         "",
