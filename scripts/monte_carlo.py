@@ -70,7 +70,7 @@ def main(argv=None) -> int:
 
     def show(row, existing):
         print(f"{row['name']} scale {row['scale']} draw {row['draw']} {row['law']} disturbance x{float(row['disturbance_scale']):g}: "
-              f"{row['outcome']}" + (" (already in results.csv)" if existing else ""))
+              f"{row['outcome']} (formation digest {row['digest']})" + (" (already in results.csv)" if existing else ""))
 
     s = run_study(plan, Path(args.out), workers=args.workers, scheduler=args.scheduler,
                   progress=not args.no_progress, on_row=show if args.draw is not None else None)

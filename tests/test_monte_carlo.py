@@ -219,7 +219,7 @@ def test_rerun_command_prints_the_class(tmp_path):
             "--disturbance-scales", 0, "--duration", 2, "--workers", 0, "--out", tmp_path, "--no-progress")
     assert r.returncode == 0, r.stderr
     row, = read_results(tmp_path / RESULTS)
-    assert r.stdout.strip() == f"pentagon scale 0.3 draw 3 ppc disturbance x0: {row['outcome']}"
+    assert r.stdout.strip() == f"pentagon scale 0.3 draw 3 ppc disturbance x0: {row['outcome']} (formation digest {row['digest']})"
     assert row["draw_seed"] == str(study.draw_seed(5, row["digest"], "0.3", 3))
 
 

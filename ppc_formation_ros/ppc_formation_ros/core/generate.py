@@ -180,6 +180,9 @@ def _grow(rng, n, m, opt: GeneratorOptions) -> GeneratedFormation | None:
         v = len(q) + 1
         split = len(q) > m and rng.random() < opt.split_share
         got = _try_move(rng, q, edges, split, opt)
+        if got is None and split:  # no edge could be split here: this move is a vertex addition
+            split = False
+            got = _try_move(rng, q, edges, split, opt)
         if got is None:
             continue
         p, nb, k = got
