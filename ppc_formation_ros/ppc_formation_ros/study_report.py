@@ -261,7 +261,7 @@ def report(out_dir: Path, md_path: Path, png_path: Path, command: str) -> str:
     for inv in st.invocations:
         argv = " ".join(inv.get("argv", []))
         L.append(f"  - `{argv}`: {inv.get('rows_run', 0)} rows in {float(inv.get('wall_time_s', 0)):.0f} s "
-                 f"({inv.get('workers') or inv.get('scheduler')} workers)")
+                 f"({inv.get('workers') or inv.get('scheduler')} workers)" + (f"; {inv['note']}" if inv.get("note") else ""))
     L += ["- **Formations.**", "", "| formation | config | n | m | draws per cell | disturbance scales |",
           "|---|---|---|---|---|---|"]
     for name, spec, n, m in st.formations:
