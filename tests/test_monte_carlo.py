@@ -12,7 +12,7 @@ import pytest
 from conftest import CONFIG, ROOT
 from ppc_formation_ros.core import study
 from ppc_formation_ros.core.formation import pairwise_distances, shape_error
-from ppc_formation_ros.study_report import rate_cell, report
+from ppc_formation_ros.study_report import Study, example_rows, rate_cell, report
 from ppc_formation_ros.study_runner import (COLUMNS, RESULTS, Plan, load_config, open_client, read_results, row_key,
                                            run_study, spec_of)
 
@@ -126,7 +126,7 @@ def test_wilson_interval():
 def small_plan(draws=10):
     return Plan(configs=(load_config(str(CONFIG / "pentagon.yaml")),), scales=("0.3", "box"),
                 draws=tuple(range(draws)), laws=("ppc", "robust_conventional"), disturbance_scales=None,
-                master_seed=5, method="sampled", rate_hz=100.0, duration=2.0)
+                master_seed=5, method="sampled", rate_hz=100.0, duration=1.0)
 
 
 def sorted_rows(path):
@@ -188,6 +188,23 @@ def test_a_small_study_gives_identical_rows_on_one_and_two_workers_resumes_and_r
     assert f"| ppc | none | {rate_cell(wrong('0.3'), 10)}, n = 10 | {rate_cell(wrong('box'), 10)}, n = 10 |" in text
 
 
+COMMITTED = ROOT / "docs" / "monte_carlo"
+
+
+@pytest.mark.skipif(not (COMMITTED / RESULTS).exists(), reason="no committed study")
+def test_the_committed_reports_examples_reproduce_their_class(monkeypatch):
+    """Each example of docs/monte_carlo.md, re-run from its seed with today's code, gets its class."""
+    monkeypatch.chdir(ROOT)  # the rows name their configs relative to the repository root
+    examples = example_rows(Study(COMMITTED))
+    assert {"right_shape", "wrong_shape", "collision"} <= set(examples)
+    bases = {}
+    for outcome, r in examples.items():
+        if r["formation"] not in bases:
+            bases[r["formation"]] = load_config(r["formation"])
+        assert bases[r["formation"]].digest == r["digest"], f"{r['formation']} changed since the study"
+        assert study.run_row(bases[r["formation"]].scenario, spec_of(r))["outcome"] == outcome
+
+
 def test_the_report_of_a_missing_study_exits_2(tmp_path):
     r = subprocess.run([sys.executable, str(ROOT / "scripts" / "monte_carlo_report.py"), str(tmp_path)],
                        capture_output=True, text=True, timeout=60)
@@ -216,7 +233,7 @@ def run_here(capsys, *args):
 
 def test_rerun_command_prints_the_class(tmp_path):
     r = run(CONFIG / "pentagon.yaml", "--draw", 3, "--seed", 5, "--scales", "0.3", "--laws", "ppc",
-            "--disturbance-scales", 0, "--duration", 2, "--workers", 0, "--out", tmp_path, "--no-progress")
+            "--disturbance-scales", 0, "--duration", 1, "--workers", 0, "--out", tmp_path, "--no-progress")
     assert r.returncode == 0, r.stderr
     row, = read_results(tmp_path / RESULTS)
     assert r.stdout.strip() == f"pentagon scale 0.3 draw 3 ppc disturbance x0: {row['outcome']} (formation digest {row['digest']})"

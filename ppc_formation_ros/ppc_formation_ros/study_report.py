@@ -16,6 +16,15 @@ from .study_runner import LOG, RESULTS, read_results
 LAW_LABEL = {"ppc": "ppc", "conventional": "conventional", "robust_conventional": "robust conv."}
 
 
+def _setting(r) -> tuple:
+    return (r["method"], float(r["rate_hz"]), float(r["duration"]))
+
+
+def _setting_label(setting) -> str:
+    method, rate, duration = setting
+    return f"{method} {rate:g} Hz, {duration:g} s"
+
+
 def _scale_order(s: str):
     return (1, 0.0) if s == "box" else (0, float(s))
 
@@ -46,9 +55,13 @@ class Study:
         for r in self.rows:
             r["disturbance_scale"] = float(r["disturbance_scale"])
             r["duration"] = float(r["duration"])
-        durations = Counter(r["duration"] for r in self.rows)
-        self.duration = durations.most_common(1)[0][0]  # the main horizon; others are checks
-        self.main = [r for r in self.rows if r["duration"] == self.duration]
+        for r in self.rows:
+            r["rate_hz"] = float(r["rate_hz"])
+        # the main setting (method, rate, horizon) is the most common; rows of other settings are checks
+        settings = Counter(_setting(r) for r in self.rows)
+        self.setting = settings.most_common(1)[0][0]
+        self.method, self.rate_hz, self.duration = self.setting
+        self.main = [r for r in self.rows if _setting(r) == self.setting]
         self.formations = sorted({(r["name"], r["formation"], int(r["n_agents"]), int(r["dimension"]))
                                   for r in self.main}, key=lambda f: (f[2], f[3], f[0]))
         self.scales = sorted({r["scale"] for r in self.main}, key=_scale_order)
@@ -56,6 +69,7 @@ class Study:
         self.cells = defaultdict(Counter)  # (name, law, ds, scale) -> Counter(outcome)
         for r in self.main:
             self.cells[(r["name"], r["law"], r["disturbance_scale"], r["scale"])][r["outcome"]] += 1
+        self._scenarios = {}
         self.invocations = []
         log = self.dir / LOG
         if log.exists():
@@ -64,6 +78,14 @@ class Study:
         absolute = str(self.dir.resolve())
         for inv in self.invocations:
             inv["argv"] = [str(self.dir) if a == absolute else a for a in inv.get("argv", [])]
+
+    def scenario(self, spec):
+        """The formation's scenario, loaded once (configs are read from the current directory)."""
+        from .study_runner import load_config
+
+        if spec not in self._scenarios:
+            self._scenarios[spec] = load_config(spec).scenario
+        return self._scenarios[spec]
 
     def dists(self, name):
         return sorted({r["disturbance_scale"] for r in self.main if r["name"] == name})
@@ -92,7 +114,10 @@ def _findings(st: Study) -> list[str]:
     """Sentences computed from the data: per formation and disturbance, the wrong-shape rates
     pooled over the scales, and whether the 95 % intervals of the best and worst laws overlap."""
     out = []
-    for name, *_ in st.formations:
+    for name, spec, n, _ in st.formations:
+        if st.scenario(spec).formation.l == n * (n - 1) // 2:
+            out.append(f"- **{name}** has a complete graph: its realization is unique up to congruence, so no "
+                       "law can reach a wrong shape there, and its wrong-shape rates are a check of the classifier.")
         for ds in st.dists(name):
             rates = []
             for law in st.laws:
@@ -111,51 +136,62 @@ def _findings(st: Study) -> list[str]:
     return out
 
 
-def _examples(st: Study) -> list[str]:
-    """One re-runnable row per outcome class: the first in key order, smallest formation first."""
+def example_rows(st: Study) -> dict:
+    """One row per observed outcome class: the first in key order, smallest formation first."""
     order = {f[0]: k for k, f in enumerate(st.formations)}
-    lines = ["| class | formation | scale | draw | law | disturbance | command (prints the class) |",
-             "|---|---|---|---|---|---|---|"]
+    out = {}
     for o in study.OUTCOMES:
         cand = [r for r in st.main if r["outcome"] == o]
-        if not cand:
+        if cand:
+            out[o] = min(cand, key=lambda r: (order[r["name"]], _scale_order(r["scale"]), int(r["draw"]),
+                                              study.STUDY_LAWS.index(r["law"]), r["disturbance_scale"]))
+    return out
+
+
+def _examples(st: Study) -> list[str]:
+    lines = ["| class | formation | scale | draw | law | disturbance | command (prints the class) |",
+             "|---|---|---|---|---|---|---|"]
+    examples = example_rows(st)
+    for o in study.OUTCOMES:
+        r = examples.get(o)
+        if r is None:
             lines.append(f"| {o} | – | – | – | – | – | not observed |")
             continue
-        r = min(cand, key=lambda r: (order[r["name"]], _scale_order(r["scale"]), int(r["draw"]),
-                                     study.STUDY_LAWS.index(r["law"]), r["disturbance_scale"]))
         lines.append(f"| {o} | {r['name']} | {r['scale']} | {r['draw']} | {r['law']} | "
                      f"{_dist_label(r['disturbance_scale'])} | `{_rerun_command(r)}` |")
     return lines
 
 
-def _horizon_check(st: Study) -> list[str]:
-    """Agreement of the class between the main horizon and any other horizon run on the same rows."""
+def _setting_checks(st: Study) -> list[str]:
+    """Per formation: agreement of the class between the main setting and any other setting
+    (rate, horizon or method) run on the same rows (same draw, law and disturbance)."""
     by_key = defaultdict(dict)
     for r in st.rows:
-        k = (r["formation"], r["digest"], r["scale"], r["draw"], r["master_seed"], r["law"],
-             r["disturbance_scale"], r["method"], r["rate_hz"])
-        by_key[k][r["duration"]] = r["outcome"]
+        k = (r["name"], r["scale"], r["draw"], r["master_seed"], r["law"], r["disturbance_scale"])
+        by_key[k][_setting(r)] = r["outcome"]
+    main = st.setting
     lines = []
-    for other in sorted({r["duration"] for r in st.rows} - {st.duration}):
-        pairs = [(v[st.duration], v[other]) for v in by_key.values() if st.duration in v and other in v]
-        if not pairs:
-            continue
-        same = sum(a == b for a, b in pairs)
-        changes = Counter((a, b) for a, b in pairs if a != b)
-        lines.append(f"- {st.duration:g} s against {other:g} s on the same {len(pairs)} rows: the class agrees on "
-                     f"{same} ({rate_cell(same, len(pairs))}).")
-        for (a, b), c in changes.most_common():
-            lines.append(f"  - {c} × {a} at {st.duration:g} s → {b} at {other:g} s")
+    for name, *_ in st.formations:
+        for other in sorted({_setting(r) for r in st.rows} - {main}):
+            both = {k: v for k, v in by_key.items() if k[0] == name and main in v and other in v}
+            if not both:
+                continue
+            same = sum(v[main] == v[other] for v in both.values())
+            scales = sorted({k[1] for k in both}, key=_scale_order)
+            lines.append(f"- {name}: {_setting_label(main)} against {_setting_label(other)} on the same "
+                         f"{len(both)} rows (scales {', '.join(scales)}): the class agrees on {same} "
+                         f"({rate_cell(same, len(both))}).")
+            changes = Counter((v[main], v[other], k[4]) for k, v in both.items() if v[main] != v[other])
+            for (a, b, law), c in changes.most_common():
+                lines.append(f"  - {c} × {law}: {a} → {b}")
     return lines
 
 
 def _rho_at_end(st: Study) -> list[str]:
     """rho(T) / rho_inf of each formation's performance functions (every edge has the same)."""
-    from .study_runner import load_config
-
     out = []
     for name, spec, *_ in st.formations:
-        f = load_config(spec).scenario.initial_funnel()
+        f = st.scenario(spec).initial_funnel()
         out.append(f"{float(f.rho(st.duration)[0] / f.rho_inf[0]):.3f} ({name})")
     return out
 
@@ -228,7 +264,8 @@ def plot(st: Study, path: Path) -> None:
         ax.set_ylabel("wrong-shape rate [%]")
     for ax in list(axes.flat)[len(fs):]:
         ax.axis("off")
-    axes.flat[0].legend(fontsize=7, loc="upper left")
+    busiest = max(range(len(fs)), key=lambda k: len(st.dists(fs[k][0])))  # the legend shows every style
+    axes.flat[busiest].legend(fontsize=7, loc="upper left")
     fig.suptitle("Wrong-shape rate with Wilson 95 % intervals")
     fig.tight_layout()
     fig.savefig(path, dpi=110)
@@ -238,7 +275,6 @@ def plot(st: Study, path: Path) -> None:
 def report(out_dir: Path, md_path: Path, png_path: Path, command: str) -> str:
     st = Study(out_dir)
     plot(st, png_path)
-    r0 = st.main[0]
     wall = sum(float(i.get("wall_time_s", 0.0)) for i in st.invocations)
     rel_png = os.path.relpath(Path(png_path).resolve(), Path(md_path).resolve().parent)
     L = [
@@ -252,7 +288,7 @@ def report(out_dir: Path, md_path: Path, png_path: Path, command: str) -> str:
         "classified. The data say what they say; the findings below are computed, not written.",
         "",
         "## How the data were made",
-        f"- **Runs.** Offline, `{r0['method']}` method at {float(r0['rate_hz']):g} Hz, horizon {st.duration:g} s "
+        f"- **Runs.** Offline, `{st.method}` method at {st.rate_hz:g} Hz, horizon {st.duration:g} s "
         f"(`core/study.py`, `core.simulate`). The sampled `ppc` law is the sampled-data-aware one "
         f"(docs/sampled_data_law.md); the conventional laws are their zero-order holds.",
         f"- **Generation time.** {wall:.0f} s of wall time ({wall / 60:.1f} min) over {len(st.invocations)} "
@@ -298,7 +334,16 @@ def report(out_dir: Path, md_path: Path, png_path: Path, command: str) -> str:
         "not settling.",
         "",
     ]
-    L += _findings(st)
+    findings = _findings(st)
+    L += findings
+    if any("ppc highest, with disjoint" in f for f in findings):
+        L += ["",
+              "A reading of where ppc is highest, not tested here: ppc's funnel keeps every edge error "
+              "inside bounds that shrink from its initial value (Algorithm 1), so the formation keeps the "
+              "realization it starts nearest to. That is what protects a formation that starts near q* "
+              "from being pushed into a flip by a disturbance (the paper's §6.2), and it is also what "
+              "keeps a start nearer a flipped realization flipped. A conventional law may let an edge "
+              "error grow on its way to the right shape."]
     L += ["", f"![wrong-shape rate against perturbation scale]({rel_png})", ""]
     L += ["## Wrong-shape rate per law × formation × scale", "",
           "Each cell: rate [Wilson 95 %], n = draws in the cell.", ""]
@@ -340,19 +385,22 @@ def report(out_dir: Path, md_path: Path, png_path: Path, command: str) -> str:
     L += ["", "## One re-runnable example per class", "",
           "Each command re-runs that row from its seed (from the repository root) and prints its class.", ""]
     L += _examples(st)
-    hz = _horizon_check(st)
+    hz = _setting_checks(st)
     L += ["", "## Why this method, rate and horizon", "",
           f"- The study runs {len(st.main)} simulations within the CPU budget of a shared 2-core machine. "
-          f"The `{r0['method']}` method at {float(r0['rate_hz']):g} Hz costs {float(r0['rate_hz']) * st.duration:g} "
+          f"The `{st.method}` method at {st.rate_hz:g} Hz costs {st.rate_hz * st.duration:g} "
           f"steps per run; the continuous method's stiff solver (LSODA with max_step 0.01 s) takes at least "
           f"{st.duration / 0.01:g} steps and more work per step.",
-          f"- At {float(r0['rate_hz']):g} Hz the sampled-data-aware `ppc` law is stable by construction "
+          f"- At {st.rate_hz:g} Hz the sampled-data-aware `ppc` law is stable by construction "
           "(docs/sampled_data_law.md). Runs that diverged (a non-finite state, counted as not_converged), "
           "per law: " + ", ".join(f"{law} {sum(1 for r in st.main if r['law'] == law and r['diverged'] == 'True')}"
                                   for law in st.laws) + ".",
           f"- At {st.duration:g} s, ρ(t)/ρ∞ is " + ", ".join(_rho_at_end(st)) + ": the funnels have "
-          "closed. The horizon check below measures how many classes a longer horizon changes."]
-    L += hz or ["- (No horizon check in this results file.)"]
+          "closed.",
+          "- The checks below re-run some rows with a longer horizon or a higher rate, and count the "
+          "classes that change. Where they change, the main table's class is that of the main setting "
+          "only."]
+    L += hz or ["- (No check in this results file.)"]
     L += ["", "## Reproduce", "", "```sh"]
     L += [" ".join(i.get("argv", [])) for i in st.invocations]
     L += [command, "```", ""]
