@@ -19,9 +19,17 @@ setup(
     license="Apache-2.0",
     entry_points={
         "console_scripts": [
+            # the nodes (`ros2 run ppc_formation_ros <name>`); the launcher starts these when installed
             "agent = ppc_formation_ros.nodes.agent:main",
             "world = ppc_formation_ros.nodes.world:main",
             "leader = ppc_formation_ros.nodes.leader:main",
+            "recorder = ppc_formation_ros.nodes.recorder:main",
+            "player = ppc_formation_ros.nodes.player:entry_point",
+            "markers = ppc_formation_ros.nodes.markers:main",
+            "foxglove_bridge = ppc_formation_ros.nodes.foxglove_bridge:main",
+            # the launcher and the keyboard teleop
+            "run_formation = ppc_formation_ros.run_cli:entry_point",
+            "teleop = ppc_formation_ros.teleop_keyboard:entry_point",
         ],
     },
 )

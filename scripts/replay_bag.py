@@ -2,56 +2,9 @@
 """Replay a rosbag2 MCAP bag (ours or any) with each topic's recorded QoS, paced by log_time.
 
 Like `ros2 bag play BAG [--rate X] [--loop] [--topics T ...] [--clock HZ]`. Ctrl-C stops it.
+The code is the player node's (ppc_formation_ros/nodes/player.py, entry point `player`).
 """
-import argparse
-import sys
-from pathlib import Path
-
-from ppc_formation_ros import cli
-
-
-def main(argv=None) -> int:
-    import rclpy
-    from rclpy.utilities import remove_ros_args
-
-    p = argparse.ArgumentParser(description=__doc__)
-    p.add_argument("bag", help="bag directory or .mcap (a run directory's bag/ is found too)")
-    p.add_argument("--rate", type=float, default=1.0, help="playback speed factor")
-    p.add_argument("--loop", action="store_true", help="start again at the end")
-    p.add_argument("--topics", nargs="+", help="only these topics")
-    p.add_argument("--clock", type=float, default=0.0, metavar="HZ",
-                   help="publish /clock from the bag's time at HZ (the recorded /clock is left out)")
-    p.add_argument("--wait-for-subscribers", type=int, default=0, metavar="N",
-                   help="before playing, wait until every topic has N matched subscribers")
-    args = p.parse_args(remove_ros_args(argv))
-    from ppc_formation_ros.from_bag import find_bag
-    from ppc_formation_ros.nodes.player import PlayerNode
-
-    bag = find_bag(args.bag)
-    if not bag.exists():
-        return cli.bad_input(f"{args.bag}: no such bag")
-    if args.rate <= 0:
-        return cli.bad_input(f"--rate: must be > 0, got {args.rate}")
-    rclpy.init(args=argv)
-    node = None
-    try:
-        node = PlayerNode(Path(bag), set(args.topics) if args.topics else None, args.clock)
-        if args.wait_for_subscribers:
-            missing = node.wait_for_subscribers(args.wait_for_subscribers, 60.0)
-            if missing:
-                print(f"error: no subscribers on {', '.join(missing)} after 60 s", file=sys.stderr)
-                return cli.EXIT_FAILED
-        n = node.play(args.rate, args.loop)
-        print(f"replayed {n} messages on {len(node.pubs)} topics from {bag}", flush=True)
-    except KeyboardInterrupt:
-        print("replay interrupted", flush=True)
-        return 130
-    finally:
-        if node is not None:
-            node.destroy_node()
-        rclpy.try_shutdown()
-    return cli.EXIT_OK
-
+from ppc_formation_ros.nodes.player import entry_point
 
 if __name__ == "__main__":
-    cli.run_main(lambda: main(sys.argv[1:]))
+    entry_point()

@@ -1,43 +1,6 @@
 #!/usr/bin/env python3
-"""Run the decentralized ROS 2 system: a world simulator, a leader and one process per agent.
-
-Writes DIR/summary.json and DIR/trajectory.npz (the offline `sampled` layout) from the world's
-ground truth, DIR/bag/ (every topic, a rosbag2 MCAP bag; --no-record skips it), DIR/plots/,
-DIR/params.yaml and DIR/logs/.
-"""
-import argparse
-import sys
-from pathlib import Path
-
-from ppc_formation_ros import cli
-from ppc_formation_ros.run import run_formation
-
-
-def main(argv=None) -> int:
-    from rclpy.utilities import remove_ros_args
-
-    p = argparse.ArgumentParser(description=__doc__)
-    cli.add_scenario_args(p, methods=False)
-    p.add_argument("--mode", choices=("lockstep", "realtime"), default="lockstep")
-    p.add_argument("--frame-seed", type=int, help="rotate every agent's frame uniformly at random (seeded)")
-    p.add_argument("--out", default="runs/formation", help="output directory (default: %(default)s)")
-    p.add_argument("--no-plots", action="store_true", help="skip the PNG figures")
-    p.add_argument("--timeout", type=float, help="give up after this many wall seconds")
-    p.add_argument("--no-record", action="store_true", help="do not record the run to DIR/bag (rosbag2 MCAP)")
-    args = p.parse_args(remove_ros_args(argv))
-    sc = cli.scenario_from_args(args).with_overrides(method="sampled")
-    res = run_formation(sc, args.mode, Path(args.out), plots=not args.no_plots, timeout_s=args.timeout,
-                        record=not args.no_record)
-    if res.summary:
-        s = res.summary
-        lat = (f", latency p50 {s['latency_p50_ms']:.3f} ms / p99 {s['latency_p99_ms']:.3f} ms"
-               if "latency_p50_ms" in s else "")
-        print(f"{s['scenario']}: {s['controller']} over ROS ({args.mode}, {s['rate_hz']:g} Hz), {s['steps']} steps "
-              f"in {s['wall_time_s']:.2f} s (real-time factor {s['real_time_factor']:.2f}): final shape error "
-              f"{s['final_shape_error']:.3g}, min funnel margin {s['min_funnel_margin']:.3g}{lat}")
-        print(f"wrote {args.out}/summary.json, {args.out}/trajectory.npz" + ("" if args.no_plots else f", {args.out}/plots/"))
-    return res.exit_code
-
+"""Run the decentralized ROS 2 system (see ppc_formation_ros/run_cli.py, or --help)."""
+from ppc_formation_ros.run_cli import entry_point
 
 if __name__ == "__main__":
-    cli.run_main(lambda: main(sys.argv[1:]))
+    entry_point()

@@ -167,3 +167,101 @@ def msg_to_poses(msg: PoseArray, m: int) -> tuple[np.ndarray, np.ndarray]:
     q = np.array([[p.position.x, p.position.y, p.position.z][:m] for p in msg.poses])
     r = np.array([quaternion_to_rotation(p.orientation, m) for p in msg.poses])
     return q, r
+
+
+# ------------------------------------------------------------------------- raw CDR headers
+
+def stamp_ns_from_cdr(data) -> int:
+    """The header stamp (ns) of a serialized message whose first field is a std_msgs/Header
+    (PoseArray, PointCloud2, TwistStamped, ...), read from the raw CDR bytes without
+    deserializing: 4 bytes of encapsulation, then int32 sec and uint32 nanosec."""
+    import struct
+
+    if len(data) < 12 or data[0] != 0 or data[1] not in (0, 1):
+        raise ValueError("not a CDR message with a header (too short or unknown encapsulation)")
+    sec, nanosec = struct.unpack_from("<iI" if data[1] == 1 else ">iI", data, 4)
+    return sec * 1_000_000_000 + nanosec
+
+
+# -------------------------------------------------------------------------------- markers
+
+#: the margin at which an edge is drawn fully "inside" (green); 0.5 is the funnel's centre
+MARGIN_FULL = 0.5
+
+
+def margin_rgba(margin) -> np.ndarray:
+    """(k, 4) RGBA colours of funnel margins, inside -> outside: green at the funnel's centre
+    (margin >= 0.5), through yellow, to red at the bound; outside (margin <= 0, or NaN) it is
+    magenta, so an exit stands out from an edge that is merely close."""
+    mg = np.atleast_1d(np.asarray(margin, dtype=float))
+    s = np.clip(np.nan_to_num(mg, nan=-1.0) / MARGIN_FULL, 0.0, 1.0)
+    rgba = np.column_stack([np.minimum(1.0, 2.0 * (1.0 - s)), np.minimum(1.0, 2.0 * s), np.zeros_like(s),
+                            np.ones_like(s)])
+    out = ~(mg > 0)
+    rgba[out] = (1.0, 0.0, 1.0, 1.0)
+    return rgba
+
+
+def _point(p):
+    from geometry_msgs.msg import Point
+
+    return Point(x=float(p[0]), y=float(p[1]), z=float(p[2]) if len(p) > 2 else 0.0)
+
+
+def markers_to_msg(stamp: Time, frame: str, q, radii, edges, margins, ghost=None, ghost_edges=()):
+    """The formation as a visualization_msgs/MarkerArray, in namespaces
+    - `agents`: a sphere per agent (id i, diameter 2 r_si), and `labels`: its id as text;
+    - `edges`: a 2-point LINE_LIST per edge (id = the edge's index), coloured by `margin_rgba`;
+    - `target`: the target shape `ghost` (already aligned to q) as translucent lines (id 0) and
+      spheres (id 1), over `ghost_edges` (pairs of agent ids)."""
+    from std_msgs.msg import ColorRGBA
+    from visualization_msgs.msg import Marker, MarkerArray
+
+    q = np.asarray(q, dtype=float)
+    header = Header(stamp=stamp, frame_id=frame)
+    arr = MarkerArray()
+
+    def marker(ns, mid, kind, rgba, scale):
+        mk = Marker(header=header, ns=ns, id=int(mid), type=kind, action=Marker.ADD)
+        mk.pose.orientation.w = 1.0
+        mk.scale.x, mk.scale.y, mk.scale.z = scale
+        mk.color = ColorRGBA(r=float(rgba[0]), g=float(rgba[1]), b=float(rgba[2]), a=float(rgba[3]))
+        arr.markers.append(mk)
+        return mk
+
+    for a, (p, r) in enumerate(zip(q, radii)):
+        d = 2.0 * float(r) if r > 0 else 0.1
+        mk = marker("agents", a + 1, Marker.SPHERE, (0.2, 0.45, 0.9, 1.0), (d, d, d))
+        mk.pose.position = _point(p)
+        txt = marker("labels", a + 1, Marker.TEXT_VIEW_FACING, (1.0, 1.0, 1.0, 1.0), (0.0, 0.0, 0.25))
+        txt.pose.position = _point(p)
+        txt.pose.position.z += d
+        txt.text = str(a + 1)
+    for k, ((i, j), rgba) in enumerate(zip(edges, margin_rgba(margins))):
+        mk = marker("edges", k, Marker.LINE_LIST, rgba, (0.04, 0.0, 0.0))
+        mk.points = [_point(q[i - 1]), _point(q[j - 1])]
+    if ghost is not None:
+        grey = (0.7, 0.7, 0.7, 0.35)
+        lines = marker("target", 0, Marker.LINE_LIST, grey, (0.02, 0.0, 0.0))
+        lines.points = [_point(ghost[v - 1]) for pair in ghost_edges for v in pair]
+        dots = marker("target", 1, Marker.SPHERE_LIST, grey, (0.12, 0.12, 0.12))
+        dots.points = [_point(p) for p in np.asarray(ghost, dtype=float)]
+    return arr
+
+
+# --------------------------------------------------------------------------------- teleop
+
+def twist_to_velocity(msg, m: int, max_speed: float) -> np.ndarray:
+    """A teleop geometry_msgs/Twist (world frame) as the formation's v_d (m,); raises
+    ValueError naming what is wrong for a non-finite value, a speed above `max_speed`, or a
+    z component in 2D. The angular part does not move a centroid and is ignored."""
+    lin = msg.linear
+    v = np.array([lin.x, lin.y, lin.z], dtype=float)
+    if not np.all(np.isfinite(v)):
+        raise ValueError(f"non-finite linear velocity {v.tolist()}")
+    if m == 2 and v[2] != 0.0:
+        raise ValueError(f"linear.z = {v[2]:g} in a 2D formation")
+    speed = float(np.linalg.norm(v[:m]))
+    if speed > max_speed:
+        raise ValueError(f"speed {speed:.3g} m/s exceeds the limit {max_speed:g} m/s")
+    return v[:m]

@@ -7,6 +7,10 @@
 - CLOCK: /clock is published reliably. It is compatible with rclpy's own best-effort clock
   subscription, and a recorder that asks for reliable delivery gets every tick.
 - DIAGNOSTICS: reliable, depth 100.
+- MARKERS: /formation/markers, reliable, depth 10 (a viewer wants the latest picture; the
+  recorder's KEEP_ALL subscription still gets every message).
+- TELEOP: the leader's /formation/cmd_vel subscription. Best effort, depth 10, so that it
+  matches any publisher: teleop_twist_keyboard's reliable one as well as a best-effort joystick.
 """
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 
@@ -18,3 +22,7 @@ CLOCK = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=100, reliability=Relia
                    durability=DurabilityPolicy.VOLATILE)
 DIAGNOSTICS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=100, reliability=ReliabilityPolicy.RELIABLE,
                          durability=DurabilityPolicy.VOLATILE)
+MARKERS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=10, reliability=ReliabilityPolicy.RELIABLE,
+                     durability=DurabilityPolicy.VOLATILE)
+TELEOP = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=10, reliability=ReliabilityPolicy.BEST_EFFORT,
+                    durability=DurabilityPolicy.VOLATILE)

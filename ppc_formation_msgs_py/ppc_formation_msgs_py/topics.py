@@ -8,12 +8,16 @@
 | /agent_<i>/cmd_vel | geometry_msgs/msg/TwistStamped | agent i -> world |
 | /agent_<L>/feedforward | geometry_msgs/msg/TwistStamped | leader -> agent L |
 | /agent_<i>/edges | sensor_msgs/msg/PointCloud2 | agent i -> tools (its view of its edges) |
-| /diagnostics | diagnostic_msgs/msg/DiagnosticArray | agents -> tools (funnel exits, errors) |
+| /diagnostics | diagnostic_msgs/msg/DiagnosticArray | agents, leader -> tools (funnel exits, errors, dropped teleop commands) |
+| /formation/markers | visualization_msgs/msg/MarkerArray | markers node -> RViz, Foxglove (frame `world`) |
+| /formation/cmd_vel | geometry_msgs/msg/Twist | teleop -> leader (world frame v_d, realtime runs) |
 """
 
 CLOCK = "/clock"
 WORLD_POSES = "/world/poses"
 DIAGNOSTICS = "/diagnostics"
+FORMATION_MARKERS = "/formation/markers"
+FORMATION_CMD_VEL = "/formation/cmd_vel"
 
 # relative names, resolved under the agent's namespace /agent_<i>
 NEIGHBORS = "neighbors"

@@ -25,8 +25,10 @@ from .core.controller import AgentSpec
 from .core.feasibility import analyze
 from .core.scenario import Scenario
 from .core.simulate import make_trajectory
+from .executables import node_command
 from .ros_env import isolated_env, unique_domain
 from .run_io import write_run
+from .viewers import recorded_viewer_topics, start_viewers, viewer_parameters
 
 SIGINT_GRACE_S = 5.0
 SIGTERM_GRACE_S = 3.0
@@ -75,10 +77,11 @@ def run_description(sc: Scenario, mode: str) -> dict:
                 disturbance_scale=sc.disturbance_scale, frame_seed=sc.frame_seed, n_agents=sc.n, dimension=sc.m)
 
 
-def recorder_parameters(sc: Scenario, mode: str, bag_dir: Path) -> dict:
+def recorder_parameters(sc: Scenario, mode: str, bag_dir: Path, markers: bool = False) -> dict:
     import json
 
     expect = [topics.cmd_vel(i) for i in range(1, sc.n + 1)] + [topics.edges(i) for i in range(1, sc.n + 1)]
+    expect += recorded_viewer_topics(markers)
     expect.append(topics.DIAGNOSTICS)
     if sc.leader is not None:
         expect.append(topics.feedforward(sc.leader))
@@ -91,20 +94,23 @@ def recorder_parameters(sc: Scenario, mode: str, bag_dir: Path) -> dict:
 
 
 def write_parameters(sc: Scenario, mode: str, out: Path, world_output: Path, extra_subscribers: int = 0,
-                     record_to: Path | None = None) -> Path:
+                     record_to: Path | None = None, markers: bool = False, foxglove_port: int | None = None) -> Path:
     params = {
         "/world": {"ros__parameters": {
             "scenario": str(Path(sc.source).resolve()), "mode": mode, "rate_hz": float(sc.rate_hz),
             "duration": float(sc.duration), "disturbance_scale": float(sc.disturbance_scale),
             "frame_seed": -1 if sc.frame_seed is None else int(sc.frame_seed), "output": str(world_output),
-            "extra_subscribers": int(extra_subscribers) + int(record_to is not None), "law": sc.law,
+            "extra_subscribers": int(extra_subscribers) + int(record_to is not None) + int(foxglove_port is not None),
+            "pose_subscribers": int(markers), "law": sc.law,
             # a recorder's log_time is its sim clock at receipt: /clock every step keeps it exact
             "clock_rate_hz": 0.0 if record_to is not None else 100.0}},
     }
     if record_to is not None:
-        params["/recorder"] = {"ros__parameters": recorder_parameters(sc, mode, record_to)}
+        params["/recorder"] = {"ros__parameters": recorder_parameters(sc, mode, record_to, markers)}
+    params.update(viewer_parameters(sc, markers, foxglove_port))
     if sc.leader is not None:
-        params["/leader"] = {"ros__parameters": {"scenario": str(Path(sc.source).resolve()), "use_sim_time": True}}
+        params["/leader"] = {"ros__parameters": {"scenario": str(Path(sc.source).resolve()), "use_sim_time": True,
+                                                 "teleop": mode == "realtime"}}
     for i in range(1, sc.n + 1):
         params[f"{topics.agent_namespace(i)}/agent"] = {"ros__parameters": agent_parameters(
             sc, i, sc.law, sc.dt, wait_for_feedforward=(mode == "lockstep"))}
@@ -117,7 +123,7 @@ def _start(name, module, ros_args, env, logs: Path, stdout=None, script: Path | 
     """Start `python -m module --ros-args ...` (or `python script ...`) in its own session."""
     log = logs / f"{name}.log"
     fh = open(log, "w")
-    cmd = [sys.executable, *([str(script)] if script else ["-m", module]), "--ros-args", *ros_args]
+    cmd = [*([sys.executable, str(script)] if script else node_command(module)), "--ros-args", *ros_args]
     popen = subprocess.Popen(cmd, env=env, stdout=stdout if stdout is not None else fh, stderr=fh,
                              stdin=subprocess.DEVNULL, start_new_session=True)
     fh.close()
@@ -163,11 +169,15 @@ def _tail(path: Path, lines: int = 8) -> str:
 
 
 def run_formation(sc: Scenario, mode: str, out: Path, plots: bool = True, extra_processes=(),
-                  timeout_s: float | None = None, report=print, record: bool = False) -> RunResult:
+                  timeout_s: float | None = None, report=print, record: bool = False,
+                  foxglove_port: int | None = None) -> RunResult:
     """Run the multi-process system. `extra_processes` are callables (env, logs) -> Proc started
     with the nodes: recorders or probes that subscribe to every world topic (/clock,
     /world/poses and every /agent_<i>/neighbors); the world holds back the first step until
-    they are matched. With `record`, a recorder node writes every topic to DIR/bag/."""
+    they are matched. With `record`, a recorder node writes every topic to DIR/bag/. With
+    `record` or `foxglove_port`, the markers node draws the formation on /formation/markers;
+    `foxglove_port` streams every topic over the Foxglove WebSocket protocol (viewers.py)."""
+    markers = record or foxglove_port is not None
     out.mkdir(parents=True, exist_ok=True)
     logs = out / "logs"
     logs.mkdir(exist_ok=True)
@@ -189,7 +199,8 @@ def run_formation(sc: Scenario, mode: str, out: Path, plots: bool = True, extra_
             import shutil
 
             shutil.rmtree(bag_dir)
-        params = write_parameters(sc, mode, out, world_out, len(extra_processes), bag_dir if record else None)
+        params = write_parameters(sc, mode, out, world_out, len(extra_processes), bag_dir if record else None,
+                                  markers, foxglove_port)
         common = ["--params-file", str(params)]
         procs = []
         interrupted = False
@@ -202,6 +213,7 @@ def run_formation(sc: Scenario, mode: str, out: Path, plots: bool = True, extra_
                 procs.append(_start("leader", "ppc_formation_ros.nodes.leader", common, env, logs))
             for factory in extra_processes:
                 procs.append(factory(env, logs))
+            procs += start_viewers(_start, common, env, logs, markers, foxglove_port)
             recorder = None
             if record:
                 recorder = _start("recorder", "ppc_formation_ros.nodes.recorder", common, env, logs)

@@ -21,6 +21,7 @@ from ..core.errors import ScenarioError
 from ..core.scenario import load_scenario
 from .params import declare, reject_changes
 from .spin import NodeFailed, run_node
+from .teleop_input import CmdVelInput
 
 
 class LeaderNode(Node):
@@ -29,13 +30,14 @@ class LeaderNode(Node):
         self.done = Future()
         self.failure = None
         path = declare(self, "scenario", "", "scenario YAML file with a `leader` section")
-        reject_changes(self)
         try:
             sc = load_scenario(path)
         except ScenarioError as err:
             raise NodeFailed(str(err), code=2) from None
         if sc.leader is None:
             raise NodeFailed(f"{path}: the scenario has no leader", code=2)
+        self.teleop = CmdVelInput.from_parameters(self, sc.m)  # /formation/cmd_vel, or None
+        reject_changes(self)
         self.sc = sc
         self.agent = sc.leader
         self.frame = frames.agent_frame(self.agent)
@@ -53,7 +55,8 @@ class LeaderNode(Node):
     def _on_poses(self, msg: PoseArray) -> None:
         t = convert.stamp_to_time(msg.header.stamp)
         r = convert.quaternion_to_rotation(msg.poses[self.agent - 1].orientation, self.sc.m)
-        ff_world = self.sc.n * self.sc.v_d.value(t)
+        v_d = self.teleop.v_d(t, self.sc.v_d.value) if self.teleop else self.sc.v_d.value(t)
+        ff_world = self.sc.n * v_d
         self.pub.publish(convert.vector_to_twist(msg.header.stamp, self.frame, r.T @ ff_world))
 
 

@@ -1,9 +1,15 @@
-"""The player node behind scripts/replay_bag.py: republish a rosbag2 MCAP bag (ours or any),
-each topic with its recorded QoS, paced by log_time, raw CDR bytes as recorded; optionally
-/clock from the bag's time (recorded /clock is then left out), as `ros2 bag play --clock`."""
+"""The player node behind scripts/replay_bag.py and the `player` entry point: republish a
+rosbag2 MCAP bag (ours or any), each topic with its recorded QoS, paced by log_time, raw CDR
+bytes as recorded; optionally /clock from the bag's time (recorded /clock is then left out), as
+`ros2 bag play --clock`.
+
+Like `ros2 bag play BAG [--rate X] [--loop] [--topics T ...] [--clock HZ]`. Ctrl-C stops it.
+"""
 from __future__ import annotations
 
+import sys
 import time
+from pathlib import Path
 
 from rclpy.node import Node
 from rosgraph_msgs.msg import Clock as ClockMsg
@@ -67,3 +73,55 @@ class PlayerNode(Node):
                     progress(f"[replay] bag time {(log_ns - start_log) / 1e9:8.3f} s, {published} messages")
             if not loop:
                 return published
+
+
+def main(argv=None) -> int:
+    import argparse
+
+    import rclpy
+    from rclpy.utilities import remove_ros_args
+
+    from .. import cli
+    from ..from_bag import find_bag
+
+    argv = sys.argv[1:] if argv is None else argv
+    p = argparse.ArgumentParser(prog="player", description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("bag", help="bag directory or .mcap (a run directory's bag/ is found too)")
+    p.add_argument("--rate", type=float, default=1.0, help="playback speed factor")
+    p.add_argument("--loop", action="store_true", help="start again at the end")
+    p.add_argument("--topics", nargs="+", help="only these topics")
+    p.add_argument("--clock", type=float, default=0.0, metavar="HZ",
+                   help="publish /clock from the bag's time at HZ (the recorded /clock is left out)")
+    p.add_argument("--wait-for-subscribers", type=int, default=0, metavar="N",
+                   help="before playing, wait until every topic has N matched subscribers")
+    args = p.parse_args(remove_ros_args(argv))
+    bag = find_bag(args.bag)
+    if not bag.exists():
+        return cli.bad_input(f"{args.bag}: no such bag")
+    if args.rate <= 0:
+        return cli.bad_input(f"--rate: must be > 0, got {args.rate}")
+    rclpy.init(args=argv)
+    node = None
+    try:
+        node = PlayerNode(Path(bag), set(args.topics) if args.topics else None, args.clock)
+        if args.wait_for_subscribers:
+            missing = node.wait_for_subscribers(args.wait_for_subscribers, 60.0)
+            if missing:
+                print(f"error: no subscribers on {', '.join(missing)} after 60 s", file=sys.stderr)
+                return cli.EXIT_FAILED
+        n = node.play(args.rate, args.loop)
+        print(f"replayed {n} messages on {len(node.pubs)} topics from {bag}", flush=True)
+    except KeyboardInterrupt:
+        print("replay interrupted", flush=True)
+        return 130
+    finally:
+        if node is not None:
+            node.destroy_node()
+        rclpy.try_shutdown()
+    return cli.EXIT_OK
+
+
+def entry_point() -> None:
+    from .. import cli
+
+    cli.run_main(main)

@@ -59,6 +59,8 @@ class WorldNode(Node):
         self.progress_period = declare(self, "progress_period", 2.0, "s between progress lines (0: none)")
         self.extra_subs = declare(self, "extra_subscribers", 0, "nodes besides the agents and the leader (a recorder) "
                                   "that subscribe to every world topic; the first step waits for them", min_value=0)
+        self.pose_subs = declare(self, "pose_subscribers", 0, "tools that subscribe to /world/poses only (the "
+                                 "markers node); the first step waits for them too", min_value=0)
         law = declare(self, "law", "", "the agents' law, for the feasibility report (empty: the scenario's)")
         reject_changes(self)
         if self.mode not in MODES:
@@ -117,7 +119,7 @@ class WorldNode(Node):
         extra, leader = self.extra_subs, int(self.sc.leader is not None)
         out = [topics.neighbors(i + 1) for i, p in enumerate(self.meas_pubs) if p.get_subscription_count() < 1 + extra]
         out += [topics.cmd_vel(i + 1) for i, s in enumerate(self.cmd_subs) if s.get_publisher_count() < 1]
-        if self.poses_pub.get_subscription_count() < leader + extra:
+        if self.poses_pub.get_subscription_count() < leader + extra + self.pose_subs:
             out.append(topics.WORLD_POSES)
         if self.clock_pub.get_subscription_count() < self.sc.n + leader + extra:
             out.append(topics.CLOCK)

@@ -1,0 +1,114 @@
+"""The markers node: the formation for RViz and Foxglove, on /formation/markers (MarkerArray,
+frame `world`), from /world/poses and the agents' /agent_<i>/edges. The agents are untouched.
+
+- Agents are spheres (diameter 2 r_si) with their ids as text.
+- Each edge (i, j) is a line coloured by its funnel margin (`convert.margin_rgba`: green at the
+  funnel's centre, yellow, red at the bound, magenta outside), as agent min(i, j) sees it.
+- The target shape is a translucent ghost, aligned to the current formation by the proper
+  rotation and translation of least squares (core/alignment.py).
+
+Rate limit: at most `rate_hz` MarkerArrays per second of sim time (the messages' stamps). It
+publishes the first step t_k >= the previous one + 1/rate_hz whose pose and edge views have all
+arrived, so a lockstep run gives the same markers on every run. Messages are taken raw and
+only the chosen steps are deserialized, so the node keeps up with a 1 kHz lockstep run.
+"""
+from __future__ import annotations
+
+import sys
+
+import numpy as np
+from geometry_msgs.msg import PoseArray
+from rclpy.node import Node
+from rclpy.serialization import deserialize_message
+from rclpy.task import Future
+from sensor_msgs.msg import PointCloud2
+from visualization_msgs.msg import MarkerArray
+
+from ppc_formation_msgs_py import convert, frames, qos, topics
+
+from ..core.alignment import align_target
+from ..core.errors import ScenarioError
+from ..core.scenario import load_scenario
+from .params import declare, reject_changes
+from .spin import NodeFailed, run_node
+
+
+class MarkersNode(Node):
+    def __init__(self, **kwargs):
+        super().__init__("markers", **kwargs)
+        self.done = Future()
+        self.failure = None
+        path = declare(self, "scenario", "", "scenario YAML file (the edges, the target shape and the radii)")
+        rate = declare(self, "rate_hz", 20.0, "at most this many MarkerArrays per second of sim time",
+                       min_value=0.001)
+        reject_changes(self)
+        try:
+            sc = load_scenario(path)
+        except ScenarioError as err:
+            raise NodeFailed(str(err), code=2) from None
+        self.sc = sc
+        self.period_ns = int(round(1e9 / rate))
+        self.edges = list(sc.formation.edges)
+        self.agents = sorted({i for i, _ in self.edges})
+        self.next_due = 0
+        self.poses: dict[int, bytes] = {}
+        self.views: dict[int, dict[int, bytes]] = {}
+        self.published = 0
+        self._warm_up()
+        self.pub = self.create_publisher(MarkerArray, topics.FORMATION_MARKERS, qos.MARKERS)
+        for i in self.agents:
+            self.create_subscription(PointCloud2, topics.edges(i), lambda data, a=i: self._on_edges(a, data),
+                                     qos.STATE, raw=True)
+        self.create_subscription(PoseArray, topics.WORLD_POSES, self._on_poses, qos.STATE, raw=True)
+        self.get_logger().info(f"markers: {sc.n} agents, {len(self.edges)} edges, at most {rate:g} Hz of sim time")
+
+    def _warm_up(self) -> None:
+        """Run the whole pipeline once before subscribing: the first call imports and builds
+        what later calls reuse, and a node blocked that long during a run would lose messages."""
+        from rclpy.serialization import serialize_message
+
+        q = self.sc.formation.q_star
+        msg = convert.poses_to_msg(convert.time_to_stamp(0.0), frames.WORLD, q, [np.eye(self.sc.m)] * self.sc.n)
+        q, _ = convert.msg_to_poses(deserialize_message(serialize_message(msg), PoseArray), self.sc.m)
+        convert.markers_to_msg(msg.header.stamp, frames.WORLD, q, self.sc.r_s, self.edges, np.zeros(len(self.edges)),
+                               align_target(self.sc.formation.q_star, q), self.edges)
+
+    def _on_poses(self, data: bytes) -> None:
+        ns = convert.stamp_ns_from_cdr(data)
+        if ns >= self.next_due:
+            self.poses[ns] = data
+            self._try_publish(ns)
+
+    def _on_edges(self, agent: int, data: bytes) -> None:
+        ns = convert.stamp_ns_from_cdr(data)
+        if ns >= self.next_due:
+            self.views.setdefault(ns, {})[agent] = data
+            self._try_publish(ns)
+
+    def _try_publish(self, ns: int) -> None:
+        views = self.views.get(ns, {})
+        if ns not in self.poses or len(views) < len(self.agents):
+            return
+        poses = deserialize_message(self.poses[ns], PoseArray)
+        q, _ = convert.msg_to_poses(poses, self.sc.m)
+        per_agent = {a: convert.msg_to_edges(deserialize_message(raw, PointCloud2)) for a, raw in views.items()}
+        # edge (i, j), i < j, is drawn from agent i's view of it
+        margins = [float(per_agent[i]["margin"][per_agent[i]["id"] == j][0]) for i, j in self.edges]
+        ghost = align_target(self.sc.formation.q_star, q)
+        self.pub.publish(convert.markers_to_msg(poses.header.stamp, frames.WORLD, q, self.sc.r_s, self.edges,
+                                                margins, ghost, self.edges))
+        self.published += 1
+        self.next_due = ns + self.period_ns
+        self.poses = {s: d for s, d in self.poses.items() if s >= self.next_due}
+        self.views = {s: v for s, v in self.views.items() if s >= self.next_due}
+
+    def on_shutdown(self) -> None:
+        print(f"[markers] published {self.published} MarkerArrays", flush=True)
+
+
+def main(args=None):
+    sys.exit(run_node(MarkersNode, args))
+
+
+if __name__ == "__main__":
+    main()

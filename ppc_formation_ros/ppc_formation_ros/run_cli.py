@@ -1,0 +1,65 @@
+"""The launcher's command line: scripts/run_formation.py and the `run_formation` entry point
+(`ros2 run ppc_formation_ros run_formation CONFIG ...`).
+
+Runs the decentralized ROS 2 system: a world simulator, a leader and one process per agent.
+Writes DIR/summary.json and DIR/trajectory.npz (the offline `sampled` layout) from the world's
+ground truth, DIR/bag/ (every topic, a rosbag2 MCAP bag; --no-record skips it), DIR/plots/,
+DIR/params.yaml and DIR/logs/. --foxglove [PORT] streams every topic live to the Foxglove app.
+"""
+from __future__ import annotations
+
+import argparse
+import sys
+from pathlib import Path
+
+from . import cli
+from .viewers import FOXGLOVE_DEFAULT_PORT
+
+
+def _port(text: str) -> int:
+    try:
+        port = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"not a port number: {text!r}") from None
+    if not 0 < port < 65536:
+        raise argparse.ArgumentTypeError(f"port must be in 1..65535, got {port}")
+    return port
+
+
+def main(argv=None) -> int:
+    from rclpy.utilities import remove_ros_args
+
+    from .run import run_formation
+
+    p = argparse.ArgumentParser(prog="run_formation", description=__doc__,
+                                formatter_class=argparse.RawDescriptionHelpFormatter)
+    cli.add_scenario_args(p, methods=False)
+    p.add_argument("--mode", choices=("lockstep", "realtime"), default="lockstep")
+    p.add_argument("--frame-seed", type=int, help="rotate every agent's frame uniformly at random (seeded)")
+    p.add_argument("--out", default="runs/formation", help="output directory (default: %(default)s)")
+    p.add_argument("--no-plots", action="store_true", help="skip the PNG figures")
+    p.add_argument("--timeout", type=float, help="give up after this many wall seconds")
+    p.add_argument("--no-record", action="store_true", help="do not record the run to DIR/bag (rosbag2 MCAP)")
+    p.add_argument("--foxglove", nargs="?", type=_port, const=FOXGLOVE_DEFAULT_PORT, metavar="PORT",
+                   help=f"stream every topic to Foxglove over its WebSocket protocol on 127.0.0.1:PORT "
+                        f"(default port {FOXGLOVE_DEFAULT_PORT})")
+    args = p.parse_args(remove_ros_args(sys.argv[1:] if argv is None else argv))
+    sc = cli.scenario_from_args(args).with_overrides(method="sampled")
+    if args.foxglove is not None:
+        print(f"Foxglove: open ws://127.0.0.1:{args.foxglove} in the Foxglove app (layout: config/foxglove_layout.json)",
+              flush=True)
+    res = run_formation(sc, args.mode, Path(args.out), plots=not args.no_plots, timeout_s=args.timeout,
+                        record=not args.no_record, foxglove_port=args.foxglove)
+    if res.summary:
+        s = res.summary
+        lat = (f", latency p50 {s['latency_p50_ms']:.3f} ms / p99 {s['latency_p99_ms']:.3f} ms"
+               if "latency_p50_ms" in s else "")
+        print(f"{s['scenario']}: {s['controller']} over ROS ({args.mode}, {s['rate_hz']:g} Hz), {s['steps']} steps "
+              f"in {s['wall_time_s']:.2f} s (real-time factor {s['real_time_factor']:.2f}): final shape error "
+              f"{s['final_shape_error']:.3g}, min funnel margin {s['min_funnel_margin']:.3g}{lat}")
+        print(f"wrote {args.out}/summary.json, {args.out}/trajectory.npz" + ("" if args.no_plots else f", {args.out}/plots/"))
+    return res.exit_code
+
+
+def entry_point() -> None:
+    cli.run_main(main)
