@@ -1,0 +1,85 @@
+"""/formation/markers in a recorded bag: decoded by rosbags from the bag's own schemas, rate
+limited in sim time, spheres at the true positions, edge colours that follow the funnel margins
+of trajectory.npz (inside -> outside), and the ghost a rigid copy of the target on the formation."""
+import numpy as np
+import pytest
+
+from conftest import CONFIG
+from ppc_formation_msgs_py.convert import MARGIN_FULL, margin_rgba
+
+pytestmark = pytest.mark.ros
+
+RATE_HZ, DURATION = 100.0, 3.0
+
+
+@pytest.fixture(scope="module")
+def naive_run(tmp_path_factory):
+    """ppc_exact at 100 Hz leaves its funnel: the margins cover inside and outside."""
+    from ppc_formation_ros.core.scenario import load_scenario
+    from ppc_formation_ros.run import run_formation
+
+    out = tmp_path_factory.mktemp("markers")
+    sc = load_scenario(CONFIG / "pentagon.yaml").with_overrides(method="sampled", law="ppc_exact", rate_hz=RATE_HZ,
+                                                                duration=DURATION)
+    res = run_formation(sc, "lockstep", out, plots=False, record=True, report=lambda m: None)
+    assert res.exit_code == 0, res.messages
+    return sc, out
+
+
+def _markers(bag):
+    from rosbags.highlevel import AnyReader
+
+    with AnyReader([bag]) as r:
+        conns = [c for c in r.connections if c.topic == "/formation/markers"]
+        assert conns and conns[0].msgtype == "visualization_msgs/msg/MarkerArray"
+        return [r.deserialize(raw, c.msgtype) for c, _, raw in r.messages(connections=conns)]
+
+
+def test_recorded_markers_follow_the_truth_and_the_margins(naive_run):
+    from ppc_formation_ros.core.formation import pairwise_distances
+    from ppc_formation_ros.core.metrics import funnel_margins
+    from ppc_formation_ros.core.simulate import Trajectory
+
+    sc, out = naive_run
+    z = np.load(out / "trajectory.npz")
+    traj = Trajectory(t=z["t"], q=z["q"], e=z["e"], e_upper=z["e_upper"], e_lower=z["e_lower"],
+                      edges=tuple(map(tuple, z["edges"])), q_star=z["q_star"])
+    margins = funnel_margins(traj)
+    arrays = _markers(out / "bag")
+    # rate limit: one MarkerArray per 1/20 s of sim time, at t = 0, 0.05, ... (the last step has no edge views)
+    stamps = [a.markers[0].header.stamp.sec * 10**9 + a.markers[0].header.stamp.nanosec for a in arrays]
+    assert stamps == [k * 50_000_000 for k in range(int(DURATION * 20))]
+    seen_inside = seen_outside = 0
+    for arr, ns in zip(arrays, stamps):
+        k = int(round(ns / 1e9 * RATE_HZ))
+        by_ns = {}
+        for mk in arr.markers:
+            assert mk.header.frame_id == "world"
+            by_ns.setdefault(mk.ns, []).append(mk)
+        spheres = sorted(by_ns["agents"], key=lambda mk: mk.id)
+        assert [mk.id for mk in spheres] == list(range(1, sc.n + 1))
+        assert [mk.text for mk in sorted(by_ns["labels"], key=lambda mk: mk.id)] == [str(i) for i in range(1, sc.n + 1)]
+        pos = np.array([[mk.pose.position.x, mk.pose.position.y] for mk in spheres])
+        np.testing.assert_allclose(pos, z["q"][k], atol=1e-12)
+        edges = sorted(by_ns["edges"], key=lambda mk: mk.id)
+        assert len(edges) == len(sc.formation.edges)
+        for idx, mk in enumerate(edges):
+            mg = margins[k, idx]
+            rgba = np.array([mk.color.r, mk.color.g, mk.color.b, mk.color.a])
+            if abs(mg) > 1e-9:  # the agent's own view equals the truth to rounding
+                np.testing.assert_allclose(rgba, margin_rgba(mg)[0], atol=1e-6)
+            if mg > 0:  # inside: red -> yellow -> green with the margin; never the "outside" magenta
+                seen_inside += 1
+                assert rgba[2] == 0 and rgba[1] == pytest.approx(min(1.0, 2 * mg / MARGIN_FULL), abs=1e-6)
+            elif mg < -1e-9:
+                seen_outside += 1
+                assert tuple(rgba) == (1.0, 0.0, 1.0, 1.0)
+            i, j = sc.formation.edges[idx]
+            ends = np.array([[p.x, p.y] for p in mk.points])
+            np.testing.assert_allclose(ends, z["q"][k][[i - 1, j - 1]], atol=1e-12)
+        ghost = next(mk for mk in by_ns["target"] if mk.type == mk.SPHERE_LIST)
+        g = np.array([[p.x, p.y] for p in ghost.points])
+        # a rigid copy of q*, centred on the formation
+        np.testing.assert_allclose(pairwise_distances(g), pairwise_distances(z["q_star"]), atol=1e-9)
+        np.testing.assert_allclose(g.mean(axis=0), z["q"][k].mean(axis=0), atol=1e-9)
+    assert seen_inside > 50 and seen_outside > 50, (seen_inside, seen_outside)
