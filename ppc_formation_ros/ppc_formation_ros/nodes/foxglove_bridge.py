@@ -32,9 +32,9 @@ class FoxgloveBridgeNode(Node):
         host = declare(self, "host", "127.0.0.1", "address to listen on")
         name = declare(self, "name", "ppc-formation", "server name shown by Foxglove")
         reject_changes(self)
-        self.context = foxglove.Context()
+        self.fox_context = foxglove.Context()
         try:
-            self.server = foxglove.start_server(name=name, host=host, port=port, context=self.context)
+            self.server = foxglove.start_server(name=name, host=host, port=port, context=self.fox_context)
         except Exception as err:  # the SDK raises its own error types, e.g. for a port in use
             raise NodeFailed(f"cannot serve on {host}:{port}: {err}", code=1) from None
         self.channels = {}
@@ -53,7 +53,7 @@ class FoxgloveBridgeNode(Node):
             type_name = types[0]
             schema = foxglove.Schema(name=type_name, encoding="ros2msg", data=ros2msg_schema(type_name).encode())
             self.channels[topic] = channel = foxglove.Channel(topic, schema=schema, message_encoding="cdr",
-                                                              context=self.context)
+                                                              context=self.fox_context)
             reliable = all(i.qos_profile.reliability == ReliabilityPolicy.RELIABLE for i in infos)
             profile = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=100,
                                  reliability=ReliabilityPolicy.RELIABLE if reliable else ReliabilityPolicy.BEST_EFFORT,
