@@ -1,0 +1,155 @@
+"""Teleop of the centroid in a real-time run: the leader takes /formation/cmd_vel as v_d, drops
+and reports invalid Twists, and falls back to the scenario's v_d when the commands go stale."""
+import os
+import threading
+import time
+
+import numpy as np
+import pytest
+import yaml
+
+from conftest import CONFIG
+
+pytestmark = pytest.mark.ros
+
+A, B = (0.4, 0.0), (0.0, -0.3)
+INVALID = ((float("nan"), 0.0, 0.0), (float("inf"), 0.0, 0.0), (50.0, 0.0, 0.0), (0.1, 0.0, 0.2))
+
+
+def _scenario(tmp_path):
+    """The §6.3 maneuver at 100 Hz for 8 s, slower, with a funnel wide enough for a 100 Hz loop."""
+    data = yaml.safe_load((CONFIG / "maneuver.yaml").read_text())
+    data["name"] = "maneuver_teleop"
+    data["performance"]["rho_inf"] = 0.3
+    for comp in data["leader"]["velocity"]:  # v_d = 0.3 [sin 0.5t, cos 0.5t]
+        comp["amplitude"] = 0.3
+    data["simulation"] = {"duration": 8.0, "rate_hz": 100, "method": "sampled"}
+    path = tmp_path / "maneuver_teleop.yaml"
+    path.write_text(yaml.safe_dump(data))
+    return path
+
+
+def _drive(domain, stamps, diags, done):
+    """Publish A, then B (with invalid Twists among the A's), then nothing; note the sim time
+    (the latest /world/poses stamp) at each phase change."""
+    import rclpy
+    from diagnostic_msgs.msg import DiagnosticArray
+    from geometry_msgs.msg import PoseArray, Twist
+    from rclpy.context import Context
+    from rclpy.executors import SingleThreadedExecutor
+
+    from ppc_formation_msgs_py import qos, topics
+    from ppc_formation_ros.ros_env import isolated_env
+
+    old = dict(os.environ)
+    os.environ.update(isolated_env(domain))
+    ctx = Context()
+    rclpy.init(context=ctx)
+    try:
+        node = rclpy.create_node("teleop_test", context=ctx)
+        ex = SingleThreadedExecutor(context=ctx)
+        ex.add_node(node)
+        now = {"t": None}
+        node.create_subscription(PoseArray, topics.WORLD_POSES,
+                                 lambda m: now.update(t=m.header.stamp.sec + m.header.stamp.nanosec / 1e9), qos.STATE)
+        node.create_subscription(DiagnosticArray, topics.DIAGNOSTICS,
+                                 lambda m: diags.extend(s for s in m.status if s.name == "leader/teleop"), qos.DIAGNOSTICS)
+        pub = node.create_publisher(Twist, topics.FORMATION_CMD_VEL, 10)
+
+        def send(v):
+            msg = Twist()
+            msg.linear.x, msg.linear.y = float(v[0]), float(v[1])
+            msg.linear.z = float(v[2]) if len(v) > 2 else 0.0
+            pub.publish(msg)
+
+        def spin(seconds):
+            stop = time.monotonic() + seconds
+            while time.monotonic() < stop:
+                ex.spin_once(timeout_sec=0.01)
+
+        deadline = time.monotonic() + 90
+        # the leader listens, and the run is past its start-up transient (in real time, the
+        # world steps while the agents' first commands are still on their way)
+        while ((now["t"] is None or now["t"] < 1.0) or pub.get_subscription_count() < 1) and time.monotonic() < deadline:
+            ex.spin_once(timeout_sec=0.05)
+        for _ in range(10):  # 0.5 s of A before the measured window: discovery settles
+            send(A)
+            spin(0.05)
+        for phase, (v, seconds) in enumerate(((A, 2.0), (B, 2.0))):
+            stamps.append(now["t"])
+            end = time.monotonic() + seconds
+            sent = 0
+            while time.monotonic() < end:
+                send(v)
+                if phase == 0 and sent == 10:
+                    for bad in INVALID:
+                        send(bad)
+                        spin(0.01)
+                sent += 1
+                spin(0.05)
+        stamps.append(now["t"])
+        while not done.is_set():
+            ex.spin_once(timeout_sec=0.05)
+        node.destroy_node()
+    finally:
+        ctx.try_shutdown()
+        os.environ.clear()
+        os.environ.update(old)
+
+
+def test_the_centroid_follows_teleop_twists_and_invalid_ones_are_dropped(tmp_path):
+    from ppc_formation_ros.core.scenario import load_scenario
+    from ppc_formation_ros.run import run_formation
+
+    sc = load_scenario(_scenario(tmp_path)).with_overrides(method="sampled")
+    said, stamps, diags = [], [], []
+    domain = threading.Event()
+    done = threading.Event()
+    holder = {}
+
+    def report(msg):
+        said.append(msg)
+        if "on ROS_DOMAIN_ID" in msg:
+            holder["domain"] = int(msg.split("on ROS_DOMAIN_ID", 1)[1].split()[0])
+            domain.set()
+
+    runner = threading.Thread(target=lambda: holder.setdefault(
+        "res", run_formation(sc, "realtime", tmp_path / "run", plots=False, report=report)))
+    runner.start()
+    assert domain.wait(60), said
+    driver = threading.Thread(target=_drive, args=(holder["domain"], stamps, diags, done))
+    driver.start()
+    runner.join(timeout=120)
+    done.set()
+    driver.join(timeout=30)
+    res = holder["res"]
+    assert res.exit_code == 0, res.messages
+    assert len(stamps) == 3 and None not in stamps, stamps
+
+    z = np.load(tmp_path / "run" / "trajectory.npz")
+    t = z["t"][:-1]
+    v = np.diff(z["q"].mean(axis=1), axis=0) / np.diff(z["t"])[:, None]
+
+    def mean_v(t0, t1):
+        sel = (t >= t0) & (t < t1)
+        assert sel.sum() > 50, (t0, t1)
+        return v[sel].mean(axis=0), np.abs(v[sel] - v[sel].mean(axis=0)).max()
+
+    a0, b0, b1 = stamps
+    for (lo, hi), want in (((a0 + 0.3, b0), A), ((b0 + 0.3, b1), B)):
+        got, spread = mean_v(lo, hi)
+        np.testing.assert_allclose(got, want, atol=0.03)
+        assert spread < 0.2, spread  # no dropped command was ever applied
+    # stale: back to the scenario's v_d(t) = 0.3 [sin 0.5t, cos 0.5t]
+    sel = t >= b1 + 1.0
+    assert sel.sum() > 50
+    v_d = 0.3 * np.column_stack([np.sin(0.5 * t[sel]), np.cos(0.5 * t[sel])])
+    assert np.abs(v[sel] - v_d).mean() < 0.03
+    # every invalid Twist was reported on /diagnostics, with its reason
+    reasons = [s.message for s in diags]
+    assert len(diags) == len(INVALID), reasons
+    assert sum("non-finite" in r for r in reasons) == 2
+    assert sum("exceeds the limit" in r for r in reasons) == 1 and sum("linear.z" in r for r in reasons) == 1
+    assert all(s.level == b"\x01" or s.level == 1 for s in diags)
+    log = (tmp_path / "run" / "logs" / "leader.log").read_text()
+    assert "commands active" in log and "commands stale" in log
