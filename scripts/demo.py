@@ -2,12 +2,15 @@
 """The main demo.
 
 1. The decentralized ROS 2 system in real time: one process per agent, each in its own randomly
-   rotated frame, at 100 Hz, on a pentagon that the feasibility analysis passes at 100 Hz.
+   rotated frame, at 100 Hz, on a pentagon that the feasibility analysis passes at 100 Hz. It is
+   recorded to a rosbag2 bag, and the demo prints the commands that replay, plot and animate it.
 2. The paper's §6.2 comparison offline (pentagon, disturbance x1, x2, x4): PPC keeps the right
    shape at every level; the robust conventional law ends in the wrong (ambiguous, flipped)
    shape at x2 and x4, although its edge errors are small.
 """
 import argparse
+import os
+import sys
 from pathlib import Path
 
 from ppc_formation_ros import cli
@@ -16,6 +19,16 @@ from ppc_formation_ros.core.simulate import simulate
 from ppc_formation_ros.run_io import write_run
 
 ROOT = Path(__file__).resolve().parent.parent
+
+
+def bag_commands(run_dir: Path) -> list[str]:
+    """The commands that replay, plot and animate a recorded run, as a user would type them."""
+    py = os.path.relpath(sys.executable) if Path(sys.executable).is_relative_to(Path.cwd()) else sys.executable
+    scripts = os.path.relpath(ROOT / "scripts")
+    return ["replay, plot and animate the recorded run from its bag alone:",
+            f"  {py} {scripts}/replay_bag.py {run_dir}/bag          (or: ros2 bag play {run_dir}/bag)",
+            f"  {py} {scripts}/plot_run.py {run_dir} --out {run_dir}/from_bag",
+            f"  {py} {scripts}/animate_run.py {run_dir} --out {run_dir}/animation.gif"]
 
 
 def main(argv=None) -> int:
@@ -28,7 +41,8 @@ def main(argv=None) -> int:
 
         rt = load_scenario(ROOT / "config" / "pentagon_realtime.yaml").with_overrides(frame_seed=7)
         print(f"== 1. ROS 2, real time at {rt.rate_hz:g} Hz, {rt.n} agent processes in rotated frames, {rt.duration:g} s")
-        res = run_formation(rt, "realtime", Path(args.out) / "ros_realtime")
+        run_dir = Path(args.out) / "ros_realtime"
+        res = run_formation(rt, "realtime", run_dir, record=True)
         if res.exit_code != 0:
             return res.exit_code
         s = res.summary
@@ -36,7 +50,8 @@ def main(argv=None) -> int:
               f"({'inside the funnel throughout' if s['min_funnel_margin'] > 0 else 'LEFT the funnel'}), "
               f"latency p50 {s['latency_p50_ms']:.2f} ms / p99 {s['latency_p99_ms']:.2f} ms, "
               f"real-time factor {s['real_time_factor']:.2f}")
-        print(f"figures: {args.out}/ros_realtime/plots/*.png\n")
+        print(f"figures: {run_dir}/plots/*.png; the bag: {run_dir}/bag/")
+        print("\n".join(bag_commands(run_dir)) + "\n")
         print("== 2. The paper's §6.2 table, offline (continuous time)")
     base = load_scenario(ROOT / "config" / "pentagon.yaml")
     print(f"{'law':<22}{'scale':>6}{'final shape error':>20}{'max |e| at end':>16}{'min funnel margin':>19}")
