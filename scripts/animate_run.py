@@ -10,8 +10,7 @@ import math
 from pathlib import Path
 
 from ppc_formation_ros import cli
-from ppc_formation_ros.animation import animate, writer_for
-from ppc_formation_ros.from_bag import find_bag, trajectory_from_bag
+from ppc_formation_ros.from_bag import find_bag
 
 
 def main(argv=None) -> int:
@@ -29,6 +28,11 @@ def main(argv=None) -> int:
     if args.frames < 1 or args.dpi < 10 or not (math.isfinite(args.fps) and args.fps > 0):
         return cli.bad_input("--frames must be >= 1, --dpi >= 10 and --fps a finite number > 0")
     out = Path(args.out) if args.out else bags[0].parent / "animation.gif"
+    if out.suffix.lower() not in (".gif", ".mp4"):
+        return cli.bad_input(f"{out}: the output must end in .gif or .mp4")
+    from ppc_formation_ros.animation import animate, writer_for  # matplotlib: only once the input is good
+    from ppc_formation_ros.from_bag import trajectory_from_bag
+
     try:
         writer_for(out)
     except ValueError as err:
