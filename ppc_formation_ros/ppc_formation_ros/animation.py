@@ -67,7 +67,7 @@ class _Column:
         ax.set_title(title or _title(traj), fontsize=9)
         ax.tick_params(labelsize=7)
         self.trails = [ax.plot([], [], lw=0.8, alpha=0.6)[0] for _ in range(q.shape[1])]
-        self.ghost = LineCollection([], colors=[(0.5, 0.5, 0.5, 0.5)], linewidths=1.0, linestyles="--")
+        self.ghost = LineCollection([], colors=[(0.35, 0.35, 0.35, 0.8)], linewidths=1.4, linestyles="--")
         ax.add_collection(self.ghost)
         self.edges = LineCollection([], linewidths=2.2)
         ax.add_collection(self.edges)
