@@ -45,6 +45,15 @@ class PlayerNode(Node):
             time.sleep(0.02)
         return missing
 
+    def wait_for_acks(self, timeout: float) -> bool:
+        """Before exiting: wait until reliable subscribers have every message (a player that
+        exits right after its last publish can lose it: seen once on a loaded machine)."""
+        from rclpy.duration import Duration
+
+        deadline = time.monotonic() + timeout
+        return all(p.wait_for_all_acked(Duration(seconds=max(0.0, deadline - time.monotonic())))
+                   for p in self.pubs.values())
+
     def play(self, rate: float = 1.0, loop: bool = False, progress=print) -> int:
         """Publish every message at its log_time / rate; return the number published."""
         published = 0
@@ -110,6 +119,7 @@ def main(argv=None) -> int:
                 print(f"error: no subscribers on {', '.join(missing)} after 60 s", file=sys.stderr)
                 return cli.EXIT_FAILED
         n = node.play(args.rate, args.loop)
+        node.wait_for_acks(10.0)
         print(f"replayed {n} messages on {len(node.pubs)} topics from {bag}", flush=True)
     except KeyboardInterrupt:
         print("replay interrupted", flush=True)
