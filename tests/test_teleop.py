@@ -1,5 +1,6 @@
 """Teleop of the centroid in a real-time run: the leader takes /formation/cmd_vel as v_d, drops
-and reports invalid Twists, and falls back to the scenario's v_d when the commands go stale."""
+and reports invalid Twists, and falls back to the scenario's v_d when the commands go stale. The
+run is recorded: its bag holds every step and the commands."""
 import os
 import threading
 import time
@@ -12,18 +13,18 @@ from conftest import CONFIG
 
 pytestmark = pytest.mark.ros
 
-A, B = (0.4, 0.0), (0.0, -0.3)
+A, B = (0.4, 0.0), (0.0, 0.3)  # B is far from the fallback v_d(t) = 0.3 [sin 0.5t, cos 0.5t] of t = 5..9 s
 INVALID = ((float("nan"), 0.0, 0.0), (float("inf"), 0.0, 0.0), (50.0, 0.0, 0.0), (0.1, 0.0, 0.2))
 
 
 def _scenario(tmp_path):
-    """The §6.3 maneuver at 100 Hz for 8 s, slower, with a funnel wide enough for a 100 Hz loop."""
+    """The §6.3 maneuver at 100 Hz for 9 s, slower, with a funnel wide enough for a 100 Hz loop."""
     data = yaml.safe_load((CONFIG / "maneuver.yaml").read_text())
     data["name"] = "maneuver_teleop"
     data["performance"]["rho_inf"] = 0.3
     for comp in data["leader"]["velocity"]:  # v_d = 0.3 [sin 0.5t, cos 0.5t]
         comp["amplitude"] = 0.3
-    data["simulation"] = {"duration": 8.0, "rate_hz": 100, "method": "sampled"}
+    data["simulation"] = {"duration": 9.0, "rate_hz": 100, "method": "sampled"}
     path = tmp_path / "maneuver_teleop.yaml"
     path.write_text(yaml.safe_dump(data))
     return path
@@ -49,9 +50,17 @@ def _drive(domain, stamps, diags, done):
         node = rclpy.create_node("teleop_test", context=ctx)
         ex = SingleThreadedExecutor(context=ctx)
         ex.add_node(node)
-        now = {"t": None}
-        node.create_subscription(PoseArray, topics.WORLD_POSES,
-                                 lambda m: now.update(t=m.header.stamp.sec + m.header.stamp.nanosec / 1e9), qos.STATE)
+        now = {"t": None, "c": None, "moving": 0}
+
+        def on_poses(m):
+            t = m.header.stamp.sec + m.header.stamp.nanosec / 1e9
+            c = np.mean([[p.position.x, p.position.y] for p in m.poses], axis=0)
+            if now["t"] is not None and t > now["t"]:
+                speed = np.linalg.norm(c - now["c"]) / (t - now["t"])
+                now["moving"] = now["moving"] + 1 if speed > 0.2 else 0
+            now.update(t=t, c=c)
+
+        node.create_subscription(PoseArray, topics.WORLD_POSES, on_poses, qos.STATE)
         node.create_subscription(DiagnosticArray, topics.DIAGNOSTICS,
                                  lambda m: diags.extend(s for s in m.status if s.name == "leader/teleop"), qos.DIAGNOSTICS)
         pub = node.create_publisher(Twist, topics.FORMATION_CMD_VEL, 10)
@@ -68,9 +77,10 @@ def _drive(domain, stamps, diags, done):
                 ex.spin_once(timeout_sec=0.01)
 
         deadline = time.monotonic() + 90
-        # the leader listens, and the run is past its start-up transient (in real time, the
-        # world steps while the agents' first commands are still on their way)
-        while ((now["t"] is None or now["t"] < 1.0) or pub.get_subscription_count() < 1) and time.monotonic() < deadline:
+        # the leader listens, and the run is past its start-up transient: in real time the world
+        # steps at once, while the agents' first commands are still on their way (up to 2 s on a
+        # loaded machine); then the centroid moves at the scenario's v_d, 0.3 m/s
+        while (now["moving"] < 20 or pub.get_subscription_count() < 1) and time.monotonic() < deadline:
             ex.spin_once(timeout_sec=0.05)
         for _ in range(10):  # 0.5 s of A before the measured window: discovery settles
             send(A)
@@ -114,7 +124,7 @@ def test_the_centroid_follows_teleop_twists_and_invalid_ones_are_dropped(tmp_pat
             domain.set()
 
     runner = threading.Thread(target=lambda: holder.setdefault(
-        "res", run_formation(sc, "realtime", tmp_path / "run", plots=False, report=report)))
+        "res", run_formation(sc, "realtime", tmp_path / "run", plots=False, report=report, record=True)))
     runner.start()
     assert domain.wait(60), said
     driver = threading.Thread(target=_drive, args=(holder["domain"], stamps, diags, done))
@@ -131,25 +141,34 @@ def test_the_centroid_follows_teleop_twists_and_invalid_ones_are_dropped(tmp_pat
     v = np.diff(z["q"].mean(axis=1), axis=0) / np.diff(z["t"])[:, None]
 
     def mean_v(t0, t1):
+        """The mean velocity over [t0, t1), and the largest deviation from it of a 50 ms
+        (5-step) moving mean: a command applied until the next valid one would hold ~5 steps."""
         sel = (t >= t0) & (t < t1)
         assert sel.sum() > 50, (t0, t1)
-        return v[sel].mean(axis=0), np.abs(v[sel] - v[sel].mean(axis=0)).max()
+        moving = np.stack([np.convolve(v[sel, c], np.ones(5) / 5, mode="valid") for c in range(2)], axis=1)
+        return v[sel].mean(axis=0), np.abs(moving - v[sel].mean(axis=0)).max()
 
     a0, b0, b1 = stamps
     for (lo, hi), want in (((a0 + 0.3, b0), A), ((b0 + 0.3, b1), B)):
         got, spread = mean_v(lo, hi)
         np.testing.assert_allclose(got, want, atol=0.03)
-        assert spread < 0.2, spread  # no dropped command was ever applied
+        assert spread < 0.12, spread  # no dropped command was ever applied (the mildest would give 0.3)
     # stale: back to the scenario's v_d(t) = 0.3 [sin 0.5t, cos 0.5t]
     sel = t >= b1 + 1.0
     assert sel.sum() > 50
     v_d = 0.3 * np.column_stack([np.sin(0.5 * t[sel]), np.cos(0.5 * t[sel])])
-    assert np.abs(v[sel] - v_d).mean() < 0.03
+    assert np.linalg.norm(v[sel] - v_d, axis=1).mean() < 0.06  # real time on 2 cores: a step's latency
+    assert np.linalg.norm(v[sel] - np.array(B), axis=1).min() > 0.3  # not the last command held
+    assert np.linalg.norm(v[sel], axis=1).min() > 0.15  # nor zero
     # every invalid Twist was reported on /diagnostics, with its reason
     reasons = [s.message for s in diags]
     assert len(diags) == len(INVALID), reasons
     assert sum("non-finite" in r for r in reasons) == 2
     assert sum("exceeds the limit" in r for r in reasons) == 1 and sum("linear.z" in r for r in reasons) == 1
     assert all(s.level == b"\x01" or s.level == 1 for s in diags)
+    # the bag of a real-time run holds every step, the last one too, and the teleop commands
+    meta = yaml.safe_load((tmp_path / "run" / "bag" / "metadata.yaml").read_text())["rosbag2_bagfile_information"]
+    counts = {t["topic_metadata"]["name"]: t["message_count"] for t in meta["topics_with_message_count"]}
+    assert counts["/world/poses"] == sc.steps + 1 and counts["/formation/cmd_vel"] > 80, counts
     log = (tmp_path / "run" / "logs" / "leader.log").read_text()
     assert "commands active" in log and "commands stale" in log

@@ -22,6 +22,7 @@ import time
 import numpy as np
 from geometry_msgs.msg import PoseArray, TwistStamped
 from rclpy.clock import Clock, ClockType
+from rclpy.duration import Duration
 from rclpy.node import Node
 from rclpy.task import Future
 from rosgraph_msgs.msg import Clock as ClockMsg
@@ -227,6 +228,8 @@ class WorldNode(Node):
                      latency_s=self.latency if self.mode == "realtime" else np.zeros((0, self.sc.n)),
                      mode=self.mode, frame_seed=-1 if self.sc.frame_seed is None else self.sc.frame_seed)
         self.get_logger().info(f"done: {self.n_steps} steps in {self.wall_end - self.wall_start:.3f} s")
+        for pub in (self.poses_pub, self.clock_pub):  # the last step must reach the recorder before we exit
+            pub.wait_for_all_acked(Duration(seconds=2.0))
         self.done.set_result(0)
 
     def _fail(self, message: str, code: int = 1) -> None:
