@@ -35,3 +35,4 @@ def test_a_mirrored_formation_does_not_match_its_ghost():
     # the same shape rotated is matched exactly
     rot = q_star @ np.array([[0.0, -1.0], [1.0, 0.0]]).T + [2.0, 1.0]
     np.testing.assert_allclose(align_target(q_star, rot), rot, atol=1e-12)
+

@@ -13,18 +13,18 @@ from conftest import CONFIG
 
 pytestmark = pytest.mark.ros
 
-A, B = (0.4, 0.0), (0.0, 0.3)  # B is far from the fallback v_d(t) = 0.3 [sin 0.5t, cos 0.5t] of t = 5..9 s
+A, B = (0.4, 0.0), (0.0, 0.3)  # B is far from the fallback v_d(t) = 0.3 [sin 0.5t, cos 0.5t] of t = 5..10 s
 INVALID = ((float("nan"), 0.0, 0.0), (float("inf"), 0.0, 0.0), (50.0, 0.0, 0.0), (0.1, 0.0, 0.2))
 
 
 def _scenario(tmp_path):
-    """The §6.3 maneuver at 100 Hz for 9 s, slower, with a funnel wide enough for a 100 Hz loop."""
+    """The §6.3 maneuver at 100 Hz for 10 s, slower, with a funnel wide enough for a 100 Hz loop."""
     data = yaml.safe_load((CONFIG / "maneuver.yaml").read_text())
     data["name"] = "maneuver_teleop"
     data["performance"]["rho_inf"] = 0.3
     for comp in data["leader"]["velocity"]:  # v_d = 0.3 [sin 0.5t, cos 0.5t]
         comp["amplitude"] = 0.3
-    data["simulation"] = {"duration": 9.0, "rate_hz": 100, "method": "sampled"}
+    data["simulation"] = {"duration": 10.0, "rate_hz": 100, "method": "sampled"}
     path = tmp_path / "maneuver_teleop.yaml"
     path.write_text(yaml.safe_dump(data))
     return path
@@ -107,6 +107,23 @@ def _drive(domain, stamps, diags, done):
         os.environ.update(old)
 
 
+def _feedforward_v_d(bag, sc):
+    """(t_k, v_d(t_k)) the leader sent, from the recorded /agent_<L>/feedforward = R_L^T n v_d
+    (identity frames here, so v_d = feedforward / n)."""
+    from geometry_msgs.msg import TwistStamped
+    from rclpy.serialization import deserialize_message
+
+    from ppc_formation_msgs_py import convert, topics
+    from ppc_formation_ros.bag import reader
+
+    out = []
+    for _, _, data, _, _ in reader.messages(bag, [topics.feedforward(sc.leader)]):
+        msg = deserialize_message(data, TwistStamped)
+        out.append((convert.stamp_to_time(msg.header.stamp), *(convert.twist_to_vector(msg, sc.m) / sc.n)))
+    arr = np.array(sorted(out))
+    return arr[:, 0], arr[:, 1:]
+
+
 def test_the_centroid_follows_teleop_twists_and_invalid_ones_are_dropped(tmp_path):
     from ppc_formation_ros.core.scenario import load_scenario
     from ppc_formation_ros.run import run_formation
@@ -140,21 +157,20 @@ def test_the_centroid_follows_teleop_twists_and_invalid_ones_are_dropped(tmp_pat
     t = z["t"][:-1]
     v = np.diff(z["q"].mean(axis=1), axis=0) / np.diff(z["t"])[:, None]
 
-    def mean_v(t0, t1):
-        """The mean velocity over [t0, t1), and the largest deviation from it of a 50 ms
-        (5-step) moving mean: a command applied until the next valid one would hold ~5 steps."""
-        sel = (t >= t0) & (t < t1)
-        assert sel.sum() > 50, (t0, t1)
-        moving = np.stack([np.convolve(v[sel, c], np.ones(5) / 5, mode="valid") for c in range(2)], axis=1)
-        return v[sel].mean(axis=0), np.abs(moving - v[sel].mean(axis=0)).max()
+    ff_t, ff_v = _feedforward_v_d(tmp_path / "run" / "bag", sc)
 
     a0, b0, b1 = stamps
-    for (lo, hi), want in (((a0 + 0.3, b0), A), ((b0 + 0.3, b1), B)):
-        got, spread = mean_v(lo, hi)
-        np.testing.assert_allclose(got, want, atol=0.03)
-        assert spread < 0.12, spread  # no dropped command was ever applied (the mildest would give 0.3)
+    # each change of v_d takes up to 0.5 s at teleop_max_accel = 1 m/s^2
+    for (lo, hi), want in (((a0 + 0.3, b0), A), ((b0 + 0.7, b1), B)):
+        sel = (t >= lo) & (t < hi)
+        assert sel.sum() > 50, (lo, hi)
+        np.testing.assert_allclose(v[sel].mean(axis=0), want, atol=0.03)  # the centroid follows
+        # the leader's v_d is the command at every step: no dropped Twist was ever applied
+        fsel = (ff_t >= lo) & (ff_t < hi)
+        assert fsel.sum() > 50
+        np.testing.assert_allclose(ff_v[fsel], np.broadcast_to(want, ff_v[fsel].shape), atol=1e-12)
     # stale: back to the scenario's v_d(t) = 0.3 [sin 0.5t, cos 0.5t]
-    sel = t >= b1 + 1.0
+    sel = t >= b1 + 1.3
     assert sel.sum() > 50
     v_d = 0.3 * np.column_stack([np.sin(0.5 * t[sel]), np.cos(0.5 * t[sel])])
     assert np.linalg.norm(v[sel] - v_d, axis=1).mean() < 0.06  # real time on 2 cores: a step's latency
