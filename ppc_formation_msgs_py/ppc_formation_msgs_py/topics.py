@@ -8,14 +8,18 @@
 | /agent_<i>/cmd_vel | geometry_msgs/msg/TwistStamped | agent i -> world |
 | /agent_<L>/feedforward | geometry_msgs/msg/TwistStamped | leader -> agent L |
 | /agent_<i>/edges | sensor_msgs/msg/PointCloud2 | agent i -> tools (its view of its edges) |
-| /diagnostics | diagnostic_msgs/msg/DiagnosticArray | all nodes -> tools (funnel exits, dropped input, stale data) |
+| /diagnostics | diagnostic_msgs/msg/DiagnosticArray | all nodes -> tools (funnel exits, dropped input, stale data, dropped teleop commands) |
 | /recorder/ready | std_msgs/msg/Empty (never published) | its publisher exists once the recorder hears every world topic |
+| /formation/markers | visualization_msgs/msg/MarkerArray | markers node -> RViz, Foxglove (frame `world`) |
+| /formation/cmd_vel | geometry_msgs/msg/Twist | teleop -> leader (world frame v_d, realtime runs) |
 """
 
 CLOCK = "/clock"
 WORLD_POSES = "/world/poses"
 DIAGNOSTICS = "/diagnostics"
 RECORDER_READY = "/recorder/ready"
+FORMATION_MARKERS = "/formation/markers"
+FORMATION_CMD_VEL = "/formation/cmd_vel"
 
 # relative names, resolved under the agent's namespace /agent_<i>
 NEIGHBORS = "neighbors"

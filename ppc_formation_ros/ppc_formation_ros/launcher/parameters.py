@@ -12,6 +12,7 @@ from ppc_formation_msgs_py.convert import time_to_ns
 
 from ..core.controller import AgentSpec
 from ..core.scenario import Scenario
+from .viewers import recorded_viewer_topics, viewer_parameters
 
 #: sim-time rate of /clock when nothing needs every tick (like `ros2 bag play --clock 100`)
 CLOCK_RATE_HZ = 100.0
@@ -42,8 +43,9 @@ def run_description(sc: Scenario, mode: str) -> dict:
                 disturbance_scale=sc.disturbance_scale, frame_seed=sc.frame_seed, n_agents=sc.n, dimension=sc.m)
 
 
-def recorder_parameters(sc: Scenario, mode: str, bag_dir: Path) -> dict:
+def recorder_parameters(sc: Scenario, mode: str, bag_dir: Path, markers: bool = False) -> dict:
     expect = [topics.cmd_vel(i) for i in range(1, sc.n + 1)] + [topics.edges(i) for i in range(1, sc.n + 1)]
+    expect += recorded_viewer_topics(markers)
     expect.append(topics.DIAGNOSTICS)
     if sc.leader is not None:
         expect.append(topics.feedforward(sc.leader))
@@ -57,7 +59,8 @@ def recorder_parameters(sc: Scenario, mode: str, bag_dir: Path) -> dict:
 
 
 def write_parameters(sc: Scenario, mode: str, out: Path, world_output: Path, extra_subscribers: int = 0,
-                     record_to: Path | None = None, on_agent_exit: str = "fail") -> Path:
+                     record_to: Path | None = None, on_agent_exit: str = "fail", markers: bool = False,
+                     foxglove_port: int | None = None) -> Path:
     logs = out / "logs"
     stats = logs / "stats"
     clock_rate = 0.0 if record_to is not None else CLOCK_RATE_HZ  # a recorder's log_time needs every tick
@@ -69,18 +72,21 @@ def write_parameters(sc: Scenario, mode: str, out: Path, world_output: Path, ext
             "scenario": str(Path(sc.source).resolve()), "mode": mode, "rate_hz": float(sc.rate_hz),
             "duration": float(sc.duration), "disturbance_scale": float(sc.disturbance_scale),
             "frame_seed": -1 if sc.frame_seed is None else int(sc.frame_seed), "output": str(world_output),
-            "extra_subscribers": int(extra_subscribers) + int(record_to is not None), "law": sc.law,
+            "extra_subscribers": int(extra_subscribers) + int(record_to is not None) + int(foxglove_port is not None),
+            "pose_subscribers": int(markers), "law": sc.law,
             "ready_publishers": int(record_to is not None),
             "clock_rate_hz": clock_rate, "command_timeout": STALE_PERIODS * sc.dt,
             "on_agent_loss": "zero" if on_agent_exit == "stop" else "wait",
             "stats_file": str(stats / "world.json")}},
     }
     if record_to is not None:
-        params["/recorder"] = {"ros__parameters": recorder_parameters(sc, mode, record_to)}
+        params["/recorder"] = {"ros__parameters": recorder_parameters(sc, mode, record_to, markers)}
+    params.update(viewer_parameters(sc, markers, foxglove_port))
     if sc.leader is not None:
         params["/leader"] = {"ros__parameters": {"scenario": str(Path(sc.source).resolve()), "use_sim_time": True,
                                                  "rate_hz": float(sc.rate_hz), "stats_file": str(stats / "leader.json"),
-                                                 "feedforward_subscribers": 1 + int(record_to is not None)}}
+                                                 "feedforward_subscribers": 1 + int(record_to is not None),
+                                                 "teleop": mode == "realtime"}}
     for i in range(1, sc.n + 1):
         p = agent_parameters(sc, i, sc.law, sc.dt, wait_for_feedforward=(mode == "lockstep"))
         p.update(state_file=str(out / "state" / f"agent_{i}.json"), stats_file=str(stats / f"agent_{i}.json"),

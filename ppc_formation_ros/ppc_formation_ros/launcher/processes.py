@@ -15,6 +15,8 @@ import time
 from dataclasses import dataclass, field
 from pathlib import Path
 
+from .executables import node_command
+
 SIGINT_GRACE_S = 5.0
 SIGTERM_GRACE_S = 3.0
 
@@ -39,7 +41,7 @@ def start_process(name, module, ros_args, env, logs: Path, stdout=None, script: 
                   extra_args=(), agents=()) -> Proc:
     """Start `python -m module [extra_args] --ros-args ...` (or `python script ...`) in its own
     session, its output appended to logs/<name>.log."""
-    cmd = [sys.executable, *([str(script)] if script else ["-m", module]), *extra_args, "--ros-args", *ros_args]
+    cmd = [*([sys.executable, str(script)] if script else node_command(module)), *extra_args, "--ros-args", *ros_args]
     return _popen(name, cmd, env, logs / f"{name}.log", stdout, agents)
 
 

@@ -40,6 +40,7 @@ from . import discovery
 from .environment import isolated_env, unique_domain
 from .parameters import write_parameters
 from .processes import restart, start_process, stop_all, tail
+from .viewers import start_viewers
 
 EXIT_POLICIES = ("fail", "stop", "restart")
 POLL_S = 0.05
@@ -60,13 +61,16 @@ def agent_groups(n: int, per_process: int) -> list[list[int]]:
 def run_formation(sc: Scenario, mode: str, out: Path, plots: bool = True, extra_processes=(),
                   timeout_s: float | None = None, report=print, record: bool = False, discovery_mode: str = "auto",
                   agents_per_process: int = 1, on_agent_exit: str = "fail", max_restarts: int = 3,
-                  side_processes=()) -> RunResult:
+                  side_processes=(), foxglove_port: int | None = None) -> RunResult:
     """Run the multi-process system. `extra_processes` are callables (env, logs) -> Proc started
     with the nodes: recorders or probes that subscribe to every world topic (/clock,
     /world/poses and every /agent_<i>/neighbors); the world holds back the first step until
     they are matched. `side_processes` are started the same way, but the world does not wait
     for them (e.g. a fault injector). With `record`, a recorder node writes every topic to
-    DIR/bag/."""
+    DIR/bag/. With `record` or `foxglove_port`, the markers node draws the formation on
+    /formation/markers; `foxglove_port` streams every topic over the Foxglove WebSocket protocol
+    (viewers.py)."""
+    markers = record or foxglove_port is not None
     if on_agent_exit not in EXIT_POLICIES:
         raise ValueError(f"on_agent_exit: must be one of {list(EXIT_POLICIES)}, got {on_agent_exit!r}")
     if agents_per_process < 1 or max_restarts < 0:
@@ -87,7 +91,8 @@ def run_formation(sc: Scenario, mode: str, out: Path, plots: bool = True, extra_
     for line in analyze(sc).lines():
         say(line)
     groups = agent_groups(sc.n, agents_per_process)
-    n_procs = len(groups) + 1 + (sc.leader is not None) + int(record) + len(extra_processes) + len(side_processes)
+    n_procs = (len(groups) + 1 + (sc.leader is not None) + int(record) + len(extra_processes) + len(side_processes)
+               + int(markers) + int(foxglove_port is not None))
     how = discovery.choose(discovery_mode, n_procs)
     restarts = np.zeros(sc.n, dtype=int)
     interrupted = False
@@ -98,7 +103,7 @@ def run_formation(sc: Scenario, mode: str, out: Path, plots: bool = True, extra_
         if record and bag_dir.exists():
             shutil.rmtree(bag_dir)
         params = write_parameters(sc, mode, out, world_out, len(extra_processes), bag_dir if record else None,
-                                  on_agent_exit)
+                                  on_agent_exit, markers, foxglove_port)
         common = ["--params-file", str(params)]
         procs = []
         t0 = time.monotonic()
@@ -122,6 +127,7 @@ def run_formation(sc: Scenario, mode: str, out: Path, plots: bool = True, extra_
                 procs.append(start_process("leader", "ppc_formation_ros.nodes.leader", common, agent_env, logs))
             for factory in (*extra_processes, *side_processes):
                 procs.append(factory(tool_env, logs))
+            procs += start_viewers(start_process, common, tool_env, logs, markers, foxglove_port)
             recorder = None
             if record:
                 recorder = start_process("recorder", "ppc_formation_ros.nodes.recorder", common, tool_env, logs)

@@ -22,6 +22,7 @@ from ..core.scenario import load_scenario
 from .base import PPCNode
 from .params import declare, reject_changes
 from .spin import NodeFailed, run_node
+from .teleop_input import CmdVelInput
 
 
 class LeaderNode(PPCNode):
@@ -31,13 +32,14 @@ class LeaderNode(PPCNode):
         rate = declare(self, "rate_hz", 0.0, "the run's control rate in Hz (0: the scenario's)", min_value=0.0)
         self.need_ff = declare(self, "feedforward_subscribers", 1, "matched subscriptions (the leader agent, a "
                                "recorder) before the leader starts", min_value=1)
-        reject_changes(self)
         try:
             sc = load_scenario(path).with_overrides(rate_hz=rate or None)
         except ScenarioError as err:
             raise NodeFailed(str(err), code=2) from None
         if sc.leader is None:
             raise NodeFailed(f"{path}: the scenario has no leader", code=2)
+        self.teleop = CmdVelInput.from_parameters(self, sc.m)  # /formation/cmd_vel, or None
+        reject_changes(self)
         self.sc = sc
         self.agent = sc.leader
         self.frame = frames.agent_frame(self.agent)
@@ -61,8 +63,9 @@ class LeaderNode(PPCNode):
         except raw.Invalid as err:
             return self.drop(topics.WORLD_POSES, err)
         self._newest = ns
-        ff_world = self.sc.n * self.sc.v_d.value(ns / 1e9)
-        ff = rot[self.agent - 1].T @ ff_world
+        t = ns / 1e9
+        v_d = self.teleop.v_d(t, self.sc.v_d.value) if self.teleop else self.sc.v_d.value(t)
+        ff = rot[self.agent - 1].T @ (self.sc.n * v_d)
         if np.all(np.isfinite(ff)):
             self.pub.publish(self.codec.encode(ns, ff))
 

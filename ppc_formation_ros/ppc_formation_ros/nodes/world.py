@@ -72,6 +72,8 @@ class WorldNode(PPCNode):
                                   "that subscribe to every world topic; the first step waits for them", min_value=0)
         self.ready_pubs = declare(self, "ready_publishers", 0, "recorders that announce on /recorder/ready that "
                                   "they hear every world topic; the first step waits for them", min_value=0)
+        self.pose_subs = declare(self, "pose_subscribers", 0, "tools that subscribe to /world/poses only (the "
+                                 "markers node); the first step waits for them too", min_value=0)
         law = declare(self, "law", "", "the agents' law, for the feasibility report (empty: the scenario's)")
         cmd_timeout = declare(self, "command_timeout", -1.0, "real time: s after which a robot's last command is "
                               "stale and its velocity zero (< 0: 3 control periods)")
@@ -156,7 +158,7 @@ class WorldNode(PPCNode):
         extra, leader = self.extra_subs, int(self.sc.leader is not None)
         out = [topics.neighbors(i + 1) for i, p in enumerate(self.meas_pubs) if p.get_subscription_count() < 1 + extra]
         out += [topics.cmd_vel(i + 1) for i, s in enumerate(self.cmd_subs) if s.get_publisher_count() < 1]
-        if self.poses_pub.get_subscription_count() < leader + extra:
+        if self.poses_pub.get_subscription_count() < leader + extra + self.pose_subs:
             out.append(topics.WORLD_POSES)
         if self.clock_pub.get_subscription_count() < self.sc.n + leader + extra:
             out.append(topics.CLOCK)
