@@ -10,7 +10,7 @@ import math
 from pathlib import Path
 
 from ppc_formation_ros import cli
-from ppc_formation_ros.from_bag import find_bag
+from ppc_formation_ros.from_bag import open_run_bag
 
 
 def main(argv=None) -> int:
@@ -21,13 +21,10 @@ def main(argv=None) -> int:
     p.add_argument("--fps", type=float, default=10.0, help="frames per second (default %(default)s)")
     p.add_argument("--dpi", type=int, default=70, help="resolution (default %(default)s)")
     args = p.parse_args(argv)
-    bags = [find_bag(b) for b in args.bags]
-    for given, bag in zip(args.bags, bags):
-        if not bag.exists():
-            return cli.bad_input(f"{given}: no such bag")
+    bags = [open_run_bag(b) for b in args.bags]  # the bag tools' one check (BagError: exit 2, one line)
     if args.frames < 1 or args.dpi < 10 or not (math.isfinite(args.fps) and args.fps > 0):
         return cli.bad_input("--frames must be >= 1, --dpi >= 10 and --fps a finite number > 0")
-    out = Path(args.out) if args.out else bags[0].parent / "animation.gif"
+    out = Path(args.out) if args.out else bags[0].path.parent / "animation.gif"
     if out.suffix.lower() not in (".gif", ".mp4"):
         return cli.bad_input(f"{out}: the output must end in .gif or .mp4")
     from ppc_formation_ros.animation import animate, writer_for  # matplotlib: only once the input is good
@@ -40,7 +37,7 @@ def main(argv=None) -> int:
     trajs = []
     for bag in bags:
         sc, traj, run = trajectory_from_bag(bag)
-        print(f"{bag}: {sc.name}, {traj.meta['controller']} ({run['mode']}, {sc.rate_hz:g} Hz), "
+        print(f"{bag.path}: {sc.name}, {traj.meta['controller']} ({run['mode']}, {sc.rate_hz:g} Hz), "
               f"{len(traj.t)} samples", flush=True)
         trajs.append(traj)
     n = animate(trajs, out, frames=args.frames, fps=args.fps, dpi=args.dpi, progress=lambda m: print(m, flush=True))

@@ -70,7 +70,7 @@ def test_two_bags_side_by_side_and_bad_input(bag_only, tmp_path):
     assert r.returncode == 0, r.stderr
     with Image.open(out) as im:
         assert im.n_frames == 3 and im.size == (round(8.4 * 40), round(5.4 * 40))
-    for args, needle in (((tmp_path / "nope",), "no such bag"), ((bag, "--out", tmp_path / "x.avi"), ".gif or .mp4"),
+    for args, needle in (((tmp_path / "nope",), "no such file"), ((bag, "--out", tmp_path / "x.avi"), ".gif or .mp4"),
                          ((bag, "--frames", "0"), "--frames")):
         r = _animate(*args)
         assert r.returncode == 2 and needle in r.stderr and "Traceback" not in r.stderr, r.stderr
