@@ -276,7 +276,7 @@ def test_replay_of_a_bag_written_by_rosbags_delivers_every_message(tmp_path):
     from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
     from std_msgs.msg import String
 
-    from ppc_formation_ros.ros_env import isolated_process_env
+    from ppc_formation_ros.launcher.environment import isolated_process_env
 
     bag = tmp_path / "foreign"
     _write_foreign(bag, N_FOREIGN)

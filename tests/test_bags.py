@@ -243,7 +243,9 @@ def test_fresh_agents_fed_from_the_bag_reproduce_every_recorded_command(recorded
     with unique_domain() as domain:
         env = isolated_env(domain)
         procs = [_start(f"agent_{i}", "ppc_formation_ros.nodes.agent",
-                        ["-r", f"__ns:=/agent_{i}", "--params-file", str(out / "params.yaml")], env, tmp_path)
+                        ["-r", f"__ns:=/agent_{i}", "--params-file", str(out / "params.yaml"),
+                         # only this test's recorder listens (the run's params also count the run's recorder)
+                         "-p", "cmd_subscribers:=1", "-p", "edges_subscribers:=0"], env, tmp_path)
                  for i in range(1, sc.n + 1)]
         rec = _start("recorder", "ppc_formation_ros.nodes.recorder", ["--params-file", str(params)], env, tmp_path)
         procs.append(rec)

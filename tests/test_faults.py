@@ -74,6 +74,14 @@ def _kill_agent_after(out: Path, agent: int, seconds: float, timeout: float = 12
     return _since_start(out)
 
 
+def _killed_run(sc, mode, out, agent, after, **kw):
+    """The run, with `agent`'s process SIGKILLed `after` s past the first step; its result."""
+    t, box = _run_in_thread(sc=sc, mode=mode, out=out, plots=False, **kw)
+    _kill_agent_after(out, agent, after)
+    t.join(timeout=180)
+    return box["r"]
+
+
 def _trailing(flags) -> int:
     return len(flags) - (np.flatnonzero(~np.asarray(flags))[-1] + 1 if (~np.asarray(flags)).any() else 0)
 
@@ -140,10 +148,7 @@ def test_realtime_restart_rejoins_with_the_original_funnel(tmp_path):
 def test_lockstep_kill_and_restart_leaves_the_trajectory_unchanged(tmp_path):
     sc = load_scenario(CONFIG / "pentagon.yaml").with_overrides(method="sampled", duration=1.5, frame_seed=5)
     out = tmp_path / "run"
-    t, box = _run_in_thread(sc=sc, mode="lockstep", out=out, plots=False, on_agent_exit="restart")
-    _kill_agent_after(out, 3, 0.3)
-    t.join(timeout=180)
-    res = box["r"]
+    res = _killed_run(sc, "lockstep", out, 3, 0.3, on_agent_exit="restart")
     assert res.exit_code == 0, res.messages
     assert res.summary["agent_restarts"] == [0, 0, 1, 0, 0] and res.summary["complete"]
     assert "rejoined" in (out / "logs" / "world.log").read_text()
@@ -154,10 +159,7 @@ def test_lockstep_kill_and_restart_leaves_the_trajectory_unchanged(tmp_path):
 def test_stop_policy_leaves_the_robot_standing_and_the_others_finish(tmp_path):
     sc = load_scenario(CONFIG / "pentagon_realtime.yaml").with_overrides(method="sampled", duration=5.0)
     out = tmp_path / "run"
-    t, box = _run_in_thread(sc=sc, mode="realtime", out=out, plots=False, on_agent_exit="stop")
-    _kill_agent_after(out, 3, 2.0)
-    t.join(timeout=180)
-    res = box["r"]
+    res = _killed_run(sc, "realtime", out, 3, 2.0, on_agent_exit="stop")
     assert res.exit_code == 0, res.messages
     s = res.summary
     stale = s["stale_command_steps"]
@@ -178,10 +180,7 @@ def test_fail_policy_exits_1_and_keeps_the_partial_run_and_a_complete_bag(tmp_pa
 
     sc = load_scenario(CONFIG / "pentagon.yaml").with_overrides(method="sampled", duration=2.0)
     out = tmp_path / "run"
-    t, box = _run_in_thread(sc=sc, mode="lockstep", out=out, plots=False, record=True, on_agent_exit="fail")
-    _kill_agent_after(out, 3, 0.3)
-    t.join(timeout=180)
-    res = box["r"]
+    res = _killed_run(sc, "lockstep", out, 3, 0.3, record=True, on_agent_exit="fail")
     assert res.exit_code == 1
     s = json.loads((out / "summary.json").read_text())
     assert s["complete"] is False and 0 < s["steps"] < sc.steps

@@ -141,7 +141,10 @@ def test_the_centroid_follows_teleop_twists_and_invalid_ones_are_dropped(tmp_pat
             domain.set()
 
     runner = threading.Thread(target=lambda: holder.setdefault(
-        "res", run_formation(sc, "realtime", tmp_path / "run", plots=False, report=report, record=True)))
+        "res", run_formation(sc, "realtime", tmp_path / "run", plots=False, report=report, record=True,
+                             # this checks that v_d follows the Twists: a loaded test machine's late
+                             # commands must not be zeroed as stale meanwhile (tests/test_faults.py does that)
+                             stale_periods=50)))
     runner.start()
     assert domain.wait(60), said
     driver = threading.Thread(target=_drive, args=(holder["domain"], stamps, diags, done))

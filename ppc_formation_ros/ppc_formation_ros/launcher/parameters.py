@@ -60,7 +60,7 @@ def recorder_parameters(sc: Scenario, mode: str, bag_dir: Path, markers: bool = 
 
 def write_parameters(sc: Scenario, mode: str, out: Path, world_output: Path, extra_subscribers: int = 0,
                      record_to: Path | None = None, on_agent_exit: str = "fail", markers: bool = False,
-                     foxglove_port: int | None = None) -> Path:
+                     foxglove_port: int | None = None, stale_periods: float = STALE_PERIODS) -> Path:
     logs = out / "logs"
     stats = logs / "stats"
     clock_rate = 0.0 if record_to is not None else CLOCK_RATE_HZ  # a recorder's log_time needs every tick
@@ -75,7 +75,7 @@ def write_parameters(sc: Scenario, mode: str, out: Path, world_output: Path, ext
             "extra_subscribers": int(extra_subscribers) + int(record_to is not None) + int(foxglove_port is not None),
             "pose_subscribers": int(markers), "law": sc.law,
             "ready_publishers": int(record_to is not None),
-            "clock_rate_hz": clock_rate, "command_timeout": STALE_PERIODS * sc.dt,
+            "clock_rate_hz": clock_rate, "command_timeout": stale_periods * sc.dt,
             "on_agent_loss": "zero" if on_agent_exit == "stop" else "wait",
             "stats_file": str(stats / "world.json")}},
     }
@@ -90,7 +90,7 @@ def write_parameters(sc: Scenario, mode: str, out: Path, world_output: Path, ext
     for i in range(1, sc.n + 1):
         p = agent_parameters(sc, i, sc.law, sc.dt, wait_for_feedforward=(mode == "lockstep"))
         p.update(state_file=str(out / "state" / f"agent_{i}.json"), stats_file=str(stats / f"agent_{i}.json"),
-                 measurement_timeout=STALE_PERIODS * sc.dt if mode == "realtime" else 0.0,
+                 measurement_timeout=stale_periods * sc.dt if mode == "realtime" else 0.0,
                  stamp_lead=2.0 * clock_period + sc.dt, cmd_subscribers=1 + int(record_to is not None),
                  edges_subscribers=int(record_to is not None))
         params[f"{topics.agent_namespace(i)}/agent"] = {"ros__parameters": p}

@@ -61,7 +61,7 @@ def agent_groups(n: int, per_process: int) -> list[list[int]]:
 def run_formation(sc: Scenario, mode: str, out: Path, plots: bool = True, extra_processes=(),
                   timeout_s: float | None = None, report=print, record: bool = False, discovery_mode: str = "auto",
                   agents_per_process: int = 1, on_agent_exit: str = "fail", max_restarts: int = 3,
-                  side_processes=(), foxglove_port: int | None = None) -> RunResult:
+                  side_processes=(), foxglove_port: int | None = None, stale_periods: float = 3.0) -> RunResult:
     """Run the multi-process system. `extra_processes` are callables (env, logs) -> Proc started
     with the nodes: recorders or probes that subscribe to every world topic (/clock,
     /world/poses and every /agent_<i>/neighbors); the world holds back the first step until
@@ -69,7 +69,8 @@ def run_formation(sc: Scenario, mode: str, out: Path, plots: bool = True, extra_
     for them (e.g. a fault injector). With `record`, a recorder node writes every topic to
     DIR/bag/. With `record` or `foxglove_port`, the markers node draws the formation on
     /formation/markers; `foxglove_port` streams every topic over the Foxglove WebSocket protocol
-    (viewers.py)."""
+    (viewers.py). In real time, a command or measurement older than `stale_periods` control
+    periods is stale (docs/reliability.md)."""
     markers = record or foxglove_port is not None
     if on_agent_exit not in EXIT_POLICIES:
         raise ValueError(f"on_agent_exit: must be one of {list(EXIT_POLICIES)}, got {on_agent_exit!r}")
@@ -103,7 +104,7 @@ def run_formation(sc: Scenario, mode: str, out: Path, plots: bool = True, extra_
         if record and bag_dir.exists():
             shutil.rmtree(bag_dir)
         params = write_parameters(sc, mode, out, world_out, len(extra_processes), bag_dir if record else None,
-                                  on_agent_exit, markers, foxglove_port)
+                                  on_agent_exit, markers, foxglove_port, stale_periods)
         common = ["--params-file", str(params)]
         procs = []
         t0 = time.monotonic()

@@ -175,6 +175,8 @@ class WorldNode(PPCNode):
         if not missing:
             self._start_timer.cancel()
             self.get_logger().info(f"all endpoints matched after {time.monotonic() - self._t_created:.2f} s; starting")
+            if self.mode == "lockstep":  # who is who, to notice a restarted agent (_check_waiting)
+                self._links = [self._link_ids(a) for a in range(self.sc.n)]
             self.started = True
             self.wall_start = time.perf_counter()
             self._last_progress_wall = self.wall_start
@@ -182,8 +184,11 @@ class WorldNode(PPCNode):
             if self.mode == "realtime":
                 self._tick_timer = self.create_timer(self.sc.dt, self._tick, clock=self._steady)
         elif time.monotonic() - self._t_created > self.start_timeout:
-            self._fail(f"timed out after {self.start_timeout:g} s waiting for endpoints to match: "
-                       f"{', '.join(missing)}")
+            shown = ", ".join(missing[:12]) + (f" and {len(missing) - 12} more" if len(missing) > 12 else "")
+            self._fail(f"timed out after {self.start_timeout:g} s waiting for endpoints to match: {shown}. Likely "
+                       f"cause: a process that did not start (see its log in DIR/logs/), or LOCALHOST discovery past "
+                       f"32 processes. Fix: run with --discovery server (or --agents-per-process K), or raise "
+                       f"start_timeout on a slow machine")
 
     # ---------------------------------------------------------------------------- stepping
     def _publish_step(self, k: int) -> None:
@@ -287,15 +292,14 @@ class WorldNode(PPCNode):
         waited = time.monotonic() - self._last_step_change
         if waited < 0.05:
             return
-        if self._links is None:
-            self._links = [self._link_counts(a) for a in range(self.sc.n)]
         for a in np.flatnonzero(~self.received):
-            counts = self._link_counts(a)
-            if counts[0] > self._links[a][0] and counts[1] > self._links[a][1]:
+            now_ids = self._link_ids(a)
+            known = self._links[a]
+            if now_ids[0] - known[0] and now_ids[1] - known[1]:  # a new process's reader and writer
                 self.get_logger().info(f"agent {a + 1} rejoined (new endpoints matched): sending step {self.k} again")
                 rel = self._measurements(self.q[self.k])[self._slices[a]:self._slices[a + 1]]
                 self.meas_pubs[a].publish(self.meas_codecs[a].encode(self.ns[self.k], rel))
-            self._links[a] = counts
+                self._links[a] = now_ids
             if self.on_loss == "zero" and waited > self.loss_timeout and not self.gone[a]:
                 self.gone[a] = True
                 self.publish_status(DiagnosticStatus.WARN, f"world/command/agent_{a + 1}",
@@ -307,8 +311,13 @@ class WorldNode(PPCNode):
             if self.received.all():
                 self._advance()
 
-    def _link_counts(self, a: int) -> tuple[int, int]:
-        return self.meas_pubs[a].get_subscription_count(), self.cmd_subs[a].get_publisher_count()
+    def _link_ids(self, a: int) -> tuple[frozenset, frozenset]:
+        """The endpoints (GIDs) that read agent a's measurements and write its commands: a
+        restarted process shows up as new ones (counts alone may not change: the dead
+        process's endpoints can vanish before the new ones appear)."""
+        subs = self.get_subscriptions_info_by_topic(topics.neighbors(int(a) + 1))
+        pubs = self.get_publishers_info_by_topic(topics.cmd_vel(int(a) + 1))
+        return (frozenset(tuple(i.endpoint_gid) for i in subs), frozenset(tuple(i.endpoint_gid) for i in pubs))
 
     def _tick(self) -> None:
         if self.k < self.n_steps:
