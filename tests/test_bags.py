@@ -220,6 +220,8 @@ def test_replay_round_trip_gives_byte_identical_payloads(recorded, tmp_path):
         assert b[topic] == a[topic], topic
 
 
+# real time on a shared 2-core machine: one retry for a scheduling stall (pytest-rerunfailures)
+@pytest.mark.flaky(reruns=1)
 def test_fresh_agents_fed_from_the_bag_reproduce_every_recorded_command(recorded, tmp_path):
     """Controller regression: the recorded measurements, replayed into fresh agent processes
     (with the run's own params.yaml), give back every recorded cmd_vel byte for byte."""

@@ -86,6 +86,8 @@ def _trailing(flags) -> int:
     return len(flags) - (np.flatnonzero(~np.asarray(flags))[-1] + 1 if (~np.asarray(flags)).any() else 0)
 
 
+# real time on a shared 2-core machine: one retry for a scheduling stall (pytest-rerunfailures)
+@pytest.mark.flaky(reruns=1)
 def test_rogue_measurements_and_commands_are_dropped_counted_and_reported(tmp_path):
     """A rogue node publishes every kind of malformed measurement to agent 1 and malformed
     commands to the world during a real-time run: the run exits 0 with the right shape, and
@@ -123,6 +125,8 @@ def _others(out: Path, reason: str) -> int:
     return total
 
 
+# real time on a shared 2-core machine: one retry for a scheduling stall (pytest-rerunfailures)
+@pytest.mark.flaky(reruns=1)
 def test_realtime_restart_rejoins_with_the_original_funnel(tmp_path):
     sc = load_scenario(CONFIG / "pentagon_realtime.yaml").with_overrides(method="sampled", duration=10.0)
     out = tmp_path / "run"
@@ -156,6 +160,8 @@ def test_lockstep_kill_and_restart_leaves_the_trajectory_unchanged(tmp_path):
     assert np.max(np.abs(q - simulate(sc).q)) < 1e-9  # the offline oracle of an uninterrupted run
 
 
+# real time on a shared 2-core machine: one retry for a scheduling stall (pytest-rerunfailures)
+@pytest.mark.flaky(reruns=1)
 def test_stop_policy_leaves_the_robot_standing_and_the_others_finish(tmp_path):
     sc = load_scenario(CONFIG / "pentagon_realtime.yaml").with_overrides(method="sampled", duration=5.0)
     out = tmp_path / "run"

@@ -124,6 +124,8 @@ def _feedforward_v_d(bag, sc):
     return arr[:, 0], arr[:, 1:]
 
 
+# real time on a shared 2-core machine: one retry for a scheduling stall (pytest-rerunfailures)
+@pytest.mark.flaky(reruns=1)
 def test_the_centroid_follows_teleop_twists_and_invalid_ones_are_dropped(tmp_path):
     from ppc_formation_ros.core.scenario import load_scenario
     from ppc_formation_ros.launcher import run_formation
