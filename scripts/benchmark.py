@@ -88,7 +88,8 @@ def ros(args) -> None:
 
     def lockstep(sc, **kw):
         with tempfile.TemporaryDirectory() as tmp:
-            res = run_formation(sc, "lockstep", Path(tmp), plots=False, report=lambda m: None, **kw)
+            res = run_formation(sc, "lockstep", Path(tmp), plots=False, report=lambda m: None,
+                                timeout_s=300.0 + 3.0 * sc.n, **kw)  # 100 processes take minutes to start here
             if res.exit_code != 0:
                 raise SystemExit("the ROS run failed:\n" + "\n".join(res.messages[-5:]))
             counts = _bag_check(Path(tmp) / "bag", sc) if kw.get("record") else None

@@ -50,6 +50,7 @@ from .params import declare, reject_changes
 from .spin import NodeFailed, run_node
 
 MODES = ("lockstep", "realtime")
+REJOIN_CHECK_S = 0.25  # lockstep: a step waited for this long is checked for a restarted agent
 LOSS_POLICIES = ("wait", "zero")
 
 
@@ -141,9 +142,9 @@ class WorldNode(PPCNode):
         self._last_step_change = time.monotonic()
         self._start_timer = self.create_timer(0.02, self._check_matched, clock=self._steady)
         self._watch = self.create_timer(0.5, self._watchdog, clock=self._steady)
-        self._last_wait_check = None
+        self._last_wait_check = 0.0
         if self.mode == "lockstep":
-            self.create_timer(0.02, self._check_waiting, clock=self._steady)
+            self.create_timer(0.05, self._check_waiting, clock=self._steady)
         for line in analyze(sc, sc.rate_hz, law or None).lines():
             self.get_logger().info(line)
         self.get_logger().info(
@@ -196,7 +197,8 @@ class WorldNode(PPCNode):
         q = self.q[k]
         if k % self.clock_every == 0 or k == self.n_steps:
             self.clock_pub.publish(raw.clock_bytes(ns))
-        self.poses_pub.publish(self.poses_codec.encode(ns, q))
+        if self.poses_pub.get_subscription_count():  # the truth, for tools: only when someone listens
+            self.poses_pub.publish(self.poses_codec.encode(ns, q))
         self.sent_wall[k] = time.perf_counter()
         if k == self.n_steps:
             return
@@ -290,8 +292,12 @@ class WorldNode(PPCNode):
         if not self.started or self.k >= self.n_steps or self.received.all():
             return
         waited = time.monotonic() - self._last_step_change
-        if waited < 0.05:
+        now = time.monotonic()
+        # a healthy step never waits this long, and a restart takes seconds: asking the graph
+        # (two queries per waiting agent) costs milliseconds at n = 50, so not on every tick
+        if waited < REJOIN_CHECK_S or now - self._last_wait_check < REJOIN_CHECK_S:
             return
+        self._last_wait_check = now
         for a in np.flatnonzero(~self.received):
             now_ids = self._link_ids(a)
             known = self._links[a]
