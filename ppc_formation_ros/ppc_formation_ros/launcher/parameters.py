@@ -58,9 +58,16 @@ def recorder_parameters(sc: Scenario, mode: str, bag_dir: Path, markers: bool = 
             "run": json.dumps(run_description(sc, mode)), "use_sim_time": True}
 
 
+def start_timeout(processes: int) -> float:
+    """s the world waits for every endpoint: 51 Python processes took over 60 s to start and
+    match on 2 loaded cores (seen), so it grows with the run."""
+    return 60.0 + 2.0 * processes
+
+
 def write_parameters(sc: Scenario, mode: str, out: Path, world_output: Path, extra_subscribers: int = 0,
                      record_to: Path | None = None, on_agent_exit: str = "fail", markers: bool = False,
-                     foxglove_port: int | None = None, stale_periods: float = STALE_PERIODS) -> Path:
+                     foxglove_port: int | None = None, stale_periods: float = STALE_PERIODS,
+                     processes: int = 0) -> Path:
     logs = out / "logs"
     stats = logs / "stats"
     clock_rate = 0.0 if record_to is not None else CLOCK_RATE_HZ  # a recorder's log_time needs every tick
@@ -76,6 +83,7 @@ def write_parameters(sc: Scenario, mode: str, out: Path, world_output: Path, ext
             "pose_subscribers": int(markers), "law": sc.law,
             "ready_publishers": int(record_to is not None),
             "clock_rate_hz": clock_rate, "command_timeout": stale_periods * sc.dt,
+            "start_timeout": start_timeout(processes or sc.n + 2),
             "on_agent_loss": "zero" if on_agent_exit == "stop" else "wait",
             "stats_file": str(stats / "world.json")}},
     }

@@ -38,7 +38,7 @@ from ..core.simulate import make_trajectory
 from ..run_io import write_run
 from . import discovery
 from .environment import isolated_env, unique_domain
-from .parameters import write_parameters
+from .parameters import start_timeout, write_parameters
 from .processes import restart, start_process, stop_all, tail
 from .viewers import start_viewers
 
@@ -104,7 +104,7 @@ def run_formation(sc: Scenario, mode: str, out: Path, plots: bool = True, extra_
         if record and bag_dir.exists():
             shutil.rmtree(bag_dir)
         params = write_parameters(sc, mode, out, world_out, len(extra_processes), bag_dir if record else None,
-                                  on_agent_exit, markers, foxglove_port, stale_periods)
+                                  on_agent_exit, markers, foxglove_port, stale_periods, n_procs)
         common = ["--params-file", str(params)]
         procs = []
         t0 = time.monotonic()
@@ -137,7 +137,8 @@ def run_formation(sc: Scenario, mode: str, out: Path, plots: bool = True, extra_
             procs.append(world)
             say(f"started {len(procs)} processes ({len(groups)} for {sc.n} agents) on ROS_DOMAIN_ID {domain} "
                 f"({mode}, {sc.rate_hz:g} Hz, {sc.duration:g} s, discovery {how}); logs in {logs}")
-            limit = timeout_s if timeout_s is not None else 120.0 + 20.0 * sc.duration * max(1.0, sc.rate_hz / 1000.0)
+            limit = timeout_s if timeout_s is not None else (start_timeout(n_procs) + 60.0
+                                                             + 20.0 * sc.duration * max(1.0, sc.rate_hz / 1000.0))
             gone = set()
             while world.returncode is None:
                 failed = False
