@@ -112,6 +112,15 @@ class Funnel:
         """The funnel of a subset of edges (an agent's own edges)."""
         return Funnel(**{k: np.asarray(getattr(self, k))[idx] for k in _FUNNEL_FIELDS})
 
+    def to_plain(self) -> dict:
+        """Its fields as lists of floats (JSON: floats round-trip exactly)."""
+        return {k: np.asarray(getattr(self, k), dtype=float).tolist() for k in _FUNNEL_FIELDS}
+
+    @staticmethod
+    def from_plain(data: dict) -> "Funnel":
+        """The inverse of to_plain (KeyError, TypeError or ValueError for bad data)."""
+        return Funnel(**{k: np.asarray(data[k], dtype=float) for k in _FUNNEL_FIELDS})
+
 
 # The formulas below take arrays (numpy, the default) or Python floats: pass math's exp, sqrt,
 # log and the builtin min for floats. An agent's few edges are evaluated on floats, where

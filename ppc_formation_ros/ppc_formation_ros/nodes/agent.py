@@ -79,7 +79,7 @@ class AgentNode(PPCNode):
                                                    raw=True)
         steady = Clock(clock_type=ClockType.STEADY_TIME)
         self._link_timer = self.create_timer(0.01, self._link_up, clock=steady)
-        self.create_timer(0.005, self._release_held, clock=steady)
+        self._release_timer = self.create_timer(0.005, self._release_held, clock=steady)
         if self.meas_timeout > 0 and self.spec.dt > 0:
             self.create_timer(self.spec.dt, self._check_stale, clock=steady)
         resumed = self._load_funnel()
@@ -174,7 +174,11 @@ class AgentNode(PPCNode):
                 and self.edges_pub.get_subscription_count() >= self.need_edges)
 
     def _release_held(self) -> None:
-        if self._held is not None and self._heard():
+        """A 5 ms poll until the first command could go out; then it is not needed again (a
+        restarted agent is a new process), so it stops: 200 wake-ups a second per agent."""
+        if self._cmd_matched and self._held is None:
+            self._release_timer.cancel()
+        elif self._held is not None and self._heard():
             self._cmd_matched = True
             held, self._held = self._held, None
             self._measured(*held)
@@ -265,15 +269,13 @@ class AgentNode(PPCNode):
             self._outside = outside
 
     # ---------------------------------------------------------------------- funnel state
-    _FUNNEL_FIELDS = ("d", "b_up", "b_lo", "rho0", "rho_inf", "a", "e_up0", "e_lo0")
-
     def _save_funnel(self) -> None:
         """Keep Algorithm 1's result where a restarted process of this agent finds it."""
         if not self.state_file:
             return
         f = self.controller.funnel
         state = {"agent": self.spec.agent, "neighbors": list(self.spec.neighbors),
-                 "funnel": {k: np.asarray(getattr(f, k), dtype=float).tolist() for k in self._FUNNEL_FIELDS}}
+                 "funnel": f.to_plain()}
         path = Path(self.state_file)
         path.parent.mkdir(parents=True, exist_ok=True)
         tmp = path.with_suffix(".tmp")
@@ -288,7 +290,7 @@ class AgentNode(PPCNode):
             state = json.loads(path.read_text())
             if state["agent"] != self.spec.agent or state["neighbors"] != list(self.spec.neighbors):
                 raise ValueError("it belongs to another agent or graph")
-            f = fn.Funnel(**{k: np.asarray(state["funnel"][k], dtype=float) for k in self._FUNNEL_FIELDS})
+            f = fn.Funnel.from_plain(state["funnel"])
         except (OSError, ValueError, KeyError, TypeError) as err:
             raise NodeFailed(f"state_file {path}: unreadable funnel state ({err})", code=2) from None
         self.controller.funnel = f

@@ -119,7 +119,7 @@ class WorldNode(PPCNode):
         self.cmd_timeout_steps = (3 if cmd_timeout < 0 else cmd_timeout * sc.rate_hz)
         self.stale = np.zeros(n, dtype=bool)
         self.stale_steps = np.zeros(n, dtype=np.int64)
-        self._links = None  # lockstep: matched counts per agent, to notice a restarted one
+        self._links = None  # lockstep: each agent's endpoint GIDs at start, to notice a restarted one
         self.sent_wall = np.full(self.n_steps + 1, np.nan)
         self.latency = np.full((self.n_steps + 1, n), np.nan)
         self.started = False
