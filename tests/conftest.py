@@ -21,3 +21,16 @@ def tetrahedron():
 @pytest.fixture(scope="session")
 def maneuver():
     return load_scenario(CONFIG / "maneuver.yaml")
+
+
+@pytest.fixture(autouse=True, scope="session")
+def _dask_scratch_in_pytest_tmp(tmp_path_factory):
+    """Dask's LocalCluster keeps its workers' scratch space in temporary-directory (default:
+    the system's /tmp/dask-scratch-space, left behind); the tests' clusters use pytest's."""
+    try:
+        import dask
+    except ImportError:
+        yield
+        return
+    with dask.config.set({"temporary-directory": str(tmp_path_factory.mktemp("dask"))}):
+        yield
