@@ -17,6 +17,10 @@ from conftest import CONFIG, ROOT
 pytestmark = pytest.mark.ros
 
 WANT = 30  # /world/poses messages to receive
+# The bridge advertises a channel when it discovers the topic, so some come after the first
+# poses: the client reads until it has WANT poses *and* these channels, or the deadline.
+CHANNELS = ("/clock", "/world/poses", "/agent_1/neighbors", "/agent_5/cmd_vel", "/agent_2/edges",
+            "/formation/markers")
 
 
 def _free_port() -> int:
@@ -38,7 +42,7 @@ async def _client(port: int, deadline: float, launcher):
             await asyncio.sleep(0.2)
     channels, received, sub_id = {}, [], 7
     async with ws:
-        while len(received) < WANT and time.monotonic() < deadline:
+        while (len(received) < WANT or not set(CHANNELS) <= channels.keys()) and time.monotonic() < deadline:
             try:
                 frame = await asyncio.wait_for(ws.recv(), timeout=1.0)
             except asyncio.TimeoutError:
@@ -54,7 +58,8 @@ async def _client(port: int, deadline: float, launcher):
             elif frame[0] == 0x01:  # message data: opcode, subscription id, log time, payload
                 sid, _log_ns = struct.unpack_from("<IQ", frame, 1)
                 assert sid == sub_id
-                received.append(bytes(frame[13:]))
+                if len(received) < WANT:
+                    received.append(bytes(frame[13:]))
     return channels, received
 
 
@@ -79,8 +84,7 @@ def test_live_view_streams_world_poses_over_the_foxglove_websocket(tmp_path):
             p.kill()
     assert p.returncode == 0, text
     assert len(received) == WANT, (len(received), sorted(channels))
-    for topic in ("/clock", "/world/poses", "/agent_1/neighbors", "/agent_5/cmd_vel", "/agent_2/edges",
-                  "/formation/markers"):
+    for topic in CHANNELS:
         assert topic in channels, sorted(channels)
         assert channels[topic]["encoding"] == "cdr" and channels[topic]["schemaEncoding"] == "ros2msg"
     ch = channels["/world/poses"]
