@@ -56,6 +56,24 @@ def conventional_edge_gain(eta):
 #: zero-order-hold loop contracts by |1 - KAPPA| per period (stable for 0 < KAPPA < 2; 1 is
 #: deadbeat). docs/sampled_data_law.md.
 KAPPA = 1.5
+#: with a declared delay bound of d steps, the aware law's fastest mode is this fraction of the
+#: largest stable one, delay_gain_limit(d) (KAPPA = KAPPA_FRACTION x 2 at d = 0)
+KAPPA_FRACTION = 0.75
+
+
+def delay_gain_limit(d: int) -> float:
+    """The largest stable gain of x_{k+1} = x_k - kappa x_{k-d} (a loop whose measurement, or
+    command, is d periods old): stable iff 0 < kappa < 2 sin(pi / (2 (2d + 1))); 2 at d = 0,
+    1 at d = 1 (docs/sampled_data_law.md "Delay" derives it)."""
+    if d < 0:
+        raise ValueError(f"a delay is a number of steps >= 0, got {d}")
+    return 2.0 * math.sin(math.pi / (2.0 * (2 * d + 1)))
+
+
+def delay_kappa(d: int) -> float:
+    """The aware law's fastest mode at the target when it declares a loop-delay bound of d
+    steps: KAPPA_FRACTION x delay_gain_limit(d) (KAPPA at d = 0)."""
+    return KAPPA_FRACTION * delay_gain_limit(d)
 _MIN_SQ_DIST = 1e-12
 
 

@@ -14,6 +14,7 @@ import numpy as np
 import yaml
 
 from . import funnel as fn
+from .channel import Channel, ceil_steps
 from .disturbance import Profile, parse_profile
 from .errors import ScenarioError
 from .formation import Formation, edge_vectors, rigidity_report
@@ -21,7 +22,7 @@ from .laws import LAWS, RobustParams
 
 METHODS = ("continuous", "sampled")
 TOP_KEYS = {"name", "description", "dimension", "agents", "radii", "target", "edges", "performance",
-            "controller", "disturbance", "leader", "simulation", "frame_seed"}
+            "controller", "disturbance", "leader", "simulation", "frame_seed", "channel"}
 
 
 @dataclass(frozen=True, eq=False)
@@ -47,6 +48,11 @@ class Scenario:
     method: str
     frame_seed: int | None
     source: str = ""
+    #: the delay of every measurement and command (core/channel.py); zero: none
+    channel: Channel = Channel()
+    #: the aware law's declared loop-delay bound in s (performance.delay_bound_ms): its loop
+    #: stays stable for any total delay (measurement + command) up to this
+    delay_bound_s: float = 0.0
 
     @property
     def n(self) -> int:
@@ -78,12 +84,18 @@ class Scenario:
         r_sij, r_cij = self.edge_radii()
         return fn.funnel_from_initial_errors(e0, self.formation.d, r_sij, r_cij, self.performance)
 
+    @property
+    def delay_bound_steps(self) -> int:
+        """The declared delay bound in whole control periods, rounded up."""
+        return ceil_steps(self.delay_bound_s, self.rate_hz)
+
     @cached_property
     def gain_cap_scale(self) -> float:
-        """c of the sampled-data-aware law's gain cap (laws.gain_cap_scale), from q* and the graph."""
-        from .laws import gain_cap_scale
+        """c of the sampled-data-aware law's gain cap (laws.gain_cap_scale), from q* and the graph,
+        with the fastest mode laws.delay_kappa(delay_bound_steps) (KAPPA without a delay bound)."""
+        from .laws import delay_kappa, gain_cap_scale
 
-        return gain_cap_scale(self.formation)
+        return gain_cap_scale(self.formation, delay_kappa(self.delay_bound_steps))
 
     def k_for(self, law: str | None = None) -> float:
         law = law or self.law
@@ -94,7 +106,8 @@ class Scenario:
         return self.disturbance.scaled(self.disturbance_scale)
 
     def with_overrides(self, *, law=None, disturbance_scale=None, method=None, rate_hz=None,
-                       duration=None, frame_seed=None) -> "Scenario":
+                       duration=None, frame_seed=None, channel: Channel | None = None,
+                       delay_bound_s=None) -> "Scenario":
         """A copy with command-line overrides, validated like the YAML fields they replace."""
         changes = {}
         if law is not None:
@@ -113,6 +126,12 @@ class Scenario:
             changes["duration"] = _finite(duration, "simulation.duration", positive=True)
         if frame_seed is not None:
             changes["frame_seed"] = _seed(frame_seed, "frame_seed")
+        if channel is not None:
+            if not isinstance(channel, Channel):
+                raise ScenarioError("channel", f"must be a Channel, got {type(channel).__name__}")
+            changes["channel"] = channel
+        if delay_bound_s is not None:
+            changes["delay_bound_s"] = _finite(delay_bound_s, "performance.delay_bound_ms", nonneg=True)
         out = dataclasses.replace(self, **changes)
         _check_steps(out)
         return out
@@ -163,6 +182,16 @@ def _check_steps(s: Scenario) -> None:
     if s.method == "sampled" and abs(n - round(n)) > 1e-9 * max(1.0, n):
         raise ScenarioError("simulation.duration",
                             f"duration x rate_hz must be a whole number of periods, got {n:.6g}")
+    if s.method == "sampled":
+        s.channel.whole_steps(s.rate_hz)  # the offline method delays by whole periods
+
+
+def _channel(data) -> Channel:
+    """The `channel:` section: delay_ms, jitter_ms (>= 0) and seed (a non-negative integer)."""
+    c = _mapping(data, "channel", {"delay_ms", "jitter_ms", "seed"})
+    return Channel(delay_s=_finite(c.get("delay_ms", 0.0), "channel.delay_ms", nonneg=True) / 1e3,
+                   jitter_s=_finite(c.get("jitter_ms", 0.0), "channel.jitter_ms", nonneg=True) / 1e3,
+                   seed=c.get("seed", 0))  # Channel checks the seed
 
 
 def _target(data, n, m) -> np.ndarray:
@@ -313,7 +342,7 @@ def scenario_from_dict(data, source: str = "", check_rigidity: bool = True) -> S
                                                  f"{init_rep.rank} < {init_rep.expected_rank}")
 
     perf_d = _mapping(data.get("performance"), "performance",
-                      {"mu", "mu_upper", "mu_lower", "rho0", "rho_inf", "a", "rc_rule"})
+                      {"mu", "mu_upper", "mu_lower", "rho0", "rho_inf", "a", "rc_rule", "delay_bound_ms"})
     perf = fn.PerformanceSpec(
         mu=_finite(perf_d.get("mu"), "performance.mu", positive=True),
         mu_upper=_finite(perf_d.get("mu_upper"), "performance.mu_upper", positive=True),
@@ -367,7 +396,9 @@ def scenario_from_dict(data, source: str = "", check_rigidity: bool = True) -> S
         leader=leader, v_d=v_d,
         duration=_finite(sim.get("duration"), "simulation.duration", positive=True),
         rate_hz=_finite(sim.get("rate_hz", 1000.0), "simulation.rate_hz", positive=True),
-        method=method, frame_seed=_seed(data.get("frame_seed"), "frame_seed"), source=source)
+        method=method, frame_seed=_seed(data.get("frame_seed"), "frame_seed"), source=source,
+        channel=_channel(data.get("channel")),
+        delay_bound_s=_finite(perf_d.get("delay_bound_ms", 0.0), "performance.delay_bound_ms", nonneg=True) / 1e3)
     _check_steps(s)
     _check_edges(s)
     return s

@@ -14,6 +14,9 @@ t_k = k dt for k = 0..N, N = round(duration * rate_hz):
   3. robust_conventional's D_hat advances by the exact solution of its linear ODE with the
      step-k input held.
 The ROS world node calls `plant_step` with the same arguments, so it reproduces this to rounding.
+With a channel delay (core/channel.py, docs/conventions.md "Channel delay"), step 1 uses each
+agent's own delayed snapshot q(t_{src_m[k, i]}) and step 2 the command that answered step
+src_c[k, i] (`_sampled_delayed`); the continuous method refuses a delay.
 """
 from __future__ import annotations
 
@@ -22,10 +25,13 @@ from dataclasses import dataclass, field
 
 import numpy as np
 from scipy.integrate import solve_ivp
+from scipy.sparse import csr_matrix
 
 from . import laws
+from .channel import newest_arrived
 from .controller import FormationController
 from .disturbance import Profile
+from .errors import ScenarioError
 from .scenario import Scenario
 
 RTOL = 1e-8
@@ -85,7 +91,12 @@ def leader_term(sc: Scenario, t: float) -> np.ndarray:
 
 def simulate(sc: Scenario) -> Trajectory:
     """Run the scenario with its law, method, rate, duration and disturbance scale."""
-    return _sampled(sc) if sc.method == "sampled" else _continuous(sc)
+    if sc.method == "sampled":
+        return _sampled(sc) if sc.channel.zero else _sampled_delayed(sc)
+    if not sc.channel.zero:
+        raise ScenarioError("channel", "the continuous method has no channel delay: use method sampled "
+                                       "(or a zero channel)")
+    return _continuous(sc)
 
 
 def _meta(sc: Scenario, steps: int, wall: float) -> dict:
@@ -131,6 +142,61 @@ def _sampled(sc: Scenario) -> Trajectory:
             raise FunnelExit(f"the {sc.law} law gave a non-finite command at t = {t[k]:.6g} s: the run "
                              f"diverged (min funnel margin {np.nanmin(view.margin):.3g})")
         q[k + 1] = plant_step(q[k], t[k], t[k + 1], u, dist)
+    wall = time.perf_counter() - t_start
+    return make_trajectory(sc, t, q, _meta(sc, n_steps, wall))
+
+
+def _sampled_delayed(sc: Scenario) -> Trajectory:
+    """`_sampled` under the channel's delays, exactly as the agents and the world apply them
+    (core/channel.py): agent i computes u from its own snapshot q(t_{src_m[k, i]}) (q(0) before
+    any sample has arrived) with its clock t_k, the world applies the command that answered
+    step src_c[k, i] (zero before any has arrived). The agents' snapshots differ, so the edge
+    (i, j) seen by i and by j may be from different samples: the law runs over the 2 l directed
+    edges (owner, other), each with its owner's snapshot."""
+    n, m, n_steps = sc.n, sc.m, sc.steps
+    ctrl = FormationController(sc, sc.law, sc.dt)  # the funnel (Algorithm 1 from q(0)), k, cap, rho
+    meas, cmd = sc.channel.step_delays(sc.rate_hz, n_steps, n)
+    snap = np.maximum(newest_arrived(meas), 0)  # sample 0 and the history are both q(0)
+    src_c = newest_arrived(cmd)
+    i, j = ctrl.edge_index
+    owner, other = np.concatenate([i, j]), np.concatenate([j, i])
+    l = len(i)  # noqa: E741
+    edge = np.concatenate([np.arange(l), np.arange(l)])
+    funnel = ctrl.funnel.select(edge)
+    d_sq = funnel.d * funnel.d
+    cap_weight = ctrl.cap_weight[edge]
+    to_owner = csr_matrix((np.ones(2 * l), (owner, np.arange(2 * l))), shape=(n, 2 * l))  # sums per owner
+    robust = sc.law == "robust_conventional"
+    dist = sc.scaled_disturbance()
+    t = np.array([sample_time(k, sc.rate_hz) for k in range(n_steps + 1)])
+    q = np.empty((n_steps + 1, n, m))
+    q[0] = sc.q0
+    u_hist = np.empty((n_steps + 1, n, m))  # u_hist[k]: the commands answering step k (world frame)
+    d_hat = np.zeros((n, m))
+    agents = np.arange(n)
+    t_start = time.perf_counter()
+    for k in range(n_steps):
+        s_e = snap[k, owner]
+        qtilde = q[s_e, owner] - q[s_e, other]  # q~_ij = q_i - q_j in the owner's snapshot
+        sq = np.einsum("ek,ek->e", qtilde, qtilde)
+        eta = sq - d_sq
+        if robust:
+            s_i = np.asarray(to_owner @ (eta[:, None] * qtilde))
+            u = laws.robust_command(s_i, d_hat, sc.robust)
+            d_hat = laws.robust_dhat_step(s_i, d_hat, sc.robust, t[k + 1] - t[k])
+        else:
+            rho = ctrl.rho(t[k])
+            g = laws.edge_gain(sc.law, eta, t[k], funnel, qtilde_sq=sq, k=ctrl.k, dt=ctrl.dt,
+                               cap_weight=cap_weight, rho=rho[edge] if np.ndim(rho) else rho)
+            u = -np.asarray(to_owner @ ((ctrl.k * g)[:, None] * qtilde))
+        u_hist[k] = u + leader_term(sc, t[k])
+        if not np.all(np.isfinite(u_hist[k])):
+            margin = np.nanmin(ctrl.command(t[k], q[k], d_hat)[1].margin)
+            raise FunnelExit(f"the {sc.law} law gave a non-finite command at t = {t[k]:.6g} s: the run "
+                             f"diverged (min funnel margin {margin:.3g})")
+        src = src_c[k]
+        applied = np.where((src >= 0)[:, None], u_hist[np.maximum(src, 0), agents], 0.0)
+        q[k + 1] = plant_step(q[k], t[k], t[k + 1], applied, dist)
     wall = time.perf_counter() - t_start
     return make_trajectory(sc, t, q, _meta(sc, n_steps, wall))
 
