@@ -5,7 +5,7 @@ VENV   := .venv
 PY     := $(VENV)/bin/python
 STAMP  := $(VENV)/.installed
 
-.PHONY: demo test venv clean
+.PHONY: demo test venv clean nftables
 
 venv: $(STAMP)
 
@@ -17,10 +17,20 @@ $(STAMP): requirements.txt ppc_formation_ros/setup.py ppc_formation_msgs_py/setu
 	$(PY) -c "import sysconfig, pathlib; pathlib.Path(sysconfig.get_paths()['purelib'], 'ppc_formation.pth').write_text('$(CURDIR)/ppc_formation_msgs_py\n$(CURDIR)/ppc_formation_ros\n')"
 	@touch $@
 
+# The emulated-hosts tests drop packets with nftables' `nft` (docs/multi_host.md): installed from
+# Debian's packages where we are root and it is missing; elsewhere those tests skip with the reason.
+nftables:
+	@if [ "$$(id -u)" = 0 ] && ! command -v nft >/dev/null 2>&1 && command -v apt-get >/dev/null 2>&1; then \
+	  echo "installing nftables (for --hosts --loss-pct)"; \
+	  apt-get install -y -qq nftables >/dev/null 2>&1 || \
+	  { apt-get update -qq >/dev/null 2>&1 && apt-get install -y -qq nftables >/dev/null 2>&1; } || \
+	  echo "could not install nftables: the packet-loss tests will skip"; \
+	fi
+
 demo: $(STAMP)
 	$(PY) scripts/demo.py
 
-test: $(STAMP)
+test: $(STAMP) nftables
 	$(PY) -m pytest
 
 clean:

@@ -1,6 +1,7 @@
 """Helpers for tests that run the real multi-process ROS system."""
 from __future__ import annotations
 
+import collections
 import functools
 from pathlib import Path
 
@@ -28,3 +29,23 @@ def ros_run(tmp_root: Path, config: str, mode: str = "lockstep", **overrides):
     key = tuple(sorted(overrides.items()))
     name = f"{Path(config).stem}_{mode}_" + "_".join(f"{k}{v}" for k, v in key)
     return _cached(config, mode, key, str(tmp_root / name))
+
+
+def expected_counts(n: int, steps: int) -> dict:
+    """Messages a complete recorded lockstep run of `steps` steps holds, per topic."""
+    c = {"/clock": steps + 1, "/world/poses": steps + 1}
+    for i in range(1, n + 1):
+        c.update({f"/agent_{i}/neighbors": steps, f"/agent_{i}/cmd_vel": steps, f"/agent_{i}/edges": steps})
+    return c
+
+
+def bag_counts(bag: Path) -> collections.Counter:
+    """Messages per topic, each deserialized by rosbags (an independent reader)."""
+    from rosbags.highlevel import AnyReader
+
+    counts = collections.Counter()
+    with AnyReader([bag]) as r:
+        for conn, _, raw in r.messages():
+            r.deserialize(raw, conn.msgtype)
+            counts[conn.topic] += 1
+    return counts

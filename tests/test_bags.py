@@ -14,6 +14,7 @@ import yaml
 
 from conftest import CONFIG, ROOT
 from ppc_formation_ros.core.metrics import SUMMARY_KEYS
+from ros_helpers import bag_counts, expected_counts
 
 pytestmark = pytest.mark.ros
 
@@ -32,13 +33,6 @@ def recorded(tmp_path_factory):
     res = run_formation(sc, "lockstep", out, plots=False, record=True)
     assert res.exit_code == 0, res.messages
     return sc, out, res.summary
-
-
-def expected_counts(n, steps):
-    c = {"/clock": steps + 1, "/world/poses": steps + 1}
-    for i in range(1, n + 1):
-        c.update({f"/agent_{i}/neighbors": steps, f"/agent_{i}/cmd_vel": steps, f"/agent_{i}/edges": steps})
-    return c
 
 
 def test_rosbags_reads_every_message_with_the_bags_own_schemas(recorded):
@@ -119,17 +113,6 @@ def _payloads(bag, topic_names):
     return per
 
 
-def _bag_counts(bag: Path):
-    from rosbags.highlevel import AnyReader
-
-    counts = collections.Counter()
-    with AnyReader([bag]) as r:
-        for conn, _, raw in r.messages():
-            r.deserialize(raw, conn.msgtype)
-            counts[conn.topic] += 1
-    return counts
-
-
 def test_sigint_to_the_launcher_leaves_a_complete_bag(tmp_path):
     out = tmp_path / "run"
     p = subprocess.Popen([sys.executable, str(ROOT / "scripts" / "run_formation.py"), str(CONFIG / "pentagon.yaml"),
@@ -144,7 +127,7 @@ def test_sigint_to_the_launcher_leaves_a_complete_bag(tmp_path):
     assert p.returncode == 130, text
     meta = yaml.safe_load((out / "bag" / "metadata.yaml").read_text())["rosbag2_bagfile_information"]
     in_meta = {t["topic_metadata"]["name"]: t["message_count"] for t in meta["topics_with_message_count"]}
-    counts = _bag_counts(out / "bag")
+    counts = bag_counts(out / "bag")
     assert {t: c for t, c in counts.items()} == {t: c for t, c in in_meta.items() if c}
     k = counts["/agent_1/neighbors"]
     assert k > 100
@@ -183,7 +166,7 @@ def test_sigkill_of_the_recorder_keeps_what_was_flushed(tmp_path):
     assert not (tmp_path / "run" / "bag" / "metadata.yaml").exists()
     n = reader.recover(mcap, tmp_path / "recovered").messages
     assert n > 1000
-    counts = _bag_counts(tmp_path / "recovered")
+    counts = bag_counts(tmp_path / "recovered")
     assert sum(counts.values()) == n and counts["/agent_1/cmd_vel"] > 100
 
 

@@ -9,6 +9,7 @@ import argparse
 import sys
 
 from .bag.validate import BagError
+from .core.channel import Channel
 from .core.errors import ScenarioError
 from .core.laws import LAWS
 from .core.scenario import METHODS, Scenario, load_scenario
@@ -31,14 +32,23 @@ def add_scenario_args(p: argparse.ArgumentParser, methods: bool = True) -> None:
         p.add_argument("--method", choices=METHODS, help="continuous (scipy LSODA) or sampled (ZOH)")
     p.add_argument("--rate", type=float, help="control rate in Hz (sampled) / output rate (continuous)")
     p.add_argument("--duration", type=float, help="simulated seconds")
+    p.add_argument("--delay-ms", type=float, help="modelled one-way delay of every measurement and command "
+                   "(sampled and ROS runs; default: the scenario's channel, docs/conventions.md)")
+    p.add_argument("--jitter-ms", type=float, help="seeded uniform jitter of that delay, +- ms")
+    p.add_argument("--channel-seed", type=int, help="seed of the jitter")
 
 
 def scenario_from_args(args) -> Scenario:
     """Load and validate; raises ScenarioError with a one-line message."""
     sc = load_scenario(args.config)
+    ch = sc.channel
+    delay, jitter, seed = (getattr(args, a, None) for a in ("delay_ms", "jitter_ms", "channel_seed"))
+    if (delay, jitter, seed) != (None, None, None):
+        ch = Channel(delay_s=ch.delay_s if delay is None else delay / 1e3,
+                     jitter_s=ch.jitter_s if jitter is None else jitter / 1e3, seed=ch.seed if seed is None else seed)
     return sc.with_overrides(law=args.controller, disturbance_scale=args.disturbance_scale,
                              method=getattr(args, "method", None), rate_hz=args.rate,
-                             duration=args.duration, frame_seed=getattr(args, "frame_seed", None))
+                             duration=args.duration, frame_seed=getattr(args, "frame_seed", None), channel=ch)
 
 
 def bad_input(err: Exception) -> int:

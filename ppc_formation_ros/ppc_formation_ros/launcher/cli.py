@@ -17,6 +17,7 @@ from pathlib import Path
 
 from .. import cli
 from . import discovery
+from .selection import Selection
 from .viewers import FOXGLOVE_DEFAULT_PORT
 
 
@@ -33,6 +34,7 @@ def _port(text: str) -> int:
 def main(argv=None) -> int:
     from rclpy.utilities import remove_ros_args
 
+    from .multi_host import HostsUnavailable
     from .run import EXIT_POLICIES, run_formation
 
     p = cli.ArgumentParser(prog="run_formation", description=__doc__,
@@ -56,20 +58,49 @@ def main(argv=None) -> int:
                    help="when an agent process exits: fail the run, let its robot stop, or restart it "
                         "(default: %(default)s; docs/reliability.md)")
     p.add_argument("--max-restarts", type=int, default=3, help="restarts per agent process (default: %(default)s)")
+    net = p.add_argument_group("across machines (docs/multi_host.md)")
+    net.add_argument("--nodes", metavar="PARTS",
+                     help="start only these parts here, e.g. world,leader,recorder or agents:1-3 (default: all); "
+                          "the others run on other machines with the same command and --domain-id")
+    net.add_argument("--domain-id", type=int, metavar="ID", help="ROS_DOMAIN_ID of a run that spans machines "
+                     "(default: a free one of this machine's, held for the run)")
+    net.add_argument("--discovery-server", metavar="HOST:PORT",
+                     help="find the other parts through this Fast DDS Discovery Server instead of --discovery")
+    net.add_argument("--hosts", type=int, default=0, metavar="K",
+                     help="run over K emulated hosts (network namespaces; needs root and `ip`): host 0 holds the "
+                          "world, the leader and the recorder, the agents are spread over hosts 1..K-1")
+    net.add_argument("--loss-pct", type=float, default=0.0, metavar="P",
+                     help="with --hosts: drop P %% of the UDP packets leaving each host (nftables; needs `nft`)")
     args = p.parse_args(remove_ros_args(sys.argv[1:] if argv is None else argv))
     if args.agents_per_process < 1:
         p.error("--agents-per-process must be >= 1")
     if args.max_restarts < 0:
         p.error("--max-restarts must be >= 0")
+    if args.domain_id is not None and not 0 <= args.domain_id <= 232:
+        p.error("--domain-id must be in 0..232")
+    if args.hosts and args.hosts < 2:
+        p.error("--hosts needs at least 2 hosts (the world's and one for agents)")
+    if args.loss_pct and not args.hosts:
+        p.error("--loss-pct needs --hosts (the loss is applied on the emulated hosts' links)")
+    if not 0.0 <= args.loss_pct < 100.0:
+        p.error("--loss-pct must be in [0, 100)")
     sc = cli.scenario_from_args(args).with_overrides(method="sampled")
+    try:
+        nodes = Selection.parse(args.nodes, sc.n) if args.nodes else None
+    except ValueError as err:
+        p.error(str(err))
     if args.foxglove is not None:
         print(f"Foxglove: open ws://127.0.0.1:{args.foxglove} in the Foxglove app (layout: config/foxglove_layout.json)",
               flush=True)
-    res = run_formation(sc, args.mode, Path(args.out), plots=not args.no_plots, timeout_s=args.timeout,
-                        record=not args.no_record, foxglove_port=args.foxglove, discovery_mode=args.discovery,
-                        agents_per_process=args.agents_per_process, on_agent_exit=args.on_agent_exit,
-                        max_restarts=args.max_restarts)
-    if res.summary:
+    try:
+        res = run_formation(sc, args.mode, Path(args.out), plots=not args.no_plots, timeout_s=args.timeout,
+                            record=not args.no_record, foxglove_port=args.foxglove, discovery_mode=args.discovery,
+                            agents_per_process=args.agents_per_process, on_agent_exit=args.on_agent_exit,
+                            max_restarts=args.max_restarts, nodes=nodes, domain_id=args.domain_id,
+                            discovery_server=args.discovery_server, hosts=args.hosts, loss_pct=args.loss_pct)
+    except (ValueError, HostsUnavailable) as err:
+        return cli.bad_input(err)
+    if res.summary and not args.hosts:  # with --hosts, host 0's launcher printed these lines
         s = res.summary
         lat = (f", latency p50 {s['latency_p50_ms']:.3f} ms / p99 {s['latency_p99_ms']:.3f} ms"
                if "latency_p50_ms" in s else "")
@@ -77,8 +108,14 @@ def main(argv=None) -> int:
               f"in {s['wall_time_s']:.2f} s (real-time factor {s['real_time_factor']:.2f}): final shape error "
               f"{s['final_shape_error']:.3g}, min funnel margin {s['min_funnel_margin']:.3g}{lat}")
         print(f"wrote {args.out}/summary.json, {args.out}/trajectory.npz" + ("" if args.no_plots else f", {args.out}/plots/"))
+    elif nodes is not None and not nodes.world and res.exit_code == 0:
+        print(f"this machine's part of the run ({nodes.text()}) is done; the world's machine writes the summary")
     return res.exit_code
 
 
 def entry_point() -> None:
     cli.run_main(main)
+
+
+if __name__ == "__main__":
+    entry_point()

@@ -23,7 +23,31 @@ from .processes import die_with_parent
 
 #: Participants (processes) that LOCALHOST discovery is sure to connect on one host.
 LOCALHOST_MAX_PROCESSES = 32
-MODES = ("auto", "localhost", "server")
+MODES = ("auto", "localhost", "server", "subnet")
+
+#: Fast DDS reliability timing for runs over a network (docs/multi_host.md): a lost packet
+#: is resent after the writer's next heartbeat, 3 s by default, which stalls a lockstep run
+#: for seconds per loss. Loaded as the default profiles (FASTRTPS_DEFAULT_PROFILES_FILE);
+#: the rmw takes the timing from them without RMW_FASTRTPS_USE_QOS_FROM_XML.
+HEARTBEAT_PERIOD_NS = 5_000_000
+PROFILES_XML = f"""<?xml version="1.0" encoding="UTF-8" ?>
+<dds xmlns="http://www.eprosima.com/XMLSchemas/fastRTPS_Profiles">
+  <profiles>
+    <data_writer profile_name="ppc_formation_writer" is_default_profile="true">
+      <times>
+        <initialHeartbeatDelay><sec>0</sec><nanosec>1000000</nanosec></initialHeartbeatDelay>
+        <heartbeatPeriod><sec>0</sec><nanosec>{HEARTBEAT_PERIOD_NS}</nanosec></heartbeatPeriod>
+        <nackResponseDelay><sec>0</sec><nanosec>0</nanosec></nackResponseDelay>
+      </times>
+    </data_writer>
+    <data_reader profile_name="ppc_formation_reader" is_default_profile="true">
+      <times>
+        <heartbeatResponseDelay><sec>0</sec><nanosec>0</nanosec></heartbeatResponseDelay>
+      </times>
+    </data_reader>
+  </profiles>
+</dds>
+"""
 
 
 def choose(mode: str, processes: int) -> str:
@@ -32,7 +56,30 @@ def choose(mode: str, processes: int) -> str:
         raise ValueError(f"discovery: must be one of {list(MODES)}, got {mode!r}")
     if mode == "auto":
         return "server" if processes > LOCALHOST_MAX_PROCESSES else "localhost"
+    if mode == "subnet" and processes > 0:
+        return "subnet"
     return mode
+
+
+def network_env(env: dict, profiles: Path, server: str | None = None) -> dict:
+    """The environment of a launch whose parts meet over a network: SUBNET discovery (or the
+    given Discovery Server, HOST:PORT), and the reliability timing above (written to
+    `profiles`)."""
+    profiles.parent.mkdir(parents=True, exist_ok=True)
+    profiles.write_text(PROFILES_XML)
+    out = dict(env, FASTRTPS_DEFAULT_PROFILES_FILE=str(profiles))
+    if server:
+        out["ROS_DISCOVERY_SERVER"] = server
+        out.pop("ROS_AUTOMATIC_DISCOVERY_RANGE", None)
+    else:
+        out["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "SUBNET"
+    return out
+
+
+def super_client(env: dict) -> dict:
+    """The environment of a node that must see the whole graph: with a Discovery Server, a
+    super client; otherwise unchanged."""
+    return dict(env, ROS_SUPER_CLIENT="TRUE") if env.get("ROS_DISCOVERY_SERVER") else env
 
 
 def server_executable() -> str:

@@ -85,6 +85,8 @@ def write_parameters(sc: Scenario, mode: str, out: Path, world_output: Path, ext
             "clock_rate_hz": clock_rate, "command_timeout": stale_periods * sc.dt,
             "start_timeout": start_timeout(processes or sc.n + 2),
             "on_agent_loss": "zero" if on_agent_exit == "stop" else "wait",
+            "channel_delay_s": float(sc.channel.delay_s), "channel_jitter_s": float(sc.channel.jitter_s),
+            "channel_seed": int(sc.channel.seed),
             "stats_file": str(stats / "world.json")}},
     }
     if record_to is not None:
@@ -100,7 +102,8 @@ def write_parameters(sc: Scenario, mode: str, out: Path, world_output: Path, ext
         p.update(state_file=str(out / "state" / f"agent_{i}.json"), stats_file=str(stats / f"agent_{i}.json"),
                  measurement_timeout=stale_periods * sc.dt if mode == "realtime" else 0.0,
                  stamp_lead=2.0 * clock_period + sc.dt, cmd_subscribers=1 + int(record_to is not None),
-                 edges_subscribers=int(record_to is not None))
+                 edges_subscribers=int(record_to is not None), final_stamp_ns=time_to_ns((sc.steps - 1) / sc.rate_hz),
+                 end_stamp_ns=time_to_ns(sc.steps / sc.rate_hz))
         params[f"{topics.agent_namespace(i)}/agent"] = {"ros__parameters": p}
     path = out / "params.yaml"
     path.write_text(yaml.safe_dump(params, sort_keys=False))

@@ -45,6 +45,11 @@ def start_process(name, module, ros_args, env, logs: Path, stdout=None, script: 
     return _popen(name, cmd, env, logs / f"{name}.log", stdout, agents)
 
 
+def start_command(name, cmd, env, log: Path, stdout=None) -> Proc:
+    """Start any command the same way (its own session, dying with the launcher)."""
+    return _popen(name, list(cmd), env, log, stdout, ())
+
+
 def restart(p: Proc) -> Proc:
     """The same command and environment again, appending to the same log."""
     with open(p.log, "a") as fh:

@@ -21,6 +21,7 @@ truth with the same code as the offline simulator.
 """
 from __future__ import annotations
 
+import contextlib
 import json
 import shutil
 import sys
@@ -40,6 +41,7 @@ from . import discovery
 from .environment import isolated_env, unique_domain
 from .parameters import start_timeout, write_parameters
 from .processes import restart, start_process, stop_all, tail
+from .selection import Selection
 from .viewers import start_viewers
 
 EXIT_POLICIES = ("fail", "stop", "restart")
@@ -61,7 +63,9 @@ def agent_groups(n: int, per_process: int) -> list[list[int]]:
 def run_formation(sc: Scenario, mode: str, out: Path, plots: bool = True, extra_processes=(),
                   timeout_s: float | None = None, report=print, record: bool = False, discovery_mode: str = "auto",
                   agents_per_process: int = 1, on_agent_exit: str = "fail", max_restarts: int = 3,
-                  side_processes=(), foxglove_port: int | None = None, stale_periods: float = 3.0) -> RunResult:
+                  side_processes=(), foxglove_port: int | None = None, stale_periods: float = 3.0,
+                  nodes: Selection | None = None, domain_id: int | None = None,
+                  discovery_server: str | None = None, hosts: int = 0, loss_pct: float = 0.0) -> RunResult:
     """Run the multi-process system. `extra_processes` are callables (env, logs) -> Proc started
     with the nodes: recorders or probes that subscribe to every world topic (/clock,
     /world/poses and every /agent_<i>/neighbors); the world holds back the first step until
@@ -70,7 +74,27 @@ def run_formation(sc: Scenario, mode: str, out: Path, plots: bool = True, extra_
     DIR/bag/. With `record` or `foxglove_port`, the markers node draws the formation on
     /formation/markers; `foxglove_port` streams every topic over the Foxglove WebSocket protocol
     (viewers.py). In real time, a command or measurement older than `stale_periods` control
-    periods is stale (docs/reliability.md)."""
+    periods is stale (docs/reliability.md).
+
+    Across machines (docs/multi_host.md): `nodes` starts only that part of the system here, on
+    `domain_id` (the same on every machine), finding the other parts by `discovery_mode`
+    'subnet' or through `discovery_server` (HOST:PORT); without the world, it runs until its
+    agents have answered the last step. `hosts` = K runs the system over K emulated hosts
+    (network namespaces, hosts.py), each a partial launch, with `loss_pct` % of the UDP packets
+    leaving each host dropped."""
+    if hosts:
+        from .multi_host import run_on_hosts
+
+        if extra_processes or side_processes or foxglove_port is not None or nodes is not None:
+            raise ValueError("--hosts runs the whole system itself: it takes no --nodes, --foxglove or probes")
+        return run_on_hosts(sc, mode, out, hosts, loss_pct, plots=plots, timeout_s=timeout_s, report=report,
+                            record=record, agents_per_process=agents_per_process, on_agent_exit=on_agent_exit,
+                            max_restarts=max_restarts)
+    if loss_pct:
+        raise ValueError("--loss-pct needs --hosts (loss is real: it is applied on the emulated hosts' links)")
+    sel = nodes if nodes is not None else Selection.everything(sc.n)
+    if not sel.is_everything(sc.n) and domain_id is None:
+        raise ValueError("a partial launch (--nodes) needs --domain-id, the same on every machine of the run")
     markers = record or foxglove_port is not None
     if on_agent_exit not in EXIT_POLICIES:
         raise ValueError(f"on_agent_exit: must be one of {list(EXIT_POLICIES)}, got {on_agent_exit!r}")
@@ -93,12 +117,19 @@ def run_formation(sc: Scenario, mode: str, out: Path, plots: bool = True, extra_
         say(line)
     groups = agent_groups(sc.n, agents_per_process)
     n_procs = (len(groups) + 1 + (sc.leader is not None) + int(record) + len(extra_processes) + len(side_processes)
-               + int(markers) + int(foxglove_port is not None))
-    how = discovery.choose(discovery_mode, n_procs)
+               + int(markers) + int(foxglove_port is not None))  # of the whole run, on every machine
+    how = "external server" if discovery_server else discovery.choose(discovery_mode, n_procs)
+    local_groups = [g for g in groups if set(g) <= sel.agents]
+    if sum(map(len, local_groups)) != len(sel.agents):
+        raise ValueError(f"--nodes: agents {sorted(sel.agents)} split a group of --agents-per-process "
+                         f"{agents_per_process}; select whole groups")
     restarts = np.zeros(sc.n, dtype=int)
     interrupted = False
-    with unique_domain() as domain:
+    with contextlib.ExitStack() as stack:
+        domain = domain_id if domain_id is not None else stack.enter_context(unique_domain())
         env = isolated_env(domain)
+        if how in ("subnet", "external server"):
+            env = discovery.network_env(env, out / "fastdds_profiles.xml", server=discovery_server)
         server = None
         bag_dir = out / "bag"
         if record and bag_dir.exists():
@@ -114,8 +145,8 @@ def run_formation(sc: Scenario, mode: str, out: Path, plots: bool = True, extra_
                 say(f"discovery: a Fast DDS Discovery Server on {server.address} for {n_procs} processes "
                     f"(LOCALHOST holds {discovery.LOCALHOST_MAX_PROCESSES}); its log is {server.log}")
             agent_env = server.client_env(env) if server else env
-            tool_env = server.client_env(env, super_client=True) if server else env  # they see the whole graph
-            for group in groups:
+            tool_env = server.client_env(env, super_client=True) if server else discovery.super_client(env)
+            for group in local_groups:
                 if len(group) == 1:
                     procs.append(start_process(f"agent_{group[0]}", "ppc_formation_ros.nodes.agent",
                                                ["-r", f"__ns:={topics.agent_namespace(group[0])}", *common],
@@ -124,26 +155,40 @@ def run_formation(sc: Scenario, mode: str, out: Path, plots: bool = True, extra_
                     procs.append(start_process(f"agents_{group[0]}-{group[-1]}", "ppc_formation_ros.nodes.agent",
                                                common, agent_env, logs, agents=group,
                                                extra_args=["--agents", ",".join(map(str, group))]))
-            if sc.leader is not None:
+            if sc.leader is not None and sel.leader:
                 procs.append(start_process("leader", "ppc_formation_ros.nodes.leader", common, agent_env, logs))
             for factory in (*extra_processes, *side_processes):
                 procs.append(factory(tool_env, logs))
-            procs += start_viewers(start_process, common, tool_env, logs, markers, foxglove_port)
-            recorder = None
-            if record:
+            if sel.viewers:
+                procs += start_viewers(start_process, common, tool_env, logs, markers, foxglove_port)
+            recorder = world = None
+            if record and sel.recorder:
                 recorder = start_process("recorder", "ppc_formation_ros.nodes.recorder", common, tool_env, logs)
                 procs.append(recorder)
-            world = start_process("world", "ppc_formation_ros.nodes.world", common, tool_env, logs, stdout=sys.stdout)
-            procs.append(world)
-            say(f"started {len(procs)} processes ({len(groups)} for {sc.n} agents) on ROS_DOMAIN_ID {domain} "
-                f"({mode}, {sc.rate_hz:g} Hz, {sc.duration:g} s, discovery {how}); logs in {logs}")
+            if sel.world:
+                world = start_process("world", "ppc_formation_ros.nodes.world", common, tool_env, logs,
+                                      stdout=sys.stdout)
+                procs.append(world)
+            here = "" if sel.is_everything(sc.n) else f" (--nodes {sel.text()} of the run)"
+            say(f"started {len(procs)} processes ({len(local_groups)} for {len(sel.agents)} of {sc.n} agents){here} "
+                f"on ROS_DOMAIN_ID {domain} ({mode}, {sc.rate_hz:g} Hz, {sc.duration:g} s, discovery {how}); "
+                f"logs in {logs}")
             limit = timeout_s if timeout_s is not None else (start_timeout(n_procs) + 60.0
                                                              + 20.0 * sc.duration * max(1.0, sc.rate_hz / 1000.0))
             gone = set()
-            while world.returncode is None:
+
+            def running() -> bool:
+                if world is not None:
+                    return world.returncode is None
+                return any(p.returncode is None and id(p) not in gone for p in procs)  # until our agents end
+
+            while running():
                 failed = False
                 for idx, p in enumerate(procs):
                     if p is world or p.returncode is None or id(p) in gone:
+                        continue
+                    if p.agents and p.returncode == 0:  # it answered the last step: done
+                        gone.add(id(p))
                         continue
                     if not p.agents:
                         if p.returncode != 0:
@@ -173,10 +218,10 @@ def run_formation(sc: Scenario, mode: str, out: Path, plots: bool = True, extra_
                     result.exit_code = 1
                     break
                 time.sleep(POLL_S)
-            if world.returncode not in (None, 0):  # reported now, before the others are stopped
+            if world is not None and world.returncode not in (None, 0):  # reported now, before the others stop
                 say(f"world failed with exit code {world.returncode}:\n{tail(world.log)}")
                 result.exit_code = 1
-            if recorder is not None and world.returncode == 0:
+            if recorder is not None and (world is None or world.returncode == 0):
                 deadline = time.monotonic() + 60.0  # the recorder drains its queues and stops by itself
                 while recorder.returncode is None and time.monotonic() < deadline:
                     time.sleep(POLL_S)
@@ -199,29 +244,38 @@ def run_formation(sc: Scenario, mode: str, out: Path, plots: bool = True, extra_
             # the run's data is complete, so that alone does not fail it
     if interrupted:
         result.exit_code = 130
+    (logs / "stats").mkdir(exist_ok=True)
+    (logs / "stats" / "launcher.json").write_text(json.dumps({"agent_restarts": restarts.tolist()}))
+    if not sel.world:
+        return result  # the world's machine writes the summary
     if world_out.exists():
         result.summary = s = write_live_run(sc, world_out, out, plots, restarts)
-        if not s["complete"]:
-            say(f"the run stopped at t = {s['duration_s']:g} s of {sc.duration:g} s: wrote the summary and "
-                f"trajectory of the {s['steps']} steps done")
-        if s["funnel_exit_events"]:
-            say(f"funnel: {s['funnel_exit_events']} exit events; {s['funnel_violation_samples']} of {s['steps'] + 1} "
-                f"samples had an edge outside its bounds (min margin {s['min_funnel_margin']:.3g}); the agents "
-                f"reported each exit on /diagnostics and in their logs")
-        if s["dropped_messages"]:
-            say(f"dropped invalid messages: {s['dropped_messages']} (reported on /diagnostics and in the logs)")
-        if any(s["stale_command_steps"]):
-            say(f"steps with a stale or absent command (velocity zero), per agent: {s['stale_command_steps']}")
+        report_summary(s, sc, say)
     elif result.exit_code == 0:
         say("the world finished without writing its output")
         result.exit_code = 1
     return result
 
 
-def collect_stats(logs: Path) -> dict:
+def report_summary(s: dict, sc: Scenario, say) -> None:
+    """The lines a finished run adds about its faults."""
+    if not s["complete"]:
+        say(f"the run stopped at t = {s['duration_s']:g} s of {sc.duration:g} s: wrote the summary and "
+            f"trajectory of the {s['steps']} steps done")
+    if s["funnel_exit_events"]:
+        say(f"funnel: {s['funnel_exit_events']} exit events; {s['funnel_violation_samples']} of {s['steps'] + 1} "
+            f"samples had an edge outside its bounds (min margin {s['min_funnel_margin']:.3g}); the agents "
+            f"reported each exit on /diagnostics and in their logs")
+    if s["dropped_messages"]:
+        say(f"dropped invalid messages: {s['dropped_messages']} (reported on /diagnostics and in the logs)")
+    if any(s["stale_command_steps"]):
+        say(f"steps with a stale or absent command (velocity zero), per agent: {s['stale_command_steps']}")
+
+
+def collect_stats(*logs: Path) -> dict:
     """The nodes' drop counts (logs/stats/*.json, written at shutdown), added up per reason."""
     dropped: dict[str, int] = {}
-    for path in sorted((logs / "stats").glob("*.json")):
+    for path in sorted(p for d in logs for p in (d / "stats").glob("*.json")):
         try:
             stats = json.loads(path.read_text())
         except (OSError, ValueError):
@@ -231,9 +285,11 @@ def collect_stats(logs: Path) -> dict:
     return dropped
 
 
-def write_live_run(sc: Scenario, world_npz: Path, out: Path, plots: bool, restarts=None) -> dict:
+def write_live_run(sc: Scenario, world_npz: Path, out: Path, plots: bool, restarts=None, more_logs=(),
+                   extra_summary: dict | None = None) -> dict:
     """summary.json and trajectory.npz from the world's ground truth, as the offline simulator
-    writes them (the same `make_trajectory` and `summarize`), plus the run's fault counts."""
+    writes them (the same `make_trajectory` and `summarize`), plus the run's fault counts (from
+    out/logs and `more_logs`, the other hosts' log folders)."""
     z = np.load(world_npz)
     t = z["t"]
     meta = dict(scenario=sc.name, controller=sc.law, method="sampled", rate_hz=sc.rate_hz,
@@ -246,7 +302,8 @@ def write_live_run(sc: Scenario, world_npz: Path, out: Path, plots: bool, restar
         lat = lat[np.isfinite(lat)]
         extra = dict(latency_p50_ms=float(np.percentile(lat, 50)) if lat.size else None,
                      latency_p99_ms=float(np.percentile(lat, 99)) if lat.size else None)
-    extra.update(complete=not bool(z["partial"]), dropped_messages=collect_stats(out / "logs"),
+    extra.update(complete=not bool(z["partial"]), dropped_messages=collect_stats(out / "logs", *more_logs),
                  stale_command_steps=[int(x) for x in z["stale_command_steps"]],
-                 agent_restarts=[int(x) for x in (restarts if restarts is not None else np.zeros(sc.n))])
+                 agent_restarts=[int(x) for x in (restarts if restarts is not None else np.zeros(sc.n))],
+                 **(extra_summary or {}))
     return write_run(traj, out, extra=extra, plots=plots)

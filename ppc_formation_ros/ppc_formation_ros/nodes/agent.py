@@ -17,6 +17,7 @@ import numpy as np
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from geometry_msgs.msg import TwistStamped
 from rclpy.clock import Clock, ClockType
+from rclpy.duration import Duration
 from sensor_msgs.msg import PointCloud2
 
 from ppc_formation_msgs_py import convert, frames, qos, raw, topics
@@ -51,6 +52,10 @@ class AgentNode(PPCNode):
                                   "publisher must have before the first command", min_value=0)
         lead = declare(self, "stamp_lead", 0.05, "s of sim time a measurement's stamp may be ahead of this node's "
                        "clock (/clock is published at a finite rate)", min_value=0.0)
+        self.final_ns = declare(self, "final_stamp_ns", 0, "the stamp of the run's last step: once it has answered "
+                                "it (and every reader acknowledged), the agent exits 0 (0: never)", min_value=0)
+        self.end_ns = declare(self, "end_stamp_ns", 0, "sim time of the run's end: an agent whose clock reaches it "
+                              "exits 0 even if it missed the last step (0: never)", min_value=0)
         reject_changes(self)
         self.lead_ns = convert.time_to_ns(lead)
         self.rate_hz = 1.0 / self.spec.dt if self.spec.dt > 0 else 0.0
@@ -82,6 +87,8 @@ class AgentNode(PPCNode):
         self._release_timer = self.create_timer(0.005, self._release_held, clock=steady)
         if self.meas_timeout > 0 and self.spec.dt > 0:
             self.create_timer(self.spec.dt, self._check_stale, clock=steady)
+        if self.end_ns > 0:
+            self.create_timer(0.2, self._check_end, clock=steady)
         resumed = self._load_funnel()
         self.get_logger().info(
             f"agent {i}: neighbours {list(self.spec.neighbors)}, law {self.spec.law}, "
@@ -267,6 +274,24 @@ class AgentNode(PPCNode):
         if np.any(outside != self._outside):
             self._report(convert.ns_to_stamp(ns), t, view)
             self._outside = outside
+        if ns == self.final_ns:
+            self._end(f"answered the last step (t = {t:g} s)")
+
+    # ---------------------------------------------------------------------- the run's end
+    def _check_end(self) -> None:
+        if self.get_clock().now().nanoseconds >= self.end_ns:
+            self._end("the run's clock reached its end")
+
+    def _end(self, why: str) -> None:
+        """Exit 0 once every reader has what we published: on a machine of its own an agent
+        has no launcher-side world to wait for (docs/multi_host.md)."""
+        if self.done.done():
+            return
+        for pub in (self.cmd_pub, self.edges_pub):
+            if pub is not None and not pub.wait_for_all_acked(Duration(seconds=10)):
+                self.get_logger().warning(f"{pub.topic_name}: not every sample was acknowledged within 10 s")
+        self.get_logger().info(f"done: {why}")
+        self._finish(0)
 
     # ---------------------------------------------------------------------- funnel state
     def _save_funnel(self) -> None:

@@ -31,8 +31,8 @@ def run_node(factory, args=None) -> int:
 
 def run_nodes(factories, args=None) -> int:
     """Several nodes in one process and one executor (agents grouped per process): spin until
-    any node's `done` completes (a node that finishes or fails ends the process) or the process
-    is interrupted. Returns the exit code of the first node that finished."""
+    every node's `done` completes with 0, or any with an error, or the process is interrupted.
+    Returns 0, or the code of the first node that failed."""
     faulthandler.register(signal.SIGUSR1, all_threads=True)  # `kill -USR1` dumps every stack to stderr
     rclpy.init(args=args)
     nodes = []
@@ -44,7 +44,7 @@ def run_nodes(factories, args=None) -> int:
         executor = EventsExecutor()
         for node in nodes:
             executor.add_node(node)
-        done = nodes[0].done if len(nodes) == 1 else _first_of([n.done for n in nodes])
+        done = nodes[0].done if len(nodes) == 1 else _all_or_failure([n.done for n in nodes])
         # rclpy 7.1.6's EventsExecutor.spin_until_future_complete(f) with no timeout never
         # returns and never runs a callback (measured); with a timeout it works.
         while not done.done():
@@ -80,9 +80,19 @@ def run_nodes(factories, args=None) -> int:
     return code
 
 
-def _first_of(futures) -> Future:
-    """A Future done with the result of whichever of `futures` completes first."""
-    first = Future()
+def _all_or_failure(futures) -> Future:
+    """A Future done with 0 once every one of `futures` is done with 0, or with the first
+    non-zero result."""
+    out = Future()
+
+    def check(g):
+        if out.done():
+            return
+        if g.result() != 0:
+            out.set_result(g.result())
+        elif all(f.done() for f in futures):
+            out.set_result(0)
+
     for f in futures:
-        f.add_done_callback(lambda g: first.done() or first.set_result(g.result()))
-    return first
+        f.add_done_callback(check)
+    return out

@@ -27,6 +27,7 @@ velocity is zero from then on and the others go on.
 """
 from __future__ import annotations
 
+import heapq
 import sys
 import time
 
@@ -40,6 +41,7 @@ from sensor_msgs.msg import PointCloud2
 
 from ppc_formation_msgs_py import convert, frames, qos, raw, topics
 
+from ..core.channel import Channel, newest_arrived
 from ..core.errors import ScenarioError
 from ..core.feasibility import analyze
 from ..core.rotations import draw_rotations
@@ -52,6 +54,7 @@ from .spin import NodeFailed, run_node
 MODES = ("lockstep", "realtime")
 REJOIN_CHECK_S = 0.25  # lockstep: a step waited for this long is checked for a restarted agent
 LOSS_POLICIES = ("wait", "zero")
+DELIVERY_POLL_S = 0.0005  # real time with a modelled delay: how often held messages are checked
 
 
 class WorldNode(PPCNode):
@@ -82,6 +85,10 @@ class WorldNode(PPCNode):
                                "(it may be restarted), or 'zero' its velocity after agent_loss_timeout and go on")
         self.loss_timeout = declare(self, "agent_loss_timeout", 2.0, "lockstep, on_agent_loss 'zero': s (wall) "
                                     "without an answer before an agent is taken as stopped", min_value=0.0)
+        delay = declare(self, "channel_delay_s", -1.0, "modelled one-way delay of each measurement and command "
+                        "(< 0: the scenario's channel)")
+        jitter = declare(self, "channel_jitter_s", -1.0, "its seeded uniform jitter, +- s (< 0: the scenario's)")
+        ch_seed = declare(self, "channel_seed", -1, "seed of the jitter (< 0: the scenario's)")
         reject_changes(self)
         if self.mode not in MODES:
             raise NodeFailed(f"mode: must be one of {list(MODES)}, got {self.mode!r}", code=2)
@@ -92,6 +99,11 @@ class WorldNode(PPCNode):
             sc = sc.with_overrides(method="sampled", rate_hz=rate or None, duration=duration or None,
                                    disturbance_scale=scale if scale >= 0 else None,
                                    frame_seed=seed if seed >= 0 else None)
+            ch = sc.channel
+            sc = sc.with_overrides(channel=Channel(delay_s=delay if delay >= 0 else ch.delay_s,
+                                                   jitter_s=jitter if jitter >= 0 else ch.jitter_s,
+                                                   seed=ch_seed if ch_seed >= 0 else ch.seed))
+            self._init_channel(sc)
         except ScenarioError as err:
             raise NodeFailed(str(err), code=2) from None
         self.sc = sc
@@ -152,6 +164,52 @@ class WorldNode(PPCNode):
             f"({self.n_steps} steps), frames {'identity' if sc.frame_seed is None else f'seed {sc.frame_seed}'}, "
             f"disturbance x{sc.disturbance_scale:g}")
 
+    # ------------------------------------------------------------------------ channel delay
+    def _init_channel(self, sc) -> None:
+        """The modelled delay (core/channel.py, docs/conventions.md "Channel delay"). Lockstep:
+        whole steps, the offline `sampled` method's own arrays, so it stays an exact oracle;
+        real time: each message held for its own delay in wall time."""
+        ch = sc.channel
+        self.delayed = not ch.zero
+        if not self.delayed:
+            return
+        n = sc.n
+        if self.mode == "lockstep":
+            meas, cmd = ch.step_delays(sc.rate_hz, sc.steps, n)
+            self.meas_src = np.maximum(newest_arrived(meas), 0)  # < 0: the history, q(0) at rest
+            self.cmd_src = newest_arrived(cmd)  # < 0: no command yet, velocity zero
+            self.u_hist = np.zeros((sc.steps + 1, n, sc.m))
+        else:
+            self.meas_wait, self.cmd_wait = ch.wall_delays(sc.steps, n)
+            self._meas_queue = []  # heap of (release wall time, step, agent, bytes)
+            self._cmd_queue = []  # heap of (active wall time, step, agent, world-frame command)
+            self._released = np.full(n, -1)
+            self.overtaken = 0
+
+    def _deliver(self) -> None:
+        """Real time, with delay: publish every measurement whose delay has passed; one that a
+        newer measurement overtook is discarded (latest wins, as in the offline model)."""
+        now = time.perf_counter()
+        q = self._meas_queue
+        while q and q[0][0] <= now:
+            _, k, a, data = heapq.heappop(q)
+            if k < self._released[a]:
+                self.overtaken += 1
+                continue
+            self._released[a] = k
+            self.meas_pubs[a].publish(data)
+
+    def _activate_commands(self) -> None:
+        """Real time, with delay: a command takes effect once its delay has passed, the newest
+        (by the step it answers) winning."""
+        now = time.perf_counter()
+        q = self._cmd_queue
+        while q and q[0][0] <= now:
+            _, k, a, u = heapq.heappop(q)
+            if k > self.cmd_step[a]:
+                self.u[a] = u
+                self.cmd_step[a] = k
+
     # ------------------------------------------------------------------------------ start-up
     def _unmatched(self) -> list[str]:
         """Endpoints not matched yet. Each of our publishers must have its matched subscriptions:
@@ -184,6 +242,8 @@ class WorldNode(PPCNode):
             self._publish_step(0)
             if self.mode == "realtime":
                 self._tick_timer = self.create_timer(self.sc.dt, self._tick, clock=self._steady)
+                if self.delayed:
+                    self.create_timer(DELIVERY_POLL_S, self._deliver, clock=self._steady)
         elif time.monotonic() - self._t_created > self.start_timeout:
             shown = ", ".join(missing[:12]) + (f" and {len(missing) - 12} more" if len(missing) > 12 else "")
             self._fail(f"timed out after {self.start_timeout:g} s waiting for endpoints to match: {shown}. Likely "
@@ -202,8 +262,16 @@ class WorldNode(PPCNode):
         self.sent_wall[k] = time.perf_counter()
         if k == self.n_steps:
             return
-        rel = self._measurements(q)
         sl = self._slices
+        if self.delayed and self.mode == "lockstep":
+            rel = self._measurements_from(self.meas_src[k])
+        else:
+            rel = self._measurements(q)
+        if self.delayed and self.mode == "realtime":
+            now = self.sent_wall[k]
+            for a, codec in enumerate(self.meas_codecs):
+                heapq.heappush(self._meas_queue, (now + self.meas_wait[k, a], k, a, codec.encode(ns, rel[sl[a]:sl[a + 1]])))
+            return self._deliver()
         for a, (pub, codec) in enumerate(zip(self.meas_pubs, self.meas_codecs)):
             pub.publish(codec.encode(ns, rel[sl[a]:sl[a + 1]]))
 
@@ -212,11 +280,21 @@ class WorldNode(PPCNode):
         local_measurements, for all agents in one product)."""
         return np.einsum("ek,ekc->ec", q[self._other] - q[self._owner], self._rot_owner)
 
+    def _measurements_from(self, src: np.ndarray) -> np.ndarray:
+        """The same, agent i's rows taken from the positions of step src[i] (lockstep delay)."""
+        s = src[self._owner]
+        return np.einsum("ek,ekc->ec", self.q[s, self._other] - self.q[s, self._owner], self._rot_owner)
+
     def _advance(self) -> None:
         """q_{k+1} from q_k and the held commands; then publish step k+1 (or finish)."""
         k = self.k
         u = self.u
+        if self.delayed and self.mode == "lockstep":
+            c = self.cmd_src[k]
+            u = np.where((c >= 0)[:, None], self.u_hist[np.maximum(c, 0), np.arange(self.sc.n)], 0.0)
         if self.mode == "realtime":
+            if self.delayed:
+                self._activate_commands()
             self._expire_commands()
         if self.gone.any() or self.stale.any():
             u = np.where((self.gone | self.stale)[:, None], 0.0, u)
@@ -263,8 +341,12 @@ class WorldNode(PPCNode):
             if k <= self.cmd_step[a]:
                 return self.drop(topics.cmd_vel(agent), raw.Invalid("stamp_past", f"answers step {k}, "
                                                                     f"already have {self.cmd_step[a]}"))
+            now = time.perf_counter()
             if np.isnan(self.latency[k, a]):
-                self.latency[k, a] = time.perf_counter() - self.sent_wall[k]
+                self.latency[k, a] = now - self.sent_wall[k]
+            if self.delayed:
+                heapq.heappush(self._cmd_queue, (now + self.cmd_wait[k, a], k, a, self.rotations[a] @ u_local))
+                return
             self.u[a] = self.rotations[a] @ u_local
             self.cmd_step[a] = k
             return
@@ -274,6 +356,8 @@ class WorldNode(PPCNode):
         if self.received[a]:
             return self.drop(topics.cmd_vel(agent), raw.Invalid("stamp_past", f"a second command for step {k}"))
         self.u[a] = self.rotations[a] @ u_local
+        if self.delayed:
+            self.u_hist[k, a] = self.u[a]
         self.received[a] = True
         if self.received.all():
             self._advance()
@@ -303,7 +387,8 @@ class WorldNode(PPCNode):
             known = self._links[a]
             if now_ids[0] - known[0] and now_ids[1] - known[1]:  # a new process's reader and writer
                 self.get_logger().info(f"agent {a + 1} rejoined (new endpoints matched): sending step {self.k} again")
-                rel = self._measurements(self.q[self.k])[self._slices[a]:self._slices[a + 1]]
+                rel = (self._measurements_from(self.meas_src[self.k]) if self.delayed
+                       else self._measurements(self.q[self.k]))[self._slices[a]:self._slices[a + 1]]
                 self.meas_pubs[a].publish(self.meas_codecs[a].encode(self.ns[self.k], rel))
                 self._links[a] = now_ids
             if self.on_loss == "zero" and waited > self.loss_timeout and not self.gone[a]:

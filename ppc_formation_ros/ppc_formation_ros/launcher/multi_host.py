@@ -1,0 +1,144 @@
+"""`--hosts K`: one run over K emulated hosts (hosts.py), each a partial launch (`--nodes`) of
+the same command line, as on K real machines (docs/multi_host.md).
+
+Host 0 runs the world, the leader, the recorder and the viewers, and writes DIR/ as a
+one-host run does; host h >= 1 runs a block of agents and writes DIR/hosts/h<h>/. The
+launchers meet on one ROS_DOMAIN_ID with SUBNET discovery over UDP (FASTDDS_BUILTIN_TRANSPORTS
+=UDPv4: never shared memory between hosts), with the reliability timing of discovery.py.
+When every host is done, this launcher writes the run's summary from host 0's ground truth
+with every host's drop counts and restarts, and each host's packet counts (and, with loss,
+the packets the loss rule dropped).
+"""
+from __future__ import annotations
+
+import json
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+from .environment import isolated_env, unique_domain
+from .hosts import Hosts, missing_requirements
+from .processes import Proc, start_command, stop_all, tail
+from .selection import split_over_hosts
+
+POLL_S = 0.05
+HOST_EXIT_GRACE_S = 30.0  # after host 0 is done, for the other hosts' agents to finish
+
+
+class HostsUnavailable(RuntimeError):
+    """This machine cannot emulate hosts (no root, no `ip` or `nft`): bad input, exit 2."""
+
+
+def host_arguments(sc, mode: str, out: Path, selection: str, domain: int, *, record: bool,
+                   agents_per_process: int, on_agent_exit: str, max_restarts: int, timeout_s: float | None) -> list:
+    """The run_formation command line of one host: the scenario file with every override the
+    Scenario carries, so that each host builds the same run."""
+    args = [str(Path(sc.source).resolve()), "--mode", mode, "--controller", sc.law,
+            "--disturbance-scale", repr(sc.disturbance_scale), "--rate", repr(sc.rate_hz),
+            "--duration", repr(sc.duration), "--out", str(out), "--no-plots", "--nodes", selection,
+            "--domain-id", str(domain), "--discovery", "subnet", "--agents-per-process", str(agents_per_process),
+            "--on-agent-exit", on_agent_exit, "--max-restarts", str(max_restarts)]
+    if sc.frame_seed is not None:
+        args += ["--frame-seed", str(sc.frame_seed)]
+    ch = sc.channel
+    args += ["--delay-ms", repr(ch.delay_s * 1e3), "--jitter-ms", repr(ch.jitter_s * 1e3), "--channel-seed", str(ch.seed)]
+    if not record:
+        args.append("--no-record")
+    if timeout_s is not None:
+        args += ["--timeout", repr(timeout_s)]
+    return args
+
+
+def run_on_hosts(sc, mode: str, out: Path, hosts: int, loss_pct: float, *, plots: bool, timeout_s, report,
+                 record: bool, agents_per_process: int, on_agent_exit: str, max_restarts: int):
+    from .run import RunResult, report_summary, write_live_run
+
+    problem = missing_requirements(loss_pct)
+    if problem:
+        raise HostsUnavailable(problem)
+    if not Path(sc.source).is_file():
+        raise ValueError("--hosts needs a scenario file: every host loads it")
+    if hosts - 1 > sc.n:
+        raise ValueError(f"--hosts {hosts}: more agent hosts ({hosts - 1}) than agents ({sc.n})")
+    selections = split_over_hosts(sc.n, hosts)
+    if agents_per_process > 1 and any(len(s.agents) % agents_per_process for s in selections[1:-1]):
+        raise ValueError("--agents-per-process must divide each host's block of agents")
+    out.mkdir(parents=True, exist_ok=True)
+    logs = out / "logs"
+    logs.mkdir(exist_ok=True)
+    (out / "world.npz").unlink(missing_ok=True)
+    result = RunResult(exit_code=0)
+
+    def say(msg):
+        result.messages.append(msg)
+        report(msg)
+
+    dirs = [out] + [out / "hosts" / f"h{h}" for h in range(1, hosts)]
+    procs: list[Proc] = []
+    interrupted = False
+    traffic = []
+    started = time.monotonic()
+    with unique_domain() as domain, Hosts(hosts, loss_pct, report=say) as net:
+        env = dict(isolated_env(domain), FASTDDS_BUILTIN_TRANSPORTS="UDPv4")
+        try:
+            for h in reversed(range(hosts)):  # the agents' hosts first: the world waits for them
+                args = host_arguments(sc, mode, dirs[h], selections[h].text(), domain, record=record,
+                                      agents_per_process=agents_per_process, on_agent_exit=on_agent_exit,
+                                      max_restarts=max_restarts, timeout_s=timeout_s)
+                dirs[h].mkdir(parents=True, exist_ok=True)
+                cmd = [*net.exec_prefix(h), sys.executable, "-m", "ppc_formation_ros.launcher.cli", *args]
+                procs.append(start_command(f"host_{h}", cmd, env, logs / f"host_{h}.log",
+                                           sys.stdout if h == 0 else None))
+            say(f"hosts: {hosts} network namespaces ({net.run_id}), 198.18.0.1-{hosts} on one bridge, DDS over UDP "
+                f"with SUBNET discovery on ROS_DOMAIN_ID {domain}; loss {loss_pct:g} % of the UDP packets leaving "
+                f"each host; host 0: {selections[0].text()}; "
+                + "; ".join(f"host {h}: {selections[h].text()}" for h in range(1, hosts)))
+            world_host = procs[-1]
+            while world_host.returncode is None:
+                bad = [p for p in procs[:-1] if p.returncode not in (None, 0)]
+                if bad:
+                    say(f"{bad[0].name} failed with exit code {bad[0].returncode}:\n{tail(bad[0].log)}")
+                    result.exit_code = 1
+                    break
+                time.sleep(POLL_S)
+            if world_host.returncode not in (None, 0):
+                say(f"host 0 (the world's) failed with exit code {world_host.returncode}:\n{tail(world_host.log)}")
+                result.exit_code = 1
+            deadline = time.monotonic() + HOST_EXIT_GRACE_S
+            while any(p.returncode is None for p in procs) and time.monotonic() < deadline and not result.exit_code:
+                time.sleep(POLL_S)
+            traffic = net.traffic()
+        except KeyboardInterrupt:
+            interrupted = True
+            say("interrupted: stopping every host")
+        finally:
+            stop_all(procs, say)
+        for p in procs[:-1]:
+            if p.returncode not in (0, None) and not result.exit_code and not interrupted:
+                say(f"{p.name} failed with exit code {p.returncode}:\n{tail(p.log)}")
+                result.exit_code = 1
+    if interrupted:
+        result.exit_code = 130
+    restarts = np.zeros(sc.n, dtype=int)
+    for d in dirs:
+        try:
+            restarts += np.asarray(json.loads((d / "logs" / "stats" / "launcher.json").read_text())["agent_restarts"])
+        except (OSError, ValueError, KeyError):
+            pass
+    if (out / "world.npz").exists():
+        extra = dict(hosts=hosts, loss_pct=loss_pct, network=traffic,
+                     udp_packets_dropped=int(sum(t.get("udp_dropped", 0) for t in traffic)),
+                     launch_wall_time_s=time.monotonic() - started)
+        result.summary = s = write_live_run(sc, out / "world.npz", out, plots, restarts,
+                                            more_logs=[d / "logs" for d in dirs[1:]], extra_summary=extra)
+        report_summary(s, sc, say)
+        if loss_pct > 0:
+            sent = sum(t.get("udp_packets", 0) for t in traffic)
+            say(f"loss: the hosts' rules dropped {s['udp_packets_dropped']} of {sent} UDP packets "
+                f"({100.0 * s['udp_packets_dropped'] / max(sent, 1):.2f} %)")
+    elif result.exit_code == 0:
+        say("host 0 finished without the world's output")
+        result.exit_code = 1
+    return result

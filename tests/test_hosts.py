@@ -1,0 +1,97 @@
+"""Across machines (issue 11): the system over emulated hosts (network namespaces joined by a
+bridge), DDS over real UDP, with real packet loss from nftables. Needs root, `ip` and `nft`;
+elsewhere these tests skip with what is missing."""
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from conftest import CONFIG, ROOT
+from ppc_formation_ros.core.scenario import load_scenario
+from ppc_formation_ros.core.simulate import simulate
+from ppc_formation_ros.launcher import run_formation
+from ppc_formation_ros.launcher.hosts import our_namespaces, missing_requirements
+from ros_helpers import bag_counts, expected_counts
+
+pytestmark = [pytest.mark.ros, pytest.mark.slow]
+MISSING = missing_requirements(loss_pct=1.0)
+needs_hosts = pytest.mark.skipif(MISSING is not None, reason=str(MISSING))
+
+
+def _processes_mentioning(text: str) -> list[str]:
+    out = []
+    for d in Path("/proc").iterdir():
+        if d.name.isdigit() and int(d.name) != os.getpid():
+            try:
+                cmd = (d / "cmdline").read_bytes().replace(b"\0", b" ").decode(errors="replace")
+            except OSError:
+                continue
+            if text in cmd:
+                out.append(cmd[:120])
+    return out
+
+
+def _assert_nothing_left(out: Path, pid: int = os.getpid()):
+    """No namespace (hence no veth link or nftables rule: they live in them) of a launcher of
+    this test, and no process of the run."""
+    assert [ns for ns in our_namespaces() if ns.startswith(f"ppc{pid}x")] == []
+    assert _processes_mentioning(str(out)) == []
+
+
+@needs_hosts
+def test_lockstep_over_three_lossy_hosts_equals_the_offline_oracle_and_records_every_message(tmp_path):
+    sc = load_scenario(CONFIG / "pentagon.yaml").with_overrides(method="sampled", rate_hz=200.0, duration=1.5,
+                                                                frame_seed=11)
+    out = tmp_path / "run"
+    said = []
+    res = run_formation(sc, "lockstep", out, plots=False, record=True, hosts=3, loss_pct=5.0, report=said.append)
+    assert res.exit_code == 0, "\n".join(said)
+    z = np.load(out / "trajectory.npz")
+    offline = simulate(sc)
+    err = np.max(np.abs(z["q"] - offline.q))
+    assert err <= 1e-9, err
+    s = res.summary
+    assert s["hosts"] == 3 and s["loss_pct"] == 5.0 and s["complete"]
+    sent = sum(h["udp_packets"] for h in s["network"])
+    assert s["udp_packets_dropped"] > 0 and 0.02 < s["udp_packets_dropped"] / sent < 0.08, s["network"]
+    assert all(h["tx_packets"] > 100 for h in s["network"])  # every host talked over its link
+    counts = bag_counts(out / "bag")
+    for topic, n in expected_counts(sc.n, sc.steps).items():
+        assert counts[topic] == n, (topic, counts[topic], n)
+    agents_logs = sorted((out / "hosts").glob("h*/logs/agent_*.log"))
+    assert len(agents_logs) == sc.n  # the agents really ran on hosts 1 and 2
+    _assert_nothing_left(out)
+
+
+@needs_hosts
+def test_ctrl_c_during_a_hosts_run_removes_every_namespace_and_process(tmp_path):
+    out = tmp_path / "run"
+    p = subprocess.Popen([sys.executable, str(ROOT / "scripts" / "run_formation.py"), str(CONFIG / "pentagon.yaml"),
+                          "--mode", "realtime", "--rate", "100", "--duration", "30", "--no-record", "--no-plots",
+                          "--hosts", "3", "--loss-pct", "2", "--out", str(out)],
+                         stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, start_new_session=True)
+    deadline = time.monotonic() + 60
+    while time.monotonic() < deadline and not any(ns.startswith(f"ppc{p.pid}x") for ns in our_namespaces()):
+        time.sleep(0.1)
+    assert any(ns.startswith(f"ppc{p.pid}x") for ns in our_namespaces()), "the hosts never appeared"
+    time.sleep(3.0)  # processes running in every namespace
+    os.killpg(p.pid, signal.SIGINT)
+    text, _ = p.communicate(timeout=60)
+    assert p.returncode == 130, text
+    _assert_nothing_left(out, p.pid)
+
+
+def test_hosts_without_what_they_need_exit_2_with_one_line(tmp_path):
+    env = dict(os.environ, PATH="/nonexistent")  # no `ip`, no `nft`
+    p = subprocess.run([sys.executable, str(ROOT / "scripts" / "run_formation.py"), str(CONFIG / "pentagon.yaml"),
+                        "--duration", "0.1", "--hosts", "2", "--loss-pct", "1", "--out", str(tmp_path / "run")],
+                       capture_output=True, text=True, env=env, timeout=60)
+    assert p.returncode == 2, p.stderr
+    lines = p.stderr.strip().splitlines()
+    assert len(lines) == 1 and "--hosts needs" in lines[0] and "Traceback" not in p.stderr, p.stderr
+    assert not (tmp_path / "run" / "summary.json").exists()
