@@ -38,8 +38,9 @@ def add_scenario_args(p: argparse.ArgumentParser, methods: bool = True) -> None:
     p.add_argument("--channel-seed", type=int, help="seed of the jitter")
 
 
-def scenario_from_args(args) -> Scenario:
-    """Load and validate; raises ScenarioError with a one-line message."""
+def scenario_from_args(args, method: str | None = None) -> Scenario:
+    """Load and validate; raises ScenarioError with a one-line message. `method` is the one a
+    front end without --method runs (the launcher: sampled)."""
     sc = load_scenario(args.config)
     ch = sc.channel
     delay, jitter, seed = (getattr(args, a, None) for a in ("delay_ms", "jitter_ms", "channel_seed"))
@@ -47,7 +48,7 @@ def scenario_from_args(args) -> Scenario:
         ch = Channel(delay_s=ch.delay_s if delay is None else delay / 1e3,
                      jitter_s=ch.jitter_s if jitter is None else jitter / 1e3, seed=ch.seed if seed is None else seed)
     return sc.with_overrides(law=args.controller, disturbance_scale=args.disturbance_scale,
-                             method=getattr(args, "method", None), rate_hz=args.rate,
+                             method=getattr(args, "method", None) or method, rate_hz=args.rate,
                              duration=args.duration, frame_seed=getattr(args, "frame_seed", None), channel=ch)
 
 

@@ -21,6 +21,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from . import laws
+from .channel import Channel
 from .formation import rigidity_matrix
 from .scenario import Scenario
 
@@ -132,7 +133,7 @@ def edge_disturbance_bound(sc: Scenario, declared: float | None = None) -> tuple
         on_leader = (i == (sc.leader or 0) - 1) | (j == (sc.leader or 0) - 1)
         return 2.0 * declared + lead * on_leader, f"a declared bound of {declared:g} m/s per agent"
     try:
-        nominal = simulate(sc.with_overrides(method="continuous", rate_hz=GRID_HZ, law="ppc"))
+        nominal = simulate(sc.with_overrides(method="continuous", rate_hz=GRID_HZ, law="ppc", channel=Channel()))
     except FunnelExit:
         nominal = None
     ts = nominal.t if nominal is not None else np.arange(0.0, sc.duration + 0.5 / GRID_HZ, 1.0 / GRID_HZ)

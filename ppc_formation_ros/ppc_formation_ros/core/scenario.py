@@ -182,8 +182,8 @@ def _check_steps(s: Scenario) -> None:
     if s.method == "sampled" and abs(n - round(n)) > 1e-9 * max(1.0, n):
         raise ScenarioError("simulation.duration",
                             f"duration x rate_hz must be a whole number of periods, got {n:.6g}")
-    if s.method == "sampled":
-        s.channel.whole_steps(s.rate_hz)  # the offline method delays by whole periods
+    # whole steps of delay are checked where they are needed (Channel.step_delays: the offline
+    # method and lockstep); real time delays by wall time
 
 
 def _channel(data) -> Channel:

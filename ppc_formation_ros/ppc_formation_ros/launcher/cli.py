@@ -84,7 +84,7 @@ def main(argv=None) -> int:
         p.error("--loss-pct needs --hosts (the loss is applied on the emulated hosts' links)")
     if not 0.0 <= args.loss_pct < 100.0:
         p.error("--loss-pct must be in [0, 100)")
-    sc = cli.scenario_from_args(args).with_overrides(method="sampled")
+    sc = cli.scenario_from_args(args, method="sampled")
     try:
         nodes = Selection.parse(args.nodes, sc.n) if args.nodes else None
     except ValueError as err:

@@ -82,6 +82,8 @@ def run_formation(sc: Scenario, mode: str, out: Path, plots: bool = True, extra_
     agents have answered the last step. `hosts` = K runs the system over K emulated hosts
     (network namespaces, hosts.py), each a partial launch, with `loss_pct` % of the UDP packets
     leaving each host dropped."""
+    if mode == "lockstep":
+        sc.channel.whole_steps(sc.rate_hz)  # lockstep delays by whole steps: ScenarioError (exit 2) if not
     if hosts:
         from .multi_host import run_on_hosts
 
@@ -302,7 +304,8 @@ def write_live_run(sc: Scenario, world_npz: Path, out: Path, plots: bool, restar
         lat = lat[np.isfinite(lat)]
         extra = dict(latency_p50_ms=float(np.percentile(lat, 50)) if lat.size else None,
                      latency_p99_ms=float(np.percentile(lat, 99)) if lat.size else None)
-    extra.update(complete=not bool(z["partial"]), dropped_messages=collect_stats(out / "logs", *more_logs),
+    extra.update(channel_delay_ms=sc.channel.delay_s * 1e3, channel_jitter_ms=sc.channel.jitter_s * 1e3,
+                 complete=not bool(z["partial"]), dropped_messages=collect_stats(out / "logs", *more_logs),
                  stale_command_steps=[int(x) for x in z["stale_command_steps"]],
                  agent_restarts=[int(x) for x in (restarts if restarts is not None else np.zeros(sc.n))],
                  **(extra_summary or {}))
