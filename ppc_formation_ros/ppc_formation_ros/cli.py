@@ -36,6 +36,8 @@ def add_scenario_args(p: argparse.ArgumentParser, methods: bool = True) -> None:
                    "(sampled and ROS runs; default: the scenario's channel, docs/conventions.md)")
     p.add_argument("--jitter-ms", type=float, help="seeded uniform jitter of that delay, +- ms")
     p.add_argument("--channel-seed", type=int, help="seed of the jitter")
+    p.add_argument("--delay-bound-ms", type=float, help="the aware law's declared loop-delay bound (default: the "
+                   "scenario's performance.delay_bound_ms; docs/sampled_data_law.md)")
 
 
 def scenario_from_args(args, method: str | None = None) -> Scenario:
@@ -49,7 +51,8 @@ def scenario_from_args(args, method: str | None = None) -> Scenario:
                      jitter_s=ch.jitter_s if jitter is None else jitter / 1e3, seed=ch.seed if seed is None else seed)
     return sc.with_overrides(law=args.controller, disturbance_scale=args.disturbance_scale,
                              method=getattr(args, "method", None) or method, rate_hz=args.rate,
-                             duration=args.duration, frame_seed=getattr(args, "frame_seed", None), channel=ch)
+                             duration=args.duration, frame_seed=getattr(args, "frame_seed", None), channel=ch,
+                             delay_bound_s=None if args.delay_bound_ms is None else args.delay_bound_ms / 1e3)
 
 
 def bad_input(err: Exception) -> int:

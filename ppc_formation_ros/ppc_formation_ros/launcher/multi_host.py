@@ -43,7 +43,8 @@ def host_arguments(sc, mode: str, out: Path, selection: str, domain: int, *, rec
     if sc.frame_seed is not None:
         args += ["--frame-seed", str(sc.frame_seed)]
     ch = sc.channel
-    args += ["--delay-ms", repr(ch.delay_s * 1e3), "--jitter-ms", repr(ch.jitter_s * 1e3), "--channel-seed", str(ch.seed)]
+    args += ["--delay-ms", repr(ch.delay_s * 1e3), "--jitter-ms", repr(ch.jitter_s * 1e3), "--channel-seed", str(ch.seed),
+             "--delay-bound-ms", repr(sc.delay_bound_s * 1e3)]
     if not record:
         args.append("--no-record")
     if timeout_s is not None:
