@@ -13,15 +13,25 @@ for what the disturbance can do in one period? (docs/sampled_data_law.md)
    min(e_up(t), e_lo(t)), no sampled controller can keep the error inside: the edge is
    infeasible from that t. Below MARGINAL_RATIO x the drift the aware law's finite per-step
    contraction leaves little room: "marginal".
+3. Delay and loss (`loop_delay`). A loop whose command acts d periods after its measurement,
+   x_{k+1} = x_k - kappa x_{k-d}, is stable iff kappa < laws.delay_gain_limit(d)
+   (2 sin(pi / (2(2d + 1)))), so 1. compares the law's fastest mode with that limit instead of 2;
+   "ppc" declares a delay bound (performance.delay_bound_ms) that lowers its cap to
+   laws.delay_kappa. The disturbance acts for 1 + d periods before a command answers it, so 2.
+   takes the drift over (1 + d) dt. Loss is an extra hold of the last command (real time; in
+   lockstep the world waits for every message, so loss costs time, not steps).
 """
 from __future__ import annotations
 
+import dataclasses
+import math
 from dataclasses import dataclass
 
 import numpy as np
 
 from . import laws
-from .channel import Channel
+from .channel import STEP_TOLERANCE, Channel, ceil_steps
+from .errors import ScenarioError
 from .formation import rigidity_matrix
 from .scenario import Scenario
 
@@ -29,6 +39,98 @@ from .scenario import Scenario
 #: scenarios: docs/rate_sweep.md)
 MARGINAL_RATIO = 1.5
 GRID_HZ = 200.0  # time grid of the disturbance maximum and of the stability scan
+MODES = ("lockstep", "realtime")
+#: real time: the allowance for the processing latency of one loop (the world's publish, the
+#: agent's reception, law and publish, the world's reception) on top of the channel's delays:
+#: above the measured measurement -> command latency p99 of 5.4 ms at 100 Hz on one host
+#: (docs/performance.md)
+COMPUTE_S = 0.006
+#: RELIABLE delivery under loss: a lost packet is resent after the writer's next heartbeat and
+#: the reader's NACK, so each loss of one message adds up to one heartbeat period (the Fast DDS
+#: profile's heartbeatPeriod: 5 ms measured in shared/notes/field.md "Networks")
+RESEND_S = 0.005
+
+
+@dataclass(frozen=True)
+class LoopDelay:
+    """The total loop delay the analysis counts: d control periods from a measurement to the
+    first period its command acts on (measurement hop + command hop, and loss)."""
+
+    mode: str  # lockstep | realtime
+    delay_s: float  # one-way channel delay of each hop
+    jitter_s: float
+    loss_pct: float
+    steps: int  # d
+    loss_steps: int = 0  # of which from loss (real time)
+    losses_in_a_row: int = 0  # the longest run of losses of one message counted (real time)
+    seconds: float = 0.0  # the latency behind d, s (lockstep: 2(D + J))
+    compute_s: float = 0.0  # real time: the processing allowance counted in `seconds`
+    resend_s: float = 0.0  # real time: the resend time of one loss
+
+    def describe(self) -> str:
+        chan = f"channel {self.delay_s * 1e3:g} ± {self.jitter_s * 1e3:g} ms each way"
+        if self.mode == "lockstep":
+            line = (f"{chan} -> d = {self.steps} step{'s' * (self.steps != 1)} (measurement + command, each "
+                    f"rounded up to whole periods)")
+            if self.loss_pct > 0:
+                line += (f"; loss {self.loss_pct:g} %: lockstep waits for every message (RELIABLE), so loss "
+                         f"costs time, not steps")
+            return line
+        line = (f"{chan}, + {self.compute_s * 1e3:g} ms processing allowance -> d = floor(L / dt) = "
+                f"{self.steps} step{'s' * (self.steps != 1)} (L = {self.seconds * 1e3:.4g} ms")
+        if self.loss_pct > 0:
+            line += (f"; loss {self.loss_pct:g} %: up to {self.losses_in_a_row} loss(es) of one message in a row "
+                     f"expected in the run, each resent after {self.resend_s * 1e3:g} ms: {self.loss_steps} of "
+                     f"the {self.steps} steps")
+        return line + ")"
+
+
+def realtime_delay_steps(latency_s: float, rate_hz: float) -> int:
+    """Real time: the world applies over [t_k, t_{k+1}) the newest command that reached it by
+    t_{k+1}; a command answering step j reaches it at t_j + L (L = tau_m + processing + tau_c),
+    so it is first used on step j + floor(L / dt)."""
+    return max(0, math.floor(latency_s * rate_hz + STEP_TOLERANCE * max(1.0, latency_s * rate_hz)))
+
+
+def losses_in_a_row(loss_pct: float, messages: int) -> int:
+    """The longest run r of consecutive losses of one message that the run is expected to see
+    at least once: the largest r >= 1 with messages x p^r >= 1 (1 for any p > 0; 0 for no loss).
+    Each lost transmission of a RELIABLE message waits for one more heartbeat."""
+    p = loss_pct / 100.0
+    if p <= 0.0:
+        return 0
+    r = 1
+    while messages * p ** (r + 1) >= 1.0:
+        r += 1
+    return r
+
+
+def loop_delay(rate_hz: float, delay_s: float = 0.0, jitter_s: float = 0.0, loss_pct: float = 0.0,
+               mode: str = "lockstep", *, messages: int = 1, compute_s: float = COMPUTE_S,
+               resend_s: float = RESEND_S) -> LoopDelay:
+    """The loop delay d in control periods at rate_hz of a channel with a one-way delay
+    delay_s ± jitter_s on each hop and loss_pct % packet loss; `messages` is how many messages
+    the run sends (2 n (N + 1)), for the losses expected in a row.
+
+    lockstep (and the offline method): each hop is ceil((D + J) rate) periods, d their sum;
+    loss adds nothing (the world waits for every message). realtime: d = floor(L / dt),
+    L = 2 (D + J) + compute_s + r resend_s (`realtime_delay_steps`, `losses_in_a_row`)."""
+    for name, v in (("channel.delay_ms", delay_s), ("channel.jitter_ms", jitter_s)):
+        if not (math.isfinite(v) and v >= 0):
+            raise ScenarioError(name, f"must be a finite number >= 0, got {v * 1e3:g}")
+    if not (math.isfinite(loss_pct) and 0.0 <= loss_pct < 100.0):
+        raise ScenarioError("loss_pct", f"must be a percentage in [0, 100), got {loss_pct:g}")
+    if mode not in MODES:
+        raise ScenarioError("mode", f"must be one of {list(MODES)}, got {mode!r}")
+    if mode == "lockstep":
+        return LoopDelay(mode, delay_s, jitter_s, loss_pct, steps=2 * ceil_steps(delay_s + jitter_s, rate_hz),
+                         seconds=2.0 * (delay_s + jitter_s))
+    base = 2.0 * (delay_s + jitter_s) + compute_s
+    r = losses_in_a_row(loss_pct, messages)
+    steps = realtime_delay_steps(base + r * resend_s, rate_hz)
+    return LoopDelay(mode, delay_s, jitter_s, loss_pct, steps=steps,
+                     loss_steps=steps - realtime_delay_steps(base, rate_hz), losses_in_a_row=r,
+                     seconds=base + r * resend_s, compute_s=compute_s, resend_s=resend_s)
 
 
 @dataclass(frozen=True)
@@ -41,6 +143,7 @@ class EdgeReport:
     rate_needed: float  # Hz for drift < width_inf
     rho_inf_needed: float  # rho_inf for width_inf > drift at this rate
     rho_inf_max: float = float("inf")  # rho0: a larger rho_inf is no funnel (scenario rule)
+    periods: int = 1  # the drift is over 1 + d periods (d: the loop delay)
 
     @property
     def ratio(self) -> float:
@@ -79,6 +182,10 @@ class Feasibility:
     rate_needed_for_stability: float  # for the EXACT law over the whole run
     cap_active_from: float | None  # "ppc": first t at which the cap binds on some edge
     edges: tuple[EdgeReport, ...]
+    delay: LoopDelay = LoopDelay("lockstep", 0.0, 0.0, 0.0, 0)
+    kappa: float = 0.0  # the law's largest fastest mode dt lambda over the run (at q*)
+    kappa_limit: float = 2.0  # laws.delay_gain_limit(delay.steps): stable iff kappa < this
+    delay_bound_steps: int = 0  # "ppc": the declared delay bound, in periods at this rate
 
     @property
     def funnel_feasible(self) -> bool:
@@ -86,24 +193,49 @@ class Feasibility:
 
     @property
     def verdict(self) -> str:
-        if not self.stable or not self.funnel_feasible:
+        """infeasible (the funnel is too narrow for the drift: no controller holds it),
+        unstable (the law's loop is), marginal or feasible."""
+        if not self.funnel_feasible:
             return "infeasible"
+        if not self.stable:
+            return "unstable"
         return "marginal" if any(e.verdict == "marginal" for e in self.edges) else "feasible"
+
+    @property
+    def ok(self) -> bool:
+        """The verdict is feasible or marginal (check.py exits 0)."""
+        return self.verdict in ("feasible", "marginal")
 
     def lines(self) -> list[str]:
         out = [f"feasibility of {self.scenario} with {self.law} at {self.rate_hz:g} Hz "
                f"(disturbance bound from {self.disturbance_source}): {self.verdict.upper()}"]
-        if self.law == "ppc":
+        d, lim = self.delay.steps, self.kappa_limit
+        delayed = d > 0 or self.delay.delay_s > 0 or self.delay.jitter_s > 0 or self.delay.loss_pct > 0
+        if delayed:
+            out.append(f"  loop delay ({self.delay.mode}): {self.delay.describe()}; stable while the fastest mode "
+                       f"dt*lambda < 2 sin(pi/(2(2d+1))) = {lim:.4g}")
+        bound_ms = f"performance.delay_bound_ms >= {d / self.rate_hz * 1e3:.4g}"
+        if self.law == "ppc" and self.stable:
             cap = (f"from t = {self.cap_active_from:.3g} s" if self.cap_active_from is not None else "never")
-            out.append(f"  discrete loop: stable by design (gain cap active {cap}; fastest mode dt*lambda = "
-                       f"{laws.KAPPA:g} < 2 where it binds). The exact law would need {self.rate_needed_for_stability:.4g} Hz.")
+            bound = (f"declared delay bound {self.delay_bound_steps} step{'s' * (self.delay_bound_steps != 1)}; "
+                     if self.delay_bound_steps or delayed else "")
+            out.append(f"  discrete loop: stable by design ({bound}gain cap active {cap}; fastest mode dt*lambda = "
+                       f"{laws.delay_kappa(self.delay_bound_steps):.3g} < {lim:.3g} where it binds). The exact law "
+                       f"would need {self.rate_needed_for_stability:.4g} Hz.")
+        elif self.law == "ppc":
+            out.append(f"  discrete loop: UNSTABLE from t = {self.unstable_from:.3g} s: the loop delay of {d} steps "
+                       f"exceeds the declared delay bound of {self.delay_bound_steps} (fastest mode dt*lambda = "
+                       f"{self.kappa:.3g} >= {lim:.3g}); needs {bound_ms}")
         elif self.stable:
-            out.append(f"  discrete loop: stable over the run (dt*lambda_max at the end = {self.lambda_end:.3g} < 2)")
+            out.append(f"  discrete loop: stable over the run (dt*lambda_max at the end = {self.lambda_end:.3g} < "
+                       f"{lim:.4g})")
         else:
+            fix = (f"needs a rate above {self.rate_needed_for_stability:.4g} Hz, or the sampled-data-aware law 'ppc'"
+                   if d == 0 else f"needs the sampled-data-aware law 'ppc' with {bound_ms}")
             out.append(f"  discrete loop: UNSTABLE from t = {self.unstable_from:.3g} s (dt*lambda_max reaches "
-                       f"{self.lambda_end:.3g} >= 2); needs a rate above {self.rate_needed_for_stability:.4g} Hz, "
-                       f"or the sampled-data-aware law 'ppc'")
-        out.append("  edge      disturbance   drift/period  funnel width(inf)  width/drift  verdict")
+                       f"{self.kappa:.3g} >= {lim:.4g}); {fix}")
+        drift_head = "drift/period" if d == 0 else f"drift/{d + 1} periods"
+        out.append(f"  edge      disturbance   {drift_head}  funnel width(inf)  width/drift  verdict")
         for e in self.edges:
             tail = ""
             if e.infeasible_from is not None:
@@ -169,11 +301,44 @@ def _lambda_max(q, edges, weights) -> float:
     return float(np.linalg.eigvalsh(2.0 * r.T @ (r * weights[:, None])).max())
 
 
+def _fastest_modes(sc: Scenario, law: str, dt: float, ts: np.ndarray, lam_exact: np.ndarray, limit: float):
+    """The law's fastest mode dt lambda_max at q* at each time of ts, exact wherever it could
+    reach `limit`. "ppc": the per-edge secant gain is min(G(t), cap_e), so min(dt lambda_exact,
+    the cap's kappa) bounds it (lambda_max grows with every edge weight); where that bound
+    reaches the limit, it is computed exactly."""
+    q, edges = sc.formation.q_star, sc.formation.edges
+    k = sc.k_for(law)
+    if law == "ppc_exact":
+        return dt * lam_exact
+    if law != "ppc":  # conventional, and robust_conventional's linear part: G = 1
+        return np.full(len(ts), dt * _lambda_max(q, edges, np.full(len(edges), k)))
+    i, j = sc.formation.edge_index
+    sq = np.sum((q[i] - q[j]) ** 2, axis=1)
+    cap = laws.ppc_gain_cap(sq, k, dt, sc.gain_cap_scale * laws.edge_metropolis_weights(sc.formation))
+    kappa = np.minimum(dt * lam_exact, dt * _lambda_max(q, edges, k * cap))
+    f = sc.initial_funnel()
+    for n_t in np.nonzero(kappa >= limit)[0]:
+        kappa[n_t] = dt * _lambda_max(q, edges, k * np.minimum(_secant_gain(f, ts[n_t]), cap))
+    return kappa
+
+
 def analyze(sc: Scenario, rate_hz: float | None = None, law: str | None = None,
-            declared_bound: float | None = None) -> Feasibility:
+            declared_bound: float | None = None, *, delay_s: float | None = None, jitter_s: float | None = None,
+            loss_pct: float = 0.0, mode: str = "lockstep", compute_s: float = COMPUTE_S,
+            resend_s: float = RESEND_S) -> Feasibility:
+    """The feasibility report of `sc` at rate_hz (default: the scenario's) with `law`, under a
+    channel delay_s ± jitter_s on each hop (default: the scenario's channel) and loss_pct % loss,
+    in `mode` lockstep (also the offline method) or realtime (`loop_delay`)."""
     rate = rate_hz or sc.rate_hz
     law = law or sc.law
     dt = 1.0 / rate
+    if rate != sc.rate_hz:  # the declared delay bound, and so the cap, depend on the rate
+        sc = dataclasses.replace(sc, rate_hz=rate)
+    delay = loop_delay(rate, sc.channel.delay_s if delay_s is None else delay_s,
+                       sc.channel.jitter_s if jitter_s is None else jitter_s, loss_pct, mode,
+                       messages=2 * sc.n * (int(round(sc.duration * rate)) + 1), compute_s=compute_s,
+                       resend_s=resend_s)
+    limit = laws.delay_gain_limit(delay.steps)
     f = sc.initial_funnel()
     q, edges = sc.formation.q_star, sc.formation.edges
     k = sc.k_for(law)
@@ -182,32 +347,28 @@ def analyze(sc: Scenario, rate_hz: float | None = None, law: str | None = None,
     lam_exact = np.array([_lambda_max(q, edges, k * _secant_gain(f, t)) for t in ts])
     rate_stab = float(lam_exact.max() / 2.0)
     cap_from = None
+    kappa = _fastest_modes(sc, law, dt, ts, lam_exact, limit)
+    unstable = np.nonzero(kappa >= limit)[0]
+    stable = unstable.size == 0
+    unstable_from = None if stable else float(ts[unstable[0]])
     if law in ("ppc", "ppc_exact"):
-        lam = lam_exact * dt
-        unstable = np.nonzero(lam >= 2.0)[0]
         i, j = sc.formation.edge_index
         sq = np.sum((q[i] - q[j]) ** 2, axis=1)
         first = float(np.min(cap_binds_from(f, sq, k, dt, sc.gain_cap_scale * laws.edge_metropolis_weights(sc.formation))))
         cap_from = first if first <= sc.duration else None
-        if law == "ppc":
-            stable, unstable_from = True, None
-        else:
-            stable = unstable.size == 0
-            unstable_from = None if stable else float(ts[unstable[0]])
-        lam_end = float(lam[-1])
-    elif law == "conventional":
-        lam_end = dt * _lambda_max(q, edges, np.full(len(edges), k))
-        stable, unstable_from = lam_end < 2.0, (None if lam_end < 2.0 else 0.0)
-    else:  # robust_conventional: its linear part, as the conventional law
-        lam_end = dt * _lambda_max(q, edges, np.full(len(edges), k))
-        stable, unstable_from = lam_end < 2.0, (None if lam_end < 2.0 else 0.0)
+        lam_end = float(lam_exact[-1] * dt)
+    else:
+        lam_end = float(kappa[-1])
 
     dbar, source = edge_disturbance_bound(sc, declared_bound if declared_bound is not None else sc.disturbance_bound)
+    periods = 1 + delay.steps
     rho_inf = f.rho_inf
     w_inf = np.minimum(-f.d + np.sqrt(f.d ** 2 + f.b_up * rho_inf), f.d - np.sqrt(f.d ** 2 - f.b_lo * rho_inf))
     reports = []
     for e, (ij, db) in enumerate(zip(edges, dbar)):
-        drift = db * dt
+        drift = db * dt * periods  # the disturbance acts for 1 + d periods before a command answers it
+        # a rate with dt + tau < width / disturbance, tau the delay in seconds (fixed as the rate changes)
+        room = w_inf[e] - db * delay.seconds
         d = f.d[e]
         rho_up = ((drift + d) ** 2 - d ** 2) / f.b_up[e]
         rho_lo = (d ** 2 - (d - drift) ** 2) / f.b_lo[e] if drift < d else np.inf
@@ -221,8 +382,9 @@ def analyze(sc: Scenario, rate_hz: float | None = None, law: str | None = None,
                 infeasible_from = None
         reports.append(EdgeReport(edge=ij, disturbance=float(db), drift=float(drift), width_inf=float(w_inf[e]),
                                   infeasible_from=infeasible_from,
-                                  rate_needed=float(db / w_inf[e]) if w_inf[e] > 0 else float("inf"),
-                                  rho_inf_needed=float(rho_crit), rho_inf_max=float(f.rho0[e])))
+                                  rate_needed=float(db / room) if room > 0 else float("inf"),
+                                  rho_inf_needed=float(rho_crit), rho_inf_max=float(f.rho0[e]), periods=periods))
     return Feasibility(scenario=sc.name, law=law, rate_hz=rate, disturbance_source=source, stable=stable,
                        unstable_from=unstable_from, lambda_end=lam_end, rate_needed_for_stability=rate_stab,
-                       cap_active_from=cap_from, edges=tuple(reports))
+                       cap_active_from=cap_from, edges=tuple(reports), delay=delay, kappa=float(kappa.max()),
+                       kappa_limit=limit, delay_bound_steps=sc.delay_bound_steps)

@@ -25,7 +25,6 @@ from dataclasses import dataclass, field
 
 import numpy as np
 from scipy.integrate import solve_ivp
-from scipy.sparse import csr_matrix
 
 from . import laws
 from .channel import newest_arrived
@@ -152,20 +151,22 @@ def _sampled_delayed(sc: Scenario) -> Trajectory:
     any sample has arrived) with its clock t_k, the world applies the command that answered
     step src_c[k, i] (zero before any has arrived). The agents' snapshots differ, so the edge
     (i, j) seen by i and by j may be from different samples: the law runs over the 2 l directed
-    edges (owner, other), each with its owner's snapshot."""
+    edges (owner, other), each with its owner's snapshot, sorted by owner so that each agent's
+    sum over its edges is one np.add.reduceat segment (every agent of a rigid graph has edges)."""
     n, m, n_steps = sc.n, sc.m, sc.steps
     ctrl = FormationController(sc, sc.law, sc.dt)  # the funnel (Algorithm 1 from q(0)), k, cap, rho
     meas, cmd = sc.channel.step_delays(sc.rate_hz, n_steps, n)
     snap = np.maximum(newest_arrived(meas), 0)  # sample 0 and the history are both q(0)
     src_c = newest_arrived(cmd)
     i, j = ctrl.edge_index
-    owner, other = np.concatenate([i, j]), np.concatenate([j, i])
     l = len(i)  # noqa: E741
-    edge = np.concatenate([np.arange(l), np.arange(l)])
+    order = np.argsort(np.concatenate([i, j]), kind="stable")
+    owner, other = np.concatenate([i, j])[order], np.concatenate([j, i])[order]
+    edge = np.concatenate([np.arange(l), np.arange(l)])[order]
+    starts = np.searchsorted(owner, np.arange(n))  # agent a's directed edges: starts[a]:starts[a + 1]
     funnel = ctrl.funnel.select(edge)
     d_sq = funnel.d * funnel.d
     cap_weight = ctrl.cap_weight[edge]
-    to_owner = csr_matrix((np.ones(2 * l), (owner, np.arange(2 * l))), shape=(n, 2 * l))  # sums per owner
     robust = sc.law == "robust_conventional"
     dist = sc.scaled_disturbance()
     t = np.array([sample_time(k, sc.rate_hz) for k in range(n_steps + 1)])
@@ -181,14 +182,14 @@ def _sampled_delayed(sc: Scenario) -> Trajectory:
         sq = np.einsum("ek,ek->e", qtilde, qtilde)
         eta = sq - d_sq
         if robust:
-            s_i = np.asarray(to_owner @ (eta[:, None] * qtilde))
+            s_i = np.add.reduceat(eta[:, None] * qtilde, starts, axis=0)
             u = laws.robust_command(s_i, d_hat, sc.robust)
             d_hat = laws.robust_dhat_step(s_i, d_hat, sc.robust, t[k + 1] - t[k])
         else:
             rho = ctrl.rho(t[k])
             g = laws.edge_gain(sc.law, eta, t[k], funnel, qtilde_sq=sq, k=ctrl.k, dt=ctrl.dt,
                                cap_weight=cap_weight, rho=rho[edge] if np.ndim(rho) else rho)
-            u = -np.asarray(to_owner @ ((ctrl.k * g)[:, None] * qtilde))
+            u = -np.add.reduceat((ctrl.k * g)[:, None] * qtilde, starts, axis=0)
         u_hist[k] = u + leader_term(sc, t[k])
         if not np.all(np.isfinite(u_hist[k])):
             margin = np.nanmin(ctrl.command(t[k], q[k], d_hat)[1].margin)
