@@ -5,7 +5,9 @@ Offline: the continuous pentagon, the sampled method at n = 5, 100 and 1000, and
 command for 4 neighbours. With ROS (default): the 2-process ping-pong, the lockstep pentagon
 without and with recording (its bag's counts checked exactly), the step in round trips, the
 paper's pentagon 20 s at 1 kHz, real time at 100 Hz, and lockstep at n = 5, 20, 50 and 100
-(3D, generated) with one process per agent and grouped.
+(3D, generated) with one process per agent and grouped. As root with `ip` and `nft`: the
+lockstep pentagon over 3 emulated hosts, lossless and at 5 % loss, and the ping-pong across two
+namespaces (issue 11).
 
 This machine is shared and noisy: compare ratios measured in one run (docs/performance.md).
 """
@@ -111,6 +113,7 @@ def ros(args) -> None:
         _, _, s = lockstep(paper)
         say("paper's pentagon 20 s at 1 kHz, lockstep: real-time factor (goal >= 1.5)", s["real_time_factor"])
         realtime()
+    hosts(pent, plain)
     sizes = args.sizes
     with tempfile.TemporaryDirectory() as tmp:
         for n in sizes:
@@ -122,6 +125,36 @@ def ros(args) -> None:
                 rate, _, _ = lockstep(sc, agents_per_process=per)
                 say(f"lockstep n={n} 3D, {'one process per agent' if per == 1 else f'{per} agents per process'}: "
                     f"steps/s (run {time.perf_counter() - t0:.0f} s)", rate)
+
+
+def hosts(pent, one_host_rate: float) -> None:
+    """Lockstep over 3 emulated hosts (UDP, SUBNET discovery, the lossy-link profile), without
+    and with 5 % loss: trajectories checked against the offline oracle."""
+    from ppc_formation_ros.launcher import run_formation
+    from ppc_formation_ros.launcher.hosts import missing_requirements
+
+    missing = missing_requirements(5.0)
+    if missing:
+        say("lockstep over 3 emulated hosts", f"skipped: {missing}")
+        return
+    oracle = simulate(pent).q
+    rates = {}
+    for loss in (0.0, 5.0):
+        with tempfile.TemporaryDirectory() as tmp:
+            res = run_formation(pent, "lockstep", Path(tmp), plots=False, report=lambda m: None, hosts=3,
+                                loss_pct=loss)
+            if res.exit_code != 0:
+                raise SystemExit("the hosts run failed:\n" + "\n".join(res.messages[-5:]))
+            err = float(np.max(np.abs(np.load(Path(tmp) / "trajectory.npz")["q"] - oracle)))
+            s = res.summary
+            rates[loss] = s["steps"] / s["wall_time_s"]
+            say(f"lockstep pentagon over 3 hosts, {loss:g} % loss: real-time factor", s["real_time_factor"])
+            say(f"lockstep pentagon over 3 hosts, {loss:g} % loss: max |q - offline oracle|", err, "m")
+            if loss:
+                sent = sum(h["udp_packets"] for h in s["network"])
+                say("  UDP packets the loss rules dropped", 100.0 * s["udp_packets_dropped"] / max(sent, 1), "%")
+    say("lockstep: one host (shared memory) / 3 hosts (UDP) steps/s", one_host_rate / rates[0.0])
+    say("lockstep over 3 hosts: lossless / 5 % loss steps/s", rates[0.0] / rates[5.0])
 
 
 def realtime() -> None:

@@ -95,3 +95,27 @@ def test_hosts_without_what_they_need_exit_2_with_one_line(tmp_path):
     lines = p.stderr.strip().splitlines()
     assert len(lines) == 1 and "--hosts needs" in lines[0] and "Traceback" not in p.stderr, p.stderr
     assert not (tmp_path / "run" / "summary.json").exists()
+
+
+@needs_hosts
+@pytest.mark.flaky(reruns=1)
+def test_realtime_over_a_wifi_like_link_reaches_the_right_shape_as_predicted(tmp_path):
+    """100 Hz over 3 hosts, 5 +- 1 ms of modelled delay each way and 2 % real loss: the aware
+    law with its declared 20 ms bound holds its funnel and reaches the target shape, as the
+    analysis predicted before the run."""
+    from ppc_formation_ros.core.feasibility import analyze
+
+    sc = load_scenario(CONFIG / "pentagon_wifi.yaml")
+    assert (sc.channel.delay_s, sc.channel.jitter_s, sc.rate_hz) == (0.005, 0.001, 100.0)
+    rep = analyze(sc, mode="realtime", loss_pct=2.0)
+    assert rep.verdict in ("feasible", "marginal") and rep.stable, rep.lines()
+    said = []
+    res = run_formation(sc, "realtime", tmp_path / "run", plots=False, hosts=3, loss_pct=2.0, report=said.append)
+    assert res.exit_code == 0, "\n".join(said)
+    s = res.summary
+    assert s["final_shape_error"] < 0.02, s
+    assert s["funnel_exit_events"] == 0 and s["min_funnel_margin"] > 0, s  # as predicted
+    assert 0 < s["latency_p50_ms"] <= s["latency_p99_ms"]
+    assert s["latency_p50_ms"] > 5.0  # the measurement's modelled delay is part of it
+    assert s["udp_packets_dropped"] > 0 and s["channel_delay_ms"] == 5.0
+    _assert_nothing_left(tmp_path / "run")

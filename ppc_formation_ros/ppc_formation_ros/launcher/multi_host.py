@@ -18,6 +18,7 @@ from pathlib import Path
 
 import numpy as np
 
+from ..core.feasibility import analyze
 from .environment import isolated_env, unique_domain
 from .hosts import Hosts, missing_requirements
 from .processes import Proc, start_command, stop_all, tail
@@ -76,6 +77,9 @@ def run_on_hosts(sc, mode: str, out: Path, hosts: int, loss_pct: float, *, plots
         result.messages.append(msg)
         report(msg)
 
+    if loss_pct > 0:  # each host's launcher reports the lossless analysis; this one counts the loss
+        for line in analyze(sc, mode=mode, loss_pct=loss_pct).lines():
+            say(f"with {loss_pct:g} % loss: {line}")
     dirs = [out] + [out / "hosts" / f"h{h}" for h in range(1, hosts)]
     procs: list[Proc] = []
     interrupted = False

@@ -74,6 +74,9 @@ def write_parameters(sc: Scenario, mode: str, out: Path, world_output: Path, ext
     # how far a measurement's stamp may lead an agent's sim clock: /clock's period, once more for
     # the race between topics, and a step
     clock_period = sc.dt if clock_rate == 0.0 else max(sc.dt, 1.0 / clock_rate)
+    # a message the modelled channel holds is late by design, not stale: the timeouts count
+    # from when it is due (one hop for a measurement, both for a command)
+    worst_delay = sc.channel.delay_s + sc.channel.jitter_s
     params = {
         "/world": {"ros__parameters": {
             "scenario": str(Path(sc.source).resolve()), "mode": mode, "rate_hz": float(sc.rate_hz),
@@ -82,11 +85,11 @@ def write_parameters(sc: Scenario, mode: str, out: Path, world_output: Path, ext
             "extra_subscribers": int(extra_subscribers) + int(record_to is not None) + int(foxglove_port is not None),
             "pose_subscribers": int(markers), "law": sc.law,
             "ready_publishers": int(record_to is not None),
-            "clock_rate_hz": clock_rate, "command_timeout": stale_periods * sc.dt,
+            "clock_rate_hz": clock_rate, "command_timeout": stale_periods * sc.dt + 2.0 * worst_delay,
             "start_timeout": start_timeout(processes or sc.n + 2),
             "on_agent_loss": "zero" if on_agent_exit == "stop" else "wait",
             "channel_delay_s": float(sc.channel.delay_s), "channel_jitter_s": float(sc.channel.jitter_s),
-            "channel_seed": int(sc.channel.seed),
+            "channel_seed": int(sc.channel.seed), "delay_bound_s": float(sc.delay_bound_s),
             "stats_file": str(stats / "world.json")}},
     }
     if record_to is not None:
@@ -100,7 +103,7 @@ def write_parameters(sc: Scenario, mode: str, out: Path, world_output: Path, ext
     for i in range(1, sc.n + 1):
         p = agent_parameters(sc, i, sc.law, sc.dt, wait_for_feedforward=(mode == "lockstep"))
         p.update(state_file=str(out / "state" / f"agent_{i}.json"), stats_file=str(stats / f"agent_{i}.json"),
-                 measurement_timeout=stale_periods * sc.dt if mode == "realtime" else 0.0,
+                 measurement_timeout=stale_periods * sc.dt + worst_delay if mode == "realtime" else 0.0,
                  stamp_lead=2.0 * clock_period + sc.dt, cmd_subscribers=1 + int(record_to is not None),
                  edges_subscribers=int(record_to is not None), final_stamp_ns=time_to_ns((sc.steps - 1) / sc.rate_hz),
                  end_stamp_ns=time_to_ns(sc.steps / sc.rate_hz))

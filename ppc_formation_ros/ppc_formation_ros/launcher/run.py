@@ -115,7 +115,7 @@ def run_formation(sc: Scenario, mode: str, out: Path, plots: bool = True, extra_
         result.messages.append(msg)
         report(msg)
 
-    for line in analyze(sc).lines():
+    for line in analyze(sc, mode=mode).lines():
         say(line)
     groups = agent_groups(sc.n, agents_per_process)
     n_procs = (len(groups) + 1 + (sc.leader is not None) + int(record) + len(extra_processes) + len(side_processes)

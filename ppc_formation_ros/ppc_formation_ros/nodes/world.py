@@ -89,6 +89,8 @@ class WorldNode(PPCNode):
                         "(< 0: the scenario's channel)")
         jitter = declare(self, "channel_jitter_s", -1.0, "its seeded uniform jitter, +- s (< 0: the scenario's)")
         ch_seed = declare(self, "channel_seed", -1, "seed of the jitter (< 0: the scenario's)")
+        bound = declare(self, "delay_bound_s", -1.0, "the aware law's declared delay bound, for the feasibility "
+                        "report (< 0: the scenario's)")
         reject_changes(self)
         if self.mode not in MODES:
             raise NodeFailed(f"mode: must be one of {list(MODES)}, got {self.mode!r}", code=2)
@@ -102,7 +104,8 @@ class WorldNode(PPCNode):
             ch = sc.channel
             sc = sc.with_overrides(channel=Channel(delay_s=delay if delay >= 0 else ch.delay_s,
                                                    jitter_s=jitter if jitter >= 0 else ch.jitter_s,
-                                                   seed=ch_seed if ch_seed >= 0 else ch.seed))
+                                                   seed=ch_seed if ch_seed >= 0 else ch.seed),
+                                   delay_bound_s=bound if bound >= 0 else None)
             self._init_channel(sc)
         except ScenarioError as err:
             raise NodeFailed(str(err), code=2) from None
@@ -157,7 +160,7 @@ class WorldNode(PPCNode):
         self._last_wait_check = 0.0
         if self.mode == "lockstep":
             self.create_timer(0.05, self._check_waiting, clock=self._steady)
-        for line in analyze(sc, sc.rate_hz, law or None).lines():
+        for line in analyze(sc, sc.rate_hz, law or None, mode=self.mode).lines():
             self.get_logger().info(line)
         self.get_logger().info(
             f"{sc.name}: n = {n}, {m}D, {self.mode} at {sc.rate_hz:g} Hz for {sc.duration:g} s "
