@@ -43,6 +43,7 @@ CASES = {
     "mu_lower too large": (_set(["performance", "mu_lower"], 0.9), "performance.mu_lower", "d_ij - r_sij"),
     "unknown key": (_set(["controler"], {}), "scenario", "unknown key"),
     "bad law": (_set(["controller", "law"], "pid"), "controller.law", "must be one of"),
+    "negative channel delay": (_set(["channel"], {"delay_ms": -3}), "channel.delay_ms", ">= 0"),
     "eval attempt": (_set(["disturbance", "components", 0, "amplitude"], "__import__('os')"), "amplitude", "number"),
 }
 

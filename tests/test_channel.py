@@ -119,6 +119,62 @@ def test_the_capped_law_converges_under_random_time_varying_delays_up_to_its_bou
         assert abs(x[-1]) < 1e-6
 
 
+# ------------------------------------------------------------------------------- the scenario
+
+def _pentagon_data(**sections):
+    import yaml
+
+    data = yaml.safe_load((CONFIG / "pentagon.yaml").read_text())
+    for key, value in sections.items():
+        if isinstance(value, dict) and isinstance(data.get(key), dict):
+            data[key] = {**data[key], **value}
+        else:
+            data[key] = value
+    return data
+
+
+def test_the_channel_section_and_the_delay_bound_load_and_override(pentagon):
+    from ppc_formation_ros.core.scenario import scenario_from_dict
+
+    assert pentagon.channel == Channel() and pentagon.channel.zero and pentagon.delay_bound_s == 0.0
+    sc = scenario_from_dict(_pentagon_data(channel={"delay_ms": 3, "jitter_ms": 1, "seed": 9},
+                                           performance={"delay_bound_ms": 8}))
+    assert sc.channel == Channel(delay_s=0.003, jitter_s=0.001, seed=9) and not sc.channel.zero
+    assert sc.delay_bound_s == 0.008 and sc.delay_bound_steps == 8  # at 1 kHz
+    # the cap puts the fastest mode at delay_kappa(8) instead of KAPPA: c scales with it
+    assert sc.gain_cap_scale == pytest.approx(pentagon.gain_cap_scale * laws.delay_kappa(8) / laws.KAPPA)
+    assert AgentSpec.from_scenario(sc, 1).gain_cap_scale == sc.gain_cap_scale  # what the agent is given
+    slow = sc.with_overrides(rate_hz=100.0)
+    assert slow.delay_bound_steps == 1 and slow.gain_cap_scale == pytest.approx(
+        pentagon.gain_cap_scale * laws.delay_kappa(1) / laws.KAPPA)
+    other = sc.with_overrides(channel=Channel(delay_s=0.002), delay_bound_s=0.0)
+    assert other.channel.delay_s == 0.002 and other.gain_cap_scale == pytest.approx(pentagon.gain_cap_scale)
+
+
+@pytest.mark.parametrize("sections,field,problem", [
+    (dict(channel={"delay_ms": -1}), "channel.delay_ms", "must be >= 0"),
+    (dict(channel={"jitter_ms": "a"}), "channel.jitter_ms", "must be a number"),
+    (dict(channel={"seed": -2}), "channel.seed", "non-negative integer"),
+    (dict(channel={"delay": 3}), "channel", "unknown key"),
+    (dict(channel=[3]), "channel", "must be a mapping"),
+    (dict(performance={"delay_bound_ms": -5}), "performance.delay_bound_ms", "must be >= 0"),
+    (dict(channel={"delay_ms": 2.5}, simulation={"method": "sampled"}), "channel.delay_ms",
+     "2.5 is not a whole number of 1 ms steps at 1000 Hz"),
+])
+def test_a_bad_channel_section_is_one_line_naming_the_field(sections, field, problem):
+    from ppc_formation_ros.core.scenario import scenario_from_dict
+
+    with pytest.raises(ScenarioError) as err:
+        scenario_from_dict(_pentagon_data(**sections))
+    assert err.value.field == field and problem in err.value.problem and "\n" not in str(err.value)
+
+
+def test_a_real_time_delay_need_not_be_whole_steps_but_a_sampled_run_does(pentagon):
+    sc = pentagon.with_overrides(channel=Channel(delay_s=0.0025))  # continuous: loads (ROS real time)
+    with pytest.raises(ScenarioError, match="whole number of 1 ms steps"):
+        sc.with_overrides(method="sampled")
+
+
 # ------------------------------------------------------------------------------ the offline method
 
 @pytest.fixture(scope="module")
@@ -229,3 +285,46 @@ def test_a_large_delay_is_flagged_and_the_run_reports_exits_with_finite_commands
     traj = simulate(sc)
     s = summarize(traj)
     assert s["funnel_exit_events"] > 0 and np.all(np.isfinite(traj.q)) and np.abs(np.diff(traj.q, axis=0)).max() < 0.5
+
+
+# ------------------------------------------------------------------------------------ check.py
+
+def _check(*args):
+    import subprocess
+    import sys
+
+    from conftest import ROOT
+
+    return subprocess.run([sys.executable, str(ROOT / "scripts" / "check.py"), str(CONFIG / "pentagon_realtime.yaml"),
+                           *args], capture_output=True, text=True, timeout=120)
+
+
+def test_check_flags_a_50_ms_delay_at_100_hz_and_exits_1():
+    r = _check("--rate", "100", "--delay-ms", "50", "--jitter-ms", "0")
+    assert r.returncode == 1 and r.stderr == "", r.stdout + r.stderr
+    assert "INFEASIBLE" in r.stdout and "d = 10 steps" in r.stdout and "drift/11 periods" in r.stdout
+    assert "needs performance.delay_bound_ms >= 100" in r.stdout
+
+
+def test_check_bad_delay_input_is_one_line_and_exit_2():
+    r = _check("--rate", "100", "--loss-pct", "100")
+    assert r.returncode == 2 and r.stdout == "" and r.stderr.strip().splitlines() == [
+        "error: --loss-pct: must be a percentage in [0, 100), got 100"]
+
+
+def test_check_passes_the_declared_bound_and_the_realtime_mode(capsys):
+    import importlib.util
+
+    from conftest import ROOT
+
+    spec = importlib.util.spec_from_file_location("check_script", ROOT / "scripts" / "check.py")
+    check = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(check)
+    cfg = str(CONFIG / "pentagon_realtime.yaml")
+    common = ["--rate", "200", "--disturbance-scale", "0.25", "--delay-ms", "5"]
+    assert check.main([cfg, *common, "--delay-bound-ms", "10"]) == 0 and "FEASIBLE" in capsys.readouterr().out
+    # real time: L = 2 x 5 + 6 ms = 16 ms -> 3 steps at 200 Hz, beyond a 2-step bound
+    assert check.main([cfg, *common, "--delay-bound-ms", "10", "--mode", "realtime"]) == 1
+    assert "d = floor(L / dt) = 3 steps" in capsys.readouterr().out
+    with pytest.raises(ScenarioError, match="--delay-ms: the delay, loss and mode options need --rate HZ"):
+        check.main([cfg, "--delay-ms", "3"])
