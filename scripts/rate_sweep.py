@@ -31,7 +31,7 @@ def main(argv=None) -> int:
                 rep = analyze(sc)
                 why = []
                 if not rep.stable:
-                    why.append(f"unstable from {rep.unstable_from:.2g} s")
+                    why.append(f"loop unstable from {rep.unstable_from:.2g} s")
                 if not rep.funnel_feasible:
                     t = min(e.infeasible_from for e in rep.edges if e.infeasible_from is not None)
                     why.append(f"funnel too narrow from {t:.2g} s")
@@ -41,8 +41,8 @@ def main(argv=None) -> int:
                 print(rows[-1], flush=True)
     text = ("# Rate sweep\n\nProduced by `scripts/rate_sweep.py` (offline `sampled` method, the scenario's full "
             "duration). *predicted* is `scripts/check.py CONFIG --rate HZ` before the run: `feasible`, `marginal` "
-            "(width/drift < 1.5 on some edge) or `infeasible` (the exact law's loop goes unstable, or the funnel "
-            "becomes narrower than what the disturbance moves an edge in one period). A margin > 0 means every "
+            "(width/drift < 1.5 on some edge), `unstable` (the exact law's loop goes unstable) or `infeasible` (the "
+            "funnel becomes narrower than what the disturbance moves an edge in one period). A margin > 0 means every "
             "error stayed strictly inside its bounds.\n\n" + "\n".join(rows) + "\n")
     Path(args.out).write_text(text)
     print(f"wrote {args.out}")
