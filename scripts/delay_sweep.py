@@ -23,13 +23,23 @@ SETS = (("pentagon_realtime", 0.5, 100.0), ("pentagon_realtime", 0.25, 200.0), (
         ("pentagon", 1.0, 1000.0))
 HOPS = (0, 1, 2, 5)  # one-way delay in control periods
 
+HEADER = ("scenario", "disturbance", "rate [Hz]", "delay each way [ms]", "d [steps]", "declared bound [ms]",
+          "predicted", "final shape error", "min funnel margin", "exit events")
+INTRO = ("Produced by `scripts/delay_sweep.py` (the aware law `ppc`, offline `sampled` method "
+         "with the channel model of docs/conventions.md \"Channel delay\", the scenario's full duration). The "
+         "delay is modelled, as in lockstep, where loss costs no steps. *d* is the total loop delay "
+         "(measurement + command). *predicted* is `scripts/check.py CONFIG --rate HZ --delay-ms D "
+         "--delay-bound-ms B` before the run: `feasible`, `marginal`, `unstable` (the law's fastest mode is "
+         "beyond 2 sin(pi/(2(2d+1)))) or `infeasible` (the funnel is narrower than the drift over 1 + d "
+         "periods; `loop unstable` when the law's loop is too). A margin > 0 means every error stayed "
+         "strictly inside its bounds; `diverged`: the run grew without bound (its commands stayed finite).")
+
 
 def main(argv=None) -> int:
     p = argparse.ArgumentParser(description=__doc__)
     p.add_argument("--out", default=str(ROOT / "docs" / "delay_sweep.md"))
     args = p.parse_args(argv)
-    rows = ["| scenario | disturbance | rate [Hz] | delay each way [ms] | d [steps] | declared bound [ms] | predicted "
-            "| final shape error | min funnel margin | exit events |", "|---|---|---|---|---|---|---|---|---|---|"]
+    rows = []
     for name, scale, rate in SETS:
         base = load_scenario(ROOT / "config" / f"{name}.yaml").with_overrides(
             method="sampled", disturbance_scale=scale, rate_hz=rate)
@@ -48,16 +58,7 @@ def main(argv=None) -> int:
                 rows.append(f"| {name} | x{scale:g} | {rate:g} | {hops / rate * 1e3:g} | {rep.delay.steps} "
                             f"| {bound_steps / rate * 1e3:g} | {predicted} | {shape} | {margin} | {s['funnel_exit_events']} |")
                 print(rows[-1], flush=True)
-    text = ("# Delay sweep\n\nProduced by `scripts/delay_sweep.py` (the aware law `ppc`, offline `sampled` method "
-            "with the channel model of docs/conventions.md \"Channel delay\", the scenario's full duration). The "
-            "delay is modelled, as in lockstep, where loss costs no steps. *d* is the total loop delay "
-            "(measurement + command). *predicted* is `scripts/check.py CONFIG --rate HZ --delay-ms D "
-            "--delay-bound-ms B` before the run: `feasible`, `marginal`, `unstable` (the law's fastest mode is "
-            "beyond 2 sin(pi/(2(2d+1)))) or `infeasible` (the funnel is narrower than the drift over 1 + d "
-            "periods; `loop unstable` when the law's loop is too). A margin > 0 means every error stayed strictly inside its bounds; `diverged`: the run "
-            "grew without bound (its commands stayed finite).\n\n" + "\n".join(rows) + "\n")
-    Path(args.out).write_text(text)
-    print(f"wrote {args.out}")
+    cli.write_sweep(args.out, "Delay sweep", INTRO, HEADER, rows)
     return cli.EXIT_OK
 
 

@@ -16,13 +16,20 @@ ROOT = Path(__file__).resolve().parent.parent
 RATES = (10.0, 20.0, 50.0, 100.0, 200.0, 500.0, 1000.0, 2000.0)
 SETS = (("pentagon", 1.0), ("pentagon", 2.0), ("pentagon", 4.0), ("tetrahedron", 1.0), ("maneuver", 1.0))
 
+HEADER = ("scenario", "disturbance", "rate [Hz]", "law", "predicted", "final shape error", "min funnel margin",
+          "exit events")
+INTRO = ("Produced by `scripts/rate_sweep.py` (offline `sampled` method, the scenario's full "
+         "duration). *predicted* is `scripts/check.py CONFIG --rate HZ` before the run: `feasible`, `marginal` "
+         "(width/drift < 1.5 on some edge), `unstable` (the exact law's loop goes unstable) or `infeasible` (the "
+         "funnel becomes narrower than what the disturbance moves an edge in one period). A margin > 0 means every "
+         "error stayed strictly inside its bounds.")
+
 
 def main(argv=None) -> int:
     p = argparse.ArgumentParser(description=__doc__)
     p.add_argument("--out", default=str(ROOT / "docs" / "rate_sweep.md"))
     args = p.parse_args(argv)
-    rows = ["| scenario | disturbance | rate [Hz] | law | predicted | final shape error | min funnel margin | exit events |",
-            "|---|---|---|---|---|---|---|---|"]
+    rows = []
     for name, scale in SETS:
         base = load_scenario(ROOT / "config" / f"{name}.yaml").with_overrides(method="sampled", disturbance_scale=scale)
         for rate in RATES:
@@ -39,13 +46,7 @@ def main(argv=None) -> int:
                 rows.append(f"| {name} | x{scale:g} | {rate:g} | {law} | {rep.verdict}{' (' + '; '.join(why) + ')' if why else ''} "
                             f"| {s['final_shape_error']:.4f} | {s['min_funnel_margin']:+.3g} | {s['funnel_exit_events']} |")
                 print(rows[-1], flush=True)
-    text = ("# Rate sweep\n\nProduced by `scripts/rate_sweep.py` (offline `sampled` method, the scenario's full "
-            "duration). *predicted* is `scripts/check.py CONFIG --rate HZ` before the run: `feasible`, `marginal` "
-            "(width/drift < 1.5 on some edge), `unstable` (the exact law's loop goes unstable) or `infeasible` (the "
-            "funnel becomes narrower than what the disturbance moves an edge in one period). A margin > 0 means every "
-            "error stayed strictly inside its bounds.\n\n" + "\n".join(rows) + "\n")
-    Path(args.out).write_text(text)
-    print(f"wrote {args.out}")
+    cli.write_sweep(args.out, "Rate sweep", INTRO, HEADER, rows)
     return cli.EXIT_OK
 
 

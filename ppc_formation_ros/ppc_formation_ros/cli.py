@@ -70,3 +70,13 @@ def run_main(main) -> None:
     except KeyboardInterrupt:
         code = 130
     sys.exit(code)
+
+
+def write_sweep(out, title: str, intro: str, header: list[str], rows: list[str]) -> None:
+    """A sweep's page (docs/rate_sweep.md, docs/delay_sweep.md): the title, the paragraph that
+    says how it was produced, and the table (header cells, then the rows already formatted)."""
+    from pathlib import Path
+
+    table = ["| " + " | ".join(header) + " |", "|" + "---|" * len(header)] + rows
+    Path(out).write_text(f"# {title}\n\n{intro}\n\n" + "\n".join(table) + "\n")
+    print(f"wrote {out}")
