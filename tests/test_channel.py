@@ -158,8 +158,6 @@ def test_the_channel_section_and_the_delay_bound_load_and_override(pentagon):
     (dict(channel={"delay": 3}), "channel", "unknown key"),
     (dict(channel=[3]), "channel", "must be a mapping"),
     (dict(performance={"delay_bound_ms": -5}), "performance.delay_bound_ms", "must be >= 0"),
-    (dict(channel={"delay_ms": 2.5}, simulation={"method": "sampled"}), "channel.delay_ms",
-     "2.5 is not a whole number of 1 ms steps at 1000 Hz"),
 ])
 def test_a_bad_channel_section_is_one_line_naming_the_field(sections, field, problem):
     from ppc_formation_ros.core.scenario import scenario_from_dict
@@ -170,9 +168,10 @@ def test_a_bad_channel_section_is_one_line_naming_the_field(sections, field, pro
 
 
 def test_a_real_time_delay_need_not_be_whole_steps_but_a_sampled_run_does(pentagon):
-    sc = pentagon.with_overrides(channel=Channel(delay_s=0.0025))  # continuous: loads (ROS real time)
-    with pytest.raises(ScenarioError, match="whole number of 1 ms steps"):
-        sc.with_overrides(method="sampled")
+    sc = pentagon.with_overrides(channel=Channel(delay_s=0.0025), method="sampled", duration=0.01)  # loads: real time
+    with pytest.raises(ScenarioError) as err:
+        simulate(sc)
+    assert str(err.value) == "channel.delay_ms: 2.5 is not a whole number of 1 ms steps at 1000 Hz"
 
 
 # ------------------------------------------------------------------------------ the offline method
