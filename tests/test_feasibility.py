@@ -4,6 +4,7 @@ import numpy as np
 import pytest
 
 from ppc_formation_ros.core import laws
+from ppc_formation_ros.core.errors import ScenarioError
 from ppc_formation_ros.core.feasibility import _lambda_max, _secant_gain, analyze
 from ppc_formation_ros.core.metrics import summarize
 from ppc_formation_ros.core.simulate import simulate
@@ -87,3 +88,45 @@ def test_declared_bound_and_the_suggested_fixes_work(pentagon):
     assert analyze(wider).funnel_feasible
     declared = analyze(pentagon, 1000.0, declared_bound=10.0)
     assert declared.disturbance_source.startswith("a declared bound") and not declared.funnel_feasible
+
+
+def test_the_loop_delay_in_lockstep_and_real_time_and_loss_as_a_hold():
+    from ppc_formation_ros.core.feasibility import loop_delay, losses_in_a_row, realtime_delay_steps
+
+    # lockstep: each hop rounded up to whole periods; loss costs time, not steps
+    assert loop_delay(1000.0, 0.003).steps == 6 and loop_delay(100.0, 0.005, 0.001).steps == 2
+    lossy = loop_delay(1000.0, 0.003, loss_pct=5.0, messages=10**6)
+    assert lossy.steps == 6 and lossy.loss_steps == 0 and "costs time, not steps" in lossy.describe()
+    # real time: a command answering step j arrives at t_j + L and is first used on step j + floor(L/dt)
+    assert [realtime_delay_steps(L, 100.0) for L in (0.0, 0.00999, 0.010, 0.028)] == [0, 0, 1, 2]
+    assert loop_delay(100.0, mode="realtime").steps == 0  # the 6 ms processing allowance alone
+    # the longest run of losses expected at least once: M p^r >= 1
+    assert losses_in_a_row(0.0, 10**6) == 0 and losses_in_a_row(1e-3, 100) == 1
+    assert losses_in_a_row(2.0, 10010) == 2 and losses_in_a_row(5.0, 10010) == 3
+    wifi = loop_delay(100.0, 0.005, 0.001, 2.0, "realtime", messages=10010)
+    assert wifi.seconds == pytest.approx(0.012 + 0.006 + 2 * 0.005) and wifi.steps == 2 and wifi.loss_steps == 1
+    for bad in (dict(loss_pct=100.0), dict(loss_pct=-1.0), dict(mode="async"), dict(delay_s=float("nan"))):
+        with pytest.raises(ScenarioError):
+            loop_delay(100.0, **bad)
+
+
+@pytest.mark.parametrize("bound_steps", [0, 1, 2, 5])
+def test_the_declared_delay_bound_puts_the_fastest_mode_at_its_kappa(pentagon, bound_steps):
+    sc = pentagon.with_overrides(delay_bound_s=bound_steps / 1000.0)
+    i, j = sc.formation.edge_index
+    w = sc.gain_cap_scale * laws.edge_metropolis_weights(sc.formation)
+    q = sc.formation.q_star
+    sq = np.sum((q[i] - q[j]) ** 2, axis=1)
+    kg = sc.k_ppc * laws.ppc_gain_cap(sq, sc.k_ppc, 1e-3, w)
+    assert 1e-3 * _lambda_max(q, sc.formation.edges, kg) == pytest.approx(laws.delay_kappa(bound_steps), rel=1e-9)
+
+
+def test_without_a_delay_the_report_has_no_delay_line_and_with_one_it_says_what_to_declare(pentagon):
+    plain = analyze(pentagon, 1000.0, declared_bound=0.1)
+    assert plain.delay.steps == 0 and plain.kappa_limit == 2.0 and plain.verdict == "feasible"
+    assert not any("loop delay" in line for line in plain.lines())
+    delayed = analyze(pentagon, 1000.0, declared_bound=0.1, delay_s=0.002)
+    text = "\n".join(delayed.lines())
+    assert delayed.verdict == "unstable" and "d = 4 steps" in text and "delay_bound_ms >= 4" in text
+    assert "drift/5 periods" in text and delayed.edges[0].drift == pytest.approx(5 * plain.edges[0].drift)
+    assert analyze(pentagon.with_overrides(delay_bound_s=0.004), 1000.0, declared_bound=0.1, delay_s=0.002).stable
