@@ -19,6 +19,7 @@ import sys
 import time
 from pathlib import Path
 
+from ..core.feasibility import RESEND_S
 from .processes import die_with_parent
 
 #: Participants (processes) that LOCALHOST discovery is sure to connect on one host.
@@ -29,7 +30,8 @@ MODES = ("auto", "localhost", "server", "subnet")
 #: is resent after the writer's next heartbeat, 3 s by default, which stalls a lockstep run
 #: for seconds per loss. Loaded as the default profiles (FASTRTPS_DEFAULT_PROFILES_FILE);
 #: the rmw takes the timing from them without RMW_FASTRTPS_USE_QOS_FROM_XML.
-HEARTBEAT_PERIOD_NS = 5_000_000
+#: The period is the feasibility analysis's resend time (core/feasibility.RESEND_S), one value.
+HEARTBEAT_PERIOD_NS = int(round(RESEND_S * 1e9))
 PROFILES_XML = f"""<?xml version="1.0" encoding="UTF-8" ?>
 <dds xmlns="http://www.eprosima.com/XMLSchemas/fastRTPS_Profiles">
   <profiles>
