@@ -111,7 +111,8 @@ def main(argv=None) -> int:
         pass
     finally:
         termios.tcsetattr(sys.stdin, termios.TCSADRAIN, old)
-        pub.publish(Twist())  # stop
+        if rclpy.ok():  # a SIGINT may have shut the context down already
+            pub.publish(Twist())  # stop
         node.destroy_node()
         rclpy.try_shutdown()
         print()

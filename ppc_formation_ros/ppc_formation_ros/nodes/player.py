@@ -88,6 +88,8 @@ def main(argv=None) -> int:
     import argparse
 
     import rclpy
+    from rclpy._rclpy_pybind11 import RCLError
+    from rclpy.executors import ExternalShutdownException
     from rclpy.utilities import remove_ros_args
 
     from .. import cli
@@ -121,8 +123,13 @@ def main(argv=None) -> int:
         n = node.play(args.rate, args.loop)
         node.wait_for_acks(10.0)
         print(f"replayed {n} messages on {len(node.pubs)} topics from {bag.path}", flush=True)
-    except KeyboardInterrupt:
+    except (KeyboardInterrupt, ExternalShutdownException):
         print("replay interrupted", flush=True)
+        return 130
+    except RCLError:
+        if rclpy.ok():
+            raise
+        print("replay interrupted", flush=True)  # SIGINT shut the context down mid-publish
         return 130
     finally:
         if node is not None:

@@ -10,6 +10,7 @@ import signal
 import sys
 
 import rclpy
+from rclpy._rclpy_pybind11 import RCLError
 from rclpy.executors import ExternalShutdownException
 from rclpy.experimental import EventsExecutor
 from rclpy.task import Future
@@ -56,6 +57,11 @@ def run_nodes(factories, args=None) -> int:
                 raise failure
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
+    except RCLError:
+        if rclpy.ok():
+            raise
+        # SIGINT shut the context down while a callback was publishing: an interruption, not a
+        # fault (seen on a loaded machine: "publisher's context is invalid")
     except NodeFailed as err:
         name = nodes[-1].get_fully_qualified_name() if nodes else "node"
         for node in nodes:
