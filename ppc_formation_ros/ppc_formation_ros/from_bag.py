@@ -10,6 +10,7 @@ from ppc_formation_msgs_py import convert, topics
 from .bag import reader
 from .bag.schema import message_class
 from .bag.validate import Bag, BagError, locate, open_bag
+from .core.channel import Channel
 from .core.scenario import scenario_from_text
 from .core.simulate import make_trajectory
 
@@ -32,9 +33,13 @@ def trajectory_from_bag(bag):
     missing = [k for k in RUN_KEYS if k not in run]
     if missing:
         raise BagError(bag.path, f"its run record lacks {', '.join(missing)}")
-    sc = scenario_from_text(text, source=str(bag.path)).with_overrides(
-        method="sampled", law=run["law"], rate_hz=run["rate_hz"], duration=run["duration"],
-        disturbance_scale=run["disturbance_scale"], frame_seed=run["frame_seed"])
+    sc = scenario_from_text(text, source=str(bag.path))
+    # bags recorded before the channel existed have no channel keys: the scenario's own
+    ch = Channel(delay_s=run.get("channel_delay_s", sc.channel.delay_s),
+                 jitter_s=run.get("channel_jitter_s", sc.channel.jitter_s), seed=run.get("channel_seed", sc.channel.seed))
+    sc = sc.with_overrides(method="sampled", law=run["law"], rate_hz=run["rate_hz"], duration=run["duration"],
+                           disturbance_scale=run["disturbance_scale"], frame_seed=run["frame_seed"], channel=ch,
+                           delay_bound_s=run.get("delay_bound_s"))
     pose_type = message_class("geometry_msgs/msg/PoseArray")
     t, q, wall = [], [], []
     for k, (_, _, data, _, publish_ns) in enumerate(reader.messages(bag, [topics.WORLD_POSES])):

@@ -40,7 +40,9 @@ def agent_parameters(sc: Scenario, agent: int, law: str, dt: float, wait_for_fee
 def run_description(sc: Scenario, mode: str) -> dict:
     """What the recorder stores in the bag, so that a bag alone can be re-analyzed."""
     return dict(scenario=sc.name, law=sc.law, mode=mode, rate_hz=sc.rate_hz, duration=sc.duration,
-                disturbance_scale=sc.disturbance_scale, frame_seed=sc.frame_seed, n_agents=sc.n, dimension=sc.m)
+                disturbance_scale=sc.disturbance_scale, frame_seed=sc.frame_seed, n_agents=sc.n, dimension=sc.m,
+                channel_delay_s=sc.channel.delay_s, channel_jitter_s=sc.channel.jitter_s,
+                channel_seed=sc.channel.seed, delay_bound_s=sc.delay_bound_s)
 
 
 def recorder_parameters(sc: Scenario, mode: str, bag_dir: Path, markers: bool = False) -> dict:
