@@ -36,3 +36,23 @@ def test_a_lockstep_delay_that_is_not_whole_steps_is_refused_before_anything_sta
     with pytest.raises(ScenarioError, match="whole number"):
         run_formation(sc, "lockstep", tmp_path / "run", plots=False)
     assert not (tmp_path / "run").exists()
+
+
+def test_a_delay_the_analysis_rejects_is_flagged_before_the_run_which_reports_its_funnel_exits(tmp_path):
+    """50 ms each way at 100 Hz (a loop delay of 10 periods): even with a declared bound that
+    keeps the loop stable, no funnel absorbs the drift over 11 periods. The launcher says so
+    before anything starts; the run then counts and reports the exits, and stays finite."""
+    sc = load_scenario(CONFIG / "pentagon_realtime.yaml").with_overrides(
+        duration=5.0, channel=Channel(delay_s=0.05, seed=2), delay_bound_s=0.1)
+    said = []
+    res = run_formation(sc, "lockstep", tmp_path / "run", plots=False, report=said.append)
+    assert res.exit_code == 0, "\n".join(said)
+    started = next(i for i, m in enumerate(said) if m.startswith("started "))
+    before = "\n".join(said[:started])
+    assert "INFEASIBLE" in before and "d = 10 steps" in before, before
+    s = res.summary
+    assert s["funnel_exit_events"] > 0 and s["min_funnel_margin"] < 0
+    assert any(m.startswith("funnel: ") and "exit events" in m for m in said[started:])
+    z = np.load(tmp_path / "run" / "trajectory.npz")
+    assert np.all(np.isfinite(z["q"])) and np.max(np.abs(z["q"])) < 100.0
+    assert "non_finite" not in s["dropped_messages"]  # no agent ever sent a non-finite command

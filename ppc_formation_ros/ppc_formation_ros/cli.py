@@ -6,6 +6,7 @@ Exit codes: 0 success; 1 the run failed (e.g. the exact law left its funnel); 2 
 from __future__ import annotations
 
 import argparse
+import signal
 import sys
 
 from .bag.validate import BagError
@@ -62,7 +63,9 @@ def bad_input(err: Exception) -> int:
 
 def run_main(main) -> None:
     """Call main() and exit with its code; ScenarioError and BagError become exit 2, Ctrl-C
-    exit 130."""
+    exit 130. Ctrl-C works even where the parent left SIGINT ignored (a shell starts a
+    background job so, and its children inherit it): we restore Python's handler."""
+    signal.signal(signal.SIGINT, signal.default_int_handler)
     try:
         code = main()
     except (ScenarioError, BagError) as err:

@@ -129,7 +129,7 @@ def run_on_hosts(sc, mode: str, out: Path, hosts: int, loss_pct: float, *, plots
     restarts = np.zeros(sc.n, dtype=int)
     for d in dirs:
         try:
-            restarts += np.asarray(json.loads((d / "logs" / "stats" / "launcher.json").read_text())["agent_restarts"])
+            restarts += np.asarray(json.loads((d / "logs" / "launcher.json").read_text())["agent_restarts"])
         except (OSError, ValueError, KeyError):
             pass
     if (out / "world.npz").exists():

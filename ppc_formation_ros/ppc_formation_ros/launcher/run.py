@@ -246,8 +246,7 @@ def run_formation(sc: Scenario, mode: str, out: Path, plots: bool = True, extra_
             # the run's data is complete, so that alone does not fail it
     if interrupted:
         result.exit_code = 130
-    (logs / "stats").mkdir(exist_ok=True)
-    (logs / "stats" / "launcher.json").write_text(json.dumps({"agent_restarts": restarts.tolist()}))
+    (logs / "launcher.json").write_text(json.dumps({"agent_restarts": restarts.tolist()}))  # for --hosts
     if not sel.world:
         return result  # the world's machine writes the summary
     if world_out.exists():

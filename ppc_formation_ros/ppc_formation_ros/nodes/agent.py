@@ -30,6 +30,8 @@ from .base import PPCNode
 from .params import declare, reject_changes
 from .spin import NodeFailed, run_nodes
 
+END_ACK_TIMEOUT_S = 10.0  # at the run's end: how long to wait for every reader's acknowledgement
+
 
 class AgentNode(PPCNode):
     def __init__(self, **kwargs):
@@ -78,6 +80,7 @@ class AgentNode(PPCNode):
         self._held = None  # a measurement waiting for the command link (after a restart)
         self._last_meas_wall = None
         self._stale = self._ff_stale = False
+        self._ending = None  # (why, deadline) once the run's end was reached
         self.stale_periods = 0
         if self.leader:
             self.ff_sub = self.create_subscription(TwistStamped, topics.FEEDFORWARD, self._on_feedforward, qos.CONTROL,
@@ -284,12 +287,27 @@ class AgentNode(PPCNode):
 
     def _end(self, why: str) -> None:
         """Exit 0 once every reader has what we published: on a machine of its own an agent
-        has no launcher-side world to wait for (docs/multi_host.md)."""
+        has no launcher-side world to wait for (docs/multi_host.md). The acknowledgements are
+        polled, never waited for in a callback: grouped agents share one executor, and a
+        reliable writer may learn of an ack only at its next heartbeat."""
+        if self.done.done() or self._ending is not None:
+            return
+        self._ending = (why, time.monotonic() + END_ACK_TIMEOUT_S)
+        self._poll_acks()
+        if not self.done.done():
+            self.create_timer(0.02, self._poll_acks, clock=Clock(clock_type=ClockType.STEADY_TIME))
+
+    def _poll_acks(self) -> None:
         if self.done.done():
             return
-        for pub in (self.cmd_pub, self.edges_pub):
-            if pub is not None and not pub.wait_for_all_acked(Duration(seconds=10)):
-                self.get_logger().warning(f"{pub.topic_name}: not every sample was acknowledged within 10 s")
+        why, deadline = self._ending
+        pending = [p for p in (self.cmd_pub, self.edges_pub)
+                   if p is not None and not p.wait_for_all_acked(Duration(nanoseconds=0))]
+        if pending and time.monotonic() < deadline:
+            return
+        for pub in pending:
+            self.get_logger().warning(f"{pub.topic_name}: not every sample was acknowledged within "
+                                      f"{END_ACK_TIMEOUT_S:g} s")
         self.get_logger().info(f"done: {why}")
         self._finish(0)
 

@@ -2,6 +2,8 @@
 
 rclpy's MultiThreadedExecutor stalls on Jazzy (ros2/rclpy#1452); the EventsExecutor was 4-5x
 faster than the SingleThreadedExecutor for lockstep (shared/notes/ros2_performance.md).
+SIGINT and SIGTERM are ours, not rclpy's: they end the spin loop between callbacks, and every
+node then closes normally (the recorder its bag, the world its partial output).
 """
 from __future__ import annotations
 
@@ -13,7 +15,11 @@ import rclpy
 from rclpy._rclpy_pybind11 import RCLError
 from rclpy.executors import ExternalShutdownException
 from rclpy.experimental import EventsExecutor
+from rclpy.signals import SignalHandlerOptions
 from rclpy.task import Future
+
+
+STOP_POLL_S = 0.1  # how soon a SIGINT or SIGTERM is acted on
 
 
 class NodeFailed(RuntimeError):
@@ -35,7 +41,19 @@ def run_nodes(factories, args=None) -> int:
     every node's `done` completes with 0, or any with an error, or the process is interrupted.
     Returns 0, or the code of the first node that failed."""
     faulthandler.register(signal.SIGUSR1, all_threads=True)  # `kill -USR1` dumps every stack to stderr
-    rclpy.init(args=args)
+    # SIGINT and SIGTERM only ask the spin loop to stop: rclpy's own handlers shut the context
+    # down under a running callback (its next publish raises "context is invalid") and raise
+    # KeyboardInterrupt at any bytecode, e.g. in the middle of the recorder writing a record
+    # (a bag with a torn chunk was seen). Here every callback finishes, then the nodes close.
+    stop = Future()
+
+    def request_stop(signum, _frame):
+        if not stop.done():
+            stop.set_result(signum)
+
+    for sig in (signal.SIGINT, signal.SIGTERM):
+        signal.signal(sig, request_stop)
+    rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
     nodes = []
     executor = None
     code = 0
@@ -48,8 +66,10 @@ def run_nodes(factories, args=None) -> int:
         done = nodes[0].done if len(nodes) == 1 else _all_or_failure([n.done for n in nodes])
         # rclpy 7.1.6's EventsExecutor.spin_until_future_complete(f) with no timeout never
         # returns and never runs a callback (measured); with a timeout it works.
-        while not done.done():
-            executor.spin_until_future_complete(done, timeout_sec=0.5)
+        while not done.done() and not stop.done():
+            executor.spin_until_future_complete(done, timeout_sec=STOP_POLL_S)
+        if not done.done():
+            return code  # stopped by a signal (the finally below closes every node)
         code = done.result()
         for node in nodes:
             failure = getattr(node, "failure", None)
