@@ -119,3 +119,15 @@ def test_realtime_over_a_wifi_like_link_reaches_the_right_shape_as_predicted(tmp
     assert s["latency_p50_ms"] > 5.0  # the measurement's modelled delay is part of it
     assert s["udp_packets_dropped"] > 0 and s["channel_delay_ms"] == 5.0
     _assert_nothing_left(tmp_path / "run")
+
+
+@needs_hosts
+def test_a_hosts_run_that_fails_removes_every_namespace_and_process(tmp_path):
+    """A run whose hosts cannot finish (a 1 s limit: the agents' hosts give up before the world
+    starts) exits 1, and leaves nothing behind."""
+    sc = load_scenario(CONFIG / "pentagon.yaml").with_overrides(method="sampled", rate_hz=100.0, duration=1.0)
+    said = []
+    res = run_formation(sc, "lockstep", tmp_path / "run", plots=False, hosts=2, timeout_s=1.0, report=said.append)
+    assert res.exit_code == 1, "\n".join(said)
+    assert any("failed with exit code" in m or "did not finish" in m for m in said), said
+    _assert_nothing_left(tmp_path / "run")

@@ -165,7 +165,7 @@ class AgentNode(PPCNode):
         try:
             ns, rows = self.meas_codec.decode(data)
             if self.rate_hz > 0:
-                raw.check_stamp(ns, self.rate_hz, self._newest_meas, self.get_clock().now().nanoseconds, self.lead_ns)
+                raw.check_stamp(ns, self.rate_hz, self._newest_meas, self._now_ns(self._newest_meas), self.lead_ns)
         except raw.Invalid as err:
             return self.drop(self.meas_topic, err)
         self._newest_meas = ns
@@ -176,6 +176,15 @@ class AgentNode(PPCNode):
                 self._held = (ns, rows)
                 return
         self._measured(ns, rows)
+
+    def _now_ns(self, newest_ns: int) -> int:
+        """"Now" for the stamp check: our sim clock, or the newest stamp we accepted on that
+        topic if the clock is behind it. Over a lossy link /clock lags (rclpy's own /clock
+        subscription is best effort: a lost tick is never resent, and in lockstep the next one
+        waits for our answer), so the next step's stamp must count from what we already heard;
+        a stamp far ahead of both is still refused."""
+        now = self.get_clock().now().nanoseconds
+        return max(now, newest_ns) if now > 0 else now
 
     def _heard(self) -> bool:
         """Our writers know every reader they must (the world and a recorder: a writer sends
@@ -217,7 +226,7 @@ class AgentNode(PPCNode):
         try:
             ns, ff = self.ff_codec.decode(data)
             if self.rate_hz > 0:
-                raw.check_stamp(ns, self.rate_hz, self._newest_ff, self.get_clock().now().nanoseconds, self.lead_ns)
+                raw.check_stamp(ns, self.rate_hz, self._newest_ff, self._now_ns(self._newest_ff), self.lead_ns)
         except raw.Invalid as err:
             return self.drop(self.ff_topic, err)
         self._newest_ff = ns
