@@ -13,22 +13,24 @@ from ppc_formation_ros.launcher import run_formation
 
 
 @functools.lru_cache(maxsize=None)
-def _cached(config: str, mode: str, overrides: tuple, out: str):
+def _cached(config: str, mode: str, overrides: tuple, out: str, agents_per_process: int = 1):
     kw = dict(overrides)
     if "controller" in kw:
         kw["law"] = kw.pop("controller")
     sc = load_scenario(CONFIG / config).with_overrides(method="sampled", **kw)
-    res = run_formation(sc, mode, Path(out), plots=False)
+    res = run_formation(sc, mode, Path(out), plots=False, agents_per_process=agents_per_process)
     assert res.exit_code == 0, "\n".join(res.messages)
     z = np.load(Path(out) / "trajectory.npz")
     return sc, res.summary, {k: z[k] for k in z.files}
 
 
-def ros_run(tmp_root: Path, config: str, mode: str = "lockstep", **overrides):
-    """Run (once per session for the same arguments) and return (scenario, summary, npz arrays)."""
+def ros_run(tmp_root: Path, config: str, mode: str = "lockstep", agents_per_process: int = 1, **overrides):
+    """Run (once per session for the same arguments) and return (scenario, summary, npz arrays).
+    `agents_per_process` > 1 groups the agent nodes (still one node each, on their own topics):
+    the same trajectory (tests/test_scale.py checks it), about 1.3x faster at n = 5 here."""
     key = tuple(sorted(overrides.items()))
-    name = f"{Path(config).stem}_{mode}_" + "_".join(f"{k}{v}" for k, v in key)
-    return _cached(config, mode, key, str(tmp_root / name))
+    name = f"{Path(config).stem}_{mode}_k{agents_per_process}_" + "_".join(f"{k}{v}" for k, v in key)
+    return _cached(config, mode, key, str(tmp_root / name), agents_per_process)
 
 
 def expected_counts(n: int, steps: int) -> dict:
