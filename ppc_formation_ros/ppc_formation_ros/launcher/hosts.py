@@ -43,6 +43,11 @@ def missing_requirements(loss_pct: float) -> str | None:
         return "--loss-pct needs the `nft` command (Debian package nftables; `make venv` installs it as root)"
     if not os.path.isdir("/proc/self/ns") or not os.path.exists("/proc/self/ns/net"):
         return "--hosts needs network namespace support in the kernel"
+    probe = f"{PREFIX}{os.getpid()}probe"  # root in a container may still lack the capability
+    made = _ip("netns", "add", probe, check=False)
+    _ip("netns", "del", probe, check=False)
+    if made.returncode != 0:
+        return f"--hosts cannot create network namespaces here: {made.stderr.strip() or 'ip netns add failed'}"
     return None
 
 
