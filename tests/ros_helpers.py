@@ -29,8 +29,15 @@ def ros_run(tmp_root: Path, config: str, mode: str = "lockstep", agents_per_proc
     `agents_per_process` > 1 groups the agent nodes (still one node each, on their own topics):
     the same trajectory (tests/test_scale.py checks it), about 1.3x faster at n = 5 here."""
     key = tuple(sorted(overrides.items()))
-    name = f"{Path(config).stem}_{mode}_k{agents_per_process}_" + "_".join(f"{k}{v}" for k, v in key)
-    return _cached(config, mode, key, str(tmp_root / name), agents_per_process)
+    out = ros_run_dir(tmp_root, config, mode, agents_per_process, **overrides)
+    return _cached(config, mode, key, str(out), agents_per_process)
+
+
+def ros_run_dir(tmp_root: Path, config: str, mode: str = "lockstep", agents_per_process: int = 1,
+                **overrides) -> Path:
+    """The run directory `ros_run` uses for these arguments."""
+    key = tuple(sorted(overrides.items()))
+    return tmp_root / (f"{Path(config).stem}_{mode}_k{agents_per_process}_" + "_".join(f"{k}{v}" for k, v in key))
 
 
 def expected_counts(n: int, steps: int) -> dict:

@@ -12,7 +12,7 @@ import pytest
 from conftest import CONFIG, ROOT
 from ppc_formation_ros.core.metrics import SUMMARY_KEYS
 from ppc_formation_ros.core.simulate import simulate
-from ros_helpers import ros_run
+from ros_helpers import ros_run, ros_run_dir
 
 pytestmark = pytest.mark.ros
 
@@ -154,7 +154,7 @@ def test_launcher_stops_cleanly_on_ctrl_c(tmp_path):
 
 def test_launcher_writes_the_run_directory(runs):
     sc, summary, z = ros_run(runs, "pentagon.yaml", duration=2.0, rate_hz=1000.0)
-    run_dir = next(p for p in runs.iterdir() if p.name.startswith("pentagon_lockstep_duration2.0_rate_hz1000.0"))
+    run_dir = ros_run_dir(runs, "pentagon.yaml", duration=2.0, rate_hz=1000.0)
     on_disk = json.loads((run_dir / "summary.json").read_text())
     assert on_disk["steps"] == 2000 and on_disk["wall_time_s"] > 0
     assert (run_dir / "params.yaml").exists() and (run_dir / "logs" / "world.log").exists()
