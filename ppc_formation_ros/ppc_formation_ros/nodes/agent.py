@@ -30,7 +30,7 @@ from .base import PPCNode
 from .params import declare, reject_changes
 from .spin import NodeFailed, run_nodes
 
-END_ACK_TIMEOUT_S = 10.0  # at the run's end: how long to wait for every reader's acknowledgement
+END_ACK_TIMEOUT_S = 30.0  # at the run's end: how long to wait for every reader to be done and gone
 
 
 class AgentNode(PPCNode):
@@ -310,13 +310,16 @@ class AgentNode(PPCNode):
         if self.done.done():
             return
         why, deadline = self._ending
+        # until every reader has left (the world and a recorder leave once they hold everything:
+        # a reader may drop the unread samples of a writer that goes away), and has acked
         pending = [p for p in (self.cmd_pub, self.edges_pub)
-                   if p is not None and not p.wait_for_all_acked(Duration(nanoseconds=0))]
+                   if p is not None and (p.get_subscription_count() > 0
+                                         or not p.wait_for_all_acked(Duration(nanoseconds=0)))]
         if pending and time.monotonic() < deadline:
             return
         for pub in pending:
-            self.get_logger().warning(f"{pub.topic_name}: not every sample was acknowledged within "
-                                      f"{END_ACK_TIMEOUT_S:g} s")
+            self.get_logger().warning(f"{pub.topic_name}: a reader was still there {END_ACK_TIMEOUT_S:g} s after "
+                                      f"the last step")
         self.get_logger().info(f"done: {why}")
         self._finish(0)
 
