@@ -92,10 +92,10 @@ def _ranges(ids: list[int]) -> list[str]:
 def split_over_hosts(n: int, hosts: int) -> list[Selection]:
     """Host 0: the world, the leader, the recorder and the viewers; the agents spread in
     consecutive blocks over hosts 1..hosts-1."""
-    per = [list(range(1, n + 1))[h::hosts - 1] for h in range(hosts - 1)]
+    base, extra = divmod(n, hosts - 1)  # the first `extra` hosts take one agent more
     blocks, start = [], 1
     for h in range(hosts - 1):
-        size = len(per[h])
+        size = base + (h < extra)
         blocks.append(frozenset(range(start, start + size)))
         start += size
     return [Selection(agents=frozenset())] + [Selection(False, False, False, False, b) for b in blocks]
