@@ -146,7 +146,25 @@ def test_realtime_restart_rejoins_with_the_original_funnel(tmp_path):
     assert "restarted after exit code -9" in log and "resumed its Algorithm 1 funnel of t = 0" in log
     assert json.loads(state.read_text()) == before  # the same funnel, never recomputed
     stale = s["stale_command_steps"]
-    assert stale[2] > 0 and max(stale[:2] + stale[3:]) < 20, stale  # it was gone a while; the others hardly
+    assert stale[2] > 0 and max(stale[:2] + stale[3:]) <= 50, stale  # it was gone a while; the others hardly
+    # and none of the others stalled while it was dead (with shared memory, all of them did:
+    # docs/reliability.md); a brief stall of another agent after the rejoin is left (issue 10's note)
+    episodes = _stale_episodes((out / "logs" / "world.log").read_text())
+    down, back = episodes[3][0]  # from the kill to its first fresh command
+    assert 2.9 <= down < 5.0 and back > down, episodes
+    assert not [(a, e) for a, es in episodes.items() if a != 3 for e in es if down <= e[0] < back], episodes
+
+
+def _stale_episodes(world_log: str) -> dict:
+    """{agent: [(t_stale, t_fresh), ...]} from the world's log lines (docs/reliability.md)."""
+    out: dict = {}
+    for m in re.finditer(r"t = ([0-9.]+) s: agent (\d+)'s command is (stale|fresh again)", world_log):
+        t, a = float(m[1]), int(m[2])
+        if m[3] == "stale":
+            out.setdefault(a, []).append((t, float("inf")))
+        elif out.get(a):
+            out[a][-1] = (out[a][-1][0], t)
+    return out
 
 
 def test_lockstep_kill_and_restart_leaves_the_trajectory_unchanged(tmp_path):
