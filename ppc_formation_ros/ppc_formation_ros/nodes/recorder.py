@@ -18,6 +18,7 @@ bag and writes metadata.yaml.
 """
 from __future__ import annotations
 
+import struct
 import sys
 import time
 from pathlib import Path
@@ -25,11 +26,10 @@ from pathlib import Path
 from rclpy.clock import Clock, ClockType
 from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
-from rclpy.serialization import deserialize_message
 from rclpy.task import Future
 from std_msgs.msg import Empty
 
-from ppc_formation_msgs_py import convert, raw, topics
+from ppc_formation_msgs_py import raw, topics
 
 from ..bag.qos_yaml import profile_dict
 from ..bag.schema import message_class as get_message
@@ -73,7 +73,6 @@ class RecorderNode(Node):
         self.create_timer(0.05, self._discover, clock=self._steady)
         self.create_timer(flush, self.writer.flush, clock=self._steady)
         self.create_timer(0.1, self._maybe_finish, clock=self._steady)
-        self._end_type = None
         self._ready = None
         self._end_seen_at = None
         self._others_ready = False
@@ -119,13 +118,10 @@ class RecorderNode(Node):
         self.received += 1
         self._last_rx = time.monotonic()
         final = self.pending.get(topic)
-        if final is not None and raw.stamp_ns(data) >= final:
+        if final is not None and _stamp(data) >= final:
             del self.pending[topic]
         if topic == self.end_topic and self.end_ns >= 0 and not self._seen_end:
-            if self._end_type is None:
-                self._end_type = get_message(self.writer.topics[topic].type)
-            stamp = convert.stamp_to_ns(deserialize_message(data, self._end_type).header.stamp)
-            self._seen_end = stamp >= self.end_ns
+            self._seen_end = _stamp(data) >= self.end_ns
 
     def _maybe_finish(self) -> None:
         if not self._seen_end or self.done.done() or time.monotonic() - self._last_rx <= self.quiet:
@@ -144,6 +140,16 @@ class RecorderNode(Node):
         self.writer.close()
         print(f"[recorder] {self.writer.count} messages on {len(self.writer.topics)} topics -> "
               f"{self.writer.directory}", flush=True)
+
+
+def _stamp(data: bytes) -> int:
+    """The header stamp of a stamped message's bytes, read in place (deserializing a
+    /world/poses message for it cost 47 us a step); -1 for bytes too short to hold one (a rogue
+    publisher's: recorded as they are, never the run's end)."""
+    try:
+        return raw.stamp_ns(data)
+    except struct.error:
+        return -1
 
 
 def main(args=None):
