@@ -4,7 +4,8 @@
 Every process talks UDP only, on this machine too (TRANSPORTS): with Fast DDS's shared-memory
 transport, one SIGKILLed or stalled reader holds its writers' buffers and stalls every other
 reader of those writers for 0.3-1 s (measured: a killed agent stopped the other four's
-measurements; eProsima/Fast-DDS#5469). docs/reliability.md.
+measurements; eProsima/Fast-DDS#5469). A Discovery Server run keeps the default transports
+(discovery.SERVER_TRANSPORTS). docs/reliability.md.
 
 A domain id is held by an exclusive lock on a file under the system's temp directory for as
 long as the run lasts, so two runs or tests on one machine never share a domain. Nothing here
