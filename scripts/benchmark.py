@@ -153,7 +153,7 @@ def hosts(pent, one_host_rate: float) -> None:
             if loss:
                 sent = sum(h["udp_packets"] for h in s["network"])
                 say("  UDP packets the loss rules dropped", 100.0 * s["udp_packets_dropped"] / max(sent, 1), "%")
-    say("lockstep: one host / 3 hosts steps/s (both UDP)", one_host_rate / rates[0.0])
+    say("lockstep: one host (shared memory) / 3 hosts (UDP) steps/s", one_host_rate / rates[0.0])
     say("lockstep over 3 hosts: lossless / 5 % loss steps/s", rates[0.0] / rates[5.0])
 
 

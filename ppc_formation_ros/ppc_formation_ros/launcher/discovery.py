@@ -52,13 +52,6 @@ PROFILES_XML = f"""<?xml version="1.0" encoding="UTF-8" ?>
 """
 
 
-#: A Discovery Server run (past LOCALHOST_MAX_PROCESSES) keeps Fast DDS's default transports,
-#: shared memory with UDP: UDP alone lost 16-27 % of the loopback datagrams to full socket
-#: buffers while 51 processes started (kernel RcvbufErrors), and once a 50-agent run never got
-#: its first step through. There a killed agent can still stall the others (docs/reliability.md).
-SERVER_TRANSPORTS = "DEFAULT"
-
-
 def choose(mode: str, processes: int) -> str:
     """'localhost' or 'server' for a run of `processes` ROS processes."""
     if mode not in MODES:

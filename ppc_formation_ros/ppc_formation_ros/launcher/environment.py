@@ -1,12 +1,6 @@
 """Isolating ROS runs: a unique ROS_DOMAIN_ID per run, and discovery limited to this machine
 (or, past what LOCALHOST holds, to a Discovery Server of the run's own: discovery.py).
 
-Every process talks UDP only, on this machine too (TRANSPORTS): with Fast DDS's shared-memory
-transport, one SIGKILLed or stalled reader holds its writers' buffers and stalls every other
-reader of those writers for 0.3-1 s (measured: a killed agent stopped the other four's
-measurements; eProsima/Fast-DDS#5469). A Discovery Server run keeps the default transports
-(discovery.SERVER_TRANSPORTS). docs/reliability.md.
-
 A domain id is held by an exclusive lock on a file under the system's temp directory for as
 long as the run lasts, so two runs or tests on one machine never share a domain. Nothing here
 imports rclpy: the environment must be set before a process starts ROS.
@@ -21,8 +15,6 @@ import tempfile
 from pathlib import Path
 
 LOCK_DIR = Path(tempfile.gettempdir()) / "ppc_formation_domains"
-#: Fast DDS's builtin transports for every process of a run (docs/reliability.md).
-TRANSPORTS = "UDPv4"
 DOMAIN_IDS = range(1, 101)  # 0 is everyone's default; ids above ~101 collide with ephemeral ports
 
 
@@ -57,7 +49,6 @@ def isolated_env(domain: int, base: dict | None = None) -> dict:
     env.pop("ROS_DISCOVERY_SERVER", None)  # only a run's own server (discovery.py), never an inherited one
     env.pop("ROS_SUPER_CLIENT", None)
     env.setdefault("RMW_IMPLEMENTATION", "rmw_fastrtps_cpp")
-    env["FASTDDS_BUILTIN_TRANSPORTS"] = TRANSPORTS  # never shared memory: a dead reader stalls it
     env["PYTHONUNBUFFERED"] = "1"
     return env
 

@@ -86,7 +86,7 @@ def run_on_hosts(sc, mode: str, out: Path, hosts: int, loss_pct: float, *, plots
     traffic = []
     started = time.monotonic()
     with unique_domain() as domain, Hosts(hosts, loss_pct, report=say) as net:
-        env = isolated_env(domain)  # UDP only (environment.TRANSPORTS): the hosts never share memory
+        env = dict(isolated_env(domain), FASTDDS_BUILTIN_TRANSPORTS="UDPv4")
         try:
             for h in reversed(range(hosts)):  # the agents' hosts first: the world waits for them
                 args = host_arguments(sc, mode, dirs[h], selections[h].text(), domain, record=record,

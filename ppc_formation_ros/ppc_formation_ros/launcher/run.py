@@ -143,7 +143,6 @@ def run_formation(sc: Scenario, mode: str, out: Path, plots: bool = True, extra_
         t0 = time.monotonic()
         try:
             if how == "server":
-                env["FASTDDS_BUILTIN_TRANSPORTS"] = discovery.SERVER_TRANSPORTS
                 server = discovery.DiscoveryServer(logs / "discovery_server.log")
                 say(f"discovery: a Fast DDS Discovery Server on {server.address} for {n_procs} processes "
                     f"(LOCALHOST holds {discovery.LOCALHOST_MAX_PROCESSES}); its log is {server.log}")
