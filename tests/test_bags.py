@@ -132,10 +132,11 @@ def test_sigint_to_the_launcher_leaves_a_complete_bag(tmp_path):
     k = counts["/agent_1/neighbors"]
     assert k > 100
     # what was published up to the stop: one measurement, command and edge view per agent per
-    # step (the last step may be cut between them), one pose and clock per step
+    # step (the last step may be cut between them, in either order: over UDP a datagram lost to
+    # the recorder is resent after the next one may have arrived), one pose and clock per step
     for i in range(1, 6):
         assert abs(counts[f"/agent_{i}/neighbors"] - k) <= 1
-        assert counts[f"/agent_{i}/neighbors"] - 1 <= counts[f"/agent_{i}/cmd_vel"] <= counts[f"/agent_{i}/neighbors"]
+        assert abs(counts[f"/agent_{i}/cmd_vel"] - counts[f"/agent_{i}/neighbors"]) <= 1
     assert abs(counts["/world/poses"] - k) <= 1 and abs(counts["/clock"] - k) <= 1
 
 

@@ -17,7 +17,8 @@ from rclpy.task import Future
 from ppc_formation_msgs_py import qos
 
 from .nodes.spin import run_node
-from .launcher.environment import isolated_env, unique_domain
+from .launcher.discovery import loopback_env
+from .launcher.environment import LOCK_DIR, isolated_env, unique_domain
 
 
 class Pong(Node):
@@ -35,7 +36,9 @@ def round_trips(n: int = 2000) -> dict:
     from rclpy.experimental import EventsExecutor
 
     with unique_domain() as domain:
-        env = isolated_env(domain)
+        # the transports of a run on this machine (UDP on 127.0.0.1), so that the ratio of a
+        # lockstep step to this round trip compares like with like
+        env = loopback_env(isolated_env(domain), LOCK_DIR / f"pingpong_{domain}.xml")
         pong = subprocess.Popen([sys.executable, "-m", "ppc_formation_ros.pingpong", "pong"], env=env,
                                 stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
         import os

@@ -52,6 +52,55 @@ PROFILES_XML = f"""<?xml version="1.0" encoding="UTF-8" ?>
 """
 
 
+#: A run on one machine talks UDP over the loopback interface only, never Fast DDS's shared
+#: memory: there one SIGKILLed or stalled reader holds its writers' buffers and stalls their
+#: other readers for 0.3-1 s (eProsima/Fast-DDS#5469; docs/reliability.md). Under
+#: ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST rmw_fastrtps installs shared memory + UDP itself
+#: (FASTDDS_BUILTIN_TRANSPORTS and XML transports are then ignored), so loopback_env asks for
+#: SUBNET, where rmw_fastrtps keeps the profile's participant as it is, and the profile does what
+#: LOCALHOST does on UDP alone: sockets on 127.0.0.1 only, discovery by unicast to 127.0.0.1's
+#: ports of the domain (as many participants as LOCALHOST_MAX_PROCESSES), no multicast.
+#: Socket buffers asked for (the kernel caps them at net.core.rmem_max / wmem_max): with the
+#: default 208 KiB, a lockstep pentagon's recorder lost 0.4 % of its datagrams to a full buffer.
+LOOPBACK_SOCKET_BUFFER = 4 * 1024 * 1024
+LOOPBACK_PROFILES_XML = f"""<?xml version="1.0" encoding="UTF-8" ?>
+<dds xmlns="http://www.eprosima.com/XMLSchemas/fastRTPS_Profiles">
+  <profiles>
+    <transport_descriptors>
+      <transport_descriptor>
+        <transport_id>ppc_formation_loopback</transport_id>
+        <type>UDPv4</type>
+        <interfaceWhiteList><address>127.0.0.1</address></interfaceWhiteList>
+        <maxInitialPeersRange>{LOCALHOST_MAX_PROCESSES}</maxInitialPeersRange>
+        <sendBufferSize>{LOOPBACK_SOCKET_BUFFER}</sendBufferSize>
+        <receiveBufferSize>{LOOPBACK_SOCKET_BUFFER}</receiveBufferSize>
+      </transport_descriptor>
+    </transport_descriptors>
+    <participant profile_name="ppc_formation_loopback" is_default_profile="true">
+      <rtps>
+        <builtin>
+          <avoid_builtin_multicast>true</avoid_builtin_multicast>
+          <initialPeersList>
+            <locator><udpv4><address>127.0.0.1</address></udpv4></locator>
+          </initialPeersList>
+        </builtin>
+        <userTransports><transport_id>ppc_formation_loopback</transport_id></userTransports>
+        <useBuiltinTransports>false</useBuiltinTransports>
+      </rtps>
+    </participant>
+  </profiles>
+</dds>
+"""
+
+
+def loopback_env(env: dict, profiles: Path) -> dict:
+    """The environment of a run on this machine alone (LOCALHOST discovery): UDP on 127.0.0.1
+    only (LOOPBACK_PROFILES_XML, written to `profiles`)."""
+    profiles.parent.mkdir(parents=True, exist_ok=True)
+    profiles.write_text(LOOPBACK_PROFILES_XML)
+    return dict(env, FASTRTPS_DEFAULT_PROFILES_FILE=str(profiles), ROS_AUTOMATIC_DISCOVERY_RANGE="SUBNET")
+
+
 def choose(mode: str, processes: int) -> str:
     """'localhost' or 'server' for a run of `processes` ROS processes."""
     if mode not in MODES:
