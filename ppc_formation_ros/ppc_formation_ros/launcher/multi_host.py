@@ -25,7 +25,10 @@ from .processes import Proc, start_command, stop_all, tail
 from .selection import split_over_hosts
 
 POLL_S = 0.05
-HOST_EXIT_GRACE_S = 30.0  # after host 0 is done, for the other hosts' agents to finish
+# after host 0 is done, for the other hosts' agents to finish: longer than an agent's own
+# wait for its readers to leave (nodes/agent.END_ACK_TIMEOUT_S, 30 s), which may have begun
+# only at the last step, so that the agent gives up first and exits 0, never killed here
+HOST_EXIT_GRACE_S = 45.0
 
 
 class HostsUnavailable(RuntimeError):
