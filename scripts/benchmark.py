@@ -26,6 +26,9 @@ from ppc_formation_ros.core.simulate import simulate
 ROOT = Path(__file__).resolve().parent.parent
 
 
+FAILED: list[str] = []  # parts that failed but did not stop the benchmark (exit 1 at the end)
+
+
 def say(label: str, value, unit: str = "") -> None:
     text = f"{value:12.4g}" if isinstance(value, (int, float)) else f"{value!s:>12}"
     print(f"{label:<72} {text} {unit}".rstrip(), flush=True)
@@ -143,8 +146,11 @@ def hosts(pent, one_host_rate: float) -> None:
         with tempfile.TemporaryDirectory() as tmp:
             res = run_formation(pent, "lockstep", Path(tmp), plots=False, report=lambda m: None, hosts=3,
                                 loss_pct=loss)
-            if res.exit_code != 0:
-                raise SystemExit("the hosts run failed:\n" + "\n".join(res.messages[-5:]))
+            if res.exit_code != 0:  # reported, and the figures after it are still measured
+                FAILED.append("hosts")
+                say(f"lockstep pentagon over 3 hosts, {loss:g} % loss", "FAILED")
+                print("\n".join(res.messages[-5:]), flush=True)
+                return
             err = float(np.max(np.abs(np.load(Path(tmp) / "trajectory.npz")["q"] - oracle)))
             s = res.summary
             rates[loss] = s["steps"] / s["wall_time_s"]
@@ -153,7 +159,7 @@ def hosts(pent, one_host_rate: float) -> None:
             if loss:
                 sent = sum(h["udp_packets"] for h in s["network"])
                 say("  UDP packets the loss rules dropped", 100.0 * s["udp_packets_dropped"] / max(sent, 1), "%")
-    say("lockstep: one host (shared memory) / 3 hosts (UDP) steps/s", one_host_rate / rates[0.0])
+    say("lockstep: one host (loopback UDP) / 3 hosts (UDP) steps/s", one_host_rate / rates[0.0])
     say("lockstep over 3 hosts: lossless / 5 % loss steps/s", rates[0.0] / rates[5.0])
 
 
@@ -195,6 +201,9 @@ def main(argv=None) -> int:
     offline(args.repeat)
     if not args.no_ros:
         ros(args)
+    if FAILED:
+        print(f"benchmark: these parts failed (see above): {', '.join(FAILED)}", flush=True)
+        return cli.EXIT_FAILED
     return cli.EXIT_OK
 
 
