@@ -3,6 +3,9 @@ from __future__ import annotations
 
 import collections
 import functools
+import re
+import threading
+import time
 from pathlib import Path
 
 import numpy as np
@@ -58,3 +61,48 @@ def bag_counts(bag: Path) -> collections.Counter:
             r.deserialize(raw, conn.msgtype)
             counts[conn.topic] += 1
     return counts
+
+
+def run_in_thread(**kw):
+    """Start `run_formation(**kw)` in a thread (silent unless `report` is given); returns
+    (thread, box) with box["r"] its result."""
+    box = {}
+    kw.setdefault("report", lambda m: None)
+    t = threading.Thread(target=lambda: box.setdefault("r", run_formation(**kw)))
+    t.start()
+    return t, box
+
+
+def wait_for(pred, timeout, what):
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        if pred():
+            return
+        time.sleep(0.02)
+    raise AssertionError(f"timed out waiting for {what}")
+
+
+def started_at(out: Path):
+    """The wall time (time.time()) at which the world of the run in `out` took its first step,
+    from its log; None before."""
+    log = out / "logs" / "world.log"
+    text = log.read_text(errors="replace") if log.exists() else ""
+    hit = re.search(r"\[(\d+\.\d+)\] \[world\]: all endpoints matched", text)
+    return float(hit.group(1)) if hit else None
+
+
+def run_processes(out: Path) -> dict:
+    """{pid: its command-line arguments (bytes)} of every live node process of the run in `out`
+    (each is given out/params.yaml)."""
+    key = str(out / "params.yaml").encode()
+    found = {}
+    for pid in Path("/proc").iterdir():
+        if not pid.name.isdigit():
+            continue
+        try:
+            cmd = (pid / "cmdline").read_bytes().split(b"\0")
+        except OSError:
+            continue
+        if key in cmd:
+            found[int(pid.name)] = cmd
+    return found

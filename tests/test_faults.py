@@ -4,7 +4,6 @@ import json
 import os
 import re
 import signal
-import threading
 import time
 from pathlib import Path
 
@@ -17,6 +16,7 @@ from ppc_formation_ros.core.scenario import load_scenario
 from ppc_formation_ros.core.simulate import simulate
 from ppc_formation_ros.launcher import run_formation
 from ppc_formation_ros.launcher.processes import start_process
+from ros_helpers import run_in_thread, run_processes, started_at, wait_for
 
 pytestmark = pytest.mark.ros
 
@@ -24,59 +24,30 @@ MEASUREMENT_REASONS = {"malformed", "layout", "non_finite", "neighbor_ids", "emp
 COMMAND_REASONS = {"malformed", "frame_id", "non_finite", "stamp_future"}
 
 
-def _run_in_thread(**kw):
-    box = {}
-    t = threading.Thread(target=lambda: box.setdefault("r", run_formation(report=lambda m: None, **kw)))
-    t.start()
-    return t, box
-
-
-def _wait_for(pred, timeout, what):
-    deadline = time.monotonic() + timeout
-    while time.monotonic() < deadline:
-        if pred():
-            return
-        time.sleep(0.02)
-    raise AssertionError(f"timed out waiting for {what}")
-
-
-def _started_at(out: Path):
-    """The wall time (time.time()) at which the world took its first step, from its log."""
-    log = out / "logs" / "world.log"
-    text = log.read_text(errors="replace") if log.exists() else ""
-    hit = re.search(r"\[(\d+\.\d+)\] \[world\]: all endpoints matched", text)
-    return float(hit.group(1)) if hit else None
-
-
 def _since_start(out: Path) -> float:
-    start = _started_at(out)
+    start = started_at(out)
     return -1.0 if start is None else time.time() - start
 
 
 def _agent_pid(out: Path, agent: int) -> int:
-    for pid in os.listdir("/proc"):
-        if not pid.isdigit():
-            continue
-        try:
-            cmd = Path(f"/proc/{pid}/cmdline").read_bytes().split(b"\0")
-        except OSError:
-            continue
-        if f"__ns:=/agent_{agent}".encode() in cmd and str(out / "params.yaml").encode() in cmd:
-            return int(pid)
+    ns = f"__ns:=/agent_{agent}".encode()
+    for pid, cmd in run_processes(out).items():
+        if ns in cmd:
+            return pid
     raise AssertionError(f"no process for agent {agent}")
 
 
 def _kill_agent_after(out: Path, agent: int, seconds: float, timeout: float = 120.0) -> float:
     """SIGKILL the agent's process `seconds` of wall time after the world's first step (in real
     time, that is its sim time); returns the time since the first step when it was killed."""
-    _wait_for(lambda: _since_start(out) >= seconds, timeout, f"{seconds} s after the first step")
+    wait_for(lambda: _since_start(out) >= seconds, timeout, f"{seconds} s after the first step")
     os.kill(_agent_pid(out, agent), signal.SIGKILL)
     return _since_start(out)
 
 
 def _killed_run(sc, mode, out, agent, after, **kw):
     """The run, with `agent`'s process SIGKILLed `after` s past the first step; its result."""
-    t, box = _run_in_thread(sc=sc, mode=mode, out=out, plots=False, **kw)
+    t, box = run_in_thread(sc=sc, mode=mode, out=out, plots=False, **kw)
     _kill_agent_after(out, agent, after)
     t.join(timeout=180)
     return box["r"]
@@ -130,9 +101,9 @@ def _others(out: Path, reason: str) -> int:
 def test_realtime_restart_rejoins_with_the_original_funnel(tmp_path):
     sc = load_scenario(CONFIG / "pentagon_realtime.yaml").with_overrides(method="sampled", duration=10.0)
     out = tmp_path / "run"
-    t, box = _run_in_thread(sc=sc, mode="realtime", out=out, plots=False, on_agent_exit="restart")
+    t, box = run_in_thread(sc=sc, mode="realtime", out=out, plots=False, on_agent_exit="restart")
     state = out / "state" / "agent_3.json"
-    _wait_for(state.exists, 120, "agent 3's funnel state")
+    wait_for(state.exists, 120, "agent 3's funnel state")
     before = json.loads(state.read_text())
     killed_at = _kill_agent_after(out, 3, 3.0)
     t.join(timeout=180)
@@ -147,8 +118,8 @@ def test_realtime_restart_rejoins_with_the_original_funnel(tmp_path):
     assert json.loads(state.read_text()) == before  # the same funnel, never recomputed
     stale = s["stale_command_steps"]
     assert stale[2] > 0 and max(stale[:2] + stale[3:]) <= 50, stale  # it was gone a while; the others hardly
-    # and none of the others stalled while it was dead (with shared memory, all of them did:
-    # docs/reliability.md); a brief stall of another agent after the rejoin is left (issue 10's note)
+    # and none of the others stalled while it was dead (on shared memory, all of them did, and
+    # others stalled briefly after the rejoin: docs/reliability.md)
     episodes = _stale_episodes((out / "logs" / "world.log").read_text())
     down, back = episodes[3][0]  # from the kill to its first fresh command
     assert 2.9 <= down < 5.0 and back > down, episodes
@@ -221,12 +192,10 @@ def test_a_dead_world_is_reported_within_a_second(tmp_path):
     sc = load_scenario(CONFIG / "pentagon.yaml").with_overrides(method="sampled", duration=20.0)
     out = tmp_path / "run"
     said = []
-    box = {}
-    t = threading.Thread(target=lambda: box.setdefault("r", run_formation(
-        sc, "lockstep", out, plots=False, report=lambda m: said.append((time.monotonic(), m)))))
-    t.start()
-    _wait_for(lambda: _since_start(out) >= 0.3, 120, "the world to step")
-    pid = next(int(p) for p in os.listdir("/proc") if p.isdigit() and _is_world(p, out))
+    t, box = run_in_thread(sc=sc, mode="lockstep", out=out, plots=False,
+                           report=lambda m: said.append((time.monotonic(), m)))
+    wait_for(lambda: _since_start(out) >= 0.3, 120, "the world to step")
+    pid = next(p for p, cmd in run_processes(out).items() if b"ppc_formation_ros.nodes.world" in cmd)
     os.kill(pid, signal.SIGKILL)
     killed = time.monotonic()
     t.join(timeout=60)
@@ -234,10 +203,3 @@ def test_a_dead_world_is_reported_within_a_second(tmp_path):
     when = [at for at, m in said if m.startswith("world failed")]
     assert when and when[0] - killed < 1.0, said[-3:]
 
-
-def _is_world(pid, out):
-    try:
-        cmd = Path(f"/proc/{pid}/cmdline").read_bytes()
-    except OSError:
-        return False
-    return b"ppc_formation_ros.nodes.world" in cmd and str(out / "params.yaml").encode() in cmd

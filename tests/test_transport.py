@@ -2,45 +2,24 @@
 one killed reader stalls the others: docs/reliability.md). Checked on the live processes."""
 import re
 import subprocess
-import threading
-import time
 from pathlib import Path
 
 import pytest
 
 from conftest import CONFIG
 from ppc_formation_ros.core.scenario import load_scenario
-from ppc_formation_ros.launcher import run_formation
+from ros_helpers import run_in_thread, run_processes, started_at, wait_for
 
 pytestmark = pytest.mark.ros
-
-
-def _run_pids(out: Path) -> list[int]:
-    key = str(out / "params.yaml").encode()
-    pids = []
-    for pid in Path("/proc").iterdir():
-        if pid.name.isdigit():
-            try:
-                if key in (pid / "cmdline").read_bytes():
-                    pids.append(int(pid.name))
-            except OSError:
-                continue
-    return pids
 
 
 def test_every_process_of_a_run_uses_loopback_udp_and_no_shared_memory(tmp_path):
     sc = load_scenario(CONFIG / "pentagon.yaml").with_overrides(method="sampled", duration=4.0)
     out = tmp_path / "run"
-    box = {}
-    t = threading.Thread(target=lambda: box.setdefault("r", run_formation(sc, "lockstep", out, plots=False,
-                                                                          report=lambda m: None)))
-    t.start()
-    deadline = time.monotonic() + 120
-    log = out / "logs" / "world.log"
-    while not (log.exists() and "all endpoints matched" in log.read_text(errors="replace")):
-        assert time.monotonic() < deadline and t.is_alive(), "the run did not start"
-        time.sleep(0.05)
-    pids = _run_pids(out)
+    t, box = run_in_thread(sc=sc, mode="lockstep", out=out, plots=False)
+    wait_for(lambda: started_at(out) is not None or not t.is_alive(), 120, "the run's first step")
+    assert t.is_alive(), "the run ended before its first step"
+    pids = list(run_processes(out))
     maps = {p: Path(f"/proc/{p}/maps").read_text() for p in pids}
     sockets = subprocess.run(["ss", "-uanp"], capture_output=True, text=True).stdout
     t.join(timeout=180)

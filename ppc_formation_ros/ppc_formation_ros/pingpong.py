@@ -8,7 +8,9 @@ from __future__ import annotations
 import statistics
 import subprocess
 import sys
+import tempfile
 import time
+from pathlib import Path
 
 from geometry_msgs.msg import TwistStamped
 from rclpy.node import Node
@@ -18,7 +20,7 @@ from ppc_formation_msgs_py import qos
 
 from .nodes.spin import run_node
 from .launcher.discovery import loopback_env
-from .launcher.environment import LOCK_DIR, isolated_env, unique_domain
+from .launcher.environment import isolated_env, unique_domain
 
 
 class Pong(Node):
@@ -35,10 +37,10 @@ def round_trips(n: int = 2000) -> dict:
     from rclpy.context import Context
     from rclpy.experimental import EventsExecutor
 
-    with unique_domain() as domain:
+    with unique_domain() as domain, tempfile.TemporaryDirectory(prefix="ppc_pingpong_") as tmp:
         # the transports of a run on this machine (UDP on 127.0.0.1), so that the ratio of a
         # lockstep step to this round trip compares like with like
-        env = loopback_env(isolated_env(domain), LOCK_DIR / f"pingpong_{domain}.xml")
+        env = loopback_env(isolated_env(domain), Path(tmp) / "fastdds_profiles.xml")
         pong = subprocess.Popen([sys.executable, "-m", "ppc_formation_ros.pingpong", "pong"], env=env,
                                 stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
         import os
