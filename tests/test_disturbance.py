@@ -66,3 +66,25 @@ def test_constant_and_random_components_and_exact_integrals():
 def test_bad_components_name_the_field(comp, field):
     with pytest.raises(ScenarioError, match=field):
         parse_profile([comp], n=2, m=2, path="disturbance.components")
+
+
+@pytest.mark.parametrize("chunk", [1, 7, 1000])
+def test_period_integrals_equal_one_integral_per_period(chunk):
+    """The world and the offline sampled method take each period's disturbance integral from
+    PeriodIntegrals (a chunk of periods per numpy evaluation): it must give `integral`'s
+    numbers, in any order of access and across chunk boundaries."""
+    from ppc_formation_ros.core.simulate import PeriodIntegrals, sample_time
+
+    comps = [{"type": "constant", "agent": 1, "value": [0.1, -0.2, 0.05]},
+             {"type": "random", "agents": [2, 3], "rms": 0.3, "bandwidth_hz": 5.0, "components": 12, "seed": 1},
+             {"type": "sinusoid", "agent": 3, "axis": "z", "wave": "cos", "amplitude": 0.4, "omega": 3.0, "phase": 0.2}]
+    p = parse_profile(comps, n=3, m=3, path="disturbance.components")
+    t = np.array([sample_time(k, 250.0) for k in range(60)])
+    table = PeriodIntegrals(p, t, chunk=chunk)
+    order = list(range(59)) + list(range(58, -1, -3)) + [30, 0, 58]
+    for k in order:
+        got, want = table[k], p.integral(t[k], t[k + 1])
+        assert got.shape == (3, 3)
+        np.testing.assert_allclose(got, want, rtol=1e-14, atol=1e-18)
+    zero = PeriodIntegrals(parse_profile(None, n=2, m=2, path="d"), t)
+    assert np.array_equal(zero[5], np.zeros((2, 2)))

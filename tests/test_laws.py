@@ -161,3 +161,26 @@ def test_the_float_path_of_an_agent_equals_its_array_path(seed, m, law, dt, t, s
         np.testing.assert_allclose(u_f, u_a, rtol=1e-12, atol=1e-12 * scale)
         for name in ("e", "e_upper", "e_lower", "margin"):
             np.testing.assert_allclose(getattr(v_f, name), getattr(v_a, name), rtol=1e-12, atol=1e-14)
+
+
+@settings(max_examples=30, deadline=None)
+@given(seed=st.integers(0, 10_000), m=st.sampled_from([2, 3]), law=st.sampled_from(list(laws.LAWS)),
+       spread=st.sampled_from([0.01, 0.3, 3.0]))
+def test_an_agents_step_on_floats_equals_its_command(seed, m, law, spread):
+    """The node runs `AgentController.step` (plain floats); it must give `command`'s numbers,
+    Algorithm 1's first sample and the robust law's adaptive state included."""
+    sc = random_scenario(m + 3, m, seed, law)
+    rng = np.random.default_rng(seed)
+    for agent in range(1, sc.n + 1):
+        spec = AgentSpec.from_scenario(sc, agent, dt=1e-3)
+        rel0 = local_measurements(sc, sc.q0, [np.eye(m)] * sc.n, agent)
+        a, b = AgentController(spec), AgentController(spec)
+        for k, t in enumerate((0.0, 0.001, 0.5, 3.0)):
+            rel = rel0 + (spread * rng.standard_normal(rel0.shape) if k else 0.0)
+            u, view = a.command(t, rel)
+            out = b.step(t, rel)
+            assert all(isinstance(x, float) for x in out.u) and len(out.u) == m
+            np.testing.assert_array_equal(np.array(out.u), u)
+            for name in ("e", "e_upper", "e_lower", "margin"):
+                np.testing.assert_array_equal(np.array(getattr(out, name)), getattr(view, name))
+            assert out.outside == tuple(view.outside)

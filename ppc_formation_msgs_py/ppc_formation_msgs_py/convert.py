@@ -9,6 +9,8 @@ is exactly k / rate whenever k / rate is a whole number of nanoseconds.
 """
 from __future__ import annotations
 
+import math
+
 import numpy as np
 from builtin_interfaces.msg import Time
 from geometry_msgs.msg import Point, Pose, PoseArray, Quaternion, TwistStamped
@@ -20,7 +22,7 @@ from std_msgs.msg import Header
 
 
 def time_to_ns(t: float) -> int:
-    if not np.isfinite(t) or t < 0:
+    if not math.isfinite(t) or t < 0:  # math, not numpy: this runs for every message
         raise ValueError(f"sim time must be finite and >= 0, got {t!r}")
     return int(round(t * 1e9))
 

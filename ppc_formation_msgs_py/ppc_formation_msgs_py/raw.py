@@ -20,6 +20,7 @@ is not what the topic's convention says raises `Invalid` with one of `REASONS`.
 """
 from __future__ import annotations
 
+import itertools
 import math
 import struct
 
@@ -185,16 +186,19 @@ class NeighborsCodec:
         self.m = m
         self.ids = tuple(int(j) for j in neighbors)
         self.cloud = CloudCodec(frame, convert.NEIGHBOR_FIELDS, len(self.ids))
-        self._rec = np.zeros(len(self.ids), dtype=self.cloud.dtype)
-        self._rec["id"] = self.ids
         self._values = struct.Struct("<" + "dddI" * len(self.ids))
         self._order = {j: k for k, j in enumerate(self.ids)}
 
-    def encode(self, ns: int, relative: np.ndarray) -> bytes:
-        rec = self._rec
-        for c, name in enumerate("xyz"[: self.m]):
-            rec[name] = relative[:, c]
-        return self.cloud.encode(ns, rec)
+    def encode(self, ns: int, relative) -> bytes:
+        """`relative`: (deg, m) rows, an array or nested lists (the world passes lists: one
+        struct.pack is several times cheaper than filling a structured array per message)."""
+        pad = (0.0,) * (3 - self.m)
+        values = []
+        for row, j in zip(relative.tolist() if isinstance(relative, np.ndarray) else relative, self.ids):
+            values.extend(row)
+            values.extend(pad)
+            values.append(j)
+        return self.cloud.template.build(ns, self._values.pack(*values))
 
     def decode(self, data: bytes) -> tuple[int, list[list[float]]]:
         """(stamp ns, rows) with rows[k] = the m coordinates of neighbour self.ids[k], as floats.
@@ -215,7 +219,7 @@ class NeighborsCodec:
             for j, row in zip(ids, rows):
                 ordered[self._order[j]] = row
             rows = ordered
-        if not all(math.isfinite(x) for row in rows for x in row):
+        if not all(map(math.isfinite, itertools.chain.from_iterable(rows))):
             raise Invalid("non_finite")
         return ns, rows
 
@@ -239,8 +243,8 @@ class TwistCodec:
         z = float(v[2]) if len(v) > 2 else 0.0
         return self.template.build(ns, self._VEC.pack(x, y, z))
 
-    def decode(self, data: bytes) -> tuple[int, np.ndarray]:
-        """(stamp ns, linear[:m]); Invalid if malformed, of another frame or non-finite."""
+    def decode(self, data: bytes) -> tuple[int, tuple[float, ...]]:
+        """(stamp ns, linear[:m] as floats); Invalid if malformed, of another frame or non-finite."""
         if self.template.matches(data):
             ns, lin = stamp_ns(data), self._VEC.unpack_from(data, self.template.start)
         else:
@@ -249,10 +253,10 @@ class TwistCodec:
                 raise Invalid("frame_id", f"frame_id {msg.header.frame_id!r}, expected {self.frame!r}")
             lin = (msg.twist.linear.x, msg.twist.linear.y, msg.twist.linear.z)
             ns = convert.stamp_to_ns(msg.header.stamp)
-        v = lin[: self.m]
-        if not all(math.isfinite(x) for x in v):
+        v = tuple(lin[: self.m])
+        if not all(map(math.isfinite, v)):
             raise Invalid("non_finite")
-        return ns, np.array(v)
+        return ns, v
 
 
 # ------------------------------------------------------------------------------------- poses

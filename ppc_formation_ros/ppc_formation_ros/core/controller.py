@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field
+from typing import NamedTuple
 
 import numpy as np
 
@@ -30,6 +31,22 @@ class EdgeView:
     @property
     def outside(self) -> np.ndarray:
         return ~(self.margin > 0)
+
+
+class AgentStep(NamedTuple):
+    """An agent's output at one sample on Python floats: the command u_i^i (m,) and, per edge
+    in `spec.neighbors` order, the EdgeView's numbers. What the agent node runs every period:
+    building numpy arrays for a handful of numbers cost more than the law itself."""
+
+    u: list
+    e: list
+    e_upper: list
+    e_lower: list
+    margin: list
+
+    @property
+    def outside(self) -> tuple:
+        return tuple(not (x > 0) for x in self.margin)
 
 
 def edge_view(t, dist, f: fn.Funnel, rho=None) -> EdgeView:
@@ -99,6 +116,16 @@ class AgentController:
         s = self.spec
         if self.funnel is None or s.law == "robust_conventional":
             return self._command_arrays(t, relative)
+        out = self._command_floats(t, relative)
+        return np.array(out.u), EdgeView(t=float(t), e=np.array(out.e), e_upper=np.array(out.e_upper),
+                                         e_lower=np.array(out.e_lower), margin=np.array(out.margin))
+
+    def step(self, t: float, relative) -> AgentStep:
+        """`command` on Python floats: the same numbers (the same code for the laws with a
+        float path), as an AgentStep."""
+        if self.funnel is None or self.spec.law == "robust_conventional":
+            u, v = self._command_arrays(t, relative)
+            return AgentStep(u.tolist(), v.e.tolist(), v.e_upper.tolist(), v.e_lower.tolist(), v.margin.tolist())
         return self._command_floats(t, relative)
 
     def _command_arrays(self, t, relative):
@@ -122,7 +149,7 @@ class AgentController:
             u = laws.local_command(qtilde, s.k, g)
         return u, edge_view(t, dist, self.funnel)
 
-    def _command_floats(self, t, relative):
+    def _command_floats(self, t, relative) -> AgentStep:
         """The same law and view as `_command_arrays`, on Python floats (an agent's few edges)."""
         s = self.spec
         if self._edges is None:
@@ -146,9 +173,7 @@ class AgentController:
             ei, upi, loi = math.sqrt(sq) - d, fn.upper_bound(d, b_up, rho, math.sqrt), fn.lower_bound(d, b_lo, rho, math.sqrt)
             e.append(ei), up.append(upi), lo.append(-loi)
             margin.append(fn.funnel_margin(ei, upi, loi, min))
-        u = np.array([-x for x in acc])  # laws.local_command: u = -sum_j k g q~_ij
-        return u, EdgeView(t=float(t), e=np.array(e), e_upper=np.array(up), e_lower=np.array(lo),
-                           margin=np.array(margin))
+        return AgentStep([-x for x in acc], e, up, lo, margin)  # laws.local_command: u = -sum_j k g q~_ij
 
 
 @dataclass

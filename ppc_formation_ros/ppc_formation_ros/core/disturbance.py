@@ -74,6 +74,21 @@ class Profile:
         return self.constant * (t1 - t0) + self._accumulate(
             2.0 * self.amplitude * w * np.sin(half) / self.omega)
 
+    def integrals(self, t0, t1) -> np.ndarray:
+        """`integral` over many periods [t0[p], t1[p]] at once, (P,) + shape: the same operations
+        in the same order (terms added one by one, as bincount does), so the same numbers."""
+        t0 = np.asarray(t0, dtype=float)[:, None]
+        t1 = np.asarray(t1, dtype=float)[:, None]
+        mid = self.omega * (0.5 * (t0 + t1)) + self.phase
+        half = 0.5 * self.omega * (t1 - t0)
+        w = np.where(self.is_cos, np.cos(mid), np.sin(mid))
+        per_term = 2.0 * self.amplitude * w * np.sin(half) / self.omega  # (P, K)
+        acc = np.zeros((len(t0), math.prod(self.shape)))
+        for term, flat in enumerate(self.index.tolist()):
+            acc[:, flat] += per_term[:, term]
+        span = (t1 - t0).reshape((-1,) + (1,) * len(self.shape))
+        return self.constant * span + acc.reshape((-1,) + tuple(self.shape))
+
     def amplitude_bound(self) -> np.ndarray:
         """An upper bound of |value(t)| per coordinate, over all t."""
         return np.abs(self.constant) + self._accumulate(np.abs(self.amplitude))

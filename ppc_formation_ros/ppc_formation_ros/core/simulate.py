@@ -70,9 +70,29 @@ class Trajectory:
         np.savez_compressed(path, **arrays)
 
 
-def plant_step(q: np.ndarray, t0: float, t1: float, u_world: np.ndarray, disturbance: Profile) -> np.ndarray:
-    """One zero-order-hold period of q' = u + delta(t): exact for any sum-of-sinusoids delta."""
-    return q + (t1 - t0) * u_world + disturbance.integral(t0, t1)
+def plant_step(q: np.ndarray, t0: float, t1: float, u_world: np.ndarray, disturbance: Profile,
+               delta: np.ndarray | None = None) -> np.ndarray:
+    """One zero-order-hold period of q' = u + delta(t): exact for any sum-of-sinusoids delta.
+    `delta`: the disturbance's integral over [t0, t1] when the caller has it (PeriodIntegrals)."""
+    return q + (t1 - t0) * u_world + (disturbance.integral(t0, t1) if delta is None else delta)
+
+
+class PeriodIntegrals:
+    """The disturbance's integral over each period [t_k, t_k+1] of a run's grid, evaluated
+    `chunk` periods at a time (Profile.integrals: the same numbers as one `integral` per step,
+    which cost about ten numpy calls every step). `self[k]` is period k's (n, m) array."""
+
+    def __init__(self, disturbance: Profile, t: np.ndarray, chunk: int = 1000):
+        self.disturbance, self.t, self.chunk = disturbance, np.asarray(t, dtype=float), chunk
+        self._start, self._table = 0, disturbance.integrals(self.t[:0], self.t[:0])
+
+    def __getitem__(self, k: int) -> np.ndarray:
+        i = k - self._start
+        if not 0 <= i < len(self._table):
+            self._start, end = k, min(k + self.chunk, len(self.t) - 1)
+            self._table = self.disturbance.integrals(self.t[k:end], self.t[k + 1:end + 1])
+            i = 0
+        return self._table[i]
 
 
 def sample_time(k: int, rate_hz: float) -> float:
@@ -131,6 +151,7 @@ def _sampled(sc: Scenario) -> Trajectory:
     q = np.empty((n_steps + 1, sc.n, sc.m))
     q[0] = sc.q0
     d_hat = np.zeros((sc.n, sc.m))
+    delta = PeriodIntegrals(dist, t)
     t_start = time.perf_counter()
     for k in range(n_steps):
         u, view, s = ctrl.command(t[k], q[k], d_hat)
@@ -140,7 +161,7 @@ def _sampled(sc: Scenario) -> Trajectory:
         if not np.all(np.isfinite(u)):
             raise FunnelExit(f"the {sc.law} law gave a non-finite command at t = {t[k]:.6g} s: the run "
                              f"diverged (min funnel margin {np.nanmin(view.margin):.3g})")
-        q[k + 1] = plant_step(q[k], t[k], t[k + 1], u, dist)
+        q[k + 1] = plant_step(q[k], t[k], t[k + 1], u, dist, delta[k])
     wall = time.perf_counter() - t_start
     return make_trajectory(sc, t, q, _meta(sc, n_steps, wall))
 
@@ -175,6 +196,7 @@ def _sampled_delayed(sc: Scenario) -> Trajectory:
     u_hist = np.empty((n_steps + 1, n, m))  # u_hist[k]: the commands answering step k (world frame)
     d_hat = np.zeros((n, m))
     agents = np.arange(n)
+    delta = PeriodIntegrals(dist, t)
     t_start = time.perf_counter()
     for k in range(n_steps):
         s_e = snap[k, owner]
@@ -197,7 +219,7 @@ def _sampled_delayed(sc: Scenario) -> Trajectory:
                              f"diverged (min funnel margin {margin:.3g})")
         src = src_c[k]
         applied = np.where((src >= 0)[:, None], u_hist[np.maximum(src, 0), agents], 0.0)
-        q[k + 1] = plant_step(q[k], t[k], t[k + 1], applied, dist)
+        q[k + 1] = plant_step(q[k], t[k], t[k + 1], applied, dist, delta[k])
     wall = time.perf_counter() - t_start
     return make_trajectory(sc, t, q, _meta(sc, n_steps, wall))
 

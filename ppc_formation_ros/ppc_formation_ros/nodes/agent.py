@@ -9,6 +9,7 @@ leaves or re-enters its funnel, a DiagnosticArray on `/diagnostics`. The math is
 from __future__ import annotations
 
 import json
+import math
 import sys
 import time
 from pathlib import Path
@@ -31,6 +32,7 @@ from .params import declare, reject_changes
 from .spin import NodeFailed, run_nodes
 
 END_ACK_TIMEOUT_S = 30.0  # at the run's end: how long to wait for every reader to be done and gone
+EDGES_WATCH_S = 0.25  # how often the agent asks whether /agent_<i>/edges has a reader
 
 
 class AgentNode(PPCNode):
@@ -72,10 +74,11 @@ class AgentNode(PPCNode):
         self.meas_sub = self.create_subscription(PointCloud2, topics.NEIGHBORS, self._on_neighbors, qos.CONTROL, raw=True)
         self.ff_sub = None
         self._pending_meas: dict[int, list] = {}
-        self._pending_ff: dict[int, np.ndarray] = {}
-        self._latest_ff, self._latest_ff_ns = np.zeros(self.spec.m), -1
+        self._pending_ff: dict[int, tuple] = {}
+        self._latest_ff, self._latest_ff_ns = (0.0,) * self.spec.m, -1
         self._newest_meas = self._newest_ff = -1
-        self._outside = np.zeros(len(self.spec.neighbors), dtype=bool)
+        self._outside = (False,) * len(self.spec.neighbors)
+        self._edges_listened = False  # whether /agent_<i>/edges has a reader (_watch_edges)
         self._cmd_matched = False
         self._held = None  # a measurement waiting for the command link (after a restart)
         self._last_meas_wall = None
@@ -92,6 +95,7 @@ class AgentNode(PPCNode):
             self.create_timer(self.spec.dt, self._check_stale, clock=steady)
         if self.end_ns > 0:
             self.create_timer(0.2, self._check_end, clock=steady)
+        self.create_timer(EDGES_WATCH_S, self._watch_edges, clock=steady)
         resumed = self._load_funnel()
         self.get_logger().info(
             f"agent {i}: neighbours {list(self.spec.neighbors)}, law {self.spec.law}, "
@@ -165,7 +169,7 @@ class AgentNode(PPCNode):
         try:
             ns, rows = self.meas_codec.decode(data)
             if self.rate_hz > 0:
-                raw.check_stamp(ns, self.rate_hz, self._newest_meas, self._now_ns(self._newest_meas), self.lead_ns)
+                self._check_stamp(ns, self._newest_meas)
         except raw.Invalid as err:
             return self.drop(self.meas_topic, err)
         self._newest_meas = ns
@@ -176,6 +180,13 @@ class AgentNode(PPCNode):
                 self._held = (ns, rows)
                 return
         self._measured(ns, rows)
+
+    def _check_stamp(self, ns: int, newest_ns: int) -> None:
+        """raw.check_stamp against our clock (`_now_ns`). "Now" is never behind the newest
+        stamp accepted, so a stamp at most stamp_lead past that one cannot be in the future:
+        the clock is read only for a jump (lockstep's next step never reads it)."""
+        now = newest_ns if 0 <= newest_ns and ns - newest_ns <= self.lead_ns else self._now_ns(newest_ns)
+        raw.check_stamp(ns, self.rate_hz, newest_ns, now, self.lead_ns)
 
     def _now_ns(self, newest_ns: int) -> int:
         """"Now" for the stamp check: our sim clock, or the newest stamp we accepted on that
@@ -189,8 +200,17 @@ class AgentNode(PPCNode):
     def _heard(self) -> bool:
         """Our writers know every reader they must (the world and a recorder: a writer sends
         nothing to a reader it has not matched yet, even when the reader has matched it)."""
-        return (self.cmd_pub is not None and self.cmd_pub.get_subscription_count() >= self.need_cmd
-                and self.edges_pub.get_subscription_count() >= self.need_edges)
+        heard = (self.cmd_pub is not None and self.cmd_pub.get_subscription_count() >= self.need_cmd
+                 and self.edges_pub.get_subscription_count() >= self.need_edges)
+        if heard:
+            self._watch_edges()
+        return heard
+
+    def _watch_edges(self) -> None:
+        """Asking for the reader count every period cost more than a law evaluation; a reader
+        that comes later (a viewer) gets the edges within EDGES_WATCH_S. A recorder is counted
+        before the first command (`_heard`), so a bag has every step's edges."""
+        self._edges_listened = self.edges_pub.get_subscription_count() > 0
 
     def _release_held(self) -> None:
         """A 5 ms poll until the first command could go out; then it is not needed again (a
@@ -209,7 +229,7 @@ class AgentNode(PPCNode):
         else:
             self._step(ns, rows, self._feedforward_for(ns))
 
-    def _feedforward_for(self, ns: int) -> np.ndarray:
+    def _feedforward_for(self, ns: int) -> tuple:
         """Real time: the latest feedforward while it is fresh (measurement_timeout), else zero."""
         if not self.leader:
             return self._latest_ff
@@ -220,13 +240,13 @@ class AgentNode(PPCNode):
             self.publish_status(DiagnosticStatus.WARN if not fresh else DiagnosticStatus.OK,
                                 f"agent_{self.spec.agent}/feedforward",
                                 "stale feedforward: using zero" if not fresh else "feedforward fresh again")
-        return self._latest_ff if fresh else np.zeros(self.spec.m)
+        return self._latest_ff if fresh else (0.0,) * self.spec.m
 
     def _on_feedforward(self, data: bytes) -> None:
         try:
             ns, ff = self.ff_codec.decode(data)
             if self.rate_hz > 0:
-                raw.check_stamp(ns, self.rate_hz, self._newest_ff, self._now_ns(self._newest_ff), self.lead_ns)
+                self._check_stamp(ns, self._newest_ff)
         except raw.Invalid as err:
             return self.drop(self.ff_topic, err)
         self._newest_ff = ns
@@ -261,29 +281,31 @@ class AgentNode(PPCNode):
             self.stale_periods += 1
             self.cmd_pub.publish(self.cmd_codec.encode(self._newest_meas, (0.0, 0.0, 0.0)))
 
-    def _step(self, ns: int, rows, feedforward: np.ndarray) -> None:
+    def _step(self, ns: int, rows, feedforward) -> None:
+        """One period, on Python floats (core AgentController.step): numpy's per-call cost,
+        paid with cold caches after every wake-up, was most of a step (docs/performance.md)."""
         t = ns / 1e9
         first = self.controller.funnel is None
         try:
-            u, view = self.controller.command(t, rows)
+            view = self.controller.step(t, rows)
         except fn.InadmissibleInitialState as err:
             return self._fail(f"Algorithm 1 at t = {t:g} s: {err}", code=3)
         if first:
             self._log_funnel()
             self._save_funnel()
-        u = u + feedforward
-        if not np.all(np.isfinite(u)):
+        u = [x + f for x, f in zip(view.u, feedforward)] if self.leader else view.u
+        if not all(map(math.isfinite, u)):
             self._report(convert.ns_to_stamp(ns), t, view, diverged=True)
-            u = np.zeros_like(u)
+            u = [0.0] * self.spec.m
         self.cmd_pub.publish(self.cmd_codec.encode(ns, u))
-        if self.edges_pub.get_subscription_count() > 0:  # monitoring: only built when someone listens
-            rec = self.edges_codec.records
-            rec["id"], rec["e"], rec["e_lower"], rec["e_upper"], rec["margin"] = (
-                self.spec.neighbors, view.e, view.e_lower, view.e_upper, view.margin)
-            if np.all(np.isfinite(view.margin)):  # nothing non-finite is published
+        if self._edges_listened:  # monitoring: only built when someone listens
+            if all(map(math.isfinite, view.margin)):  # nothing non-finite is published
+                rec = self.edges_codec.records
+                rec["id"], rec["e"], rec["e_lower"], rec["e_upper"], rec["margin"] = (
+                    self.spec.neighbors, view.e, view.e_lower, view.e_upper, view.margin)
                 self.edges_pub.publish(self.edges_codec.encode(ns, rec))
         outside = view.outside
-        if np.any(outside != self._outside):
+        if outside != self._outside:
             self._report(convert.ns_to_stamp(ns), t, view)
             self._outside = outside
         if ns == self.final_ns:

@@ -46,7 +46,7 @@ from ..core.errors import ScenarioError
 from ..core.feasibility import analyze
 from ..core.rotations import draw_rotations
 from ..core.scenario import load_scenario
-from ..core.simulate import plant_step, sample_time
+from ..core.simulate import PeriodIntegrals, plant_step, sample_time
 from .base import PPCNode
 from .params import declare, reject_changes
 from .spin import NodeFailed, run_node
@@ -118,18 +118,21 @@ class WorldNode(PPCNode):
         # every agent's measurements at once: rows of (owner, neighbour), owner by owner
         self._owner = np.concatenate([np.full(len(nb), i) for i, nb in enumerate(self.neighbors)]).astype(np.intp)
         self._other = np.concatenate([np.asarray(nb, dtype=np.intp) - 1 for nb in self.neighbors])
-        self._slices = np.cumsum([0] + [len(nb) for nb in self.neighbors])
+        self._slices = np.cumsum([0] + [len(nb) for nb in self.neighbors]).tolist()
         self._rot_owner = self.rotations[self._owner]
         self.n_steps = sc.steps
         self.q = np.empty((self.n_steps + 1, n, m))
         self.q[0] = sc.q0
         self.t = np.array([sample_time(k, sc.rate_hz) for k in range(self.n_steps + 1)])
+        self.delta = PeriodIntegrals(self.disturbance, self.t)  # each period's disturbance integral
         self.ns = [convert.time_to_ns(tk) for tk in self.t]
         self.clock_every = max(1, int(np.ceil(sc.rate_hz / clock_rate))) if clock_rate > 0 else 1
         self.k = 0
-        self.u = np.zeros((n, m))  # latest world-frame command of each agent
+        self.u_local = np.zeros((n, m))  # latest command of each agent, in its own frame
         self.received = np.zeros(n, dtype=bool)
+        self.n_received = 0  # lockstep: how many of `received` are set (a count, not a numpy call per command)
         self.gone = np.zeros(n, dtype=bool)  # on_agent_loss 'zero': taken as stopped
+        self.n_gone = 0
         self.cmd_step = np.full(n, -1)  # real time: the step each held command answers
         self.cmd_timeout_steps = (3 if cmd_timeout < 0 else cmd_timeout * sc.rate_hz)
         self.stale = np.zeros(n, dtype=bool)
@@ -210,7 +213,7 @@ class WorldNode(PPCNode):
         while q and q[0][0] <= now:
             _, k, a, u = heapq.heappop(q)
             if k > self.cmd_step[a]:
-                self.u[a] = u
+                self.u_local[a] = u
                 self.cmd_step[a] = k
 
     # ------------------------------------------------------------------------------ start-up
@@ -240,6 +243,7 @@ class WorldNode(PPCNode):
             if self.mode == "lockstep":  # who is who, to notice a restarted agent (_check_waiting)
                 self._links = [self._link_ids(a) for a in range(self.sc.n)]
             self.started = True
+            self._watch_poses()
             self.wall_start = time.perf_counter()
             self._last_progress_wall = self.wall_start
             self._publish_step(0)
@@ -260,7 +264,7 @@ class WorldNode(PPCNode):
         q = self.q[k]
         if k % self.clock_every == 0 or k == self.n_steps:
             self.clock_pub.publish(raw.clock_bytes(ns))
-        if self.poses_pub.get_subscription_count():  # the truth, for tools: only when someone listens
+        if self._poses_listened:  # the truth, for tools: only when someone listens
             self.poses_pub.publish(self.poses_codec.encode(ns, q))
         self.sent_wall[k] = time.perf_counter()
         if k == self.n_steps:
@@ -275,8 +279,9 @@ class WorldNode(PPCNode):
             for a, codec in enumerate(self.meas_codecs):
                 heapq.heappush(self._meas_queue, (now + self.meas_wait[k, a], k, a, codec.encode(ns, rel[sl[a]:sl[a + 1]])))
             return self._deliver()
+        rows = rel.tolist()  # the codecs pack floats: one conversion for every agent
         for a, (pub, codec) in enumerate(zip(self.meas_pubs, self.meas_codecs)):
-            pub.publish(codec.encode(ns, rel[sl[a]:sl[a + 1]]))
+            pub.publish(codec.encode(ns, rows[sl[a]:sl[a + 1]]))
 
     def _measurements(self, q: np.ndarray) -> np.ndarray:
         """Every agent's z_ij = R_i^T (q_j - q_i), stacked owner by owner (core.rotations'
@@ -291,22 +296,25 @@ class WorldNode(PPCNode):
     def _advance(self) -> None:
         """q_{k+1} from q_k and the held commands; then publish step k+1 (or finish)."""
         k = self.k
-        u = self.u
-        if self.delayed and self.mode == "lockstep":
-            c = self.cmd_src[k]
-            u = np.where((c >= 0)[:, None], self.u_hist[np.maximum(c, 0), np.arange(self.sc.n)], 0.0)
         if self.mode == "realtime":
             if self.delayed:
                 self._activate_commands()
             self._expire_commands()
-        if self.gone.any() or self.stale.any():
-            u = np.where((self.gone | self.stale)[:, None], 0.0, u)
-            self.stale_steps += self.gone | self.stale
-        self.q[k + 1] = plant_step(self.q[k], self.t[k], self.t[k + 1], u, self.disturbance)
+        u = np.einsum("aij,aj->ai", self.rotations, self.u_local)  # R_i u_i^i of every agent at once
+        if self.delayed and self.mode == "lockstep":
+            self.u_hist[k] = u  # every agent (but one taken as stopped) answered step k
+            c = self.cmd_src[k]
+            u = np.where((c >= 0)[:, None], self.u_hist[np.maximum(c, 0), np.arange(self.sc.n)], 0.0)
+        if self.n_gone or (self.mode == "realtime" and self.stale.any()):
+            zero = self.gone | self.stale
+            u = np.where(zero[:, None], 0.0, u)
+            self.stale_steps += zero
+        self.q[k + 1] = plant_step(self.q[k], self.t[k], self.t[k + 1], u, self.disturbance, self.delta[k])
         if not np.all(np.isfinite(self.q[k + 1])):
             return self._fail(f"non-finite state at t = {self.t[k + 1]:g} s")
         self.k = k + 1
         self.received[:] = self.gone
+        self.n_received = self.n_gone
         self._last_step_change = time.monotonic()
         self._publish_step(self.k)
         self._progress()
@@ -348,9 +356,9 @@ class WorldNode(PPCNode):
             if np.isnan(self.latency[k, a]):
                 self.latency[k, a] = now - self.sent_wall[k]
             if self.delayed:
-                heapq.heappush(self._cmd_queue, (now + self.cmd_wait[k, a], k, a, self.rotations[a] @ u_local))
+                heapq.heappush(self._cmd_queue, (now + self.cmd_wait[k, a], k, a, u_local))
                 return
-            self.u[a] = self.rotations[a] @ u_local
+            self.u_local[a] = u_local
             self.cmd_step[a] = k
             return
         if k != self.k:
@@ -358,11 +366,10 @@ class WorldNode(PPCNode):
             return self.drop(topics.cmd_vel(agent), raw.Invalid(reason, f"answers step {k}, the current step is {self.k}"))
         if self.received[a]:
             return self.drop(topics.cmd_vel(agent), raw.Invalid("stamp_past", f"a second command for step {k}"))
-        self.u[a] = self.rotations[a] @ u_local
-        if self.delayed:
-            self.u_hist[k, a] = self.u[a]
+        self.u_local[a] = u_local
         self.received[a] = True
-        if self.received.all():
+        self.n_received += 1
+        if self.n_received == self.sc.n:
             self._advance()
 
     def _step_of(self, ns: int) -> int:
@@ -396,13 +403,15 @@ class WorldNode(PPCNode):
                 self._links[a] = now_ids
             if self.on_loss == "zero" and waited > self.loss_timeout and not self.gone[a]:
                 self.gone[a] = True
+                self.n_gone += 1
                 self.publish_status(DiagnosticStatus.WARN, f"world/command/agent_{a + 1}",
                                     "agent stopped answering: velocity zero", stamp=convert.ns_to_stamp(self.ns[self.k]))
                 self.get_logger().warning(f"agent {a + 1} has not answered step {self.k} for {waited:.1f} s: "
                                           f"taken as stopped, velocity zero from t = {self.t[self.k]:.3f} s")
-        if self.gone.any():
+        if self.n_gone:
             self.received |= self.gone
-            if self.received.all():
+            self.n_received = int(np.count_nonzero(self.received))
+            if self.n_received == self.sc.n:
                 self._advance()
 
     def _link_ids(self, a: int) -> tuple[frozenset, frozenset]:
@@ -428,7 +437,17 @@ class WorldNode(PPCNode):
             print(f"[world] t = {self.t[self.k]:7.3f} / {self.sc.duration:g} s  step {self.k}/{self.n_steps}  "
                   f"real-time factor {self.t[self.k] / wall if wall > 0 else float('nan'):.2f}", flush=True)
 
+    def _watch_poses(self) -> None:
+        """Whether /world/poses has a reader. Asked every step, the count cost more than the
+        plant step; the leader and a recorder are matched before the first step, and a viewer
+        that comes later gets the poses within the watchdog's period."""
+        self._poses_listened = self.poses_pub.get_subscription_count() > 0
+
+    _poses_listened = False
+
     def _watchdog(self) -> None:
+        if self.started:
+            self._watch_poses()
         if (self.started and self.mode == "lockstep" and self.k < self.n_steps
                 and time.monotonic() - self._last_step_change > self.step_timeout):
             missing = [i + 1 for i in range(self.sc.n) if not self.received[i]]
