@@ -181,7 +181,9 @@ def _bag_check(bag: Path, sc) -> bool:
 
     info = yaml.safe_load((bag / "metadata.yaml").read_text())["rosbag2_bagfile_information"]
     got = {t["topic_metadata"]["name"]: t["message_count"] for t in info["topics_with_message_count"]}
-    want = {"/clock": sc.steps + 1, "/world/poses": sc.steps + 1}
+    from ppc_formation_ros.launcher.parameters import clock_steps
+
+    want = {"/clock": len(clock_steps(sc.steps, sc.rate_hz)), "/world/poses": sc.steps + 1}
     for i in range(1, sc.n + 1):
         want.update({f"/agent_{i}/neighbors": sc.steps, f"/agent_{i}/cmd_vel": sc.steps, f"/agent_{i}/edges": sc.steps})
     return all(got.get(k) == v for k, v in want.items())

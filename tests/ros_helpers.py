@@ -43,9 +43,11 @@ def ros_run_dir(tmp_root: Path, config: str, mode: str = "lockstep", agents_per_
     return tmp_root / (f"{Path(config).stem}_{mode}_k{agents_per_process}_" + "_".join(f"{k}{v}" for k, v in key))
 
 
-def expected_counts(n: int, steps: int) -> dict:
+def expected_counts(n: int, steps: int, rate_hz: float = 1000.0) -> dict:
     """Messages a complete recorded lockstep run of `steps` steps holds, per topic."""
-    c = {"/clock": steps + 1, "/world/poses": steps + 1}
+    from ppc_formation_ros.launcher.parameters import clock_steps
+
+    c = {"/clock": len(clock_steps(steps, rate_hz)), "/world/poses": steps + 1}
     for i in range(1, n + 1):
         c.update({f"/agent_{i}/neighbors": steps, f"/agent_{i}/cmd_vel": steps, f"/agent_{i}/edges": steps})
     return c

@@ -52,6 +52,34 @@ def test_rosbags_reads_every_message_with_the_bags_own_schemas(recorded):
     assert meta["storage_identifier"] == "mcap" and meta["ros_distro"] == "jazzy"
 
 
+def test_log_time_is_each_steps_sim_time_and_publish_time_the_source_timestamp(recorded):
+    """docs/bags.md "Times": a message of lockstep step k is logged at t_k, or at the /clock
+    tick it was received after (the recorder's own sim clock: /clock at 100 Hz and the stamps),
+    never before its stamp; publish_time is the writer's wall clock at publication, so it
+    never goes back on a topic of one writer and lies within the run."""
+    from mcap.reader import make_reader
+    from ppc_formation_msgs_py.raw import stamp_ns
+
+    _, out, _ = recorded
+    started = (out / "bag" / "bag_0.mcap").stat().st_ctime_ns - 600 * 10**9  # generous: the run's start
+    last_publish = {}
+    seen = collections.Counter()
+    late = []  # log_time - header stamp, ns
+    with open(out / "bag" / "bag_0.mcap", "rb") as fh:
+        for _, channel, msg in make_reader(fh).iter_messages(log_time_order=False):
+            topic = channel.topic
+            if topic == "/clock" or topic.startswith(("/agent_", "/world/")):
+                late.append(msg.log_time - stamp_ns(msg.data))
+                seen[topic] += 1
+                assert msg.publish_time >= last_publish.get(topic, 0), topic  # one writer per topic
+                last_publish[topic] = msg.publish_time
+            assert started < msg.publish_time < time.time_ns(), topic
+    assert seen["/agent_2/edges"] == N_STEPS and seen["/world/poses"] == N_STEPS + 1
+    late = np.array(late)
+    assert late.min() >= 0
+    assert np.mean(late == 0) > 0.9 and np.mean(late <= 10_000_000) > 0.99, np.unique(late, return_counts=True)
+
+
 def test_mcap_ros2_decodes_every_message_and_poses_equal_the_trajectory(recorded):
     from mcap_ros2.reader import read_ros2_messages
 
@@ -133,11 +161,15 @@ def test_sigint_to_the_launcher_leaves_a_complete_bag(tmp_path):
     assert k > 100
     # what was published up to the stop: one measurement, command and edge view per agent per
     # step (the last step may be cut between them, in either order: over UDP a datagram lost to
-    # the recorder is resent after the next one may have arrived), one pose and clock per step
+    # the recorder is resent after the next one may have arrived), one pose per step and /clock
+    # at its 100 Hz of sim time
+    from ppc_formation_ros.launcher.parameters import clock_steps
+
     for i in range(1, 6):
         assert abs(counts[f"/agent_{i}/neighbors"] - k) <= 1
         assert abs(counts[f"/agent_{i}/cmd_vel"] - counts[f"/agent_{i}/neighbors"]) <= 1
-    assert abs(counts["/world/poses"] - k) <= 1 and abs(counts["/clock"] - k) <= 1
+    assert abs(counts["/world/poses"] - k) <= 1
+    assert abs(counts["/clock"] - len(clock_steps(counts["/world/poses"] - 1, 1000.0))) <= 1
 
 
 def test_sigkill_of_the_recorder_keeps_what_was_flushed(tmp_path):

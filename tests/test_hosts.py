@@ -61,7 +61,7 @@ def test_lockstep_over_three_lossy_hosts_equals_the_offline_oracle_and_records_e
     assert s["udp_packets_dropped"] > 0 and 0.02 < s["udp_packets_dropped"] / sent < 0.08, s["network"]
     assert all(h["tx_packets"] > 100 for h in s["network"])  # every host talked over its link
     counts = bag_counts(out / "bag")
-    for topic, n in expected_counts(sc.n, sc.steps).items():
+    for topic, n in expected_counts(sc.n, sc.steps, sc.rate_hz).items():
         assert counts[topic] == n, (topic, counts[topic], n)
     agents_logs = sorted((out / "hosts").glob("h*/logs/agent_*.log"))
     assert len(agents_logs) == sc.n  # the agents really ran on hosts 1 and 2

@@ -10,6 +10,7 @@ from ppc_formation_ros.core.generate import GeneratorOptions, generate
 from ppc_formation_ros.core.scenario import load_scenario
 from ppc_formation_ros.core.simulate import simulate
 from ppc_formation_ros.launcher import run_formation
+from ppc_formation_ros.launcher.parameters import clock_steps
 
 pytestmark = [pytest.mark.ros, pytest.mark.slow]
 
@@ -59,4 +60,4 @@ def test_a_hundred_agents_complete_with_recording_and_exact_bag_counts(tmp_path)
     for i in range(1, sc.n + 1):
         for topic in ("neighbors", "cmd_vel", "edges"):
             assert got[f"/agent_{i}/{topic}"] == sc.steps, (i, topic)
-    assert got["/world/poses"] == got["/clock"] == sc.steps + 1
+    assert got["/world/poses"] == sc.steps + 1 and got["/clock"] == len(clock_steps(sc.steps, sc.rate_hz))

@@ -20,6 +20,7 @@ src_c[k, i] (`_sampled_delayed`); the continuous method refuses a delay.
 """
 from __future__ import annotations
 
+import math
 import time
 from dataclasses import dataclass, field
 
@@ -98,6 +99,17 @@ class PeriodIntegrals:
 def sample_time(k: int, rate_hz: float) -> float:
     """t_k = k / rate_hz, computed from k (never accumulated)."""
     return k / rate_hz
+
+
+def subsample_every(rate_hz: float, out_rate_hz: float) -> int:
+    """Keep every how many samples of a rate_hz grid to give at most out_rate_hz (all if 0)."""
+    return max(1, math.ceil(rate_hz / out_rate_hz)) if out_rate_hz > 0 else 1
+
+
+def subsample_steps(n_steps: int, every: int) -> list[int]:
+    """The kept steps of 0..n_steps: every `every`-th, and always the last (the world's /clock)."""
+    kept = list(range(0, n_steps + 1, every))
+    return kept if kept[-1] == n_steps else kept + [n_steps]
 
 
 def leader_term(sc: Scenario, t: float) -> np.ndarray:

@@ -12,9 +12,10 @@ from ppc_formation_msgs_py.convert import time_to_ns
 
 from ..core.controller import AgentSpec
 from ..core.scenario import Scenario
+from ..core.simulate import subsample_every, subsample_steps
 from .viewers import recorded_viewer_topics, viewer_parameters
 
-#: sim-time rate of /clock when nothing needs every tick (like `ros2 bag play --clock 100`)
+#: sim-time rate of /clock (like `ros2 bag play --clock 100`); a recorder needs no more (nodes/recorder.py)
 CLOCK_RATE_HZ = 100.0
 #: real time: a command or measurement older than this many control periods is stale
 STALE_PERIODS = 3
@@ -57,7 +58,12 @@ def recorder_parameters(sc: Scenario, mode: str, bag_dir: Path, markers: bool = 
     finals += [f"{t}={last}" for i in range(1, sc.n + 1) for t in (topics.neighbors(i), topics.cmd_vel(i), topics.edges(i))]
     return {"output": str(bag_dir), "expect_topics": expect, "world_topics": world, "final_stamps": finals,
             "end_stamp_ns": end, "scenario": str(Path(sc.source).resolve()),
-            "run": json.dumps(run_description(sc, mode)), "use_sim_time": True}
+            "run": json.dumps(run_description(sc, mode))}
+
+
+def clock_steps(steps: int, rate_hz: float) -> list[int]:
+    """The steps at which a launched run's world publishes /clock (CLOCK_RATE_HZ, and the last)."""
+    return subsample_steps(steps, subsample_every(rate_hz, CLOCK_RATE_HZ))
 
 
 def start_timeout(processes: int) -> float:
@@ -72,10 +78,10 @@ def write_parameters(sc: Scenario, mode: str, out: Path, world_output: Path, ext
                      processes: int = 0) -> Path:
     logs = out / "logs"
     stats = logs / "stats"
-    clock_rate = 0.0 if record_to is not None else CLOCK_RATE_HZ  # a recorder's log_time needs every tick
+    clock_rate = CLOCK_RATE_HZ  # a recorder keeps its own sim clock from /clock and the stamps (nodes/recorder.py)
     # how far a measurement's stamp may lead an agent's sim clock: /clock's period, once more for
     # the race between topics, and a step
-    clock_period = sc.dt if clock_rate == 0.0 else max(sc.dt, 1.0 / clock_rate)
+    clock_period = max(sc.dt, 1.0 / clock_rate)
     # a message the modelled channel holds is late by design, not stale: the timeouts count
     # from when it is due (one hop for a measurement, both for a command)
     worst_delay = sc.channel.delay_s + sc.channel.jitter_s

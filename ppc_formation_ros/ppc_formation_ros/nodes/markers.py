@@ -18,6 +18,7 @@ import sys
 
 import numpy as np
 from geometry_msgs.msg import PoseArray
+from rclpy.clock import Clock, ClockType
 from rclpy.node import Node
 from rclpy.serialization import deserialize_message
 from rclpy.task import Future
@@ -31,6 +32,9 @@ from ..core.errors import ScenarioError
 from ..core.scenario import load_scenario
 from .params import declare, reject_changes
 from .spin import NodeFailed, run_node
+from .tap import Tap
+
+DRAIN_PERIOD_S = 0.01  # wall s between takes of what was received
 
 
 class MarkersNode(Node):
@@ -56,10 +60,14 @@ class MarkersNode(Node):
         self.published = 0
         self._warm_up()
         self.pub = self.create_publisher(MarkerArray, topics.FORMATION_MARKERS, qos.MARKERS)
-        for i in self.agents:
-            self.create_subscription(PointCloud2, topics.edges(i), lambda data, a=i: self._on_edges(a, data),
-                                     qos.STATE, raw=True)
-        self.create_subscription(PoseArray, topics.WORLD_POSES, self._on_poses, qos.STATE, raw=True)
+        # taken in batches (nodes/tap.py): woken for each of them, the node cost a sixth of the
+        # machine in a 1 kHz lockstep run, to draw 20 steps a second
+        self.tap = Tap(self, "markers_tap")
+        self.handlers = {topics.edges(i): (lambda data, a=i: self._on_edges(a, data)) for i in self.agents}
+        self.handlers[topics.WORLD_POSES] = self._on_poses
+        for topic in self.handlers:
+            self.tap.subscribe(PoseArray if topic == topics.WORLD_POSES else PointCloud2, topic, qos.STATE)
+        self.create_timer(DRAIN_PERIOD_S, self._drain, clock=Clock(clock_type=ClockType.STEADY_TIME))
         self.get_logger().info(f"markers: {sc.n} agents, {len(self.edges)} edges, at most {rate:g} Hz of sim time")
 
     def _warm_up(self) -> None:
@@ -72,6 +80,10 @@ class MarkersNode(Node):
         q, _ = convert.msg_to_poses(deserialize_message(serialize_message(msg), PoseArray), self.sc.m)
         convert.markers_to_msg(msg.header.stamp, frames.WORLD, q, self.sc.r_s, self.edges, np.zeros(len(self.edges)),
                                align_target(self.sc.formation.q_star, q), self.edges)
+
+    def _drain(self) -> None:
+        for taken in self.tap.drain():  # in the order of receipt
+            self.handlers[taken.topic](taken.data)
 
     def _on_poses(self, data: bytes) -> None:
         ns = convert.stamp_ns_from_cdr(data)
@@ -103,6 +115,7 @@ class MarkersNode(Node):
         self.views = {s: v for s, v in self.views.items() if s >= self.next_due}
 
     def on_shutdown(self) -> None:
+        self.tap.destroy()
         print(f"[markers] published {self.published} MarkerArrays", flush=True)
 
 

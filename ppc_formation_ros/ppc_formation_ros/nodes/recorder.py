@@ -1,12 +1,15 @@
 """The recorder node: every topic of the system, discovered from the graph, to a rosbag2 bag.
 
-It subscribes with `raw=True` and writes the CDR bytes as received, never re-encoded:
-- log_time = the receive time on the sim clock (this node uses sim time): a bag of a lockstep
-  run then replays at sim-time pace, whatever the wall-clock speed of the run was;
-- publish_time = the wall-clock (system) time at receipt. rosbag2 uses the DDS source timestamp,
-  but rclpy 7.1.6's EventsExecutor cannot deliver MessageInfo to a callback (a 2-argument
-  callback raises "SystemError: null argument to internal routine"), and the
-  SingleThreadedExecutor is several times slower (shared/notes/ros2_performance.md).
+It subscribes with `raw=True` and writes the CDR bytes as received, never re-encoded. Its
+subscriptions are a `Tap` (nodes/tap.py): no executor wakes for each message; every
+`drain_period` a timer takes everything received since, in the order of receipt.
+- log_time = the receive time on the sim clock. The recorder keeps that clock itself, from the
+  /clock messages it records: a message is logged at the newest /clock received before it, or
+  at its own header stamp if that is later, by at most `stamp_lead` (/clock goes at 100 Hz of
+  sim time). A message of lockstep step k is logged at t_k, or at the tick it came after
+  (docs/bags.md), and a bag of a lockstep run replays at sim-time pace, whatever the
+  wall-clock speed of the run was;
+- publish_time = the DDS source timestamp (wall clock), as rosbag2 records it.
 Queues are KEEP_ALL, so nothing is dropped while the writer catches up. Every `flush_period`
 it finishes the current chunk, so a hard kill loses at most the last period (bag/reader.recover).
 
@@ -36,6 +39,11 @@ from ..bag.schema import message_class as get_message
 from ..bag.writer import BagWriter
 from .params import declare, reject_changes
 from .spin import run_node
+from .tap import Tap
+
+#: how many subscriptions one drain may visit per DRAIN_PERIOD_S: an empty take costs a few
+#: microseconds, so with hundreds of topics the drains are spaced out (each costs as much)
+SUBS_PER_DRAIN_PERIOD = 25
 
 
 class RecorderNode(Node):
@@ -57,6 +65,11 @@ class RecorderNode(Node):
         self.pending = {t: int(ns) for t, _, ns in (f.partition("=") for f in finals if f)}
         self.drain_timeout = declare(self, "drain_timeout", 30.0, "s after the end at most, waiting for final_stamps")
         flush = declare(self, "flush_period", 1.0, "s between chunk flushes", min_value=0.01)
+        lead = declare(self, "stamp_lead", 0.05, "s of sim time a message's stamp may be ahead of the newest "
+                       "/clock and still be its log_time (a rogue stamp cannot move the bag's end)", min_value=0.0)
+        self.lead_ns = int(round(lead * 1e9))
+        self.drain_period = declare(self, "drain_period", 0.005, "s between takes of what was received (with "
+                                    "many topics, a multiple of it)", min_value=0.0005)
         scenario_file = declare(self, "scenario", "", "scenario YAML, stored in the bag")
         run_json = declare(self, "run", "{}", "JSON run description, stored in the bag")
         reject_changes(self)
@@ -65,7 +78,10 @@ class RecorderNode(Node):
             import json
 
             self.writer.add_run_metadata(Path(scenario_file).read_text(), json.loads(run_json))
-        self.subs = {}
+        self.tap = Tap(self, "recorder_tap")
+        self.subs = self.tap.subs
+        self.stamped = {}  # topic -> whether its type leads with a std_msgs/Header
+        self.sim_ns = 0  # the newest /clock received (the recorder's sim clock)
         self.received = 0
         self._last_rx = time.monotonic()
         self._seen_end = False
@@ -73,6 +89,8 @@ class RecorderNode(Node):
         self.create_timer(0.05, self._discover, clock=self._steady)
         self.create_timer(flush, self.writer.flush, clock=self._steady)
         self.create_timer(0.1, self._maybe_finish, clock=self._steady)
+        self.create_timer(self.drain_period, self._drain, clock=self._steady)
+        self._drain_ticks = 0
         self._ready = None
         self._end_seen_at = None
         self._others_ready = False
@@ -109,19 +127,32 @@ class RecorderNode(Node):
             type_name = types[0]
             self.writer.add_topic(name, type_name, [profile_dict(i.qos_profile) for i in infos],
                                   str(infos[0].topic_type_hash))
-            self.subs[name] = self.create_subscription(
-                get_message(type_name), name, lambda data, t=name: self._on_msg(t, data),
-                self._qos_for(infos), raw=True)
+            msg_type = get_message(type_name)
+            self.stamped[name] = _leads_with_header(msg_type)
+            self.tap.subscribe(msg_type, name, self._qos_for(infos))
 
-    def _on_msg(self, topic: str, data: bytes) -> None:
-        self.writer.write(topic, data, self.get_clock().now().nanoseconds, time.time_ns())
-        self.received += 1
+    def _drain(self) -> None:
+        """Write everything received since the last drain, in the order of receipt."""
+        self._drain_ticks += 1
+        if self._drain_ticks % (1 + len(self.subs) // SUBS_PER_DRAIN_PERIOD):
+            return
+        taken = self.tap.drain()
+        if not taken:
+            return
+        pending, stamped, write = self.pending, self.stamped, self.writer.write
+        for _, topic, data, source_ns in taken:
+            stamp = _stamp(data) if stamped[topic] or topic == topics.CLOCK else -1
+            if topic == topics.CLOCK:
+                self.sim_ns = max(self.sim_ns, stamp)  # rosgraph_msgs/Clock is a Time alone
+            sim = self.sim_ns
+            write(topic, data, max(sim, min(stamp, sim + self.lead_ns)), source_ns)
+            final = pending.get(topic)
+            if final is not None and stamp >= final:
+                del pending[topic]
+            if topic == self.end_topic and self.end_ns >= 0 and not self._seen_end:
+                self._seen_end = stamp >= self.end_ns
+        self.received += len(taken)
         self._last_rx = time.monotonic()
-        final = self.pending.get(topic)
-        if final is not None and _stamp(data) >= final:
-            del self.pending[topic]
-        if topic == self.end_topic and self.end_ns >= 0 and not self._seen_end:
-            self._seen_end = _stamp(data) >= self.end_ns
 
     def _maybe_finish(self) -> None:
         if not self._seen_end or self.done.done() or time.monotonic() - self._last_rx <= self.quiet:
@@ -136,8 +167,12 @@ class RecorderNode(Node):
         self.done.set_result(0)
 
     def on_shutdown(self) -> None:
-        """Close the bag: the end of the MCAP file and metadata.yaml (also after SIGINT/SIGTERM)."""
+        """Close the bag: the end of the MCAP file and metadata.yaml (also after SIGINT/SIGTERM),
+        with everything received until then."""
+        self._drain_ticks = -1  # the next drain runs whatever the tick
+        self._drain()
         self.writer.close()
+        self.tap.destroy()
         print(f"[recorder] {self.writer.count} messages on {len(self.writer.topics)} topics -> "
               f"{self.writer.directory}", flush=True)
 
@@ -150,6 +185,12 @@ def _stamp(data: bytes) -> int:
         return raw.stamp_ns(data)
     except struct.error:
         return -1
+
+
+def _leads_with_header(msg_type) -> bool:
+    """Whether a message type's first field is a std_msgs/Header (its stamp leads the CDR body)."""
+    first = msg_type.SLOT_TYPES[0] if msg_type.SLOT_TYPES else None
+    return getattr(first, "namespaces", None) == ["std_msgs", "msg"] and getattr(first, "name", None) == "Header"
 
 
 def main(args=None):

@@ -46,7 +46,7 @@ from ..core.errors import ScenarioError
 from ..core.feasibility import analyze
 from ..core.rotations import draw_rotations
 from ..core.scenario import load_scenario
-from ..core.simulate import PeriodIntegrals, plant_step, sample_time
+from ..core.simulate import PeriodIntegrals, plant_step, sample_time, subsample_every
 from .base import PPCNode
 from .params import declare, reject_changes
 from .spin import NodeFailed, run_node
@@ -126,7 +126,7 @@ class WorldNode(PPCNode):
         self.t = np.array([sample_time(k, sc.rate_hz) for k in range(self.n_steps + 1)])
         self.delta = PeriodIntegrals(self.disturbance, self.t)  # each period's disturbance integral
         self.ns = [convert.time_to_ns(tk) for tk in self.t]
-        self.clock_every = max(1, int(np.ceil(sc.rate_hz / clock_rate))) if clock_rate > 0 else 1
+        self.clock_every = subsample_every(sc.rate_hz, clock_rate)
         self.k = 0
         self.u_local = np.zeros((n, m))  # latest command of each agent, in its own frame
         self.received = np.zeros(n, dtype=bool)
