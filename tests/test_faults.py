@@ -203,3 +203,24 @@ def test_a_dead_world_is_reported_within_a_second(tmp_path):
     when = [at for at, m in said if m.startswith("world failed")]
     assert when and when[0] - killed < 1.0, said[-3:]
 
+
+def test_a_world_that_timed_out_on_agents_shows_their_log_tails(tmp_path):
+    """The 50-agent start that failed once said only "no command yet from agents [39]": the
+    error now ends with the log of the process that runs each agent waited for (at most 3)."""
+    from ppc_formation_ros.launcher.processes import Proc
+    from ppc_formation_ros.launcher.run import stuck_agents
+
+    def proc(name, agents, text):
+        log = tmp_path / f"{name}.log"
+        log.write_text(text)
+        return Proc(name=name, cmd=[], env={}, log=log, popen=None, agents=agents)
+
+    world = proc("world", (), "[world] started\n[world] error: no progress for 20 s at step 0: no command yet "
+                              "from agents [12, 39]\n")
+    procs = [world, proc("agents_1-10", tuple(range(1, 11)), "fine\n"),
+             proc("agents_11-20", tuple(range(11, 21)), "[agent_12] waiting for its link\n"),
+             proc("agent_39", (39,), "[agent_39] Traceback: boom\n")]
+    text = stuck_agents(world, procs)
+    assert "agents_11-20" in text and "waiting for its link" in text and "boom" in text
+    assert "agents_1-10" not in text
+    assert stuck_agents(proc("w2", (), "[world] error: timed out waiting for endpoints\n"), procs) == ""

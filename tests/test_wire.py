@@ -79,6 +79,41 @@ def test_poses_and_clock_bytes_equal_serialize_message(ns, n, m, seed):
     assert TYPESTORE.deserialize_cdr(mine, "geometry_msgs/msg/PoseArray").poses[n - 1].position.x == q[n - 1, 0]
 
 
+@settings(max_examples=30, deadline=None)
+@given(ns=stamps, n=st.integers(1, 30), m=st.sampled_from([2, 3]), seed=st.integers(0, 1000), data=st.data())
+def test_one_pose_read_in_place_equals_the_decoded_message(ns, n, m, seed, data):
+    """The leader reads only its own pose (raw.PosesCodec.decode_pose): the same numbers as the
+    full decoder, from our bytes and from rclpy's; what the full decoder refuses, it refuses."""
+    from ppc_formation_ros.core.rotations import draw_rotations
+
+    rng = np.random.default_rng(seed)
+    q = rng.normal(size=(n, m))
+    rots = draw_rotations(n, m, seed)
+    quats = [convert.rotation_to_quaternion(r) for r in rots]
+    reader = raw.PosesCodec("world", [(0.0, 0.0, 0.0, 1.0)] * n)  # the layout only, as the leader builds it
+    i = data.draw(st.integers(0, n - 1))
+    for wire in (raw.PosesCodec("world", quats).encode(ns, q),
+                 serialize_message(convert.poses_to_msg(convert.ns_to_stamp(ns), "world", q, rots))):
+        got_ns, pos, quat = reader.decode_pose(wire, i)
+        assert got_ns == ns and list(pos[:m]) == list(q[i]) and quat == tuple(quats[i])
+        np.testing.assert_allclose(convert.quaternion_to_rotation(convert.poses_to_msg(
+            convert.ns_to_stamp(ns), "world", q, rots).poses[i].orientation, m), rots[i], atol=1e-12)
+    bad_q = q.copy()
+    bad_q[i, 0] = np.nan
+    other = q.copy()
+    other[(i + 1) % n, 0] = np.inf
+    cases = ((raw.PosesCodec("world", quats).encode(ns, bad_q), "non_finite"),
+             (raw.PosesCodec("map", quats).encode(ns, q), "frame_id"),
+             (raw.PosesCodec("world", quats + [(0.0, 0.0, 0.0, 1.0)]).encode(ns, np.vstack([q, q[:1]])), "size"),
+             (raw.PosesCodec("world", quats).encode(ns, q)[:-9], "malformed"))
+    for wire, reason in cases:
+        with pytest.raises(raw.Invalid) as err:
+            reader.decode_pose(wire, i)
+        assert err.value.reason == reason
+    if n > 1:  # another robot's broken pose does not stop the leader's
+        assert reader.decode_pose(raw.PosesCodec("world", quats).encode(ns, other), i)[1][:m] == tuple(q[i])
+
+
 def _cloud(fields, records, frame="agent_2", stamp=0):
     return serialize_message(convert._cloud(convert.ns_to_stamp(stamp), frame, fields, records))
 

@@ -261,10 +261,14 @@ class TwistCodec:
 
 # ------------------------------------------------------------------------------------- poses
 
+_POSE = struct.Struct("<7d")  # geometry_msgs/Pose: position xyz, orientation xyzw
+
+
 class PosesCodec:
     """/world/poses: n poses (positions change, the frames' quaternions are fixed)."""
 
     def __init__(self, frame: str, quaternions):
+        self.frame = frame
         self.n = len(quaternions)
         proto = zero_padding(convert.poses_to_msg(convert.ns_to_stamp(0), frame, np.zeros((self.n, 3)), None,
                                                   list(quaternions)))
@@ -276,6 +280,25 @@ class PosesCodec:
         block = self._block
         block[:, : q.shape[1]] = q
         return self.template.build(ns, block.tobytes())
+
+    def decode_pose(self, data: bytes, index: int) -> tuple[int, tuple, tuple]:
+        """(stamp ns, position (x, y, z), orientation (x, y, z, w)) of pose `index` (0-based),
+        read in place when the bytes have this codec's layout (frame, number of poses: the
+        quaternions of the prototype do not matter); anything else is deserialized and
+        classified. Invalid (frame_id, size, malformed, non_finite) if that pose cannot be used."""
+        if self.template.matches(data):
+            ns, v = stamp_ns(data), _POSE.unpack_from(data, self.template.start + _POSE.size * index)
+        else:
+            msg = _deserialize(data, PoseArray)
+            if msg.header.frame_id != self.frame:
+                raise Invalid("frame_id", f"frame_id {msg.header.frame_id!r}, expected {self.frame!r}")
+            if len(msg.poses) != self.n:
+                raise Invalid("size", f"{len(msg.poses)} poses, expected {self.n}")
+            p, o = msg.poses[index].position, msg.poses[index].orientation
+            ns, v = convert.stamp_to_ns(msg.header.stamp), (p.x, p.y, p.z, o.x, o.y, o.z, o.w)
+        if not all(map(math.isfinite, v)):
+            raise Invalid("non_finite")
+        return ns, v[:3], v[3:]
 
 
 def decode_poses(data: bytes, n: int, m: int, frame: str):

@@ -23,6 +23,7 @@ from __future__ import annotations
 
 import contextlib
 import json
+import re
 import shutil
 import sys
 import time
@@ -46,6 +47,7 @@ from .viewers import start_viewers
 
 EXIT_POLICIES = ("fail", "stop", "restart")
 POLL_S = 0.05
+STUCK_SHOWN = 3  # a world that timed out waiting for agents: the log tails of at most this many
 
 
 @dataclass
@@ -223,7 +225,7 @@ def run_formation(sc: Scenario, mode: str, out: Path, plots: bool = True, extra_
                     break
                 time.sleep(POLL_S)
             if world is not None and world.returncode not in (None, 0):  # reported now, before the others stop
-                say(f"world failed with exit code {world.returncode}:\n{tail(world.log)}")
+                say(f"world failed with exit code {world.returncode}:\n{tail(world.log)}{stuck_agents(world, procs)}")
                 result.exit_code = 1
             if recorder is not None and (world is None or world.returncode == 0):
                 deadline = time.monotonic() + 60.0  # the recorder drains its queues and stops by itself
@@ -311,3 +313,14 @@ def write_live_run(sc: Scenario, world_npz: Path, out: Path, plots: bool, restar
                  agent_restarts=[int(x) for x in (restarts if restarts is not None else np.zeros(sc.n))],
                  **(extra_summary or {}))
     return write_run(traj, out, extra=extra, plots=plots)
+
+
+def stuck_agents(world, procs) -> str:
+    """The log tails of the agents a failed world was still waiting for (its watchdog names
+    them: "no command yet from agents [...]"), so that the cause shows in the error itself."""
+    found = re.search(r"no command yet from agents \[([\d, ]+)\]", tail(world.log, 40))
+    if not found:
+        return ""
+    waited = {int(x) for x in found.group(1).split(",")}
+    shown = [p for p in procs if p.agents and waited & set(p.agents)][:STUCK_SHOWN]
+    return "".join(f"\n{p.name} (waited for) ends its log with:\n{tail(p.log)}" for p in shown)

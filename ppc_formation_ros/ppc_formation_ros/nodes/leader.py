@@ -1,17 +1,18 @@
 """The leader node: it injects n v_d(t) into the leader agent (paper §5, eq. u_single_maneuever).
 
 Like an operator's radio command, it is given the leader's orientation: it reads R_L from
-/world/poses and publishes R_L^T n v_d(t_k) on /agent_<L>/feedforward, stamped t_k, for every
+its own pose in /world/poses (in place, raw.PosesCodec.decode_pose) and publishes R_L^T n v_d(t_k) on /agent_<L>/feedforward, stamped t_k, for every
 pose message stamped t_k. It is not part of the decentralized law. Its /world/poses
 subscription is created only once the feedforward link is matched, so a world that waits for
-its poses subscriber knows the leader's link is up. An invalid /world/poses message is dropped
-and counted (nodes/base.py); the leader then publishes nothing for that step.
+its poses subscriber knows the leader's link is up. A /world/poses message it cannot use (not
+n poses in frame `world`, undecodable, off the grid, or the leader's own pose non-finite) is
+dropped and counted (nodes/base.py); the leader then publishes nothing for that step.
 """
 from __future__ import annotations
 
 import sys
 
-from geometry_msgs.msg import PoseArray, TwistStamped
+from geometry_msgs.msg import PoseArray, Quaternion, TwistStamped
 from rclpy.clock import Clock, ClockType
 import numpy as np
 
@@ -45,6 +46,9 @@ class LeaderNode(PPCNode):
         self.frame = frames.agent_frame(self.agent)
         self.pub = self.create_publisher(TwistStamped, topics.feedforward(self.agent), qos.CONTROL)
         self.codec = raw.TwistCodec(self.frame, sc.m)
+        # the layout of /world/poses (n poses, frame world): the leader reads its own pose in place
+        self.poses = raw.PosesCodec(frames.WORLD, [(0.0, 0.0, 0.0, 1.0)] * sc.n)
+        self._quat = self._rot_t = None  # R_L^T, recomputed only when R_L changes
         self._newest = -1
         # a steady-clock timer: with use_sim_time, a ROS-time timer would wait for /clock, which
         # the world publishes only once this link is up
@@ -58,14 +62,18 @@ class LeaderNode(PPCNode):
 
     def _on_poses(self, data: bytes) -> None:
         try:
-            ns, _, rot = raw.decode_poses(data, self.sc.n, self.sc.m, frames.WORLD)
+            ns, _, quat = self.poses.decode_pose(data, self.agent - 1)
             raw.check_stamp(ns, self.sc.rate_hz, self._newest, ns, 0)  # on the grid and newer
         except raw.Invalid as err:
             return self.drop(topics.WORLD_POSES, err)
         self._newest = ns
+        if quat != self._quat:
+            self._quat = quat
+            self._rot_t = convert.quaternion_to_rotation(Quaternion(x=quat[0], y=quat[1], z=quat[2], w=quat[3]),
+                                                         self.sc.m).T
         t = ns / 1e9
         v_d = self.teleop.v_d(t, self.sc.v_d.value) if self.teleop else self.sc.v_d.value(t)
-        ff = rot[self.agent - 1].T @ (self.sc.n * v_d)
+        ff = self._rot_t @ (self.sc.n * v_d)
         if np.all(np.isfinite(ff)):
             self.pub.publish(self.codec.encode(ns, ff))
 
