@@ -72,6 +72,8 @@ def agent_command() -> None:
     twist = raw.TwistCodec(f"agent_{agent}", 2)
     n = 20000
     for label, fn in ((f"agent command, {len(nb)} neighbours (AgentController.command)", lambda: ctrl.command(0.5, rows)),
+                      (f"agent step on floats, {len(nb)} neighbours (AgentController.step, what the node runs)",
+                       lambda: ctrl.step(0.5, rows)),
                       ("measurement decode + validate (raw.NeighborsCodec.decode)", lambda: codec.decode(data)),
                       ("measurement encode (raw.NeighborsCodec.encode)", lambda: codec.encode(5_000_000, rel)),
                       ("command encode (raw.TwistCodec.encode)", lambda: twist.encode(5_000_000, (0.1, 0.2)))):

@@ -79,6 +79,9 @@ class WorldNode(PPCNode):
         self.pose_subs = declare(self, "pose_subscribers", 0, "tools that subscribe to /world/poses only (the "
                                  "markers node); the first step waits for them too", min_value=0)
         law = declare(self, "law", "", "the agents' law, for the feasibility report (empty: the scenario's)")
+        report = declare(self, "feasibility_report", True, "log the feasibility report at start-up (the launcher "
+                         "prints it itself and turns this off: at n = 100 it took the world seconds of CPU "
+                         "while a hundred processes were starting)")
         cmd_timeout = declare(self, "command_timeout", -1.0, "real time: s after which a robot's last command is "
                               "stale and its velocity zero (< 0: 3 control periods)")
         self.on_loss = declare(self, "on_agent_loss", "wait", "lockstep: 'wait' for an agent that stopped answering "
@@ -163,7 +166,7 @@ class WorldNode(PPCNode):
         self._last_wait_check = 0.0
         if self.mode == "lockstep":
             self.create_timer(0.05, self._check_waiting, clock=self._steady)
-        for line in analyze(sc, sc.rate_hz, law or None, mode=self.mode).lines():
+        for line in analyze(sc, sc.rate_hz, law or None, mode=self.mode).lines() if report else ():
             self.get_logger().info(line)
         self.get_logger().info(
             f"{sc.name}: n = {n}, {m}D, {self.mode} at {sc.rate_hz:g} Hz for {sc.duration:g} s "
