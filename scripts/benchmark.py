@@ -29,6 +29,10 @@ ROOT = Path(__file__).resolve().parent.parent
 FAILED: list[str] = []  # parts that failed but did not stop the benchmark (exit 1 at the end)
 
 
+class RunFailed(RuntimeError):
+    """A ROS run of the benchmark did not complete (its launcher's last lines)."""
+
+
 def say(label: str, value, unit: str = "") -> None:
     text = f"{value:12.4g}" if isinstance(value, (int, float)) else f"{value!s:>12}"
     print(f"{label:<72} {text} {unit}".rstrip(), flush=True)
@@ -98,7 +102,7 @@ def ros(args) -> None:
             res = run_formation(sc, "lockstep", Path(tmp), plots=False, report=lambda m: None,
                                 timeout_s=300.0 + 3.0 * sc.n, **kw)  # 100 processes take minutes to start here
             if res.exit_code != 0:
-                raise SystemExit("the ROS run failed:\n" + "\n".join(res.messages[-5:]))
+                raise RunFailed("the ROS run failed:\n" + "\n".join(m[:300] for m in res.messages[-5:]))
             counts = _bag_check(Path(tmp) / "bag", sc) if kw.get("record") else None
             return res.summary["steps"] / res.summary["wall_time_s"], counts, res.summary
 
@@ -127,9 +131,15 @@ def ros(args) -> None:
                 if per > 1 and n <= 5:
                     continue
                 t0 = time.perf_counter()
-                rate, _, _ = lockstep(sc, agents_per_process=per)
-                say(f"lockstep n={n} 3D, {'one process per agent' if per == 1 else f'{per} agents per process'}: "
-                    f"steps/s (run {time.perf_counter() - t0:.0f} s)", rate)
+                label = f"lockstep n={n} 3D, {'one process per agent' if per == 1 else f'{per} agents per process'}"
+                try:
+                    rate, _, _ = lockstep(sc, agents_per_process=per)
+                except RunFailed as err:  # reported, and the other sizes are still measured
+                    FAILED.append(label)
+                    say(f"{label}: steps/s (run {time.perf_counter() - t0:.0f} s)", "FAILED")
+                    print(err, flush=True)
+                    continue
+                say(f"{label}: steps/s (run {time.perf_counter() - t0:.0f} s)", rate)
 
 
 def hosts(pent, one_host_rate: float) -> None:
@@ -204,7 +214,11 @@ def main(argv=None) -> int:
         p.error("--repeat >= 1, durations > 0 and sizes >= 4")
     offline(args.repeat)
     if not args.no_ros:
-        ros(args)
+        try:
+            ros(args)
+        except RunFailed as err:  # a pentagon run: the figures after it depend on it
+            print(f"benchmark: {err}", flush=True)
+            return cli.EXIT_FAILED
     if FAILED:
         print(f"benchmark: these parts failed (see above): {', '.join(FAILED)}", flush=True)
         return cli.EXIT_FAILED
