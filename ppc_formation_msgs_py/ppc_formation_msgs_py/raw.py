@@ -289,11 +289,7 @@ class PosesCodec:
         if self.template.matches(data):
             ns, v = stamp_ns(data), _POSE.unpack_from(data, self.template.start + _POSE.size * index)
         else:
-            msg = _deserialize(data, PoseArray)
-            if msg.header.frame_id != self.frame:
-                raise Invalid("frame_id", f"frame_id {msg.header.frame_id!r}, expected {self.frame!r}")
-            if len(msg.poses) != self.n:
-                raise Invalid("size", f"{len(msg.poses)} poses, expected {self.n}")
+            msg = _pose_array(data, self.n, self.frame)
             p, o = msg.poses[index].position, msg.poses[index].orientation
             ns, v = convert.stamp_to_ns(msg.header.stamp), (p.x, p.y, p.z, o.x, o.y, o.z, o.w)
         if not all(map(math.isfinite, v)):
@@ -303,15 +299,22 @@ class PosesCodec:
 
 def decode_poses(data: bytes, n: int, m: int, frame: str):
     """(stamp ns, q (n, m), rotations (n, m, m)) of a /world/poses message, validated."""
+    msg = _pose_array(data, n, frame)
+    q, r = convert.msg_to_poses(msg, m)
+    if not (np.all(np.isfinite(q)) and np.all(np.isfinite(r))):
+        raise Invalid("non_finite")
+    return convert.stamp_to_ns(msg.header.stamp), q, r
+
+
+def _pose_array(data: bytes, n: int, frame: str) -> PoseArray:
+    """The deserialized PoseArray, if it is n poses in `frame`; else Invalid (malformed,
+    frame_id, size)."""
     msg = _deserialize(data, PoseArray)
     if msg.header.frame_id != frame:
         raise Invalid("frame_id", f"frame_id {msg.header.frame_id!r}, expected {frame!r}")
     if len(msg.poses) != n:
         raise Invalid("size", f"{len(msg.poses)} poses, expected {n}")
-    q, r = convert.msg_to_poses(msg, m)
-    if not (np.all(np.isfinite(q)) and np.all(np.isfinite(r))):
-        raise Invalid("non_finite")
-    return convert.stamp_to_ns(msg.header.stamp), q, r
+    return msg
 
 
 # ------------------------------------------------------------------------------------- clock

@@ -1,10 +1,11 @@
 """The leader node: it injects n v_d(t) into the leader agent (paper §5, eq. u_single_maneuever).
 
 Like an operator's radio command, it is given the leader's orientation: it reads R_L from
-its own pose in /world/poses (in place, raw.PosesCodec.decode_pose) and publishes R_L^T n v_d(t_k) on /agent_<L>/feedforward, stamped t_k, for every
-pose message stamped t_k. It is not part of the decentralized law. Its /world/poses
-subscription is created only once the feedforward link is matched, so a world that waits for
-its poses subscriber knows the leader's link is up. A /world/poses message it cannot use (not
+its own pose in /world/poses (in place, raw.PosesCodec.decode_pose) and publishes
+R_L^T n v_d(t_k) on /agent_<L>/feedforward, stamped t_k, for every pose message stamped t_k.
+It is not part of the decentralized law. Its /world/poses subscription is created only once
+the feedforward link is matched, so a world that waits for its poses subscriber knows the
+leader's link is up. A /world/poses message it cannot use (not
 n poses in frame `world`, undecodable, off the grid, or the leader's own pose non-finite) is
 dropped and counted (nodes/base.py); the leader then publishes nothing for that step.
 """

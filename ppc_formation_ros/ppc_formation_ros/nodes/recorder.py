@@ -41,7 +41,7 @@ from .params import declare, reject_changes
 from .spin import run_node
 from .tap import Tap
 
-#: how many subscriptions one drain may visit per DRAIN_PERIOD_S: an empty take costs a few
+#: how many subscriptions one drain may visit per `drain_period`: an empty take costs a few
 #: microseconds, so with hundreds of topics the drains are spaced out (each costs as much)
 SUBS_PER_DRAIN_PERIOD = 25
 
