@@ -157,10 +157,26 @@ def test_the_float_path_of_an_agent_equals_its_array_path(seed, m, law, dt, t, s
         rel = rel0 + spread * rng.standard_normal(rel0.shape)
         u_f, v_f = floats.command(t, rel)
         u_a, v_a = arrays._command_arrays(t, rel)
+        # The paths sum |q~|^2 in different orders (a loop, einsum), so their squared lengths may
+        # differ by a few ulps. Near a funnel's edge the gain, e = |q~| - d (when e << d) and the
+        # margin magnify that: allow what lengths larger by 4 ulps change in the array path.
+        u_p, v_p = arrays._command_arrays(t, rel * (1.0 + 4 * np.finfo(float).eps))
         scale = max(1.0, np.nanmax(np.abs(u_a)) if np.isfinite(u_a).any() else 1.0)
-        np.testing.assert_allclose(u_f, u_a, rtol=1e-12, atol=1e-12 * scale)
+        _assert_close_within(u_f, u_a, u_p, atol=1e-12 * scale)
         for name in ("e", "e_upper", "e_lower", "margin"):
-            np.testing.assert_allclose(getattr(v_f, name), getattr(v_a, name), rtol=1e-12, atol=1e-14)
+            _assert_close_within(getattr(v_f, name), getattr(v_a, name), getattr(v_p, name))
+
+
+def _assert_close_within(actual, desired, perturbed, rtol=1e-12, atol=1e-14):
+    """|actual - desired| <= rtol |desired| + atol + 2 |perturbed - desired|, element by element;
+    NaN (outside the funnel, where a law is undefined) only where desired is NaN."""
+    actual, desired, perturbed = (np.asarray(x, dtype=float) for x in (actual, desired, perturbed))
+    np.testing.assert_array_equal(np.isnan(actual), np.isnan(desired))
+    np.testing.assert_array_equal(np.isinf(actual) * np.sign(actual), np.isinf(desired) * np.sign(desired))
+    ok = np.isfinite(desired)
+    slack = rtol * np.abs(desired) + atol + 2 * np.nan_to_num(np.abs(perturbed - desired), nan=0.0)
+    bad = np.abs(actual - desired)[ok] > slack[ok]
+    assert not bad.any(), f"{actual[ok][bad]} differ from {desired[ok][bad]} by more than {slack[ok][bad]}"
 
 
 @settings(max_examples=30, deadline=None)

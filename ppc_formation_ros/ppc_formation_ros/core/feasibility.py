@@ -29,6 +29,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from . import funnel as fn
 from . import laws
 from .channel import STEP_TOLERANCE, Channel, ceil_steps
 from .errors import ScenarioError
@@ -363,7 +364,7 @@ def analyze(sc: Scenario, rate_hz: float | None = None, law: str | None = None,
     dbar, source = edge_disturbance_bound(sc, declared_bound if declared_bound is not None else sc.disturbance_bound)
     periods = 1 + delay.steps
     rho_inf = f.rho_inf
-    w_inf = np.minimum(-f.d + np.sqrt(f.d ** 2 + f.b_up * rho_inf), f.d - np.sqrt(f.d ** 2 - f.b_lo * rho_inf))
+    w_inf = np.minimum(fn.upper_bound(f.d, f.b_up, rho_inf), fn.lower_bound(f.d, f.b_lo, rho_inf))
     reports = []
     for e, (ij, db) in enumerate(zip(edges, dbar)):
         drift = db * dt * periods  # the disturbance acts for 1 + d periods before a command answers it

@@ -132,13 +132,19 @@ def rho_value(t, rho0, rho_inf, a, exp=np.exp):
 
 
 def upper_bound(d, b_up, rho, sqrt=np.sqrt):
-    """eq. (ppb_e): e_bar = -d + sqrt(d^2 + b_up rho)."""
-    return -d + sqrt(d * d + b_up * rho)
+    """eq. (ppb_e): e_bar = -d + sqrt(d^2 + b_up rho), evaluated as b_up rho / (d + sqrt(...)).
+
+    The two forms are equal; the second does not subtract nearly equal numbers, so e_bar keeps
+    its relative accuracy when b_up rho << d^2 (a narrow funnel on a long edge)."""
+    brho = b_up * rho
+    return brho / (d + sqrt(d * d + brho))
 
 
 def lower_bound(d, b_lo, rho, sqrt=np.sqrt):
-    """eq. (ppb_e): the magnitude e_underbar = d - sqrt(d^2 - b_lo rho)."""
-    return d - sqrt(d * d - b_lo * rho)
+    """eq. (ppb_e): the magnitude e_underbar = d - sqrt(d^2 - b_lo rho), evaluated as
+    b_lo rho / (d + sqrt(d^2 - b_lo rho)) for the same reason as `upper_bound`."""
+    brho = b_lo * rho
+    return brho / (d + sqrt(d * d - brho))
 
 
 _FUNNEL_FIELDS = ("d", "b_up", "b_lo", "rho0", "rho_inf", "a", "e_up0", "e_lo0")
