@@ -8,6 +8,7 @@ tests check that the two agree (tests/test_laws.py).
 from __future__ import annotations
 
 import math
+import operator
 from dataclasses import dataclass, field
 from typing import NamedTuple
 
@@ -154,26 +155,31 @@ class AgentController:
         s = self.spec
         if self._edges is None:
             f = self.funnel
+            rho_params = list(zip(*(np.asarray(a, dtype=float).tolist() for a in (f.rho0, f.rho_inf, f.a))))
+            # Algorithm 1 gives every edge the scenario's rho0, rho_inf and a: then rho(t) is one
+            # number per step (None: the funnel's edges differ, and each edge computes its own)
+            self._rho_shared = rho_params[0] if len(set(rho_params)) == 1 else None
             self._edges = list(zip(*(np.asarray(a, dtype=float).tolist() for a in (
-                f.d, f.b_up, f.b_lo, f.rho0, f.rho_inf, f.a, self.cap_weight))))
+                f.d, f.d * f.d, f.b_up, f.b_lo, self.cap_weight)), rho_params))
         rows = relative.tolist() if isinstance(relative, np.ndarray) else relative
         law, k, dt = s.law, float(s.k), float(s.dt)
-        acc = [0.0] * s.m
-        e, up, lo, margin = [], [], [], []
-        for (d, b_up, b_lo, rho0, rho_inf, a, w), row in zip(self._edges, rows):
-            qt = [-x for x in row]  # q~_ij = -(q_j - q_i)
-            sq = 0.0
-            for x in qt:
-                sq += x * x
-            rho = fn.rho_value(t, rho0, rho_inf, a, math.exp)
-            g = laws.edge_gain_scalar(law, sq - d * d, rho, b_up, b_lo, qtilde_sq=sq, k=k, dt=dt, cap_weight=w)
-            kg = k * g
-            for c, x in enumerate(qt):
-                acc[c] += kg * x
-            ei, upi, loi = math.sqrt(sq) - d, fn.upper_bound(d, b_up, rho, math.sqrt), fn.lower_bound(d, b_lo, rho, math.sqrt)
+        shared = self._rho_shared
+        rho = None if shared is None else fn.rho_value(t, *shared, math.exp)
+        gain, upper, lower, margin_of = laws.edge_gain_scalar, fn.upper_bound, fn.lower_bound, fn.funnel_margin
+        sqrt, mul = math.sqrt, operator.mul
+        kgs, e, up, lo, margin = [], [], [], [], []
+        for (d, dd, b_up, b_lo, w, rho_edge), row in zip(self._edges, rows):
+            sq = sum(map(mul, row, row))  # |q~|^2 (sum adds floats left to right on Python 3.11)
+            if shared is None:
+                rho = fn.rho_value(t, *rho_edge, math.exp)
+            kgs.append(k * gain(law, sq - dd, rho, b_up, b_lo, sq, k, dt, w))
+            ei, upi, loi = sqrt(sq) - d, upper(d, b_up, rho, sqrt), lower(d, b_lo, rho, sqrt)
             e.append(ei), up.append(upi), lo.append(-loi)
-            margin.append(fn.funnel_margin(ei, upi, loi, min))
-        return AgentStep([-x for x in acc], e, up, lo, margin)  # laws.local_command: u = -sum_j k g q~_ij
+            margin.append(margin_of(ei, upi, loi, min))
+        # laws.local_command, u = -sum_j k g q~_ij, with q~_ij = -(q_j - q_i) = -row: u is
+        # sum_j k g row, the same numbers (negation is exact), summed over edges in order
+        u = [sum(map(mul, kgs, column)) for column in zip(*rows)] if kgs else [0.0] * s.m
+        return AgentStep(u, e, up, lo, margin)
 
 
 @dataclass

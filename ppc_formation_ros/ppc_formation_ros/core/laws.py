@@ -159,7 +159,7 @@ def edge_gain(law: str, eta, t, f: fn.Funnel, *, qtilde_sq=None, k=None, dt=0.0,
     raise ValueError(f"unknown law {law!r}; expected one of {LAWS}")
 
 
-def edge_gain_scalar(law: str, eta: float, rho: float, b_up: float, b_lo: float, *, qtilde_sq: float = 0.0,
+def edge_gain_scalar(law: str, eta: float, rho: float, b_up: float, b_lo: float, qtilde_sq: float = 0.0,
                      k: float = 0.0, dt: float = 0.0, cap_weight: float = 0.0) -> float:
     """`edge_gain` of one edge, on Python floats, with rho = rho_ij(t) given.
 
