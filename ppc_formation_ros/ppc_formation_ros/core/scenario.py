@@ -435,12 +435,17 @@ def random_formation_scenario(n: int, m: int, seed: int, law: str = "ppc", noise
 
     f = henneberg_formation(n, m, seed, spread=1.5 * n ** (1 / m))
     rng = np.random.default_rng(seed + 1)
-    q0 = f.q_star + rng.normal(scale=noise, size=f.q_star.shape)
-    mu_lo = min(0.3, 0.5 * (float(f.d.min()) - 0.02))
+    r_s = min(0.01, 0.25 * float(f.d.min()))  # a few random targets have an edge under 2 cm
+    tail, head = f.edge_index
+    for _ in range(1000):  # a short edge can take noise that leaves Algorithm 1 no room: redraw
+        q0 = f.q_star + rng.normal(scale=noise, size=f.q_star.shape)
+        if np.all(np.linalg.norm(q0[tail] - q0[head], axis=1) - f.d > -0.5 * (f.d - 2 * r_s)):
+            break
+    mu_lo = min(0.3, 0.5 * (float(f.d.min()) - 2 * r_s))
     return scenario_from_dict(dict(
         name=f"random_{m}d_{n}", dimension=m,
         agents=[dict(id=i + 1, initial=q0[i].tolist()) for i in range(n)],
-        radii=dict(safety=0.01, sensing=100.0), target=dict(positions=f.q_star.tolist()),
+        radii=dict(safety=r_s, sensing=100.0), target=dict(positions=f.q_star.tolist()),
         edges=[list(e) for e in f.edges],
         performance=dict(mu=0.12, mu_upper=0.3, mu_lower=mu_lo, rho0=1.0, rho_inf=0.03, a=1.0),
         controller=dict(law=law, k=0.3),
