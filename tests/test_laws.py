@@ -140,13 +140,14 @@ def test_aware_law_equals_the_exact_law_below_its_cap_and_is_finite_everywhere(p
 
 @settings(max_examples=60, deadline=None)
 @given(seed=st.integers(0, 10_000), m=st.sampled_from([2, 3]),
-       law=st.sampled_from(["ppc", "ppc_exact", "conventional"]), dt=st.sampled_from([0.0, 1e-3, 0.01]),
+       law=st.sampled_from(list(laws.LAWS)), dt=st.sampled_from([0.0, 1e-3, 0.01]),
        t=st.floats(0.0, 30.0), spread=st.sampled_from([0.01, 0.3, 3.0]))
 def test_the_float_path_of_an_agent_equals_its_array_path(seed, m, law, dt, t, spread):
     """An agent evaluates its few edges on Python floats (laws.edge_gain_scalar); that must give
     the array law's numbers, inside the funnel and outside it (large spreads leave it)."""
-    if law == "ppc" and dt == 0.0:
-        dt = 1e-3  # the aware law is sampled by definition (its continuous form is ppc_exact)
+    if law in ("ppc", "robust_conventional") and dt == 0.0:
+        dt = 1e-3  # the aware law is sampled by definition (its continuous form is ppc_exact),
+        # and the agent's robust law integrates its D_hat over a period
     sc = random_scenario(m + 3, m, seed, law)
     rng = np.random.default_rng(seed)
     for agent in range(1, sc.n + 1):
@@ -155,12 +156,15 @@ def test_the_float_path_of_an_agent_equals_its_array_path(seed, m, law, dt, t, s
         floats, arrays = AgentController(spec), AgentController(spec)
         floats.command(0.0, rel0), arrays.command(0.0, rel0)  # Algorithm 1 (array path) in both
         rel = rel0 + spread * rng.standard_normal(rel0.shape)
+        d_hat0 = arrays.d_hat.copy()  # robust_conventional's state after Algorithm 1's sample
         u_f, v_f = floats.command(t, rel)
         u_a, v_a = arrays._command_arrays(t, rel)
+        d_hat_a, arrays.d_hat = arrays.d_hat, d_hat0
         # The paths sum |q~|^2 in different orders (a loop, einsum), so their squared lengths may
         # differ by a few ulps. Near a funnel's edge the gain, e = |q~| - d (when e << d) and the
         # margin magnify that: allow what lengths larger by 4 ulps change in the array path.
         u_p, v_p = arrays._command_arrays(t, rel * (1.0 + 4 * np.finfo(float).eps))
+        _assert_close_within(floats.d_hat, d_hat_a, arrays.d_hat)
         scale = max(1.0, np.nanmax(np.abs(u_a)) if np.isfinite(u_a).any() else 1.0)
         _assert_close_within(u_f, u_a, u_p, atol=1e-12 * scale)
         for name in ("e", "e_upper", "e_lower", "margin"):

@@ -22,9 +22,13 @@ def runs(tmp_path_factory):
     return tmp_path_factory.mktemp("ros_runs")
 
 
-def test_lockstep_pentagon_matches_the_offline_sampled_oracle(runs, pentagon):
-    sc, summary, z = ros_run(runs, "pentagon.yaml", duration=2.0, rate_hz=1000.0)
-    offline = simulate(pentagon.with_overrides(method="sampled", duration=2.0, rate_hz=1000.0))
+@pytest.mark.parametrize("law", ["ppc", "robust_conventional"])
+def test_lockstep_pentagon_matches_the_offline_sampled_oracle(runs, pentagon, law):
+    """The agents' float path (and the robust law's D_hat in each agent) against the core's
+    stacked offline law."""
+    overrides = {} if law == "ppc" else {"controller": law}
+    sc, summary, z = ros_run(runs, "pentagon.yaml", duration=2.0, rate_hz=1000.0, **overrides)
+    offline = simulate(pentagon.with_overrides(method="sampled", duration=2.0, rate_hz=1000.0, law=law))
     assert z["q"].shape == offline.q.shape == (2001, 5, 2)
     np.testing.assert_array_equal(z["t"], offline.t)
     err = np.max(np.abs(z["q"] - offline.q), axis=(1, 2))

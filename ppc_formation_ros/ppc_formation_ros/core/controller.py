@@ -114,17 +114,16 @@ class AgentController:
         """u_i^i from the neighbours' relative positions R_i^T (q_j - q_i), (deg, m), in
         `spec.neighbors` order. The first call runs Algorithm 1 (and may raise
         InadmissibleInitialState)."""
-        s = self.spec
-        if self.funnel is None or s.law == "robust_conventional":
+        if self.funnel is None:
             return self._command_arrays(t, relative)
         out = self._command_floats(t, relative)
         return np.array(out.u), EdgeView(t=float(t), e=np.array(out.e), e_upper=np.array(out.e_upper),
                                          e_lower=np.array(out.e_lower), margin=np.array(out.margin))
 
     def step(self, t: float, relative) -> AgentStep:
-        """`command` on Python floats: the same numbers (the same code for the laws with a
-        float path), as an AgentStep."""
-        if self.funnel is None or self.spec.law == "robust_conventional":
+        """`command` on Python floats: the same numbers (the same code after Algorithm 1's first
+        sample), as an AgentStep."""
+        if self.funnel is None:
             u, v = self._command_arrays(t, relative)
             return AgentStep(u.tolist(), v.e.tolist(), v.e_upper.tolist(), v.e_lower.tolist(), v.margin.tolist())
         return self._command_floats(t, relative)
@@ -167,18 +166,28 @@ class AgentController:
         rho = None if shared is None else fn.rho_value(t, *shared, math.exp)
         gain, upper, lower, margin_of = laws.edge_gain_scalar, fn.upper_bound, fn.lower_bound, fn.funnel_margin
         sqrt, mul = math.sqrt, operator.mul
-        kgs, e, up, lo, margin = [], [], [], [], []
+        gs, e, up, lo, margin = [], [], [], [], []
         for (d, dd, b_up, b_lo, w, rho_edge), row in zip(self._edges, rows):
             sq = sum(map(mul, row, row))  # |q~|^2 (sum adds floats left to right on Python 3.11)
             if shared is None:
                 rho = fn.rho_value(t, *rho_edge, math.exp)
-            kgs.append(k * gain(law, sq - dd, rho, b_up, b_lo, sq, k, dt, w))
+            gs.append(gain(law, sq - dd, rho, b_up, b_lo, sq, k, dt, w))
             ei, upi, loi = sqrt(sq) - d, upper(d, b_up, rho, sqrt), lower(d, b_lo, rho, sqrt)
             e.append(ei), up.append(upi), lo.append(-loi)
             margin.append(margin_of(ei, upi, loi, min))
-        # laws.local_command, u = -sum_j k g q~_ij, with q~_ij = -(q_j - q_i) = -row: u is
-        # sum_j k g row, the same numbers (negation is exact), summed over edges in order
-        u = [sum(map(mul, kgs, column)) for column in zip(*rows)] if kgs else [0.0] * s.m
+        # q~_ij = -(q_j - q_i) = -row, and negation is exact: sum_j v_j q~_ij = -sum_j v_j row,
+        # summed over the edges in order (as einsum's "e,ek->k" for a handful of edges)
+        columns = list(zip(*rows)) if gs else [()] * s.m
+        if law == "robust_conventional":  # s = R^T eta in the agent's frame; g = eta
+            p = s.robust
+            s_eta = [-sum(map(mul, gs, column)) for column in columns]
+            d_hat = self.d_hat.tolist()
+            u = [laws.robust_command(x, dh, p, math.tanh) for x, dh in zip(s_eta, d_hat)]
+            self.d_hat = np.array([laws.robust_dhat_step(x, dh, p, dt, math.exp, abs)
+                                   for x, dh in zip(s_eta, d_hat)])
+        else:  # laws.local_command: u = -sum_j k g q~_ij = sum_j (k g) row
+            kgs = [k * g for g in gs]
+            u = [float(sum(map(mul, kgs, column))) for column in columns]
         return AgentStep(u, e, up, lo, margin)
 
 

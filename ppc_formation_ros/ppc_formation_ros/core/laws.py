@@ -244,14 +244,15 @@ def agent_edge_sum(values_e, qtilde, edge_index, n, operator=None):
 
 # ---------------------------------------------------------------------- robust conventional law
 
-def robust_command(s, d_hat, p: RobustParams):
+def robust_command(s, d_hat, p: RobustParams, tanh=np.tanh):
     """u_i = -k s_i - D_i * tanh(D_i * k s_i / eps), element-wise; s_i = (R^T eta)_i.
 
     The tanh and |.| act on coordinates, so this baseline depends on each agent's frame
     orientation (unlike the PPC and conventional laws). It is evaluated in the agent's frame.
+    Arrays, or one coordinate's floats with tanh=math.tanh (the agent's float path).
     """
     ks = p.k * s
-    return -ks - d_hat * np.tanh(d_hat * ks / p.epsilon)
+    return -ks - d_hat * tanh(d_hat * ks / p.epsilon)
 
 
 def robust_dhat_rate(s, d_hat, p: RobustParams):
@@ -259,10 +260,11 @@ def robust_dhat_rate(s, d_hat, p: RobustParams):
     return p.w * np.abs(p.k * s) - p.theta * d_hat
 
 
-def robust_dhat_step(s, d_hat, p: RobustParams, dt: float):
-    """Exact solution of D_hat' = w|k s| - theta D_hat over dt with s held (zero-order hold)."""
-    decay = np.exp(-p.theta * dt)
-    return decay * d_hat + (1.0 - decay) / p.theta * (p.w * np.abs(p.k * s))
+def robust_dhat_step(s, d_hat, p: RobustParams, dt: float, exp=np.exp, abs_=np.abs):
+    """Exact solution of D_hat' = w|k s| - theta D_hat over dt with s held (zero-order hold).
+    Arrays, or floats with exp=math.exp and abs_=abs (as `robust_command`)."""
+    decay = exp(-p.theta * dt)
+    return decay * d_hat + (1.0 - decay) / p.theta * (p.w * abs_(p.k * s))
 
 
 def robust_command_partials(s, d_hat, p: RobustParams):
