@@ -63,10 +63,7 @@ PROFILES_XML = f"""<?xml version="1.0" encoding="UTF-8" ?>
 #: Socket buffers asked for (the kernel caps them at net.core.rmem_max / wmem_max): with the
 #: default 208 KiB, a lockstep pentagon's recorder lost 0.4 % of its datagrams to a full buffer.
 LOOPBACK_SOCKET_BUFFER = 4 * 1024 * 1024
-LOOPBACK_PROFILES_XML = f"""<?xml version="1.0" encoding="UTF-8" ?>
-<dds xmlns="http://www.eprosima.com/XMLSchemas/fastRTPS_Profiles">
-  <profiles>
-    <transport_descriptors>
+_LOOPBACK_TRANSPORT = f"""    <transport_descriptors>
       <transport_descriptor>
         <transport_id>ppc_formation_loopback</transport_id>
         <type>UDPv4</type>
@@ -76,14 +73,18 @@ LOOPBACK_PROFILES_XML = f"""<?xml version="1.0" encoding="UTF-8" ?>
         <receiveBufferSize>{LOOPBACK_SOCKET_BUFFER}</receiveBufferSize>
       </transport_descriptor>
     </transport_descriptors>
-    <participant profile_name="ppc_formation_loopback" is_default_profile="true">
+"""
+
+
+def _loopback_profiles(initial_peers: str) -> str:
+    return f"""<?xml version="1.0" encoding="UTF-8" ?>
+<dds xmlns="http://www.eprosima.com/XMLSchemas/fastRTPS_Profiles">
+  <profiles>
+{_LOOPBACK_TRANSPORT}    <participant profile_name="ppc_formation_loopback" is_default_profile="true">
       <rtps>
         <builtin>
           <avoid_builtin_multicast>true</avoid_builtin_multicast>
-          <initialPeersList>
-            <locator><udpv4><address>127.0.0.1</address></udpv4></locator>
-          </initialPeersList>
-        </builtin>
+{initial_peers}        </builtin>
         <userTransports><transport_id>ppc_formation_loopback</transport_id></userTransports>
         <useBuiltinTransports>false</useBuiltinTransports>
       </rtps>
@@ -93,11 +94,23 @@ LOOPBACK_PROFILES_XML = f"""<?xml version="1.0" encoding="UTF-8" ?>
 """
 
 
-def loopback_env(env: dict, profiles: Path) -> dict:
-    """The environment of a run on this machine alone (LOCALHOST discovery): UDP on 127.0.0.1
-    only (LOOPBACK_PROFILES_XML, written to `profiles`)."""
+LOOPBACK_PROFILES_XML = _loopback_profiles("""          <initialPeersList>
+            <locator><udpv4><address>127.0.0.1</address></udpv4></locator>
+          </initialPeersList>
+""")
+#: A run past LOCALHOST_MAX_PROCESSES, with a Discovery Server of its own: the same loopback UDP
+#: transport and no initial peers; ROS_DISCOVERY_SERVER makes each participant (SIMPLE in the
+#: profile) a client of the server, which Fast DDS does for a SIMPLE participant itself.
+SERVER_CLIENT_PROFILES_XML = _loopback_profiles("")
+
+
+def loopback_env(env: dict, profiles: Path, server: bool = False) -> dict:
+    """The environment of a run on this machine alone: UDP on 127.0.0.1 only, with LOCALHOST's
+    unicast discovery (LOOPBACK_PROFILES_XML) or, with `server`, for the clients of a Discovery
+    Server of the run's own (SERVER_CLIENT_PROFILES_XML; the server's address is added by
+    DiscoveryServer.client_env). Written to `profiles`."""
     profiles.parent.mkdir(parents=True, exist_ok=True)
-    profiles.write_text(LOOPBACK_PROFILES_XML)
+    profiles.write_text(SERVER_CLIENT_PROFILES_XML if server else LOOPBACK_PROFILES_XML)
     return dict(env, FASTRTPS_DEFAULT_PROFILES_FILE=str(profiles), ROS_AUTOMATIC_DISCOVERY_RANGE="SUBNET")
 
 
