@@ -98,10 +98,14 @@ def _others(out: Path, reason: str) -> int:
 
 # real time on a shared 2-core machine: one retry for a scheduling stall (pytest-rerunfailures)
 @pytest.mark.flaky(reruns=1)
-def test_realtime_restart_rejoins_with_the_original_funnel(tmp_path):
+@pytest.mark.parametrize("discovery", ["auto", "server"])
+def test_realtime_restart_rejoins_with_the_original_funnel(tmp_path, discovery):
+    """With LOCALHOST-style discovery (the default up to 32 processes) and with a Discovery
+    Server (the default past 32): the restarted agent meets the others again through it."""
     sc = load_scenario(CONFIG / "pentagon_realtime.yaml").with_overrides(method="sampled", duration=10.0)
     out = tmp_path / "run"
-    t, box = run_in_thread(sc=sc, mode="realtime", out=out, plots=False, on_agent_exit="restart")
+    t, box = run_in_thread(sc=sc, mode="realtime", out=out, plots=False, on_agent_exit="restart",
+                           discovery_mode=discovery)
     state = out / "state" / "agent_3.json"
     wait_for(state.exists, 120, "agent 3's funnel state")
     before = json.loads(state.read_text())
