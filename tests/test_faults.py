@@ -228,3 +228,26 @@ def test_a_world_that_timed_out_on_agents_shows_their_log_tails(tmp_path):
     assert "agents_11-20" in text and "waiting for its link" in text and "boom" in text
     assert "agents_1-10" not in text
     assert stuck_agents(proc("w2", (), "[world] error: timed out waiting for endpoints\n"), procs) == ""
+
+
+def test_a_stalled_world_gets_stale_zeros_that_are_not_counted_as_invalid(tmp_path):
+    """SIGSTOP the world of a real-time run for 0.4 s: every agent hears no measurement for more
+    than measurement_timeout and commands zero each period, stamped with the newest measurement
+    it has. Those zeros repeat a step the world already holds: it counts them per agent
+    (repeated_zero_commands), and they are not invalid messages (they were stamp_past)."""
+    sc = load_scenario(CONFIG / "pentagon_realtime.yaml").with_overrides(method="sampled", duration=4.0)
+    out = tmp_path / "run"
+    t, box = run_in_thread(sc=sc, mode="realtime", out=out, plots=False)
+    wait_for(lambda: _since_start(out) >= 1.0, 120, "1 s after the first step")
+    pid = next(p for p, cmd in run_processes(out).items() if b"ppc_formation_ros.nodes.world" in cmd)
+    os.kill(pid, signal.SIGSTOP)
+    time.sleep(0.4)
+    os.kill(pid, signal.SIGCONT)
+    t.join(timeout=180)
+    res = box["r"]
+    assert res.exit_code == 0, res.messages
+    stats = {p.stem: json.loads(p.read_text()) for p in (out / "logs" / "stats").glob("*.json")}
+    assert all(stats[f"agent_{i}"]["stale_measurement_periods"] > 0 for i in range(1, 6)), stats
+    assert "stamp_past" not in stats["world"]["dropped_messages"], stats["world"]
+    assert sum(stats["world"]["repeated_zero_commands"]) > 0, stats["world"]
+    assert not res.summary["dropped_messages"], res.summary["dropped_messages"]

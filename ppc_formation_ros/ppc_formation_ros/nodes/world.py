@@ -140,6 +140,9 @@ class WorldNode(PPCNode):
         self.cmd_timeout_steps = (3 if cmd_timeout < 0 else cmd_timeout * sc.rate_hz)
         self.stale = np.zeros(n, dtype=bool)
         self.stale_steps = np.zeros(n, dtype=np.int64)
+        # real time: zero commands repeating the step held, an agent's "no fresh measurement" (its
+        # stale-measurement rule stamps them with the newest measurement it has): not invalid
+        self.repeated_zeros = [0] * n
         self._links = None  # lockstep: each agent's endpoint GIDs at start, to notice a restarted one
         self.sent_wall = np.full(self.n_steps + 1, np.nan)
         self.latency = np.full((self.n_steps + 1, n), np.nan)
@@ -352,6 +355,9 @@ class WorldNode(PPCNode):
         if self.mode == "realtime":
             if k > self.k:
                 return self.drop(topics.cmd_vel(agent), raw.Invalid("stamp_future", f"answers step {k}, now {self.k}"))
+            if k == self.cmd_step[a] and not any(u_local):
+                self.repeated_zeros[a] += 1  # its robot's command is held, and goes stale as usual
+                return
             if k <= self.cmd_step[a]:
                 return self.drop(topics.cmd_vel(agent), raw.Invalid("stamp_past", f"answers step {k}, "
                                                                     f"already have {self.cmd_step[a]}"))
@@ -495,7 +501,8 @@ class WorldNode(PPCNode):
         super().on_shutdown()
 
     def stats(self) -> dict:
-        return {**super().stats(), "stale_command_steps": self.stale_steps.tolist()}
+        return {**super().stats(), "stale_command_steps": self.stale_steps.tolist(),
+                "repeated_zero_commands": self.repeated_zeros}
 
 
 def main(args=None):
