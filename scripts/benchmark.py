@@ -75,9 +75,14 @@ def agent_command() -> None:
     rows = codec.decode(data)[1]
     twist = raw.TwistCodec(f"agent_{agent}", 2)
     n = 20000
-    for label, fn in ((f"agent command, {len(nb)} neighbours (AgentController.command)", lambda: ctrl.command(0.5, rows)),
-                      (f"agent step on floats, {len(nb)} neighbours (AgentController.step, what the node runs)",
-                       lambda: ctrl.step(0.5, rows)),
+    # the first period's measurement at t = 1 ms: every edge inside its funnel, as in a healthy
+    # run (at t = 0.5 s these rows leave 3 of the 4 funnels, where the gain skips its log)
+    t = 1e-3
+    assert not any(ctrl.step(t, rows).outside)
+    for label, fn in ((f"agent command, {len(nb)} neighbours inside their funnels (AgentController.command)",
+                       lambda: ctrl.command(t, rows)),
+                      (f"agent step on floats, {len(nb)} neighbours inside their funnels (AgentController.step, "
+                       "what the node runs)", lambda: ctrl.step(t, rows)),
                       ("measurement decode + validate (raw.NeighborsCodec.decode)", lambda: codec.decode(data)),
                       ("measurement encode (raw.NeighborsCodec.encode)", lambda: codec.encode(5_000_000, rel)),
                       ("command encode (raw.TwistCodec.encode)", lambda: twist.encode(5_000_000, (0.1, 0.2)))):
