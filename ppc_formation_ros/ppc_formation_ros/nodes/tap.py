@@ -30,7 +30,8 @@ class Tap:
     def __init__(self, owner: Node, name: str):
         # its own arguments only: the owner's parameter file names the owner
         self.node = rclpy.create_node(name, namespace=owner.get_namespace(), context=owner.context,
-                                      use_global_arguments=False, start_parameter_services=False)
+                                      use_global_arguments=False, start_parameter_services=False,
+                                      enable_rosout=False)  # it never logs: one endpoint less per tap
         self.subs = {}
 
     def subscribe(self, msg_type, topic: str, qos):
