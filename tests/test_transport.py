@@ -36,3 +36,8 @@ def test_every_process_of_a_run_uses_loopback_udp_and_no_shared_memory(tmp_path,
         if pid and int(pid.group(1)) in pids:
             bound.add(line.split()[3].rsplit(":", 1)[0])
     assert bound and bound <= {"127.0.0.1", "239.255.0.1"}, bound  # nothing on another interface
+    if discovery == "server":  # the run's server listens on 127.0.0.1 alone (it bound 0.0.0.0 before)
+        port = re.search(r"UDPv4:\[127\.0\.0\.1\]:(\d+)", (out / "logs" / "discovery_server.log").read_text())[1]
+        listening = [line.split()[3] for line in sockets.splitlines() if "fast-discovery" in line
+                     and line.split()[3].endswith(f":{port}")]
+        assert listening == [f"127.0.0.1:{port}"], listening

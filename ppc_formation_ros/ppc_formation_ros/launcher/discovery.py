@@ -104,6 +104,36 @@ LOOPBACK_PROFILES_XML = _loopback_profiles("""          <initialPeersList>
 SERVER_CLIENT_PROFILES_XML = _loopback_profiles("")
 
 
+#: The GUID prefix of server id 0, the one a client expects at the first (here the only)
+#: address of ROS_DISCOVERY_SERVER
+SERVER_GUID_PREFIX = "44.53.00.5f.45.50.52.4f.53.49.4d.41"
+
+
+def server_profiles_xml(port: int) -> str:
+    """The run's Discovery Server: on the loopback transport above, listening on 127.0.0.1:port
+    with its buffers. Without it, `fast-discovery-server -l 127.0.0.1` bound 0.0.0.0 with the
+    kernel's default 208 KiB buffer, and dropped 6 863 datagrams while 51 processes started."""
+    return f"""<?xml version="1.0" encoding="UTF-8" ?>
+<dds xmlns="http://www.eprosima.com/XMLSchemas/fastRTPS_Profiles">
+  <profiles>
+{_LOOPBACK_TRANSPORT}    <participant profile_name="ppc_formation_discovery_server" is_default_profile="true">
+      <rtps>
+        <prefix>{SERVER_GUID_PREFIX}</prefix>
+        <builtin>
+          <discovery_config><discoveryProtocol>SERVER</discoveryProtocol></discovery_config>
+          <metatrafficUnicastLocatorList>
+            <locator><udpv4><address>127.0.0.1</address><port>{port}</port></udpv4></locator>
+          </metatrafficUnicastLocatorList>
+        </builtin>
+        <userTransports><transport_id>ppc_formation_loopback</transport_id></userTransports>
+        <useBuiltinTransports>false</useBuiltinTransports>
+      </rtps>
+    </participant>
+  </profiles>
+</dds>
+"""
+
+
 def loopback_env(env: dict, profiles: Path, server: bool = False) -> dict:
     """The environment of a run on this machine alone: UDP on 127.0.0.1 only, with LOCALHOST's
     unicast discovery (LOOPBACK_PROFILES_XML) or, with `server`, for the clients of a Discovery
@@ -175,7 +205,8 @@ def _udp_port_bound(port: int) -> bool:
 
 
 class DiscoveryServer:
-    """A Fast DDS Discovery Server on 127.0.0.1 for one run; its output goes to `log`."""
+    """A Fast DDS Discovery Server on 127.0.0.1 for one run; its output goes to `log`, its
+    configuration (server_profiles_xml) next to it (.xml)."""
 
     def __init__(self, log: Path):
         exe = server_executable()
@@ -183,9 +214,11 @@ class DiscoveryServer:
             raise RuntimeError("fast-discovery-server is not installed (it ships with the ros-fastrtps wheel)")
         self.port = _free_udp_port()
         self.log = log
+        self.config = log.with_suffix(".xml")
+        self.config.write_text(server_profiles_xml(self.port))
         env = dict(os.environ, LD_LIBRARY_PATH=_library_path())
         fh = open(log, "w")
-        self.popen = subprocess.Popen([exe, "-i", "0", "-l", "127.0.0.1", "-p", str(self.port)], env=env,
+        self.popen = subprocess.Popen([exe, "-x", str(self.config)], env=env,
                                       stdout=fh, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL,
                                       start_new_session=True, preexec_fn=die_with_parent)
         fh.close()
