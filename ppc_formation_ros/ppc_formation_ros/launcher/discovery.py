@@ -76,15 +76,16 @@ _LOOPBACK_TRANSPORT = f"""    <transport_descriptors>
 """
 
 
-def _loopback_profiles(initial_peers: str) -> str:
+def _loopback_profiles(name: str, builtin: str, rtps: str = "") -> str:
+    """A profiles file whose default participant (`name`) is on the loopback transport alone;
+    `builtin` goes inside its <builtin>, `rtps` before it."""
     return f"""<?xml version="1.0" encoding="UTF-8" ?>
 <dds xmlns="http://www.eprosima.com/XMLSchemas/fastRTPS_Profiles">
   <profiles>
-{_LOOPBACK_TRANSPORT}    <participant profile_name="ppc_formation_loopback" is_default_profile="true">
+{_LOOPBACK_TRANSPORT}    <participant profile_name="{name}" is_default_profile="true">
       <rtps>
-        <builtin>
-          <avoid_builtin_multicast>true</avoid_builtin_multicast>
-{initial_peers}        </builtin>
+{rtps}        <builtin>
+{builtin}        </builtin>
         <userTransports><transport_id>ppc_formation_loopback</transport_id></userTransports>
         <useBuiltinTransports>false</useBuiltinTransports>
       </rtps>
@@ -94,14 +95,16 @@ def _loopback_profiles(initial_peers: str) -> str:
 """
 
 
-LOOPBACK_PROFILES_XML = _loopback_profiles("""          <initialPeersList>
+_NO_MULTICAST = "          <avoid_builtin_multicast>true</avoid_builtin_multicast>\n"
+LOOPBACK_PROFILES_XML = _loopback_profiles("ppc_formation_loopback", _NO_MULTICAST + """\
+          <initialPeersList>
             <locator><udpv4><address>127.0.0.1</address></udpv4></locator>
           </initialPeersList>
 """)
 #: A run past LOCALHOST_MAX_PROCESSES, with a Discovery Server of its own: the same loopback UDP
 #: transport and no initial peers; ROS_DISCOVERY_SERVER makes each participant (SIMPLE in the
 #: profile) a client of the server, which Fast DDS does for a SIMPLE participant itself.
-SERVER_CLIENT_PROFILES_XML = _loopback_profiles("")
+SERVER_CLIENT_PROFILES_XML = _loopback_profiles("ppc_formation_loopback", _NO_MULTICAST)
 
 
 #: The GUID prefix of server id 0, the one a client expects at the first (here the only)
@@ -113,25 +116,12 @@ def server_profiles_xml(port: int) -> str:
     """The run's Discovery Server: on the loopback transport above, listening on 127.0.0.1:port
     with its buffers. Without it, `fast-discovery-server -l 127.0.0.1` bound 0.0.0.0 with the
     kernel's default 208 KiB buffer, and dropped 6 863 datagrams while 51 processes started."""
-    return f"""<?xml version="1.0" encoding="UTF-8" ?>
-<dds xmlns="http://www.eprosima.com/XMLSchemas/fastRTPS_Profiles">
-  <profiles>
-{_LOOPBACK_TRANSPORT}    <participant profile_name="ppc_formation_discovery_server" is_default_profile="true">
-      <rtps>
-        <prefix>{SERVER_GUID_PREFIX}</prefix>
-        <builtin>
+    return _loopback_profiles("ppc_formation_discovery_server", f"""\
           <discovery_config><discoveryProtocol>SERVER</discoveryProtocol></discovery_config>
           <metatrafficUnicastLocatorList>
             <locator><udpv4><address>127.0.0.1</address><port>{port}</port></udpv4></locator>
           </metatrafficUnicastLocatorList>
-        </builtin>
-        <userTransports><transport_id>ppc_formation_loopback</transport_id></userTransports>
-        <useBuiltinTransports>false</useBuiltinTransports>
-      </rtps>
-    </participant>
-  </profiles>
-</dds>
-"""
+""", rtps=f"        <prefix>{SERVER_GUID_PREFIX}</prefix>\n")
 
 
 def loopback_env(env: dict, profiles: Path, server: bool = False) -> dict:
