@@ -176,7 +176,7 @@ class AgentController:
             e.append(ei), up.append(upi), lo.append(-loi)
             margin.append(margin_of(ei, upi, loi, min))
         # q~_ij = -(q_j - q_i) = -row, and negation is exact: sum_j v_j q~_ij = -sum_j v_j row,
-        # summed over the edges in order (as einsum's "e,ek->k" for a handful of edges)
+        # summed over the edges in their order
         columns = list(zip(*rows)) if gs else [()] * s.m
         if law == "robust_conventional":  # s = R^T eta in the agent's frame; g = eta
             p = s.robust
