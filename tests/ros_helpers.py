@@ -15,8 +15,7 @@ from ppc_formation_ros.core.scenario import load_scenario
 from ppc_formation_ros.launcher import run_formation
 
 
-@functools.lru_cache(maxsize=None)
-def _cached(config: str, mode: str, overrides: tuple, out: str, agents_per_process: int = 1):
+def _run(config: str, mode: str, overrides: tuple, out: str, agents_per_process: int = 1):
     kw = dict(overrides)
     if "controller" in kw:
         kw["law"] = kw.pop("controller")
@@ -25,6 +24,15 @@ def _cached(config: str, mode: str, overrides: tuple, out: str, agents_per_proce
     assert res.exit_code == 0, "\n".join(res.messages)
     z = np.load(Path(out) / "trajectory.npz")
     return sc, res.summary, {k: z[k] for k in z.files}
+
+
+_cached = functools.lru_cache(maxsize=None)(_run)
+
+
+def ros_run_again(tmp_root: Path, config: str, mode: str = "lockstep", **overrides):
+    """`ros_run` without its cache: a new run each call (for a test retried after a real-time
+    scheduling stall, which must not get the stalled run back)."""
+    return _run(config, mode, tuple(sorted(overrides.items())), str(ros_run_dir(tmp_root, config, mode, 1, **overrides)))
 
 
 def ros_run(tmp_root: Path, config: str, mode: str = "lockstep", agents_per_process: int = 1, **overrides):
