@@ -19,6 +19,7 @@ from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from geometry_msgs.msg import TwistStamped
 from rclpy.clock import Clock, ClockType
 from rclpy.duration import Duration
+from rclpy.event_handler import PublisherEventCallbacks, SubscriptionEventCallbacks
 from sensor_msgs.msg import PointCloud2
 
 from ppc_formation_msgs_py import convert, frames, qos, raw, topics
@@ -33,6 +34,10 @@ from .spin import NodeFailed, run_nodes
 
 END_ACK_TIMEOUT_S = 30.0  # at the run's end: how long to wait for every reader to be done and gone
 EDGES_WATCH_S = 0.25  # how often the agent asks whether /agent_<i>/edges has a reader
+#: The links come up on DDS matched events (_link_up, _release_held); this slow poll is only a
+#: safety net. Polling alone (every 10 and 5 ms) cost an idle agent 2.9 % of a core: 50 agents
+#: waiting for discovery took 1.4 of this machine's 2 cores from the Discovery Server and the world.
+LINK_POLL_S = 0.25
 
 
 class AgentNode(PPCNode):
@@ -68,10 +73,13 @@ class AgentNode(PPCNode):
         self.edges_codec = raw.CloudCodec(self.frame, convert.EDGE_FIELDS, len(self.spec.neighbors))
         self.ff_codec = raw.TwistCodec(self.frame, self.spec.m)
         self.cmd_pub = None  # created once our readers know their writers (_link_up)
-        self.edges_pub = self.create_publisher(PointCloud2, topics.EDGES, qos.STATE)
+        on_match = PublisherEventCallbacks(matched=self._release_held)
+        self.edges_pub = self.create_publisher(PointCloud2, topics.EDGES, qos.STATE, event_callbacks=on_match)
         self.meas_topic = self.resolve_topic_name(topics.NEIGHBORS)
         self.ff_topic = self.resolve_topic_name(topics.FEEDFORWARD)
-        self.meas_sub = self.create_subscription(PointCloud2, topics.NEIGHBORS, self._on_neighbors, qos.CONTROL, raw=True)
+        linked = SubscriptionEventCallbacks(matched=self._link_up)
+        self.meas_sub = self.create_subscription(PointCloud2, topics.NEIGHBORS, self._on_neighbors, qos.CONTROL,
+                                                 raw=True, event_callbacks=linked)
         self.ff_sub = None
         self._pending_meas: dict[int, list] = {}
         self._pending_ff: dict[int, tuple] = {}
@@ -87,10 +95,10 @@ class AgentNode(PPCNode):
         self.stale_periods = 0
         if self.leader:
             self.ff_sub = self.create_subscription(TwistStamped, topics.FEEDFORWARD, self._on_feedforward, qos.CONTROL,
-                                                   raw=True)
+                                                   raw=True, event_callbacks=linked)
         steady = Clock(clock_type=ClockType.STEADY_TIME)
-        self._link_timer = self.create_timer(0.01, self._link_up, clock=steady)
-        self._release_timer = self.create_timer(0.005, self._release_held, clock=steady)
+        self._link_timer = self.create_timer(LINK_POLL_S, self._link_up, clock=steady)
+        self._release_timer = self.create_timer(LINK_POLL_S, self._release_held, clock=steady)
         if self.meas_timeout > 0 and self.spec.dt > 0:
             self.create_timer(self.spec.dt, self._check_stale, clock=steady)
         if self.end_ns > 0:
@@ -155,15 +163,18 @@ class AgentNode(PPCNode):
             law=law, k=k, robust=RobustParams(k=k, epsilon=eps, theta=theta, w=w), dt=dt, m=m, gain_cap_scale=cap)
 
     # -------------------------------------------------------------------------------- callbacks
-    def _link_up(self) -> None:
+    def _link_up(self, _status=None) -> None:
         """Our command publisher appears only once our readers know their writers (the world's
         measurements, the leader's feedforward). The world waits for it, so it never sends a
         step we could miss: a volatile reader that has not matched its writer yet loses what is
-        sent meanwhile, although the writer already counts it (seen with a Discovery Server)."""
-        if self.meas_sub.get_publisher_count() < 1 or (self.ff_sub is not None and self.ff_sub.get_publisher_count() < 1):
+        sent meanwhile, although the writer already counts it (seen with a Discovery Server).
+        Called on our readers' matched events, and by a slow poll (LINK_POLL_S)."""
+        if self.cmd_pub is not None or self.meas_sub.get_publisher_count() < 1 or (
+                self.ff_sub is not None and self.ff_sub.get_publisher_count() < 1):
             return
         self._link_timer.cancel()
-        self.cmd_pub = self.create_publisher(TwistStamped, topics.CMD_VEL, qos.CONTROL)
+        self.cmd_pub = self.create_publisher(TwistStamped, topics.CMD_VEL, qos.CONTROL,
+                                             event_callbacks=PublisherEventCallbacks(matched=self._release_held))
 
     def _on_neighbors(self, data: bytes) -> None:
         try:
@@ -212,9 +223,10 @@ class AgentNode(PPCNode):
         before the first command (`_heard`), so a bag has every step's edges."""
         self._edges_listened = self.edges_pub.get_subscription_count() > 0
 
-    def _release_held(self) -> None:
-        """A 5 ms poll until the first command could go out; then it is not needed again (a
-        restarted agent is a new process), so it stops: 200 wake-ups a second per agent."""
+    def _release_held(self, _status=None) -> None:
+        """On our writers' matched events (and the slow poll, until the first command could go
+        out; then it is not needed again: a restarted agent is a new process): send the command
+        of a measurement held for want of readers."""
         if self._cmd_matched and self._held is None:
             self._release_timer.cancel()
         elif self._held is not None and self._heard():
