@@ -41,3 +41,28 @@ def test_every_process_of_a_run_uses_loopback_udp_and_no_shared_memory(tmp_path,
         listening = [line.split()[3] for line in sockets.splitlines() if "fast-discovery" in line
                      and line.split()[3].endswith(f":{port}")]
         assert listening == [f"127.0.0.1:{port}"], listening
+
+
+@pytest.mark.parametrize("discovery,fix", [("localhost", "--discovery server"), ("server", "--agents-per-process K")])
+def test_a_start_timeout_names_the_unmatched_endpoints_and_the_fix_for_its_discovery(tmp_path, monkeypatch,
+                                                                                   discovery, fix):
+    """The world alone (its agents never come): it gives up after its start timeout with the
+    endpoints it lacks and the fix for the run's kind of discovery (a Discovery Server run is
+    told to group agents, not to start a server it already has)."""
+    from ppc_formation_ros.launcher import parameters, run_formation
+    from ppc_formation_ros.launcher.environment import unique_domain
+    from ppc_formation_ros.launcher.selection import Selection
+
+    monkeypatch.setattr(parameters, "start_timeout", lambda processes: 2.0)
+    sc = load_scenario(CONFIG / "pentagon.yaml").with_overrides(method="sampled", duration=0.1)
+    world_only = Selection(world=True, leader=False, recorder=False, viewers=False)
+    with unique_domain() as domain:  # a partial launch names its domain
+        res = run_formation(sc, "lockstep", tmp_path / "run", plots=False, report=lambda m: None,
+                            discovery_mode=discovery, nodes=world_only, domain_id=domain, timeout_s=60.0)
+    assert res.exit_code == 1
+    said = "\n".join(res.messages)
+    error = next(line for line in said.splitlines() if "[/world] error:" in line)
+    assert "timed out after 2 s waiting for endpoints to match: /agent_1/neighbors," in error, error
+    assert "/agent_5/cmd_vel" in error, error
+    assert f"Fix: run with {fix}" in error or f"Fix: fewer processes ({fix})" in error, error
+    assert ("Discovery Server" in error) == (discovery == "server"), error
