@@ -17,7 +17,8 @@ from pathlib import Path
 
 from .executables import node_command
 
-SIGINT_GRACE_S = 5.0
+SIGINT_GRACE_S = 5.0  # after SIGINT, so long without any process ending (then SIGTERM)
+SIGINT_MAX_S = 60.0  # and at most this long in all, however many end
 SIGTERM_GRACE_S = 3.0
 
 
@@ -77,7 +78,8 @@ def _popen(name, cmd, env, log: Path, stdout, agents) -> Proc:
 
 
 def stop_all(procs: list[Proc], report) -> None:
-    """SIGINT every live process; after a grace period SIGTERM, then SIGKILL. Report escalations."""
+    """SIGINT every live process; SIGTERM once none has ended for SIGINT_GRACE_S (or after
+    SIGINT_MAX_S), then SIGKILL after SIGTERM_GRACE_S. Report escalations."""
     live = [p for p in procs if p.returncode is None]
     for sig, grace, label in ((signal.SIGINT, SIGINT_GRACE_S, None), (signal.SIGTERM, SIGTERM_GRACE_S, "SIGTERM"),
                               (signal.SIGKILL, 5.0, "SIGKILL")):
@@ -92,9 +94,16 @@ def stop_all(procs: list[Proc], report) -> None:
                 p.killed_with = label
             p.asked_to_stop = True
             send(p, sig)
-        deadline = time.monotonic() + grace
+        now = time.monotonic()
+        deadline, cap = now + grace, now + (SIGINT_MAX_S if sig == signal.SIGINT else grace)
         while live and time.monotonic() < deadline:
-            live = [p for p in live if p.returncode is None]
+            still = [p for p in live if p.returncode is None]
+            if sig == signal.SIGINT and len(still) < len(live):
+                # still closing, one after another: 100 processes on 2 cores took longer than
+                # the grace in all (each one's goodbye is work for every other), so the grace
+                # counts from the last process that ended
+                deadline = min(cap, time.monotonic() + grace)
+            live = still
             time.sleep(0.02)
         if label and (escalated := [p for p in procs if p.killed_with == label]):
             report(f"had to send {label} to: {', '.join(p.name for p in escalated)}")
