@@ -47,6 +47,7 @@ from .viewers import start_viewers
 
 EXIT_POLICIES = ("fail", "stop", "restart")
 POLL_S = 0.05
+AGENTS_END_S = 35.0  # after a complete run: how long the agents may take to end by themselves
 STUCK_SHOWN = 3  # a world that timed out waiting for agents: the log tails of at most this many
 
 
@@ -230,6 +231,12 @@ def run_formation(sc: Scenario, mode: str, out: Path, plots: bool = True, extra_
             if recorder is not None and (world is None or world.returncode == 0):
                 deadline = time.monotonic() + 60.0  # the recorder drains its queues and stops by itself
                 while recorder.returncode is None and time.monotonic() < deadline:
+                    time.sleep(POLL_S)
+            if world is not None and world.returncode == 0:
+                # the agents end by themselves once the world has left (nodes/agent.py); at n = 100
+                # one process each on 2 cores that took longer than stop_all's grace after SIGINT
+                deadline = time.monotonic() + AGENTS_END_S
+                while any(p.agents and p.returncode is None for p in procs) and time.monotonic() < deadline:
                     time.sleep(POLL_S)
         except KeyboardInterrupt:
             interrupted = True
