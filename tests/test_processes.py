@@ -2,6 +2,7 @@
 SIGINT, and SIGTERM only for a process that stopped making progress."""
 import sys
 import textwrap
+import time
 
 import pytest
 
@@ -33,7 +34,7 @@ def _start(tmp_path, delays):
         for _ in range(500):
             if "ready" in p.log.read_text():
                 break
-            processes.time.sleep(0.01)
+            time.sleep(0.01)
     return procs
 
 
@@ -57,9 +58,9 @@ def test_processes_that_close_one_after_another_are_not_escalated(tmp_path, shor
 def test_a_process_that_ignores_sigint_gets_sigterm_one_grace_after_the_last_one_ended(tmp_path, short_grace):
     procs = _start(tmp_path, ["0.6", "never"])
     said = []
-    t0 = processes.time.monotonic()
+    t0 = time.monotonic()
     stop_all(procs, said.append)
-    waited = processes.time.monotonic() - t0
+    waited = time.monotonic() - t0
     assert said == ["had to send SIGTERM to: p1"]
     assert procs[0].returncode == 0 and procs[1].returncode == -15
     assert 1.5 < waited < 5.0, waited  # 0.6 s + the 1 s grace, not the 60 s cap

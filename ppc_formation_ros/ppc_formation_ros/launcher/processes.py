@@ -95,7 +95,7 @@ def stop_all(procs: list[Proc], report) -> None:
             p.asked_to_stop = True
             send(p, sig)
         now = time.monotonic()
-        deadline, cap = now + grace, now + (SIGINT_MAX_S if sig == signal.SIGINT else grace)
+        deadline, cap = now + grace, now + SIGINT_MAX_S
         while live and time.monotonic() < deadline:
             still = [p for p in live if p.returncode is None]
             if sig == signal.SIGINT and len(still) < len(live):
@@ -107,6 +107,13 @@ def stop_all(procs: list[Proc], report) -> None:
             time.sleep(0.02)
         if label and (escalated := [p for p in procs if p.killed_with == label]):
             report(f"had to send {label} to: {', '.join(p.name for p in escalated)}")
+
+
+def wait_for_exit(procs, timeout_s: float, poll_s: float = 0.05) -> None:
+    """Wait until every one of `procs` has exited by itself, or `timeout_s` has passed."""
+    deadline = time.monotonic() + timeout_s
+    while any(p.returncode is None for p in procs) and time.monotonic() < deadline:
+        time.sleep(poll_s)
 
 
 def send(p: Proc, sig) -> None:

@@ -41,7 +41,7 @@ from ..run_io import write_run
 from . import discovery
 from .environment import isolated_env, unique_domain
 from .parameters import start_timeout, write_parameters
-from .processes import restart, start_process, stop_all, tail
+from .processes import restart, start_process, stop_all, tail, wait_for_exit
 from .selection import Selection
 from .viewers import start_viewers
 
@@ -229,15 +229,11 @@ def run_formation(sc: Scenario, mode: str, out: Path, plots: bool = True, extra_
                 say(f"world failed with exit code {world.returncode}:\n{tail(world.log)}{stuck_agents(world, procs)}")
                 result.exit_code = 1
             if recorder is not None and (world is None or world.returncode == 0):
-                deadline = time.monotonic() + 60.0  # the recorder drains its queues and stops by itself
-                while recorder.returncode is None and time.monotonic() < deadline:
-                    time.sleep(POLL_S)
+                wait_for_exit([recorder], 60.0, POLL_S)  # the recorder drains its queues and stops by itself
             if world is not None and world.returncode == 0:
                 # the agents end by themselves once the world has left (nodes/agent.py); at n = 100
                 # one process each on 2 cores that took longer than stop_all's grace after SIGINT
-                deadline = time.monotonic() + AGENTS_END_S
-                while any(p.agents and p.returncode is None for p in procs) and time.monotonic() < deadline:
-                    time.sleep(POLL_S)
+                wait_for_exit([p for p in procs if p.agents], AGENTS_END_S, POLL_S)
         except KeyboardInterrupt:
             interrupted = True
             say("interrupted: stopping every process")

@@ -73,8 +73,9 @@ class AgentNode(PPCNode):
         self.edges_codec = raw.CloudCodec(self.frame, convert.EDGE_FIELDS, len(self.spec.neighbors))
         self.ff_codec = raw.TwistCodec(self.frame, self.spec.m)
         self.cmd_pub = None  # created once our readers know their writers (_link_up)
-        on_match = PublisherEventCallbacks(matched=self._release_held)
-        self.edges_pub = self.create_publisher(PointCloud2, topics.EDGES, qos.STATE, event_callbacks=on_match)
+        self._writer_matched = PublisherEventCallbacks(matched=self._release_held)  # edges and cmd_vel
+        self.edges_pub = self.create_publisher(PointCloud2, topics.EDGES, qos.STATE,
+                                               event_callbacks=self._writer_matched)
         self.meas_topic = self.resolve_topic_name(topics.NEIGHBORS)
         self.ff_topic = self.resolve_topic_name(topics.FEEDFORWARD)
         linked = SubscriptionEventCallbacks(matched=self._link_up)
@@ -174,7 +175,7 @@ class AgentNode(PPCNode):
             return
         self._link_timer.cancel()
         self.cmd_pub = self.create_publisher(TwistStamped, topics.CMD_VEL, qos.CONTROL,
-                                             event_callbacks=PublisherEventCallbacks(matched=self._release_held))
+                                             event_callbacks=self._writer_matched)
 
     def _on_neighbors(self, data: bytes) -> None:
         try:

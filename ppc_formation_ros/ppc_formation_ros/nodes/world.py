@@ -54,16 +54,19 @@ from .spin import NodeFailed, run_node
 
 MODES = ("lockstep", "realtime")
 REJOIN_CHECK_S = 0.25  # lockstep: a step waited for this long is checked for a restarted agent
-_TIMEOUT_HINT = ("Likely cause: a process that did not start (see its log in DIR/logs/), or LOCALHOST discovery "
-                 "past 32 processes. Fix: run with --discovery server (or --agents-per-process K), or raise "
-                 "start_timeout on a slow machine")
-#: with a Discovery Server, more processes than the machine could discover: 103 on 2 cores (100
-#: agents, one process each, recorded) never matched, the server dropping 2 000 datagrams a second
-_TIMEOUT_HINT_SERVER = ("Likely cause: a process that did not start (see its log in DIR/logs/), or more processes "
-                        "than this machine's Discovery Server could serve (its socket's drops: `ss -uampn`). Fix: "
-                        "fewer processes (--agents-per-process K), or raise start_timeout on a slow machine")
 LOSS_POLICIES = ("wait", "zero")
 DELIVERY_POLL_S = 0.0005  # real time with a modelled delay: how often held messages are checked
+
+
+def _timeout_hint(server: bool) -> str:
+    """The likely cause and the fix of a start timeout, for the run's kind of discovery. With a
+    Discovery Server: more processes than the machine could discover (103 on 2 cores, 100 agents
+    one process each and recorded, never matched; the server dropped 2 000 datagrams a second)."""
+    cause, fix = (("more processes than this machine's Discovery Server could serve (its socket's drops: "
+                   "`ss -uampn`)", "fewer processes (--agents-per-process K)") if server else
+                  ("LOCALHOST discovery past 32 processes", "run with --discovery server (or --agents-per-process K)"))
+    return (f"Likely cause: a process that did not start (see its log in DIR/logs/), or {cause}. Fix: {fix}, "
+            f"or raise start_timeout on a slow machine")
 
 
 class WorldNode(PPCNode):
@@ -269,7 +272,7 @@ class WorldNode(PPCNode):
         elif time.monotonic() - self._t_created > self.start_timeout:
             shown = ", ".join(missing[:12]) + (f" and {len(missing) - 12} more" if len(missing) > 12 else "")
             self._fail(f"timed out after {self.start_timeout:g} s waiting for endpoints to match: {shown}. "
-                       + (_TIMEOUT_HINT_SERVER if os.environ.get("ROS_DISCOVERY_SERVER") else _TIMEOUT_HINT))
+                       + _timeout_hint(server=bool(os.environ.get("ROS_DISCOVERY_SERVER"))))
 
     # ---------------------------------------------------------------------------- stepping
     def _publish_step(self, k: int) -> None:
