@@ -251,3 +251,43 @@ def test_a_stalled_world_gets_stale_zeros_that_are_not_counted_as_invalid(tmp_pa
     assert "stamp_past" not in stats["world"]["dropped_messages"], stats["world"]
     assert sum(stats["world"]["repeated_zero_commands"]) > 0, stats["world"]
     assert not res.summary["dropped_messages"], res.summary["dropped_messages"]
+
+
+@pytest.mark.parametrize("policy", ["wait", "zero"])
+def test_a_first_step_after_a_long_discovery_gets_the_full_timeouts(tmp_path, policy):
+    """Discovery at n = 100 took 35-51 s, and the world's wait for step 0 counted from its own
+    start: 0.2 s after sending step 0 it failed with "no progress for 20 s" (and under
+    on_agent_loss 'zero' it took every agent that had not answered yet as stopped). Here
+    stand-in agents appear only after a whole step timeout and answer step 0 after 1 s (two
+    watchdog periods, less than either timeout): the world must wait for them, take nobody as
+    stopped, and complete."""
+    from ppc_formation_ros.launcher.environment import isolated_env, unique_domain
+    from ppc_formation_ros.launcher.parameters import write_parameters
+    from ppc_formation_ros.launcher.processes import stop_all
+
+    step_timeout, loss_timeout = 3.0, 2.0
+    sc = load_scenario(CONFIG / "pentagon.yaml").with_overrides(method="sampled", duration=0.005)
+    logs = tmp_path / "logs"
+    logs.mkdir()
+    path = write_parameters(sc, "lockstep", tmp_path, tmp_path / "world.npz")
+    params = yaml.safe_load(path.read_text())
+    params["/world"]["ros__parameters"].update(step_timeout=step_timeout, agent_loss_timeout=loss_timeout,
+                                               on_agent_loss=policy)
+    path.write_text(yaml.safe_dump(params))
+    with unique_domain() as domain:
+        env = isolated_env(domain)
+        world = start_process("world", "ppc_formation_ros.nodes.world", ["--params-file", str(path)], env, logs)
+        late = start_process("late_agents", None, ["-p", f"n:={sc.n}", "-p", f"m:={sc.m}",
+                                                   "-p", f"join_after:={step_timeout + 0.5}",
+                                                   "-p", "first_answer_after:=1.0"],
+                             env, logs, script=ROOT / "tests" / "late_agents.py")
+        try:
+            world.popen.wait(timeout=90)
+        finally:
+            stop_all([world, late], lambda m: None)
+    said = (logs / "world.log").read_text()
+    waited = float(re.search(r"all endpoints matched after ([\d.]+) s", said)[1])
+    assert waited > step_timeout, said  # the case under test: discovery took longer than a step timeout
+    assert world.popen.returncode == 0, said
+    assert "answered step 0 for 5 agents" in (logs / "late_agents.log").read_text()
+    assert "taken as stopped" not in said and f"done: {sc.steps} steps" in said, said

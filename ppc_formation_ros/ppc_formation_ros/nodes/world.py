@@ -175,7 +175,7 @@ class WorldNode(PPCNode):
         self._steady = Clock(clock_type=ClockType.STEADY_TIME)  # the world is the clock: its timers are wall time
         self._t_created = time.monotonic()
         self._last_progress_wall = None
-        self._last_step_change = time.monotonic()
+        self._last_step_change = None  # when the current step was sent (both timeouts count from it)
         self._start_timer = self.create_timer(0.02, self._check_matched, clock=self._steady)
         self._watch = self.create_timer(0.5, self._watchdog, clock=self._steady)
         self._last_wait_check = 0.0
@@ -261,6 +261,10 @@ class WorldNode(PPCNode):
             if self.mode == "lockstep":  # who is who, to notice a restarted agent (_check_waiting)
                 self._links = [self._link_ids(a) for a in range(self.sc.n)]
             self.started = True
+            # step 0's wait counts from now, not from this node's start: discovery at n = 100
+            # took 35-51 s, and a clock started at construction failed the run "after 20 s
+            # without progress" at the first watchdog tick, 0.2 s after step 0 was sent
+            self._last_step_change = time.monotonic()
             self._watch_poses()
             self.wall_start = time.perf_counter()
             self._last_progress_wall = self.wall_start
