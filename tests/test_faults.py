@@ -253,14 +253,16 @@ def test_a_stalled_world_gets_stale_zeros_that_are_not_counted_as_invalid(tmp_pa
     assert not res.summary["dropped_messages"], res.summary["dropped_messages"]
 
 
-@pytest.mark.parametrize("policy", ["wait", "zero"])
-def test_a_first_step_after_a_long_discovery_gets_the_full_timeouts(tmp_path, policy):
+@pytest.mark.parametrize("policy,first_answer", [("wait", 1.0), ("zero", 1.0), ("wait", 4.0)])
+def test_a_first_step_after_a_long_discovery_gets_the_full_timeouts(tmp_path, policy, first_answer):
     """Discovery at n = 100 took 35-51 s, and the world's wait for step 0 counted from its own
     start: 0.2 s after sending step 0 it failed with "no progress for 20 s" (and under
     on_agent_loss 'zero' it took every agent that had not answered yet as stopped). Here
     stand-in agents appear only after a whole step timeout and answer step 0 after 1 s (two
     watchdog periods, less than either timeout): the world must wait for them, take nobody as
-    stopped, and complete."""
+    stopped, and complete. Step 0 ends the start-up handshake (an agent answers it once its
+    command link is up, which a loaded Discovery Server delivered more than 20 s late), so it
+    gets the start timeout: an answer after 4 s, more than the step timeout, still completes."""
     from ppc_formation_ros.launcher.environment import isolated_env, unique_domain
     from ppc_formation_ros.launcher.parameters import write_parameters
     from ppc_formation_ros.launcher.processes import stop_all
@@ -279,7 +281,7 @@ def test_a_first_step_after_a_long_discovery_gets_the_full_timeouts(tmp_path, po
         world = start_process("world", "ppc_formation_ros.nodes.world", ["--params-file", str(path)], env, logs)
         late = start_process("late_agents", None, ["-p", f"n:={sc.n}", "-p", f"m:={sc.m}",
                                                    "-p", f"join_after:={step_timeout + 0.5}",
-                                                   "-p", "first_answer_after:=1.0"],
+                                                   "-p", f"first_answer_after:={first_answer}"],
                              env, logs, script=ROOT / "tests" / "late_agents.py")
         try:
             world.popen.wait(timeout=90)

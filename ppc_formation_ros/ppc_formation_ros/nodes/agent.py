@@ -90,6 +90,7 @@ class AgentNode(PPCNode):
         self._edges_listened = False  # whether /agent_<i>/edges has a reader (_watch_edges)
         self._cmd_matched = False
         self._held = None  # a measurement waiting for the command link (after a restart)
+        self._held_since = None
         self._last_meas_wall = None
         self._stale = self._ff_stale = False
         self._ending = None  # (why, deadline) once the run's end was reached
@@ -189,6 +190,10 @@ class AgentNode(PPCNode):
         if not self._cmd_matched:  # at start and after a restart: not everyone may hear us yet
             self._cmd_matched = self._heard()
             if not self._cmd_matched:
+                if self._held is None:
+                    self._held_since = time.monotonic()
+                    self.get_logger().info(f"holding the measurement of t = {ns / 1e9:g} s until our writers know "
+                                           f"their readers: {self._reader_counts()}")
                 self._held = (ns, rows)
                 return
         self._measured(ns, rows)
@@ -218,6 +223,11 @@ class AgentNode(PPCNode):
             self._watch_edges()
         return heard
 
+    def _reader_counts(self) -> str:
+        cmd = self.cmd_pub.get_subscription_count() if self.cmd_pub is not None else 0
+        return (f"cmd_vel {cmd} of {self.need_cmd}, edges {self.edges_pub.get_subscription_count()} of "
+                f"{self.need_edges}")
+
     def _watch_edges(self) -> None:
         """Asking for the reader count every period cost more than a law evaluation; a reader
         that comes later (a viewer) gets the edges within EDGES_WATCH_S. A recorder is counted
@@ -233,6 +243,8 @@ class AgentNode(PPCNode):
         elif self._held is not None and self._heard():
             self._cmd_matched = True
             held, self._held = self._held, None
+            self.get_logger().info(f"our writers know their readers after {time.monotonic() - self._held_since:.2f} s: "
+                                   f"answering t = {held[0] / 1e9:g} s")
             self._measured(*held)
 
     def _measured(self, ns: int, rows) -> None:

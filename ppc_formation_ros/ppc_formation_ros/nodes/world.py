@@ -80,7 +80,8 @@ class WorldNode(PPCNode):
         seed = declare(self, "frame_seed", -1, "frame rotations: -1 identity, else the seed of uniform rotations")
         self.output = declare(self, "output", "", "npz file written at the end (empty: none)")
         self.start_timeout = declare(self, "start_timeout", 60.0, "s to wait for every endpoint to match")
-        self.step_timeout = declare(self, "step_timeout", 20.0, "lockstep: s without progress before failing")
+        self.step_timeout = declare(self, "step_timeout", 20.0, "lockstep: s without progress before failing "
+                                    "(step 0, the end of the start-up handshake: start_timeout)")
         clock_rate = declare(self, "clock_rate_hz", 100.0, "sim-time rate of /clock (0: every step); like "
                              "`ros2 bag play --clock HZ`, since nodes only need it for their ROS time", min_value=0.0)
         self.progress_period = declare(self, "progress_period", 2.0, "s between progress lines (0: none)")
@@ -471,10 +472,16 @@ class WorldNode(PPCNode):
     def _watchdog(self) -> None:
         if self.started:
             self._watch_poses()
+        # step 0 ends the start-up handshake: an agent answers it only once its command writer
+        # has matched our reader, which a loaded Discovery Server can deliver long after our
+        # side matched (n = 100: a few agents' links came more than 20 s later), so it gets the
+        # start timeout
+        limit = self.start_timeout if self.k == 0 else self.step_timeout
         if (self.started and self.mode == "lockstep" and self.k < self.n_steps
-                and time.monotonic() - self._last_step_change > self.step_timeout):
+                and time.monotonic() - self._last_step_change > limit):
             missing = [i + 1 for i in range(self.sc.n) if not self.received[i]]
-            self._fail(f"no progress for {self.step_timeout:g} s at step {self.k}: no command yet from agents {missing}")
+            why = " (their command links may not be up: see their logs)" if self.k == 0 else ""
+            self._fail(f"no progress for {limit:g} s at step {self.k}: no command yet from agents {missing}{why}")
 
     def _finish_run(self) -> None:
         self.wall_end = time.perf_counter()
