@@ -253,7 +253,7 @@ def test_a_stalled_world_gets_stale_zeros_that_are_not_counted_as_invalid(tmp_pa
     assert not res.summary["dropped_messages"], res.summary["dropped_messages"]
 
 
-@pytest.mark.parametrize("policy,first_answer", [("wait", 1.0), ("zero", 1.0), ("wait", 4.0)])
+@pytest.mark.parametrize("policy,first_answer", [("wait", 1.0), ("zero", 1.0), ("wait", 4.0), ("zero", 4.0)])
 def test_a_first_step_after_a_long_discovery_gets_the_full_timeouts(tmp_path, policy, first_answer):
     """Discovery at n = 100 took 35-51 s, and the world's wait for step 0 counted from its own
     start: 0.2 s after sending step 0 it failed with "no progress for 20 s" (and under
@@ -262,7 +262,8 @@ def test_a_first_step_after_a_long_discovery_gets_the_full_timeouts(tmp_path, po
     watchdog periods, less than either timeout): the world must wait for them, take nobody as
     stopped, and complete. Step 0 ends the start-up handshake (an agent answers it once its
     command link is up, which a loaded Discovery Server delivered more than 20 s late), so it
-    gets the start timeout: an answer after 4 s, more than the step timeout, still completes."""
+    gets the start timeout, for the step and for taking an agent as stopped: an answer after
+    4 s, more than both timeouts, still completes with nobody stopped."""
     from ppc_formation_ros.launcher.environment import isolated_env, unique_domain
     from ppc_formation_ros.launcher.parameters import write_parameters
     from ppc_formation_ros.launcher.processes import stop_all

@@ -23,7 +23,8 @@ and the steps are counted per agent. In lockstep the world waits for every agent
 whose process was restarted gets the current step's measurement again once its links are
 matched, so a crash and restart leaves the trajectory unchanged. With `on_agent_loss` =
 `zero`, an agent that has not answered for `agent_loss_timeout` s is taken as stopped: its
-velocity is zero from then on and the others go on.
+velocity is zero from then on and the others go on. Step 0 ends the start-up handshake, so its
+waits are `start_timeout` (docs/conventions.md).
 """
 from __future__ import annotations
 
@@ -100,7 +101,8 @@ class WorldNode(PPCNode):
         self.on_loss = declare(self, "on_agent_loss", "wait", "lockstep: 'wait' for an agent that stopped answering "
                                "(it may be restarted), or 'zero' its velocity after agent_loss_timeout and go on")
         self.loss_timeout = declare(self, "agent_loss_timeout", 2.0, "lockstep, on_agent_loss 'zero': s (wall) "
-                                    "without an answer before an agent is taken as stopped", min_value=0.0)
+                                    "without an answer before an agent is taken as stopped (step 0: start_timeout)",
+                                    min_value=0.0)
         delay = declare(self, "channel_delay_s", -1.0, "modelled one-way delay of each measurement and command "
                         "(< 0: the scenario's channel)")
         jitter = declare(self, "channel_jitter_s", -1.0, "its seeded uniform jitter, +- s (< 0: the scenario's)")
@@ -416,6 +418,8 @@ class WorldNode(PPCNode):
         if waited < REJOIN_CHECK_S or now - self._last_wait_check < REJOIN_CHECK_S:
             return
         self._last_wait_check = now
+        # at step 0 a silent agent may only lack its command link (see _watchdog)
+        loss_after = self.start_timeout if self.k == 0 else self.loss_timeout
         for a in np.flatnonzero(~self.received):
             now_ids = self._link_ids(a)
             known = self._links[a]
@@ -425,7 +429,7 @@ class WorldNode(PPCNode):
                        else self._measurements(self.q[self.k]))[self._slices[a]:self._slices[a + 1]]
                 self.meas_pubs[a].publish(self.meas_codecs[a].encode(self.ns[self.k], rel))
                 self._links[a] = now_ids
-            if self.on_loss == "zero" and waited > self.loss_timeout and not self.gone[a]:
+            if self.on_loss == "zero" and waited > loss_after and not self.gone[a]:
                 self.gone[a] = True
                 self.n_gone += 1
                 self.publish_status(DiagnosticStatus.WARN, f"world/command/agent_{a + 1}",
@@ -475,7 +479,7 @@ class WorldNode(PPCNode):
         # step 0 ends the start-up handshake: an agent answers it only once its command writer
         # has matched our reader, which a loaded Discovery Server can deliver long after our
         # side matched (n = 100: a few agents' links came more than 20 s later), so it gets the
-        # start timeout
+        # start timeout (and so does agent_loss_timeout, in _check_waiting)
         limit = self.start_timeout if self.k == 0 else self.step_timeout
         if (self.started and self.mode == "lockstep" and self.k < self.n_steps
                 and time.monotonic() - self._last_step_change > limit):
