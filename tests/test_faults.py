@@ -261,7 +261,8 @@ def test_a_first_step_after_a_long_discovery_gets_the_full_timeouts(tmp_path, po
     stand-in agents appear only after a whole step timeout and answer step 0 after 1 s (two
     watchdog periods, less than either timeout): the world must wait for them, take nobody as
     stopped, and complete. Step 0 ends the start-up handshake (an agent answers it once its
-    command link is up, which a loaded Discovery Server delivered more than 20 s late), so it
+    command link is up, which a loaded Discovery Server may deliver late: once at n = 100, 4
+    agents had not answered 20 s after step 0), so it
     gets the start timeout, for the step and for taking an agent as stopped: an answer after
     4 s, more than both timeouts, still completes with nobody stopped."""
     from ppc_formation_ros.launcher.environment import isolated_env, unique_domain

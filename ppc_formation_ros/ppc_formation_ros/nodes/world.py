@@ -478,8 +478,8 @@ class WorldNode(PPCNode):
             self._watch_poses()
         # step 0 ends the start-up handshake: an agent answers it only once its command writer
         # has matched our reader, which a loaded Discovery Server can deliver long after our
-        # side matched (n = 100: a few agents' links came more than 20 s later), so it gets the
-        # start timeout (and so does agent_loss_timeout, in _check_waiting)
+        # side matched (at n = 100, once, 4 agents had not answered 20 s after step 0), so it
+        # gets the start timeout (and so does agent_loss_timeout, in _check_waiting)
         limit = self.start_timeout if self.k == 0 else self.step_timeout
         if (self.started and self.mode == "lockstep" and self.k < self.n_steps
                 and time.monotonic() - self._last_step_change > limit):
