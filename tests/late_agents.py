@@ -51,10 +51,8 @@ class LateAgents(Node):
 
     def _on_meas(self, a, msg):
         ns = convert.stamp_to_ns(msg.header.stamp)
-        if ns > 0:
-            return self.pubs[a].publish(self.codecs[a].encode(ns, (0.0,) * self.m))
-        if self.answered0:  # it came after the others were answered
-            return self.pubs[a].publish(self.codecs[a].encode(0, (0.0,) * self.m))
+        if ns > 0 or self.answered0:  # a later step, or a step 0 that came after the others were answered
+            return self._answer(a, ns)
         self.step0.append(a)
         if len(self.step0) == 1:
             self.get_logger().info(f"step 0 arrived: answering it in {self.first_after:g} s")
@@ -64,8 +62,11 @@ class LateAgents(Node):
         self._first.cancel()
         self.answered0 = True
         for a in self.step0:
-            self.pubs[a].publish(self.codecs[a].encode(0, (0.0,) * self.m))
+            self._answer(a, 0)
         self.get_logger().info(f"answered step 0 for {len(self.step0)} agents")
+
+    def _answer(self, a, ns):
+        self.pubs[a].publish(self.codecs[a].encode(ns, (0.0,) * self.m))
 
 
 if __name__ == "__main__":

@@ -418,8 +418,7 @@ class WorldNode(PPCNode):
         if waited < REJOIN_CHECK_S or now - self._last_wait_check < REJOIN_CHECK_S:
             return
         self._last_wait_check = now
-        # at step 0 a silent agent may only lack its command link (see _watchdog)
-        loss_after = self.start_timeout if self.k == 0 else self.loss_timeout
+        loss_after = self._wait_limit(self.loss_timeout)
         for a in np.flatnonzero(~self.received):
             now_ids = self._link_ids(a)
             known = self._links[a]
@@ -473,14 +472,18 @@ class WorldNode(PPCNode):
 
     _poses_listened = False
 
+    def _wait_limit(self, later: float) -> float:
+        """How long the current step may wait (for progress, or before an agent is taken as
+        stopped): step 0 ends the start-up handshake, since an agent answers it only once its
+        command writer has matched our reader, which a loaded Discovery Server can deliver long
+        after our side matched (at n = 100, once, 4 agents had not answered 20 s after step 0),
+        so it gets the start timeout; every later step gets `later`."""
+        return self.start_timeout if self.k == 0 else later
+
     def _watchdog(self) -> None:
         if self.started:
             self._watch_poses()
-        # step 0 ends the start-up handshake: an agent answers it only once its command writer
-        # has matched our reader, which a loaded Discovery Server can deliver long after our
-        # side matched (at n = 100, once, 4 agents had not answered 20 s after step 0), so it
-        # gets the start timeout (and so does agent_loss_timeout, in _check_waiting)
-        limit = self.start_timeout if self.k == 0 else self.step_timeout
+        limit = self._wait_limit(self.step_timeout)
         if (self.started and self.mode == "lockstep" and self.k < self.n_steps
                 and time.monotonic() - self._last_step_change > limit):
             missing = [i + 1 for i in range(self.sc.n) if not self.received[i]]
