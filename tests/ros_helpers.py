@@ -22,8 +22,17 @@ def _run(config: str, mode: str, overrides: tuple, out: str, agents_per_process:
     sc = load_scenario(CONFIG / config).with_overrides(method="sampled", **kw)
     res = run_formation(sc, mode, Path(out), plots=False, agents_per_process=agents_per_process)
     assert res.exit_code == 0, "\n".join(res.messages)
+    assert not lingering_readers(Path(out)), lingering_readers(Path(out))
     z = np.load(Path(out) / "trajectory.npz")
     return sc, res.summary, {k: z[k] for k in z.files}
+
+
+def lingering_readers(out: Path) -> list[str]:
+    """The agents' warnings that a reader of theirs was still there at their end timeout: an
+    agent ends only once its readers have left, so each such line is a run that ended that
+    many seconds late (every recorded run did, 30 s, while the markers node stayed)."""
+    return [line for log in sorted((out / "logs").glob("agent*.log"))
+            for line in log.read_text().splitlines() if "a reader was still there" in line]
 
 
 _cached = functools.lru_cache(maxsize=None)(_run)

@@ -1,10 +1,13 @@
 """/formation/markers in a recorded bag: decoded by rosbags from the bag's own schemas, rate
 limited in sim time, spheres at the true positions, edge colours that follow the funnel margins
 of trajectory.npz (inside -> outside), and the ghost a rigid copy of the target on the formation."""
+import re
+
 import numpy as np
 import pytest
 
 from conftest import CONFIG
+from ros_helpers import lingering_readers
 from ppc_formation_msgs_py.convert import MARGIN_FULL, margin_rgba
 
 pytestmark = pytest.mark.ros
@@ -24,6 +27,25 @@ def naive_run(tmp_path_factory):
     res = run_formation(sc, "lockstep", out, plots=False, record=True, report=lambda m: None)
     assert res.exit_code == 0, res.messages
     return sc, out
+
+
+def test_a_recorded_run_ends_once_the_recorder_has_everything(naive_run):
+    """The markers node draws until it is stopped, and an agent ends only once the readers of
+    its edges have left: the launcher stops the viewers once the world and the recorder are
+    done. Every recorded run used to end 30 s late, at the agents' own timeout."""
+    _, out = naive_run
+    assert lingering_readers(out) == []
+    assert re.search(r"published [1-9]\d* MarkerArrays", (out / "logs" / "markers.log").read_text())
+    done = {log.stem: _done_at(log) for log in (out / "logs").glob("*.log")
+            if log.stem == "world" or log.stem.startswith("agent")}
+    assert len(done) == 6 and None not in done.values(), done
+    assert max(done.values()) - done["world"] < 10.0, done
+
+
+def _done_at(log) -> float | None:
+    """The wall time of a node's "done:" log line (a ROS log stamp, seconds since the epoch)."""
+    m = re.search(r"\[(\d+\.\d+)\] \[[^]]+\]: done:", log.read_text())
+    return float(m.group(1)) if m else None
 
 
 def _markers(bag):

@@ -166,8 +166,8 @@ def run_formation(sc: Scenario, mode: str, out: Path, plots: bool = True, extra_
                 procs.append(start_process("leader", "ppc_formation_ros.nodes.leader", common, agent_env, logs))
             for factory in (*extra_processes, *side_processes):
                 procs.append(factory(tool_env, logs))
-            if sel.viewers:
-                procs += start_viewers(start_process, common, tool_env, logs, markers, foxglove_port)
+            viewers = start_viewers(start_process, common, tool_env, logs, markers, foxglove_port) if sel.viewers else []
+            procs += viewers
             recorder = world = None
             if record and sel.recorder:
                 recorder = start_process("recorder", "ppc_formation_ros.nodes.recorder", common, tool_env, logs)
@@ -231,6 +231,10 @@ def run_formation(sc: Scenario, mode: str, out: Path, plots: bool = True, extra_
             if recorder is not None and (world is None or world.returncode == 0):
                 wait_for_exit([recorder], 60.0, POLL_S)  # the recorder drains its queues and stops by itself
             if world is not None and world.returncode == 0:
+                # the viewers draw until they are stopped, and an agent ends only once the readers
+                # of its edges have left: stopped only now, once the recorder holds their last
+                # messages (before, every recorded run ended 30 s late, nodes/agent.py's timeout)
+                stop_all(viewers, say)
                 # the agents end by themselves once the world has left (nodes/agent.py); at n = 100
                 # one process each on 2 cores that took longer than stop_all's grace after SIGINT
                 wait_for_exit([p for p in procs if p.agents], AGENTS_END_S, POLL_S)
