@@ -15,8 +15,8 @@ from conftest import CONFIG, ROOT
 
 pytestmark = [pytest.mark.ros, pytest.mark.slow]
 
-NODES = ("agent", "world", "leader", "recorder", "markers")
-ENTRY_POINTS = NODES + ("player", "foxglove_bridge", "run_formation", "teleop")
+NODES = ("agent", "world", "leader", "recorder")  # the processes of a recorded run (markers: in the recorder's)
+ENTRY_POINTS = NODES + ("markers", "player", "foxglove_bridge", "run_formation", "teleop")
 
 
 def _clean_env() -> dict:
@@ -71,6 +71,7 @@ def test_colcon_workspace_runs_through_installed_entry_points(tmp_path):
     started = {Path(arg).name for cmd in seen for arg in cmd.split()[:2] if arg.startswith(str(lib))}
     assert set(NODES) <= started, (started, sorted(seen))
     assert not [cmd for cmd in seen if " -m ppc_formation_ros" in cmd], sorted(seen)
+    assert [cmd for cmd in seen if f"{lib}/recorder --markers --ros-args" in cmd], sorted(seen)
     meta = yaml.safe_load((out / "bag" / "metadata.yaml").read_text())["rosbag2_bagfile_information"]
     counts = {t["topic_metadata"]["name"]: t["message_count"] for t in meta["topics_with_message_count"]}
     assert counts["/world/poses"] == 201 and counts["/formation/markers"] >= 4, counts

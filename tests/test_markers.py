@@ -35,7 +35,8 @@ def test_a_recorded_run_ends_once_the_recorder_has_everything(naive_run):
     done. Every recorded run used to end 30 s late, at the agents' own timeout."""
     _, out = naive_run
     assert lingering_readers(out) == []
-    assert re.search(r"published [1-9]\d* MarkerArrays", (out / "logs" / "markers.log").read_text())
+    assert not (out / "logs" / "markers.log").exists()  # recorded: it rides in the recorder's process
+    assert re.search(r"published [1-9]\d* MarkerArrays", (out / "logs" / "recorder.log").read_text())
     done = {log.stem: _done_at(log) for log in (out / "logs").glob("*.log")
             if log.stem == "world" or log.stem.startswith("agent")}
     assert len(done) == 6 and None not in done.values(), done

@@ -75,7 +75,7 @@ def run_formation(sc: Scenario, mode: str, out: Path, plots: bool = True, extra_
     they are matched. `side_processes` are started the same way, but the world does not wait
     for them (e.g. a fault injector). With `record`, a recorder node writes every topic to
     DIR/bag/. With `record` or `foxglove_port`, the markers node draws the formation on
-    /formation/markers; `foxglove_port` streams every topic over the Foxglove WebSocket protocol
+    /formation/markers (recorded: in the recorder's process); `foxglove_port` streams every topic over the Foxglove WebSocket protocol
     (viewers.py). In real time, a command or measurement older than `stale_periods` control
     periods is stale (docs/reliability.md).
 
@@ -101,6 +101,8 @@ def run_formation(sc: Scenario, mode: str, out: Path, plots: bool = True, extra_
     if not sel.is_everything(sc.n) and domain_id is None:
         raise ValueError("a partial launch (--nodes) needs --domain-id, the same on every machine of the run")
     markers = record or foxglove_port is not None
+    # a recorded run's markers node rides in the recorder's process (nodes/recorder.py main)
+    markers_process = markers and not record
     if on_agent_exit not in EXIT_POLICIES:
         raise ValueError(f"on_agent_exit: must be one of {list(EXIT_POLICIES)}, got {on_agent_exit!r}")
     if agents_per_process < 1 or max_restarts < 0:
@@ -122,7 +124,7 @@ def run_formation(sc: Scenario, mode: str, out: Path, plots: bool = True, extra_
         say(line)
     groups = agent_groups(sc.n, agents_per_process)
     n_procs = (len(groups) + 1 + (sc.leader is not None) + int(record) + len(extra_processes) + len(side_processes)
-               + int(markers) + int(foxglove_port is not None))  # of the whole run, on every machine
+               + int(markers_process) + int(foxglove_port is not None))  # of the whole run, on every machine
     how = "external server" if discovery_server else discovery.choose(discovery_mode, n_procs)
     local_groups = [g for g in groups if set(g) <= sel.agents]
     if sum(map(len, local_groups)) != len(sel.agents):
@@ -166,11 +168,13 @@ def run_formation(sc: Scenario, mode: str, out: Path, plots: bool = True, extra_
                 procs.append(start_process("leader", "ppc_formation_ros.nodes.leader", common, agent_env, logs))
             for factory in (*extra_processes, *side_processes):
                 procs.append(factory(tool_env, logs))
-            viewers = start_viewers(start_process, common, tool_env, logs, markers, foxglove_port) if sel.viewers else []
+            viewers = (start_viewers(start_process, common, tool_env, logs, markers_process, foxglove_port)
+                       if sel.viewers else [])
             procs += viewers
             recorder = world = None
             if record and sel.recorder:
-                recorder = start_process("recorder", "ppc_formation_ros.nodes.recorder", common, tool_env, logs)
+                recorder = start_process("recorder", "ppc_formation_ros.nodes.recorder", common, tool_env, logs,
+                                         extra_args=["--markers"] if markers else [])
                 procs.append(recorder)
             if sel.world:
                 world = start_process("world", "ppc_formation_ros.nodes.world", common, tool_env, logs,

@@ -1,6 +1,7 @@
-"""The launcher's viewer processes: the markers node (/formation/markers, started whenever the
-run is recorded or streamed, so that every bag holds the markers) and the Foxglove WebSocket
-bridge (`--foxglove [PORT]`). Their parameters go into the run's params.yaml."""
+"""The launcher's viewer processes: the markers node (/formation/markers, whenever the run is
+recorded or streamed, so that every bag holds the markers; a recorded run's rides in the
+recorder's process, `recorder --markers`) and the Foxglove WebSocket bridge (`--foxglove
+[PORT]`). Their parameters go into the run's params.yaml."""
 from __future__ import annotations
 
 from pathlib import Path

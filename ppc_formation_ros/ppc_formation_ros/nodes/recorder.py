@@ -38,7 +38,7 @@ from ..bag.qos_yaml import profile_dict
 from ..bag.schema import message_class as get_message
 from ..bag.writer import BagWriter
 from .params import declare, reject_changes
-from .spin import run_node
+from .spin import run_node, run_nodes
 from .tap import Tap
 
 #: how many subscriptions one drain may visit per `drain_period`: an empty take costs a few
@@ -194,6 +194,17 @@ def _leads_with_header(msg_type) -> bool:
 
 
 def main(args=None):
+    """`--markers`: the markers node rides in this process (the launcher's way for a recorded
+    run). It hears the same poses and edges as the recorder, and in one DDS participant each of
+    those messages arrives once for both: as a process of its own it cost a recorded lockstep
+    pentagon about 15 % of its steps per second (docs/performance.md)."""
+    from rclpy.utilities import remove_ros_args
+
+    argv = sys.argv if args is None else args
+    if "--markers" in remove_ros_args(argv):
+        from .markers import MarkersNode
+
+        sys.exit(run_nodes([RecorderNode], argv, companions=[MarkersNode]))
     sys.exit(run_node(RecorderNode, args))
 
 

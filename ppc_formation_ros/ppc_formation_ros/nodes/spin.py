@@ -36,10 +36,12 @@ def run_node(factory, args=None) -> int:
     return run_nodes([factory], args)
 
 
-def run_nodes(factories, args=None) -> int:
+def run_nodes(factories, args=None, companions=()) -> int:
     """Several nodes in one process and one executor (agents grouped per process): spin until
     every node's `done` completes with 0, or any with an error, or the process is interrupted.
-    Returns 0, or the code of the first node that failed."""
+    Returns 0, or the code of the first node that failed. `companions` are factories of nodes
+    that share the process but not the decision to end it (the markers node beside the
+    recorder): they run until the others are done, and close with them."""
     faulthandler.register(signal.SIGUSR1, all_threads=True)  # `kill -USR1` dumps every stack to stderr
     # SIGINT and SIGTERM only ask the spin loop to stop: rclpy's own handlers shut the context
     # down under a running callback (its next publish raises "context is invalid") and raise
@@ -60,10 +62,13 @@ def run_nodes(factories, args=None) -> int:
     try:
         for factory in factories:
             nodes.append(factory())
+        deciding = list(nodes)
+        for factory in companions:
+            nodes.append(factory())
         executor = EventsExecutor()
         for node in nodes:
             executor.add_node(node)
-        done = nodes[0].done if len(nodes) == 1 else _all_or_failure([n.done for n in nodes])
+        done = deciding[0].done if len(deciding) == 1 else _all_or_failure([n.done for n in deciding])
         # rclpy 7.1.6's EventsExecutor.spin_until_future_complete(f) with no timeout never
         # returns and never runs a callback (measured); with a timeout it works.
         while not done.done() and not stop.done():
