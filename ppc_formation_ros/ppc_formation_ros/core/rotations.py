@@ -2,7 +2,6 @@
 from __future__ import annotations
 
 import numpy as np
-from scipy.spatial.transform import Rotation
 
 
 def draw_rotations(n: int, m: int, seed: int | None) -> np.ndarray:
@@ -15,6 +14,10 @@ def draw_rotations(n: int, m: int, seed: int | None) -> np.ndarray:
         a = rng.uniform(0.0, 2.0 * np.pi, size=n)
         c, s = np.cos(a), np.sin(a)
         return np.stack([np.stack([c, -s], -1), np.stack([s, c], -1)], -2)
+    # imported here: scipy.spatial costs 0.6 s of CPU to import, and the world node, which needs
+    # it only for 3D rotated frames, starts with every other process of a run on a small machine
+    from scipy.spatial.transform import Rotation
+
     return Rotation.random(n, random_state=rng).as_matrix()
 
 

@@ -25,7 +25,6 @@ import time
 from dataclasses import dataclass, field
 
 import numpy as np
-from scipy.integrate import solve_ivp
 
 from . import laws
 from .channel import newest_arrived
@@ -345,6 +344,10 @@ class _ClosedLoop:
 
 
 def _continuous(sc: Scenario) -> Trajectory:
+    # imported here: the world node imports this module for the plant, never integrates, and
+    # starts with every other process of a run (scipy.integrate costs 0.2 s of CPU to import)
+    from scipy.integrate import solve_ivp
+
     loop = _ClosedLoop(sc)
     n, m = sc.n, sc.m
     robust = loop.robust
