@@ -103,29 +103,38 @@ def ros(args) -> None:
     from ppc_formation_ros.pingpong import round_trips
 
     def lockstep(sc, **kw):
+        """(steps/s, the bag's counts exact or None, the summary with `whole_run_s`: the launcher's
+        whole call, start-up and end included, what a user waits for)"""
         with tempfile.TemporaryDirectory() as tmp:
+            t0 = time.perf_counter()
             res = run_formation(sc, "lockstep", Path(tmp), plots=False, report=lambda m: None,
                                 timeout_s=300.0 + 3.0 * sc.n, **kw)  # 100 processes take minutes to start here
             if res.exit_code != 0:
                 raise RunFailed("the ROS run failed:\n" + "\n".join(m[:300] for m in res.messages[-5:]))
+            whole = time.perf_counter() - t0
             counts = _bag_check(Path(tmp) / "bag", sc) if kw.get("record") else None
-            return res.summary["steps"] / res.summary["wall_time_s"], counts, res.summary
+            return res.summary["steps"] / res.summary["wall_time_s"], counts, dict(res.summary, whole_run_s=whole)
 
     rtt = round_trips(2000)
     say("ping-pong round trip, 2 processes: median", rtt["median_us"], "us")
     say("ping-pong round trip, 2 processes: p99", rtt["p99_us"], "us")
     pent = load_scenario(ROOT / "config" / "pentagon.yaml").with_overrides(method="sampled", duration=args.ros_duration)
-    plain, _, _ = lockstep(pent)
-    rec, exact, _ = lockstep(pent, record=True)
+    plain, _, s_plain = lockstep(pent)
+    rec, exact, s_rec = lockstep(pent, record=True)
     say("lockstep pentagon n=5 (6 processes): steps/s", plain)
     say("lockstep step / ping-pong round trip (goal <= 3)", (1e6 / plain) / rtt["median_us"])
     say("lockstep pentagon + recorder: steps/s", rec)
     say("recording slow-down: steps/s without / with (goal <= 1.3)", plain / rec)
     say("recorded bag: every topic's count exact", "yes" if exact else "NO")
+    say(f"lockstep pentagon {pent.duration:g} s: whole run (start-up and end included), unrecorded",
+        s_plain["whole_run_s"], "s")
+    say(f"lockstep pentagon {pent.duration:g} s: whole run (start-up and end included), recorded",
+        s_rec["whole_run_s"], "s")
     if not args.quick:
         paper = load_scenario(ROOT / "config" / "pentagon.yaml").with_overrides(method="sampled")
         _, _, s = lockstep(paper)
         say("paper's pentagon 20 s at 1 kHz, lockstep: real-time factor (goal >= 1.5)", s["real_time_factor"])
+        say("paper's pentagon 20 s at 1 kHz, lockstep: whole run, unrecorded", s["whole_run_s"], "s")
         realtime()
     hosts(pent, plain)
     sizes = args.sizes
