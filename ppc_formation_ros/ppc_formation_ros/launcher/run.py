@@ -75,8 +75,8 @@ def run_formation(sc: Scenario, mode: str, out: Path, plots: bool = True, extra_
     they are matched. `side_processes` are started the same way, but the world does not wait
     for them (e.g. a fault injector). With `record`, a recorder node writes every topic to
     DIR/bag/. With `record` or `foxglove_port`, the markers node draws the formation on
-    /formation/markers (recorded: in the recorder's process); `foxglove_port` streams every topic over the Foxglove WebSocket protocol
-    (viewers.py). In real time, a command or measurement older than `stale_periods` control
+    /formation/markers (recorded: in the recorder's process); `foxglove_port` streams every
+    topic over the Foxglove WebSocket protocol (viewers.py). In real time, a command or measurement older than `stale_periods` control
     periods is stale (docs/reliability.md).
 
     Across machines (docs/multi_host.md): `nodes` starts only that part of the system here, on

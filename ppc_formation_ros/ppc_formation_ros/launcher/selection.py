@@ -3,9 +3,9 @@ several machines: every machine runs the same command with its own selection and
 --domain-id, and the parts meet over DDS (docs/multi_host.md).
 
 Syntax: a comma-separated list of `world`, `leader`, `recorder` (with the markers node
-when recording), `viewers` (the Foxglove bridge, and the markers node of a run not recorded) and `agents:SPEC`, SPEC being `all` or ids and ranges separated by
-`+` or commas, e.g. `world,leader,recorder` and `agents:1-3` or `agents:4,5`. `all` is
-everything (the default).
+when recording), `viewers` (the Foxglove bridge, and the markers node of a run not recorded)
+and `agents:SPEC`, SPEC being `all` or ids and ranges separated by `+` or commas, e.g.
+`world,leader,recorder` and `agents:1-3` or `agents:4,5`. `all` is everything (the default).
 """
 from __future__ import annotations
 
