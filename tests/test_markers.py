@@ -30,9 +30,10 @@ def naive_run(tmp_path_factory):
 
 
 def test_a_recorded_run_ends_once_the_recorder_has_everything(naive_run):
-    """The markers node draws until it is stopped, and an agent ends only once the readers of
-    its edges have left: the launcher stops the viewers once the world and the recorder are
-    done. Every recorded run used to end 30 s late, at the agents' own timeout."""
+    """An agent ends only once the readers of its edges have left, and the markers node draws
+    until it is stopped: a recorded run's lives in the recorder's process and leaves with it
+    (the launcher stops the other viewers once the world and the recorder are done). Every
+    recorded run used to end 30 s late, at the agents' own timeout."""
     _, out = naive_run
     assert lingering_readers(out) == []
     assert not (out / "logs" / "markers.log").exists()  # recorded: it rides in the recorder's process

@@ -235,9 +235,10 @@ def run_formation(sc: Scenario, mode: str, out: Path, plots: bool = True, extra_
             if recorder is not None and (world is None or world.returncode == 0):
                 wait_for_exit([recorder], 60.0, POLL_S)  # the recorder drains its queues and stops by itself
             if world is not None and world.returncode == 0:
-                # the viewers draw until they are stopped, and an agent ends only once the readers
-                # of its edges have left: stopped only now, once the recorder holds their last
-                # messages (before, every recorded run ended 30 s late, nodes/agent.py's timeout)
+                # the viewers (the Foxglove bridge, an unrecorded run's markers) draw until they
+                # are stopped, and an agent ends only once the readers of its edges have left: so
+                # they are stopped now, or every agent waits out its 30 s (nodes/agent.py). A
+                # recorded run's markers left with the recorder, which holds their last messages.
                 stop_all(viewers, say)
                 # the agents end by themselves once the world has left (nodes/agent.py); at n = 100
                 # one process each on 2 cores that took longer than stop_all's grace after SIGINT
