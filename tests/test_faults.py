@@ -16,7 +16,7 @@ from ppc_formation_ros.core.scenario import load_scenario
 from ppc_formation_ros.core.simulate import simulate
 from ppc_formation_ros.launcher import run_formation
 from ppc_formation_ros.launcher.processes import start_process
-from ros_helpers import run_in_thread, run_processes, started_at, wait_for
+from ros_helpers import lingering_readers, run_in_thread, run_processes, started_at, wait_for
 
 pytestmark = pytest.mark.ros
 
@@ -228,6 +228,41 @@ def test_a_world_that_timed_out_on_agents_shows_their_log_tails(tmp_path):
     assert "agents_11-20" in text and "waiting for its link" in text and "boom" in text
     assert "agents_1-10" not in text
     assert stuck_agents(proc("w2", (), "[world] error: timed out waiting for endpoints\n"), procs) == ""
+
+
+# real time on a shared 2-core machine: one retry for a scheduling stall (pytest-rerunfailures)
+@pytest.mark.flaky(reruns=1)
+def test_a_stalled_agent_answers_the_newest_measurement_not_its_backlog(tmp_path):
+    """SIGSTOP agent 3 of a real-time run for 0.4 s (40 periods): once resumed it answers the
+    newest measurement, and the 40 it slept through are never answered. Before, its reader
+    queued them (depth 100) and it answered each in turn, every command acting up to 0.4 s
+    late: at the teleop test's 50-period command timeout, a slow machine's start-up stall made
+    the formation diverge (CI, session 10). The others are untouched, and the run ends at once:
+    a real-time agent sends no stale zeros after the last step, which kept a recorder (and so
+    every agent) waiting 30 s."""
+    sc = load_scenario(CONFIG / "pentagon_realtime.yaml").with_overrides(method="sampled", duration=4.0)
+    out = tmp_path / "run"
+    t, box = run_in_thread(sc=sc, mode="realtime", out=out, plots=False, record=True)
+    wait_for(lambda: _since_start(out) >= 1.0, 120, "1 s after the first step")
+    pid = _agent_pid(out, 3)
+    os.kill(pid, signal.SIGSTOP)
+    time.sleep(0.4)
+    os.kill(pid, signal.SIGCONT)
+    t.join(timeout=180)
+    res = box["r"]
+    assert res.exit_code == 0, res.messages
+    stats = {p.stem: json.loads(p.read_text()) for p in (out / "logs" / "stats").glob("*.json")}
+    skipped = {i: stats[f"agent_{i}"]["skipped_measurements"] for i in range(1, 6)}
+    unanswered = np.isnan(np.load(out / "world.npz")["latency_s"][:-1]).sum(axis=0)  # the last step has no answer
+    assert skipped[3] >= 30 and unanswered[2] >= 30, (skipped, unanswered)
+    others = [i for i in range(1, 6) if i != 3]
+    assert all(unanswered[i - 1] < unanswered[2] - 20 for i in others), unanswered
+    assert all(skipped[i] <= unanswered[i - 1] for i in range(1, 6)), (skipped, unanswered)  # a skip is never answered
+    assert lingering_readers(out) == []
+    # the newest measurement after a skip is far ahead of the last one, and /clock may still be
+    # queued behind it: it is not "stamp_future" (seen once on a loaded agent before the fix)
+    assert not res.summary["dropped_messages"], res.summary["dropped_messages"]
+    assert res.summary["complete"] and res.summary["final_shape_error"] < 0.05, res.summary
 
 
 def test_a_stalled_world_gets_stale_zeros_that_are_not_counted_as_invalid(tmp_path):

@@ -10,6 +10,7 @@ import pytest
 import yaml
 
 from conftest import CONFIG
+from ros_helpers import lingering_readers
 
 pytestmark = pytest.mark.ros
 
@@ -191,5 +192,6 @@ def test_the_centroid_follows_teleop_twists_and_invalid_ones_are_dropped(tmp_pat
     meta = yaml.safe_load((tmp_path / "run" / "bag" / "metadata.yaml").read_text())["rosbag2_bagfile_information"]
     counts = {t["topic_metadata"]["name"]: t["message_count"] for t in meta["topics_with_message_count"]}
     assert counts["/world/poses"] == sc.steps + 1 and counts["/formation/cmd_vel"] > 80, counts
+    assert lingering_readers(tmp_path / "run") == []  # no agent waited for the recorder (it waited 30 s)
     log = (tmp_path / "run" / "logs" / "leader.log").read_text()
     assert "commands active" in log and "commands stale" in log

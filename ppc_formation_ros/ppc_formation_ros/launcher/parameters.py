@@ -112,6 +112,7 @@ def write_parameters(sc: Scenario, mode: str, out: Path, world_output: Path, ext
         p = agent_parameters(sc, i, sc.law, sc.dt, wait_for_feedforward=(mode == "lockstep"))
         p.update(state_file=str(out / "state" / f"agent_{i}.json"), stats_file=str(stats / f"agent_{i}.json"),
                  measurement_timeout=stale_periods * sc.dt + worst_delay if mode == "realtime" else 0.0,
+                 answer_newest=mode == "realtime",
                  stamp_lead=2.0 * clock_period + sc.dt, cmd_subscribers=1 + int(record_to is not None),
                  edges_subscribers=int(record_to is not None), final_stamp_ns=time_to_ns((sc.steps - 1) / sc.rate_hz),
                  end_stamp_ns=time_to_ns(sc.steps / sc.rate_hz))

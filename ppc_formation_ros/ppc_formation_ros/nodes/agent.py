@@ -30,7 +30,7 @@ from ..core.feasibility import cap_binds_from
 from ..core.laws import LAWS, RobustParams
 from .base import PPCNode
 from .params import declare, reject_changes
-from .spin import NodeFailed, run_nodes
+from .spin import NodeFailed, run_nodes, take_queued
 
 END_ACK_TIMEOUT_S = 30.0  # at the run's end: how long to wait for every reader to be done and gone
 EDGES_WATCH_S = 0.25  # how often the agent asks whether /agent_<i>/edges has a reader
@@ -51,6 +51,9 @@ class AgentNode(PPCNode):
         self.wait_ff = declare(self, "wait_for_feedforward", True,
                                "leader only: compute step k only once the feedforward stamped t_k arrived "
                                "(lockstep); false uses the latest one (realtime)")
+        self.answer_newest = declare(self, "answer_newest", False,
+                                     "real time: answer only the newest of the measurements already queued, so "
+                                     "that a late agent never answers a backlog (each is still validated)")
         self.state_file = declare(self, "state_file", "", "where this agent keeps its Algorithm 1 funnel, so that "
                                   "a restarted process continues with it (empty: nowhere)")
         self.meas_timeout = declare(self, "measurement_timeout", 0.0, "real time: s (wall) without a valid "
@@ -95,6 +98,8 @@ class AgentNode(PPCNode):
         self._stale = self._ff_stale = False
         self._ending = None  # (why, deadline) once the run's end was reached
         self.stale_periods = 0
+        self.skipped = 0  # answer_newest: steps between two answered measurements, never answered
+        self._answered_ns = -1
         if self.leader:
             self.ff_sub = self.create_subscription(TwistStamped, topics.FEEDFORWARD, self._on_feedforward, qos.CONTROL,
                                                    raw=True, event_callbacks=linked)
@@ -179,14 +184,32 @@ class AgentNode(PPCNode):
                                              event_callbacks=self._writer_matched)
 
     def _on_neighbors(self, data: bytes) -> None:
+        accepted = self._accept(data)
+        if self.answer_newest:  # real time: what a late agent finds queued is validated, and only the newest answered
+            for more in take_queued(self.meas_sub):
+                accepted = self._accept(more) or accepted
+            if accepted is None:
+                return
+            if self._answered_ns >= 0:
+                self.skipped += round((accepted[0] - self._answered_ns) * self.rate_hz / 1e9) - 1
+            self._answered_ns = accepted[0]
+        if accepted is not None:
+            self._answer(*accepted)
+
+    def _accept(self, data: bytes):
+        """(ns, rows) of a valid measurement newer than any accepted, else None (dropped, counted)."""
         try:
             ns, rows = self.meas_codec.decode(data)
             if self.rate_hz > 0:
                 self._check_stamp(ns, self._newest_meas)
         except raw.Invalid as err:
-            return self.drop(self.meas_topic, err)
+            self.drop(self.meas_topic, err)
+            return None
         self._newest_meas = ns
         self._last_meas_wall = time.monotonic()
+        return ns, rows
+
+    def _answer(self, ns: int, rows) -> None:
         if not self._cmd_matched:  # at start and after a restart: not everyone may hear us yet
             self._cmd_matched = self._heard()
             if not self._cmd_matched:
@@ -289,8 +312,10 @@ class AgentNode(PPCNode):
                     del pending[old]
 
     def _check_stale(self) -> None:
-        """Real time: no valid measurement for measurement_timeout -> command zero, every period."""
-        if self._last_meas_wall is None:
+        """Real time: no valid measurement for measurement_timeout -> command zero, every period.
+        Not after the last step: no measurement is due then, and the zeros would keep a recorder
+        (which stops once its topics are quiet) from ever leaving."""
+        if self._last_meas_wall is None or self._ending is not None:
             return
         stale = time.monotonic() - self._last_meas_wall > self.meas_timeout
         if stale != self._stale:
@@ -399,7 +424,8 @@ class AgentNode(PPCNode):
         return True
 
     def stats(self) -> dict:
-        return {**super().stats(), "stale_measurement_periods": self.stale_periods}
+        return {**super().stats(), "stale_measurement_periods": self.stale_periods,
+                "skipped_measurements": self.skipped}
 
     def _log_funnel(self) -> None:
         """At start-up (after Algorithm 1): each edge's bounds and, for the PPC laws, from when

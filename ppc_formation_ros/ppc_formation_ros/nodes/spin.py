@@ -111,6 +111,19 @@ def run_nodes(factories, args=None, companions=()) -> int:
     return code
 
 
+def take_queued(subscription) -> list:
+    """The messages already queued on `subscription`, oldest first, taken at once without
+    waiting: what a real-time agent finds behind the message it is handling. It is the call
+    every rclpy executor takes a message with (`handle.take_message`, one per event); the
+    EventsExecutor's own takes for the events of those messages then find nothing, and it skips
+    them."""
+    out = []
+    with subscription.handle:
+        while (info := subscription.handle.take_message(subscription.msg_type, subscription.raw)) is not None:
+            out.append(info[0])
+    return out
+
+
 def _all_or_failure(futures) -> Future:
     """A Future done with 0 once every one of `futures` is done with 0, or with the first
     non-zero result."""
