@@ -126,7 +126,9 @@ def test_realtime_restart_rejoins_with_the_original_funnel(tmp_path, discovery):
     # others stalled briefly after the rejoin: docs/reliability.md)
     episodes = _stale_episodes((out / "logs" / "world.log").read_text())
     down, back = episodes[3][0]  # from the kill to its first fresh command
-    assert 2.9 <= down < 5.0 and back > down, episodes
+    # sim time lags the wall clock of the kill when the world runs behind real time: at RTF 0.9
+    # on a slow machine, the kill 3.0 s after the first step was at t = 2.79 s (CI, session 10)
+    assert 0.85 * killed_at <= down < 5.0 and back > down, episodes
     assert not [(a, e) for a, es in episodes.items() if a != 3 for e in es if down <= e[0] < back], episodes
 
 
@@ -253,7 +255,7 @@ def test_a_stalled_agent_answers_the_newest_measurement_not_its_backlog(tmp_path
     assert res.exit_code == 0, res.messages
     stats = {p.stem: json.loads(p.read_text()) for p in (out / "logs" / "stats").glob("*.json")}
     skipped = {i: stats[f"agent_{i}"]["skipped_measurements"] for i in range(1, 6)}
-    unanswered = np.isnan(np.load(out / "world.npz")["latency_s"][:-1]).sum(axis=0)  # the last step has no answer
+    unanswered = res.summary["unanswered_steps"]  # from the world's latencies: a step no command answered
     assert skipped[3] >= 30 and unanswered[2] >= 30, (skipped, unanswered)
     others = [i for i in range(1, 6) if i != 3]
     assert all(unanswered[i - 1] < unanswered[2] - 20 for i in others), unanswered

@@ -285,6 +285,9 @@ def report_summary(s: dict, sc: Scenario, say) -> None:
             f"reported each exit on /diagnostics and in their logs")
     if s["dropped_messages"]:
         say(f"dropped invalid messages: {s['dropped_messages']} (reported on /diagnostics and in the logs)")
+    if any(s.get("unanswered_steps", ())):
+        say(f"steps no command answered (a late agent answered a newer measurement), per agent: "
+            f"{s['unanswered_steps']}")
     if any(s["stale_command_steps"]):
         say(f"steps with a stale or absent command (velocity zero), per agent: {s['stale_command_steps']}")
 
@@ -318,7 +321,9 @@ def write_live_run(sc: Scenario, world_npz: Path, out: Path, plots: bool, restar
         lat = z["latency_s"][:-1].ravel() * 1e3
         lat = lat[np.isfinite(lat)]
         extra = dict(latency_p50_ms=float(np.percentile(lat, 50)) if lat.size else None,
-                     latency_p99_ms=float(np.percentile(lat, 99)) if lat.size else None)
+                     latency_p99_ms=float(np.percentile(lat, 99)) if lat.size else None,
+                     # a late agent answers the newest measurement: the steps it skipped have no answer
+                     unanswered_steps=[int(x) for x in np.isnan(z["latency_s"][:-1]).sum(axis=0)])
     extra.update(channel_delay_ms=sc.channel.delay_s * 1e3, channel_jitter_ms=sc.channel.jitter_s * 1e3,
                  complete=not bool(z["partial"]), dropped_messages=collect_stats(out / "logs", *more_logs),
                  stale_command_steps=[int(x) for x in z["stale_command_steps"]],
