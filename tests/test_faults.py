@@ -232,6 +232,22 @@ def test_a_world_that_timed_out_on_agents_shows_their_log_tails(tmp_path):
     assert stuck_agents(proc("w2", (), "[world] error: timed out waiting for endpoints\n"), procs) == ""
 
 
+def _stalled_run(out: Path, pid_of, **kw):
+    """A 4 s real-time pentagon whose process `pid_of()` is SIGSTOPped for 0.4 s, 1 s after the
+    first step; its result (exit 0 asserted) and every node's stats."""
+    sc = load_scenario(CONFIG / "pentagon_realtime.yaml").with_overrides(method="sampled", duration=4.0)
+    t, box = run_in_thread(sc=sc, mode="realtime", out=out, plots=False, **kw)
+    wait_for(lambda: _since_start(out) >= 1.0, 120, "1 s after the first step")
+    pid = pid_of()
+    os.kill(pid, signal.SIGSTOP)
+    time.sleep(0.4)
+    os.kill(pid, signal.SIGCONT)
+    t.join(timeout=180)
+    res = box["r"]
+    assert res.exit_code == 0, res.messages
+    return res, {p.stem: json.loads(p.read_text()) for p in (out / "logs" / "stats").glob("*.json")}
+
+
 # real time on a shared 2-core machine: one retry for a scheduling stall (pytest-rerunfailures)
 @pytest.mark.flaky(reruns=1)
 def test_a_stalled_agent_answers_the_newest_measurement_not_its_backlog(tmp_path):
@@ -242,18 +258,8 @@ def test_a_stalled_agent_answers_the_newest_measurement_not_its_backlog(tmp_path
     the formation diverge (CI, session 10). The others are untouched, and the run ends at once:
     a real-time agent sends no stale zeros after the last step, which kept a recorder (and so
     every agent) waiting 30 s."""
-    sc = load_scenario(CONFIG / "pentagon_realtime.yaml").with_overrides(method="sampled", duration=4.0)
     out = tmp_path / "run"
-    t, box = run_in_thread(sc=sc, mode="realtime", out=out, plots=False, record=True)
-    wait_for(lambda: _since_start(out) >= 1.0, 120, "1 s after the first step")
-    pid = _agent_pid(out, 3)
-    os.kill(pid, signal.SIGSTOP)
-    time.sleep(0.4)
-    os.kill(pid, signal.SIGCONT)
-    t.join(timeout=180)
-    res = box["r"]
-    assert res.exit_code == 0, res.messages
-    stats = {p.stem: json.loads(p.read_text()) for p in (out / "logs" / "stats").glob("*.json")}
+    res, stats = _stalled_run(out, lambda: _agent_pid(out, 3), record=True)
     skipped = {i: stats[f"agent_{i}"]["skipped_measurements"] for i in range(1, 6)}
     unanswered = res.summary["unanswered_steps"]  # from the world's latencies: a step no command answered
     assert skipped[3] >= 30 and unanswered[2] >= 30, (skipped, unanswered)
@@ -261,8 +267,8 @@ def test_a_stalled_agent_answers_the_newest_measurement_not_its_backlog(tmp_path
     assert all(unanswered[i - 1] < unanswered[2] - 20 for i in others), unanswered
     assert all(skipped[i] <= unanswered[i - 1] for i in range(1, 6)), (skipped, unanswered)  # a skip is never answered
     assert lingering_readers(out) == []
-    # the newest measurement after a skip is far ahead of the last one, and /clock may still be
-    # queued behind it: it is not "stamp_future" (seen once on a loaded agent before the fix)
+    # each queued measurement is validated in turn, so none is "stamp_future" against a /clock
+    # still queued behind it (a reader of depth 1, tried first, jumped that far and dropped one)
     assert not res.summary["dropped_messages"], res.summary["dropped_messages"]
     assert res.summary["complete"] and res.summary["final_shape_error"] < 0.05, res.summary
 
@@ -272,18 +278,9 @@ def test_a_stalled_world_gets_stale_zeros_that_are_not_counted_as_invalid(tmp_pa
     than measurement_timeout and commands zero each period, stamped with the newest measurement
     it has. Those zeros repeat a step the world already holds: it counts them per agent
     (repeated_zero_commands), and they are not invalid messages (they were stamp_past)."""
-    sc = load_scenario(CONFIG / "pentagon_realtime.yaml").with_overrides(method="sampled", duration=4.0)
     out = tmp_path / "run"
-    t, box = run_in_thread(sc=sc, mode="realtime", out=out, plots=False)
-    wait_for(lambda: _since_start(out) >= 1.0, 120, "1 s after the first step")
-    pid = next(p for p, cmd in run_processes(out).items() if b"ppc_formation_ros.nodes.world" in cmd)
-    os.kill(pid, signal.SIGSTOP)
-    time.sleep(0.4)
-    os.kill(pid, signal.SIGCONT)
-    t.join(timeout=180)
-    res = box["r"]
-    assert res.exit_code == 0, res.messages
-    stats = {p.stem: json.loads(p.read_text()) for p in (out / "logs" / "stats").glob("*.json")}
+    res, stats = _stalled_run(out, lambda: next(p for p, cmd in run_processes(out).items()
+                                                if b"ppc_formation_ros.nodes.world" in cmd))
     assert all(stats[f"agent_{i}"]["stale_measurement_periods"] > 0 for i in range(1, 6)), stats
     assert "stamp_past" not in stats["world"]["dropped_messages"], stats["world"]
     assert sum(stats["world"]["repeated_zero_commands"]) > 0, stats["world"]
