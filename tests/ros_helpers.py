@@ -35,6 +35,13 @@ def lingering_readers(out: Path) -> list[str]:
             for line in log.read_text().splitlines() if "a reader was still there" in line]
 
 
+def spin_for(executor, seconds: float, step_s: float = 0.01) -> None:
+    """Run `executor`'s callbacks for `seconds` of wall time."""
+    stop = time.monotonic() + seconds
+    while time.monotonic() < stop:
+        executor.spin_once(timeout_sec=step_s)
+
+
 _cached = functools.lru_cache(maxsize=None)(_run)
 
 

@@ -7,6 +7,8 @@ import time
 
 import pytest
 
+from ros_helpers import spin_for
+
 pytestmark = pytest.mark.ros
 
 
@@ -37,22 +39,17 @@ def test_take_queued_drains_the_backlog_and_the_executor_never_repeats_a_message
             ex = EventsExecutor(context=ctx)
             ex.add_node(node)
 
-            def spin(seconds):
-                end = time.monotonic() + seconds
-                while time.monotonic() < end:
-                    ex.spin_once(timeout_sec=0.02)
-
             deadline = time.monotonic() + 20
             while pub.get_subscription_count() < 1 and time.monotonic() < deadline:
-                spin(0.05)
+                spin_for(ex, 0.05)
             assert pub.get_subscription_count() == 1
             for k in range(5):  # all queued before the executor runs a callback
                 pub.publish(String(data=str(k)))
             time.sleep(1.0)  # Fast DDS's own threads receive them meanwhile
-            spin(0.5)
+            spin_for(ex, 0.5)
             assert calls == [["0", "1", "2", "3", "4"]]  # one callback; the four behind it drained
             pub.publish(String(data="5"))
-            spin(0.5)
+            spin_for(ex, 0.5)
             assert calls == [["0", "1", "2", "3", "4"], ["5"]]  # and nothing was delivered twice
             ex.shutdown(timeout_sec=2.0)
             node.destroy_node()

@@ -10,7 +10,7 @@ import pytest
 import yaml
 
 from conftest import CONFIG
-from ros_helpers import lingering_readers
+from ros_helpers import lingering_readers, spin_for
 
 pytestmark = pytest.mark.ros
 
@@ -72,11 +72,6 @@ def _drive(domain, stamps, diags, done):
             msg.linear.z = float(v[2]) if len(v) > 2 else 0.0
             pub.publish(msg)
 
-        def spin(seconds):
-            stop = time.monotonic() + seconds
-            while time.monotonic() < stop:
-                ex.spin_once(timeout_sec=0.01)
-
         deadline = time.monotonic() + 90
         # the leader listens, and the run is past its start-up transient: in real time the world
         # steps at once, while the agents' first commands are still on their way (up to 2 s on a
@@ -85,7 +80,7 @@ def _drive(domain, stamps, diags, done):
             ex.spin_once(timeout_sec=0.05)
         for _ in range(10):  # 0.5 s of A before the measured window: discovery settles
             send(A)
-            spin(0.05)
+            spin_for(ex, 0.05)
         for phase, (v, seconds) in enumerate(((A, 2.0), (B, 2.0))):
             stamps.append(now["t"])
             end = time.monotonic() + seconds
@@ -95,9 +90,9 @@ def _drive(domain, stamps, diags, done):
                 if phase == 0 and sent == 10:
                     for bad in INVALID:
                         send(bad)
-                        spin(0.01)
+                        spin_for(ex, 0.01)
                 sent += 1
-                spin(0.05)
+                spin_for(ex, 0.05)
         stamps.append(now["t"])
         while not done.is_set():
             ex.spin_once(timeout_sec=0.05)
