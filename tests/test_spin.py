@@ -2,7 +2,6 @@
 that takes what is queued behind its message gets each message once, in order, and the
 executor's own takes for the drained messages find nothing, which it skips (a real-time agent
 relies on this to answer only the newest measurement: docs/conventions.md)."""
-import os
 import time
 
 import pytest
@@ -19,12 +18,10 @@ def test_take_queued_drains_the_backlog_and_the_executor_never_repeats_a_message
     from rclpy.serialization import deserialize_message
     from std_msgs.msg import String
 
-    from ppc_formation_ros.launcher.environment import isolated_env, unique_domain
+    from ppc_formation_ros.launcher.environment import isolated_process_env
     from ppc_formation_ros.nodes.spin import take_queued
 
-    with unique_domain() as domain:
-        old = dict(os.environ)
-        os.environ.update(isolated_env(domain))
+    with isolated_process_env():
         ctx = Context()
         try:
             rclpy.init(context=ctx)
@@ -55,5 +52,3 @@ def test_take_queued_drains_the_backlog_and_the_executor_never_repeats_a_message
             node.destroy_node()
         finally:
             ctx.try_shutdown()
-            os.environ.clear()
-            os.environ.update(old)

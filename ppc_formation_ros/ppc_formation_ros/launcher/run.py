@@ -76,8 +76,8 @@ def run_formation(sc: Scenario, mode: str, out: Path, plots: bool = True, extra_
     for them (e.g. a fault injector). With `record`, a recorder node writes every topic to
     DIR/bag/. With `record` or `foxglove_port`, the markers node draws the formation on
     /formation/markers (recorded: in the recorder's process); `foxglove_port` streams every
-    topic over the Foxglove WebSocket protocol (viewers.py). In real time, a command or measurement older than `stale_periods` control
-    periods is stale (docs/reliability.md).
+    topic over the Foxglove WebSocket protocol (viewers.py). In real time, a command or
+    measurement older than `stale_periods` control periods is stale (docs/reliability.md).
 
     Across machines (docs/multi_host.md): `nodes` starts only that part of the system here, on
     `domain_id` (the same on every machine), finding the other parts by `discovery_mode`
@@ -318,12 +318,12 @@ def write_live_run(sc: Scenario, world_npz: Path, out: Path, plots: bool, restar
     traj = make_trajectory(sc, t, z["q"], meta)
     extra = {}
     if str(z["mode"]) == "realtime":
-        lat = z["latency_s"][:-1].ravel() * 1e3
-        lat = lat[np.isfinite(lat)]
+        per_step = z["latency_s"][:-1]  # (steps, agents); NaN: no command answered that step
+        lat = per_step[np.isfinite(per_step)] * 1e3
         extra = dict(latency_p50_ms=float(np.percentile(lat, 50)) if lat.size else None,
                      latency_p99_ms=float(np.percentile(lat, 99)) if lat.size else None,
                      # a late agent answers the newest measurement: the steps it skipped have no answer
-                     unanswered_steps=[int(x) for x in np.isnan(z["latency_s"][:-1]).sum(axis=0)])
+                     unanswered_steps=[int(x) for x in np.isnan(per_step).sum(axis=0)])
     extra.update(channel_delay_ms=sc.channel.delay_s * 1e3, channel_jitter_ms=sc.channel.jitter_s * 1e3,
                  complete=not bool(z["partial"]), dropped_messages=collect_stats(out / "logs", *more_logs),
                  stale_command_steps=[int(x) for x in z["stale_command_steps"]],
