@@ -1,7 +1,15 @@
-"""nodes/spin.take_queued under the EventsExecutor that every node of ours spins on: a callback
-that takes what is queued behind its message gets each message once, in order, and the
-executor's own takes for the drained messages find nothing, which it skips (a real-time agent
-relies on this to answer only the newest measurement: docs/conventions.md)."""
+"""nodes/spin, the main loop every node of ours runs, on real rclpy:
+- take_queued under the EventsExecutor: a callback that takes what is queued behind its message
+  gets each message once, in order, and the executor's own takes for the drained messages find
+  nothing, which it skips (a real-time agent relies on this to answer only the newest
+  measurement: docs/conventions.md);
+- the bounded teardown: a node process whose rclpy teardown blocks in C, holding the GIL as
+  rclpy 7.1.6's hang did, still ends, with its stacks in its log and an exit status that tells
+  the launcher whether its work had ended well (docs/reliability.md)."""
+import signal
+import subprocess
+import sys
+import textwrap
 import time
 
 import pytest
@@ -52,3 +60,63 @@ def test_take_queued_drains_the_backlog_and_the_executor_never_repeats_a_message
             node.destroy_node()
         finally:
             ctx.try_shutdown()
+
+
+# a node that ends at once (done with 0, or failing with code 2), whose destroy_node then
+# blocks in libc's sleep() called through PyDLL, which keeps the GIL: as a call blocked inside
+# rclpy does, so that no Python thread of the process can run
+STUCK_NODE = textwrap.dedent("""
+    import ctypes, sys, time
+    from rclpy.node import Node
+    from rclpy.task import Future
+    from ppc_formation_ros.nodes import spin
+
+    spin.TEARDOWN_LIMIT_S = 1.0
+    how = sys.argv[1]  # ok | fail | clean
+
+    class Stuck(Node):
+        def __init__(self):
+            super().__init__("stuck_teardown")
+            self.done, self.failure = Future(), None
+            self.create_timer(0.05, self.end)
+
+        def end(self):
+            if how == "fail":
+                self.failure = spin.NodeFailed("failed on purpose", 2)
+            self.done.set_result(2 if how == "fail" else 0)
+
+        def destroy_node(self):
+            print("destroying the node", file=sys.stderr, flush=True)
+            if how != "clean":
+                ctypes.PyDLL(None).sleep(60)
+            super().destroy_node()
+
+    code = spin.run_node(Stuck)
+    time.sleep(2.0)  # past the guard's limit: a guard left armed would end the process here
+    print(f"run_node returned {code}", file=sys.stderr, flush=True)
+    sys.exit(code)
+""")
+
+
+@pytest.mark.parametrize("how, status", [("ok", -signal.SIGALRM), ("fail", 1), ("clean", 0)])
+def test_a_teardown_blocked_in_rclpy_is_cut_short_with_the_stacks_in_the_log(tmp_path, how, status):
+    from ppc_formation_ros.launcher.environment import isolated_env, unique_domain
+    from ppc_formation_ros.launcher.processes import TEARDOWN_CUT_SHORT
+
+    script = tmp_path / "stuck.py"
+    script.write_text(STUCK_NODE)
+    with unique_domain() as domain:
+        t0 = time.monotonic()
+        popen = subprocess.run([sys.executable, str(script), how], env=isolated_env(domain),
+                               capture_output=True, text=True, timeout=45)
+        took = time.monotonic() - t0
+    log = popen.stderr
+    assert "destroying the node" in log, log
+    assert popen.returncode == status, log
+    if how == "clean":
+        assert "run_node returned 0" in log and "Timeout" not in log, log  # the guards were disarmed
+        return
+    assert took < 20, took  # not the 60 s the teardown would have blocked
+    assert "Timeout (0:00:01)!" in log and "destroy_node" in log, log  # faulthandler's dump of the stacks
+    assert "run_node returned" not in log
+    assert (popen.returncode == TEARDOWN_CUT_SHORT) == (how == "ok")  # what the launcher takes as done

@@ -20,6 +20,9 @@ from .executables import node_command
 SIGINT_GRACE_S = 5.0  # after SIGINT, so long without any process ending (then SIGTERM)
 SIGINT_MAX_S = 60.0  # and at most this long in all, however many end
 SIGTERM_GRACE_S = 3.0
+#: the exit status of a node process whose work ended well but whose rclpy teardown hung, and
+#: which nodes/spin.bounded_teardown ended by SIGALRM: a clean exit, reported by the launcher
+TEARDOWN_CUT_SHORT = -signal.SIGALRM
 
 
 @dataclass
@@ -36,6 +39,11 @@ class Proc:
     @property
     def returncode(self):
         return self.popen.poll()
+
+    @property
+    def exited_well(self) -> bool:
+        """It ended by itself with 0, or with its work done and its teardown cut short."""
+        return self.returncode in (0, TEARDOWN_CUT_SHORT)
 
 
 def start_process(name, module, ros_args, env, logs: Path, stdout=None, script: Path | None = None,

@@ -41,7 +41,7 @@ from ..run_io import write_run
 from . import discovery
 from .environment import isolated_env, unique_domain
 from .parameters import start_timeout, write_parameters
-from .processes import restart, start_process, stop_all, tail, wait_for_exit
+from .processes import TEARDOWN_CUT_SHORT, restart, start_process, stop_all, tail, wait_for_exit
 from .selection import Selection
 from .viewers import start_viewers
 
@@ -198,11 +198,11 @@ def run_formation(sc: Scenario, mode: str, out: Path, plots: bool = True, extra_
                 for idx, p in enumerate(procs):
                     if p is world or p.returncode is None or id(p) in gone:
                         continue
-                    if p.agents and p.returncode == 0:  # it answered the last step: done
+                    if p.agents and p.exited_well:  # it answered the last step: done
                         gone.add(id(p))
                         continue
                     if not p.agents:
-                        if p.returncode != 0:
+                        if not p.exited_well:
                             say(f"{p.name} exited early with code {p.returncode}:\n{tail(p.log)}")
                             failed = True
                         continue
@@ -229,12 +229,12 @@ def run_formation(sc: Scenario, mode: str, out: Path, plots: bool = True, extra_
                     result.exit_code = 1
                     break
                 time.sleep(POLL_S)
-            if world is not None and world.returncode not in (None, 0):  # reported now, before the others stop
+            if world is not None and world.returncode is not None and not world.exited_well:  # reported now
                 say(f"world failed with exit code {world.returncode}:\n{tail(world.log)}{stuck_agents(world, procs)}")
                 result.exit_code = 1
-            if recorder is not None and (world is None or world.returncode == 0):
+            if recorder is not None and (world is None or world.exited_well):
                 wait_for_exit([recorder], 60.0, POLL_S)  # the recorder drains its queues and stops by itself
-            if world is not None and world.returncode == 0:
+            if world is not None and world.exited_well:
                 # the viewers (the Foxglove bridge, an unrecorded run's markers) draw until they
                 # are stopped, and an agent ends only once the readers of its edges have left: so
                 # they are stopped now, or every agent waits out its 30 s (nodes/agent.py). A
@@ -250,11 +250,16 @@ def run_formation(sc: Scenario, mode: str, out: Path, plots: bool = True, extra_
             stop_all(procs, say)
             if server is not None:
                 server.stop()
+        if cut_short := [p.name for p in procs if p.returncode == TEARDOWN_CUT_SHORT]:
+            say(f"rclpy's teardown hung in {', '.join(cut_short)} after the work was done: cut short "
+                f"(nodes/spin.py; the stacks are in the logs)")
         for p in procs:
             code = p.returncode
-            if p.agents and on_agent_exit != "fail" and code not in (0, None):
+            if p.exited_well:
+                continue
+            if p.agents and on_agent_exit != "fail" and code is not None:
                 continue  # handled by the policy above
-            if p.killed_with is None and code not in (0, None) and not (p.asked_to_stop and code in (-2, 130)):
+            if p.killed_with is None and code is not None and not (p.asked_to_stop and code in (-2, 130)):
                 if result.exit_code == 0:
                     say(f"{p.name} failed with exit code {code}:\n{tail(p.log)}")
                 result.exit_code = 1

@@ -4,12 +4,26 @@ rclpy's MultiThreadedExecutor stalls on Jazzy (ros2/rclpy#1452); the EventsExecu
 faster than the SingleThreadedExecutor for lockstep (shared/notes/ros2_performance.md).
 SIGINT and SIGTERM are ours, not rclpy's: they end the spin loop between callbacks, and every
 node then closes normally (the recorder its bag, the world its partial output).
+
+rclpy's teardown (removing the nodes from the executor, destroying them, shutting the context
+down) is bounded by TEARDOWN_LIMIT_S, because rclpy 7.1.6 can block in it forever. It was seen
+once in six full test suites: the world hung in Node.destroy_node at destroy_when_not_in_use,
+after it had written its output, until the launcher killed it 154 s later.
+- A blocked C call holds the GIL, so no Python thread could act. The guard is outside Python:
+  faulthandler's own thread dumps every stack to the log, and SIGALRM, whose default action ends
+  the process, then ends it.
+- The launcher takes -SIGALRM as "its work ended well, its teardown was cut short"
+  (launcher/processes.TEARDOWN_CUT_SHORT). A process that was failing anyway exits 1 instead
+  (faulthandler's exit).
+- The nodes' own closing (the recorder's bag, the world's output, the stats files) runs
+  between the two guarded phases, unbounded.
 """
 from __future__ import annotations
 
 import faulthandler
 import signal
 import sys
+from contextlib import contextmanager
 
 import rclpy
 from rclpy._rclpy_pybind11 import RCLError
@@ -20,6 +34,7 @@ from rclpy.task import Future
 
 
 STOP_POLL_S = 0.1  # how soon a SIGINT or SIGTERM is acted on
+TEARDOWN_LIMIT_S = 10.0  # each of the two rclpy teardown phases, at most (then the stacks, and the end)
 
 
 class NodeFailed(RuntimeError):
@@ -59,6 +74,7 @@ def run_nodes(factories, args=None, companions=()) -> int:
     nodes = []
     executor = None
     code = 0
+    ended_well = False  # done with 0, or stopped by a signal: what a cut-short teardown then reports
     try:
         for factory in factories:
             nodes.append(factory())
@@ -74,19 +90,22 @@ def run_nodes(factories, args=None, companions=()) -> int:
         while not done.done() and not stop.done():
             executor.spin_until_future_complete(done, timeout_sec=STOP_POLL_S)
         if not done.done():
+            ended_well = True
             return code  # stopped by a signal (the finally below closes every node)
         code = done.result()
         for node in nodes:
             failure = getattr(node, "failure", None)
             if failure is not None:
                 raise failure
+        ended_well = code == 0
     except (KeyboardInterrupt, ExternalShutdownException):
-        pass
+        ended_well = True
     except RCLError:
         if rclpy.ok():
             raise
         # SIGINT shut the context down while a callback was publishing: an interruption, not a
         # fault (seen on a loaded machine: "publisher's context is invalid")
+        ended_well = True
     except NodeFailed as err:
         name = nodes[-1].get_fully_qualified_name() if nodes else "node"
         for node in nodes:
@@ -99,16 +118,37 @@ def run_nodes(factories, args=None, companions=()) -> int:
         # EventsExecutor still holds can block forever in rclpy 7.1.6 (seen: a hang in
         # EventHandler.__exit__ during destroy_node after SIGINT).
         if executor is not None:
-            for node in nodes:
-                executor.remove_node(node)
-            executor.shutdown(timeout_sec=2.0)
+            with bounded_teardown(ended_well):
+                for node in nodes:
+                    executor.remove_node(node)
+                executor.shutdown(timeout_sec=2.0)
         for node in nodes:
             closing = getattr(node, "on_shutdown", None)  # e.g. the recorder closes its bag
             if closing is not None:
                 closing()
-            node.destroy_node()
-        rclpy.try_shutdown()
+        with bounded_teardown(ended_well):
+            for node in nodes:
+                node.destroy_node()
+            rclpy.try_shutdown()
     return code
+
+
+@contextmanager
+def bounded_teardown(ended_well: bool, limit_s: float | None = None):
+    """Bound a phase of rclpy's teardown (module docstring): past `limit_s`, every thread's
+    stack goes to stderr, then the process ends: by SIGALRM if `ended_well`, else with exit
+    code 1. Neither needs the GIL, which a call blocked in rclpy holds."""
+    limit_s = TEARDOWN_LIMIT_S if limit_s is None else limit_s
+    sys.stderr.flush()
+    faulthandler.dump_traceback_later(limit_s, exit=not ended_well)
+    if ended_well:
+        signal.signal(signal.SIGALRM, signal.SIG_DFL)
+        signal.setitimer(signal.ITIMER_REAL, limit_s + 0.5)
+    try:
+        yield
+    finally:
+        signal.setitimer(signal.ITIMER_REAL, 0)
+        faulthandler.cancel_dump_traceback_later()
 
 
 def take_queued(subscription) -> list:
