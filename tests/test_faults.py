@@ -210,6 +210,29 @@ def test_a_dead_world_is_reported_within_a_second(tmp_path):
     assert when and when[0] - killed < 1.0, said[-3:]
 
 
+@pytest.mark.parametrize("how, code", [("ok", 0), ("fail", 1)])
+def test_a_node_whose_teardown_hangs_after_it_ended_well_does_not_fail_the_run(tmp_path, how, code):
+    """A node process of the run whose rclpy teardown blocks (tests/stuck_teardown_node.py) is
+    cut short by its guard: if its work had ended well the run is complete and says so, if it
+    was failing the run fails. Before the guard, such a world held the run until its timeout."""
+    sc = load_scenario(CONFIG / "pentagon.yaml").with_overrides(method="sampled", duration=0.5)
+
+    def stuck(env, logs):
+        return start_process("stuck", None, [], env, logs, script=ROOT / "tests" / "stuck_teardown_node.py",
+                             extra_args=[how])
+
+    t0 = time.monotonic()
+    res = run_formation(sc, "lockstep", tmp_path / "run", plots=False, side_processes=[stuck], report=lambda m: None)
+    took = time.monotonic() - t0
+    said = "\n".join(res.messages)
+    assert res.exit_code == code, said
+    assert ("rclpy's teardown hung in stuck after the work was done" in said) == (how == "ok"), said
+    assert "Timeout (0:00:01)!" in (tmp_path / "run" / "logs" / "stuck.log").read_text()  # its stacks
+    if how == "ok":
+        assert res.summary["complete"]
+    assert took < 60, took
+
+
 def test_a_world_that_timed_out_on_agents_shows_their_log_tails(tmp_path):
     """The 50-agent start that failed once said only "no command yet from agents [39]": the
     error now ends with the log of the process that runs each agent waited for (at most 3)."""

@@ -9,14 +9,16 @@
 import signal
 import subprocess
 import sys
-import textwrap
 import time
 
 import pytest
 
+from conftest import ROOT
 from ros_helpers import spin_for
 
 pytestmark = pytest.mark.ros
+
+STUCK_NODE = ROOT / "tests" / "stuck_teardown_node.py"
 
 
 def test_take_queued_drains_the_backlog_and_the_executor_never_repeats_a_message():
@@ -62,52 +64,14 @@ def test_take_queued_drains_the_backlog_and_the_executor_never_repeats_a_message
             ctx.try_shutdown()
 
 
-# a node that ends at once (done with 0, or failing with code 2), whose destroy_node then
-# blocks in libc's sleep() called through PyDLL, which keeps the GIL: as a call blocked inside
-# rclpy does, so that no Python thread of the process can run
-STUCK_NODE = textwrap.dedent("""
-    import ctypes, sys, time
-    from rclpy.node import Node
-    from rclpy.task import Future
-    from ppc_formation_ros.nodes import spin
-
-    spin.TEARDOWN_LIMIT_S = 1.0
-    how = sys.argv[1]  # ok | fail | clean
-
-    class Stuck(Node):
-        def __init__(self):
-            super().__init__("stuck_teardown")
-            self.done, self.failure = Future(), None
-            self.create_timer(0.05, self.end)
-
-        def end(self):
-            if how == "fail":
-                self.failure = spin.NodeFailed("failed on purpose", 2)
-            self.done.set_result(2 if how == "fail" else 0)
-
-        def destroy_node(self):
-            print("destroying the node", file=sys.stderr, flush=True)
-            if how != "clean":
-                ctypes.PyDLL(None).sleep(60)
-            super().destroy_node()
-
-    code = spin.run_node(Stuck)
-    time.sleep(2.0)  # past the guard's limit: a guard left armed would end the process here
-    print(f"run_node returned {code}", file=sys.stderr, flush=True)
-    sys.exit(code)
-""")
-
-
 @pytest.mark.parametrize("how, status", [("ok", -signal.SIGALRM), ("fail", 1), ("clean", 0)])
 def test_a_teardown_blocked_in_rclpy_is_cut_short_with_the_stacks_in_the_log(tmp_path, how, status):
     from ppc_formation_ros.launcher.environment import isolated_env, unique_domain
     from ppc_formation_ros.launcher.processes import TEARDOWN_CUT_SHORT
 
-    script = tmp_path / "stuck.py"
-    script.write_text(STUCK_NODE)
     with unique_domain() as domain:
         t0 = time.monotonic()
-        popen = subprocess.run([sys.executable, str(script), how], env=isolated_env(domain),
+        popen = subprocess.run([sys.executable, str(STUCK_NODE), how], env=isolated_env(domain),
                                capture_output=True, text=True, timeout=45)
         took = time.monotonic() - t0
     log = popen.stderr

@@ -1,0 +1,40 @@
+"""A node whose rclpy teardown blocks, as rclpy 7.1.6's once did (docs/reliability.md "A node's
+teardown hangs"): it ends at once (done with 0, or failing with code 2: argv[1] is ok, fail or
+clean), then its destroy_node blocks in libc's sleep() called through ctypes.PyDLL, which keeps
+the GIL, as a call blocked inside rclpy does, so that no Python thread of the process can run.
+`clean` does not block. nodes/spin's guard is shortened to 1 s."""
+import ctypes
+import sys
+import time
+
+from rclpy.node import Node
+from rclpy.task import Future
+
+from ppc_formation_ros.nodes import spin
+
+spin.TEARDOWN_LIMIT_S = 1.0
+how = sys.argv[1]  # ok | fail | clean
+
+
+class Stuck(Node):
+    def __init__(self):
+        super().__init__("stuck_teardown")
+        self.done, self.failure = Future(), None
+        self.create_timer(0.05, self.end)
+
+    def end(self):
+        if how == "fail":
+            self.failure = spin.NodeFailed("failed on purpose", 2)
+        self.done.set_result(2 if how == "fail" else 0)
+
+    def destroy_node(self):
+        print("destroying the node", file=sys.stderr, flush=True)
+        if how != "clean":
+            ctypes.PyDLL(None).sleep(60)
+        super().destroy_node()
+
+
+code = spin.run_node(Stuck)
+time.sleep(2.0)  # past the guard's limit: a guard left armed would end the process here
+print(f"run_node returned {code}", file=sys.stderr, flush=True)
+sys.exit(code)
