@@ -62,15 +62,15 @@ def test_funnel_prediction_is_right_against_simulation(name, scale, rate, reques
 def test_stability_prediction_of_the_exact_law_against_simulation(name, rate, request):
     sc = request.getfixturevalue(name).with_overrides(method="sampled", rate_hz=rate, law="ppc_exact")
     rep = analyze(sc)
-    s = summarize(simulate(sc))
+    traj = simulate(sc)  # deterministic: one run serves every check
+    s = summarize(traj)
     if rep.stable and rep.funnel_feasible:
         assert s["min_funnel_margin"] > 0
     else:
         assert s["funnel_violation_samples"] > 0
-        assert np.all(np.isfinite(simulate(sc).q))  # a naive law fails safely: bounded, never NaN
+        assert np.all(np.isfinite(traj.q))  # a naive law fails safely: bounded, never NaN
     if not rep.stable:
         # it leaves the funnel after the loop went unstable, not before
-        traj = simulate(sc)
         margins = np.nan_to_num(np.minimum(traj.e - traj.e_lower, traj.e_upper - traj.e), nan=-1)
         first_exit = traj.t[np.argmax(np.any(margins <= 0, axis=1))]
         assert first_exit >= rep.unstable_from - 0.05
