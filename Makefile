@@ -5,7 +5,7 @@ VENV   := .venv
 PY     := $(VENV)/bin/python
 STAMP  := $(VENV)/.installed
 
-.PHONY: demo test venv clean nftables
+.PHONY: demo test venv clean nftables bytecode
 
 venv: $(STAMP)
 
@@ -27,10 +27,17 @@ nftables:
 	  echo "could not install nftables: the packet-loss tests will skip"; \
 	fi
 
-demo: $(STAMP)
+# Our packages are on the path by a .pth file, so pip never compiled them; where the
+# environment sets PYTHONDONTWRITEBYTECODE (this CI machine does), every node process then
+# compiled them again at start-up (0.12 s of 0.70 s, median of 10). compileall writes the
+# __pycache__ that an install would have; it skips what is up to date.
+bytecode: $(STAMP)
+	@$(PY) -m compileall -q ppc_formation_ros/ppc_formation_ros ppc_formation_msgs_py/ppc_formation_msgs_py
+
+demo: $(STAMP) bytecode
 	$(PY) scripts/demo.py
 
-test: $(STAMP) nftables
+test: $(STAMP) nftables bytecode
 	$(PY) -m pytest
 
 clean:
