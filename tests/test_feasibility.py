@@ -130,3 +130,18 @@ def test_without_a_delay_the_report_has_no_delay_line_and_with_one_it_says_what_
     assert delayed.verdict == "unstable" and "d = 4 steps" in text and "delay_bound_ms >= 4" in text
     assert "drift/5 periods" in text and delayed.edges[0].drift == pytest.approx(5 * plain.edges[0].drift)
     assert analyze(pentagon.with_overrides(delay_bound_s=0.004), 1000.0, declared_bound=0.1, delay_s=0.002).stable
+
+
+def test_the_report_of_a_formation_past_a_hundred_agents_aligns_its_edge_rows():
+    """Past n = 100 an edge such as (101,117) is 9 characters: the table raised "Sign not allowed
+    in string format specifier", and so did the launcher, which prints it before every run."""
+    from ppc_formation_ros.core.generate import GeneratorOptions, generate
+    from ppc_formation_ros.core.scenario import scenario_from_text
+
+    text, _, _ = generate(120, 2, seed=3, opt=GeneratorOptions(duration=0.05))
+    lines = analyze(scenario_from_text(text)).lines()
+    rows = [line for line in lines if line.startswith("  (")]
+    assert len(rows) == 2 * 120 - 3  # minimally rigid in 2D
+    ends = [tuple(map(int, r.strip()[1:r.strip().index(")")].split(","))) for r in rows]
+    assert any(min(e) > 100 for e in ends)  # both ends past 100
+    assert len({r.index(" m/s") for r in rows}) == 1  # one column, whatever the label's width

@@ -236,14 +236,15 @@ class Feasibility:
             out.append(f"  discrete loop: UNSTABLE from t = {self.unstable_from:.3g} s (dt*lambda_max reaches "
                        f"{self.kappa:.3g} >= {lim:.4g}); {fix}")
         drift_head = "drift/period" if d == 0 else f"drift/{d + 1} periods"
-        out.append(f"  edge      disturbance   {drift_head}  funnel width(inf)  width/drift  verdict")
-        for e in self.edges:
+        labels = [f"({e.edge[0]},{e.edge[1]})" for e in self.edges]
+        w = max([8] + [len(x) + 1 for x in labels])  # (100,101) and longer at n > 100
+        out.append(f"  {'edge':<{w + 2}}disturbance   {drift_head}  funnel width(inf)  width/drift  verdict")
+        for e, label in zip(self.edges, labels):
             tail = ""
             if e.infeasible_from is not None:
                 tail = f"  from t = {e.infeasible_from:.3g} s; {e.fixes()}"
             ratio = "no drift" if e.drift == 0 else f"{e.ratio:.3g}"
-            out.append(f"  ({e.edge[0]},{e.edge[1]}){'':<{5 - len(str(e.edge[0])) - len(str(e.edge[1]))}}"
-                       f"{e.disturbance:10.4g} m/s {e.drift * 1e3:9.4g} mm {e.width_inf * 1e3:13.4g} mm"
+            out.append(f"  {label:<{w}}{e.disturbance:10.4g} m/s {e.drift * 1e3:9.4g} mm {e.width_inf * 1e3:13.4g} mm"
                        f"{ratio:>13}  {e.verdict}{tail}")
         return out
 
