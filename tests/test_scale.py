@@ -61,3 +61,95 @@ def test_a_hundred_agents_complete_with_recording_and_exact_bag_counts(tmp_path)
         for topic in ("neighbors", "cmd_vel", "edges"):
             assert got[f"/agent_{i}/{topic}"] == sc.steps, (i, topic)
     assert got["/world/poses"] == sc.steps + 1 and got["/clock"] == len(clock_steps(sc.steps, sc.rate_hz))
+
+
+CHILD = "import sys, rclpy; rclpy.init(); node = rclpy.create_node(sys.argv[1]); print('up', flush=True); sys.stdin.read()"
+
+
+def _udp_ports_of(pid: int) -> set[int]:
+    """The local UDP ports of a process's sockets on 127.0.0.1 (/proc, no tools needed)."""
+    import os
+
+    inodes = set()
+    for fd in os.listdir(f"/proc/{pid}/fd"):
+        try:
+            target = os.readlink(f"/proc/{pid}/fd/{fd}")
+        except OSError:
+            continue
+        if target.startswith("socket:["):
+            inodes.add(target[8:-1])
+    ports = set()
+    for line in Path("/proc/net/udp").read_text().splitlines()[1:]:
+        cols = line.split()
+        if cols[9] in inodes and cols[1].startswith("0100007F:"):
+            ports.add(int(cols[1].split(":")[1], 16))
+    return ports
+
+
+def _metatraffic_ids(pid: int, domain: int) -> list[int]:
+    """The participant ids whose metatraffic unicast port (7400 + 250 domain + 10 + 2 id) a
+    process holds."""
+    from ppc_formation_ros.launcher import discovery
+
+    base = 7400 + 250 * domain + discovery.FIRST_UNICAST_OFFSET
+    return sorted((q - base) // 2 for q in _udp_ports_of(pid) if 0 <= q - base < 250 and (q - base) % 2 == 0)
+
+
+@pytest.mark.skipif(not Path("/proc/net/udp").exists(), reason="needs Linux's /proc/net/udp")
+@pytest.mark.parametrize("profile", ["the run's", "Fast DDS's default"])
+def test_a_process_finds_its_discovery_port_past_a_hundred_taken_ones(tmp_path, profile):
+    """A participant takes the first free participant id's ports, trying at most
+    `mutation_tries` ids (100 by Fast DDS's default). Of 105 bare rclpy processes on one domain,
+    4 had no metatraffic unicast port, deaf to discovery: why a recorded n = 100 run with one
+    process per agent (102 processes) never started. Here the ports of ids 0-100 are taken by
+    plain sockets, as 101 processes would: with the run's profile (launcher/discovery.py) the
+    process gets id 101, with the default none."""
+    import socket
+    import subprocess
+    import sys
+
+    from ppc_formation_ros.launcher import discovery
+    from ppc_formation_ros.launcher.environment import isolated_env, unique_domain
+
+    taken = 101
+    with unique_domain() as domain:
+        env = discovery.loopback_env(isolated_env(domain), tmp_path / "profiles.xml", server=True)
+        if profile != "the run's":
+            xml = tmp_path / "profiles.xml"
+            xml.write_text(xml.read_text().replace(f"<mutation_tries>{discovery.MUTATION_TRIES}</mutation_tries>", ""))
+        server = discovery.DiscoveryServer(tmp_path / "server.log")
+        base = 7400 + 250 * domain + discovery.FIRST_UNICAST_OFFSET
+        socks = []
+        try:
+            for k in range(taken):
+                for port in (base + 2 * k, base + 2 * k + 1):  # metatraffic and user unicast of id k
+                    s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+                    s.bind(("127.0.0.1", port))
+                    socks.append(s)
+            child = subprocess.Popen([sys.executable, "-c", CHILD, "late"], env=server.client_env(env), text=True,
+                                     stdin=subprocess.PIPE, stdout=subprocess.PIPE)
+            try:
+                assert child.stdout.readline().strip() == "up"
+                ids = _metatraffic_ids(child.pid, domain)
+            finally:
+                child.kill()
+                child.wait()
+        finally:
+            for s in socks:
+                s.close()
+            server.stop()
+    assert ids == ([taken] if profile == "the run's" else []), ids
+
+
+def test_more_processes_than_a_domain_holds_is_refused_before_anything_starts(tmp_path):
+    """150 agents, one process each, and the world: more than the 120 participants one domain holds on a host
+    (discovery.MAX_PROCESSES_PER_DOMAIN). The launcher says so and how many to group, before
+    starting anything (the CLI exits 2 with the line); grouped, the same scenario is accepted."""
+    from ppc_formation_ros.launcher import discovery
+
+    sc = _scenario(tmp_path, 150, 0.05)
+    with pytest.raises(ValueError, match=r"151 ROS processes on this machine: one ROS domain holds at most 120 "
+                                         r"here .*--agents-per-process 2 or more"):
+        run_formation(sc, "lockstep", tmp_path / "run", plots=False, report=lambda m: None)
+    assert not (tmp_path / "run" / "logs").exists() or not any((tmp_path / "run" / "logs").iterdir())
+    assert discovery.MAX_PROCESSES_PER_DOMAIN == discovery.MUTATION_TRIES + 1

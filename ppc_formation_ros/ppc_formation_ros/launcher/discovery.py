@@ -24,6 +24,16 @@ from .processes import die_with_parent
 
 #: Participants (processes) that LOCALHOST discovery is sure to connect on one host.
 LOCALHOST_MAX_PROCESSES = 32
+#: Participants (processes) one domain holds on one host. Each process's participant starts
+#: at participant id 0 and, while a port is taken, tries the next id's: its metatraffic unicast
+#: port 7400 + 250 domain + 10 + 2 k, and its user port one above. Fast DDS gives up after
+#: `mutation_tries` (100 by default): of 105 bare rclpy processes on one domain, 4 had no
+#: metatraffic port and were deaf to discovery, which is why a recorded n = 100 run with one
+#: process per agent (102 processes) never started. The 250 ports of a domain hold 120 ids;
+#: more tries would take the next domain's ports.
+PORTS_PER_DOMAIN, FIRST_UNICAST_OFFSET, PARTICIPANT_ID_GAIN = 250, 10, 2
+MAX_PROCESSES_PER_DOMAIN = (PORTS_PER_DOMAIN - FIRST_UNICAST_OFFSET) // PARTICIPANT_ID_GAIN
+MUTATION_TRIES = MAX_PROCESSES_PER_DOMAIN - 1
 MODES = ("auto", "localhost", "server", "subnet")
 
 #: Fast DDS reliability timing for runs over a network (docs/multi_host.md): a lost packet
@@ -85,7 +95,8 @@ def _loopback_profiles(name: str, builtin: str, rtps: str = "") -> str:
 {_LOOPBACK_TRANSPORT}    <participant profile_name="{name}" is_default_profile="true">
       <rtps>
 {rtps}        <builtin>
-{builtin}        </builtin>
+{builtin}          <mutation_tries>{MUTATION_TRIES}</mutation_tries>
+        </builtin>
         <userTransports><transport_id>ppc_formation_loopback</transport_id></userTransports>
         <useBuiltinTransports>false</useBuiltinTransports>
       </rtps>

@@ -120,8 +120,6 @@ def run_formation(sc: Scenario, mode: str, out: Path, plots: bool = True, extra_
         result.messages.append(msg)
         report(msg)
 
-    for line in analyze(sc, mode=mode).lines():
-        say(line)
     groups = agent_groups(sc.n, agents_per_process)
     n_procs = (len(groups) + 1 + (sc.leader is not None) + int(record) + len(extra_processes) + len(side_processes)
                + int(markers_process) + int(foxglove_port is not None))  # of the whole run, on every machine
@@ -130,6 +128,16 @@ def run_formation(sc: Scenario, mode: str, out: Path, plots: bool = True, extra_
     if sum(map(len, local_groups)) != len(sel.agents):
         raise ValueError(f"--nodes: agents {sorted(sel.agents)} split a group of --agents-per-process "
                          f"{agents_per_process}; select whole groups")
+    here = (len(local_groups) + int(sel.world) + int(sc.leader is not None and sel.leader) + int(record and sel.recorder)
+            + len(extra_processes) + len(side_processes)
+            + (int(markers_process) + int(foxglove_port is not None) if sel.viewers else 0))
+    if here > discovery.MAX_PROCESSES_PER_DOMAIN:
+        need = -(-len(sel.agents) // (discovery.MAX_PROCESSES_PER_DOMAIN - (here - len(local_groups))))
+        raise ValueError(f"{here} ROS processes on this machine: one ROS domain holds at most "
+                         f"{discovery.MAX_PROCESSES_PER_DOMAIN} here (Fast DDS's ports); group the agents with "
+                         f"--agents-per-process {max(need, 2)} or more")
+    for line in analyze(sc, mode=mode).lines():
+        say(line)
     restarts = np.zeros(sc.n, dtype=int)
     interrupted = False
     with contextlib.ExitStack() as stack:
