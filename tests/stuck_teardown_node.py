@@ -12,7 +12,7 @@ from rclpy.task import Future
 
 from ppc_formation_ros.nodes import spin
 
-spin.TEARDOWN_LIMIT_S = 1.0
+spin.TEARDOWN_LIMIT_S, spin.TEARDOWN_PER_ENTITY_S = 1.0, 0.0
 how = sys.argv[1]  # ok | fail | clean
 
 

@@ -34,7 +34,10 @@ from rclpy.task import Future
 
 
 STOP_POLL_S = 0.1  # how soon a SIGINT or SIGTERM is acted on
-TEARDOWN_LIMIT_S = 10.0  # each of the two rclpy teardown phases, at most (then the stacks, and the end)
+TEARDOWN_LIMIT_S = 10.0  # each of the two rclpy teardown phases, at most (then the stacks, and the end),
+TEARDOWN_PER_ENTITY_S = 0.2  # plus this per entity of the process's nodes: at n = 100 with a Discovery
+# Server, the world's ~215 took more than 10 s to destroy, and cutting that short left its readers
+# for the agents to wait out (30 s)
 
 
 class NodeFailed(RuntimeError):
@@ -117,8 +120,9 @@ def run_nodes(factories, args=None, companions=()) -> int:
         # Stop the executor before destroying the nodes: destroying entities that the
         # EventsExecutor still holds can block forever in rclpy 7.1.6 (seen: a hang in
         # EventHandler.__exit__ during destroy_node after SIGINT).
+        limit = TEARDOWN_LIMIT_S + TEARDOWN_PER_ENTITY_S * sum(map(_entities, nodes))
         if executor is not None:
-            with bounded_teardown(ended_well):
+            with bounded_teardown(ended_well, limit):
                 for node in nodes:
                     executor.remove_node(node)
                 executor.shutdown(timeout_sec=2.0)
@@ -126,11 +130,17 @@ def run_nodes(factories, args=None, companions=()) -> int:
             closing = getattr(node, "on_shutdown", None)  # e.g. the recorder closes its bag
             if closing is not None:
                 closing()
-        with bounded_teardown(ended_well):
+        with bounded_teardown(ended_well, limit):
             for node in nodes:
                 node.destroy_node()
             rclpy.try_shutdown()
     return code
+
+
+def _entities(node) -> int:
+    """The publishers, subscriptions, services, clients and timers a node's teardown destroys."""
+    return sum(len(list(group)) for group in (node.publishers, node.subscriptions, node.services, node.clients,
+                                               node.timers))
 
 
 @contextmanager
