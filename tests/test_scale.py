@@ -149,7 +149,10 @@ def test_more_processes_than_a_domain_holds_is_refused_before_anything_starts(tm
 
     sc = _scenario(tmp_path, 150, 0.05)
     with pytest.raises(ValueError, match=r"151 ROS processes on this machine: one ROS domain holds at most 120 "
-                                         r"here .*--agents-per-process 2 or more"):
+                                         r"here .*discovery server.*--agents-per-process 2 or more"):
         run_formation(sc, "lockstep", tmp_path / "run", plots=False, report=lambda m: None)
     assert not (tmp_path / "run" / "logs").exists() or not any((tmp_path / "run" / "logs").iterdir())
-    assert discovery.MAX_PROCESSES_PER_DOMAIN == discovery.MUTATION_TRIES + 1
+    assert discovery.max_processes("server") == discovery.MUTATION_TRIES + 1 == 120
+    # a network run keeps Fast DDS's default tries: 101 participants
+    with pytest.raises(ValueError, match=r"151 ROS processes .* at most 101 here \(Fast DDS's ports, discovery subnet"):
+        run_formation(sc, "lockstep", tmp_path / "run", plots=False, report=lambda m: None, discovery_mode="subnet")

@@ -34,6 +34,13 @@ LOCALHOST_MAX_PROCESSES = 32
 PORTS_PER_DOMAIN, FIRST_UNICAST_OFFSET, PARTICIPANT_ID_GAIN = 250, 10, 2
 MAX_PROCESSES_PER_DOMAIN = (PORTS_PER_DOMAIN - FIRST_UNICAST_OFFSET) // PARTICIPANT_ID_GAIN
 MUTATION_TRIES = MAX_PROCESSES_PER_DOMAIN - 1
+FAST_DDS_MUTATION_TRIES = 100  # its default, which a network run's profiles (PROFILES_XML) keep
+
+
+def max_processes(how: str) -> int:
+    """Processes of one domain that can share this machine under discovery `how`: the
+    loopback profiles raise `mutation_tries`, a network run keeps Fast DDS's default."""
+    return MAX_PROCESSES_PER_DOMAIN if how in ("localhost", "server") else FAST_DDS_MUTATION_TRIES + 1
 MODES = ("auto", "localhost", "server", "subnet")
 
 #: Fast DDS reliability timing for runs over a network (docs/multi_host.md): a lost packet

@@ -131,11 +131,11 @@ def run_formation(sc: Scenario, mode: str, out: Path, plots: bool = True, extra_
     here = (len(local_groups) + int(sel.world) + int(sc.leader is not None and sel.leader) + int(record and sel.recorder)
             + len(extra_processes) + len(side_processes)
             + (int(markers_process) + int(foxglove_port is not None) if sel.viewers else 0))
-    if here > discovery.MAX_PROCESSES_PER_DOMAIN:
-        need = -(-len(sel.agents) // (discovery.MAX_PROCESSES_PER_DOMAIN - (here - len(local_groups))))
-        raise ValueError(f"{here} ROS processes on this machine: one ROS domain holds at most "
-                         f"{discovery.MAX_PROCESSES_PER_DOMAIN} here (Fast DDS's ports); group the agents with "
-                         f"--agents-per-process {max(need, 2)} or more")
+    if here > (cap := discovery.max_processes(how)):
+        need = -(-len(sel.agents) // (cap - (here - len(local_groups))))
+        raise ValueError(f"{here} ROS processes on this machine: one ROS domain holds at most {cap} here "
+                         f"(Fast DDS's ports, discovery {how}); group the agents with --agents-per-process "
+                         f"{max(need, 2)} or more")
     for line in analyze(sc, mode=mode).lines():
         say(line)
     restarts = np.zeros(sc.n, dtype=int)
