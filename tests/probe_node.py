@@ -1,5 +1,8 @@
 """A test probe: it records what each agent received on /agent_<i>/neighbors, and /world/poses,
-for the first `steps` steps, and writes them to an npz file when it has them all."""
+and writes the first `steps` stamps that it holds on every one of those topics to an npz file.
+Not the first `steps` of each: its readers may match the world's writers a little after the
+world saw them matched, and miss step 0 on one topic (a fresh-clone suite saw the poses start at
+1 ms while the measurements started at 0)."""
 import sys
 
 import numpy as np
@@ -35,24 +38,27 @@ class Probe(Node):
 
     def _on_meas(self, agent, msg):
         ns = convert.stamp_to_ns(msg.header.stamp)
-        if len(self.meas[agent]) < self.steps:
+        if len(self.meas[agent]) < 2 * self.steps:
             ids, rel = convert.msg_to_neighbors(msg, self.m)
             self.meas[agent][ns] = (ids, rel, msg.header.frame_id)
         self._maybe_done()
 
     def _on_poses(self, msg):
-        if len(self.poses) < self.steps:
+        if len(self.poses) < 2 * self.steps:
             self.poses[convert.stamp_to_ns(msg.header.stamp)] = convert.msg_to_poses(msg, self.m)
         self._maybe_done()
 
     def _maybe_done(self):
-        if self.done.done() or len(self.poses) < self.steps or any(len(v) < self.steps for v in self.meas.values()):
+        if self.done.done():
+            return
+        common = set(self.poses).intersection(*self.meas.values())
+        if len(common) < self.steps:
             return
         arrays = {}
-        for ns, (q, r) in self.poses.items():
-            arrays[f"q_{ns}"], arrays[f"r_{ns}"] = q, r
-        for i, per in self.meas.items():
-            for ns, (ids, rel, frame) in per.items():
+        for ns in sorted(common)[:self.steps]:
+            arrays[f"q_{ns}"], arrays[f"r_{ns}"] = self.poses[ns]
+            for i, per in self.meas.items():
+                ids, rel, frame = per[ns]
                 arrays[f"ids_{i}_{ns}"], arrays[f"rel_{i}_{ns}"] = ids, rel
                 arrays[f"frame_{i}_{ns}"] = np.array(frame)
         np.savez(self.out, **arrays)
