@@ -66,12 +66,15 @@ def test_take_queued_drains_the_backlog_and_the_executor_never_repeats_a_message
 
 @pytest.mark.parametrize("how, status", [("ok", -signal.SIGALRM), ("fail", 1), ("clean", 0)])
 def test_a_teardown_blocked_in_rclpy_is_cut_short_with_the_stacks_in_the_log(tmp_path, how, status):
+    from ppc_formation_ros.launcher.discovery import loopback_env
     from ppc_formation_ros.launcher.environment import isolated_env, unique_domain
     from ppc_formation_ros.launcher.processes import TEARDOWN_CUT_SHORT
 
     with unique_domain() as domain:
+        # UDP on loopback, as a run's processes: one that ends by SIGALRM leaves no shared memory
+        env = loopback_env(isolated_env(domain), tmp_path / "profiles.xml")
         t0 = time.monotonic()
-        popen = subprocess.run([sys.executable, str(STUCK_NODE), how], env=isolated_env(domain),
+        popen = subprocess.run([sys.executable, str(STUCK_NODE), how], env=env,
                                capture_output=True, text=True, timeout=45)
         took = time.monotonic() - t0
     log = popen.stderr
