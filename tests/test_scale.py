@@ -87,12 +87,11 @@ def _udp_ports_of(pid: int) -> set[int]:
 
 
 def _metatraffic_ids(pid: int, domain: int) -> list[int]:
-    """The participant ids whose metatraffic unicast port (7400 + 250 domain + 10 + 2 id) a
-    process holds."""
+    """The participant ids of the domain whose metatraffic unicast port a process holds."""
     from ppc_formation_ros.launcher import discovery
 
-    base = 7400 + 250 * domain + discovery.FIRST_UNICAST_OFFSET
-    return sorted((q - base) // 2 for q in _udp_ports_of(pid) if 0 <= q - base < 250 and (q - base) % 2 == 0)
+    ports = _udp_ports_of(pid)
+    return [k for k in range(discovery.MAX_PROCESSES_PER_DOMAIN) if discovery.metatraffic_port(domain, k) in ports]
 
 
 @pytest.mark.skipif(not Path("/proc/net/udp").exists(), reason="needs Linux's /proc/net/udp")
@@ -118,11 +117,11 @@ def test_a_process_finds_its_discovery_port_past_a_hundred_taken_ones(tmp_path, 
             xml = tmp_path / "profiles.xml"
             xml.write_text(xml.read_text().replace(f"<mutation_tries>{discovery.MUTATION_TRIES}</mutation_tries>", ""))
         server = discovery.DiscoveryServer(tmp_path / "server.log")
-        base = 7400 + 250 * domain + discovery.FIRST_UNICAST_OFFSET
         socks = []
         try:
             for k in range(taken):
-                for port in (base + 2 * k, base + 2 * k + 1):  # metatraffic and user unicast of id k
+                meta = discovery.metatraffic_port(domain, k)
+                for port in (meta, meta + 1):  # metatraffic and user unicast of id k
                     s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
                     s.bind(("127.0.0.1", port))
                     socks.append(s)
@@ -142,9 +141,10 @@ def test_a_process_finds_its_discovery_port_past_a_hundred_taken_ones(tmp_path, 
 
 
 def test_more_processes_than_a_domain_holds_is_refused_before_anything_starts(tmp_path):
-    """150 agents, one process each, and the world: more than the 120 participants one domain holds on a host
-    (discovery.MAX_PROCESSES_PER_DOMAIN). The launcher says so and how many to group, before
-    starting anything (the CLI exits 2 with the line); grouped, the same scenario is accepted."""
+    """150 agents, one process each, and the world: more than the 120 participants one domain
+    holds on a host (discovery.MAX_PROCESSES_PER_DOMAIN), or the 101 of a network run. The
+    launcher says so and how many to group, before starting anything (the CLI exits 2 with the
+    line)."""
     from ppc_formation_ros.launcher import discovery
 
     sc = _scenario(tmp_path, 150, 0.05)

@@ -24,24 +24,30 @@ from .processes import die_with_parent
 
 #: Participants (processes) that LOCALHOST discovery is sure to connect on one host.
 LOCALHOST_MAX_PROCESSES = 32
+MODES = ("auto", "localhost", "server", "subnet")
+
 #: Participants (processes) one domain holds on one host. Each process's participant starts
 #: at participant id 0 and, while a port is taken, tries the next id's: its metatraffic unicast
-#: port 7400 + 250 domain + 10 + 2 k, and its user port one above. Fast DDS gives up after
+#: port (`metatraffic_port`), and its user port one above. Fast DDS gives up after
 #: `mutation_tries` (100 by default): of 105 bare rclpy processes on one domain, 4 had no
 #: metatraffic port and were deaf to discovery, which is why a recorded n = 100 run with one
 #: process per agent (102 processes) never started. The 250 ports of a domain hold 120 ids;
 #: more tries would take the next domain's ports.
-PORTS_PER_DOMAIN, FIRST_UNICAST_OFFSET, PARTICIPANT_ID_GAIN = 250, 10, 2
+PORT_BASE, PORTS_PER_DOMAIN, FIRST_UNICAST_OFFSET, PARTICIPANT_ID_GAIN = 7400, 250, 10, 2
 MAX_PROCESSES_PER_DOMAIN = (PORTS_PER_DOMAIN - FIRST_UNICAST_OFFSET) // PARTICIPANT_ID_GAIN
 MUTATION_TRIES = MAX_PROCESSES_PER_DOMAIN - 1
 FAST_DDS_MUTATION_TRIES = 100  # its default, which a network run's profiles (PROFILES_XML) keep
+
+
+def metatraffic_port(domain: int, participant_id: int) -> int:
+    """The RTPS well-known metatraffic unicast port of a participant id (the user port is one above)."""
+    return PORT_BASE + PORTS_PER_DOMAIN * domain + FIRST_UNICAST_OFFSET + PARTICIPANT_ID_GAIN * participant_id
 
 
 def max_processes(how: str) -> int:
     """Processes of one domain that can share this machine under discovery `how`: the
     loopback profiles raise `mutation_tries`, a network run keeps Fast DDS's default."""
     return MAX_PROCESSES_PER_DOMAIN if how in ("localhost", "server") else FAST_DDS_MUTATION_TRIES + 1
-MODES = ("auto", "localhost", "server", "subnet")
 
 #: Fast DDS reliability timing for runs over a network (docs/multi_host.md): a lost packet
 #: is resent after the writer's next heartbeat, 3 s by default, which stalls a lockstep run

@@ -121,16 +121,20 @@ def run_formation(sc: Scenario, mode: str, out: Path, plots: bool = True, extra_
         report(msg)
 
     groups = agent_groups(sc.n, agents_per_process)
-    n_procs = (len(groups) + 1 + (sc.leader is not None) + int(record) + len(extra_processes) + len(side_processes)
-               + int(markers_process) + int(foxglove_port is not None))  # of the whole run, on every machine
+
+    def processes(part: Selection, agent_processes: list) -> int:
+        """The ROS processes that `part` of the run starts (probes go with every part)."""
+        return (len(agent_processes) + int(part.world) + int(sc.leader is not None and part.leader)
+                + int(record and part.recorder) + len(extra_processes) + len(side_processes)
+                + (int(markers_process) + int(foxglove_port is not None) if part.viewers else 0))
+
+    n_procs = processes(Selection.everything(sc.n), groups)  # of the whole run, on every machine
     how = "external server" if discovery_server else discovery.choose(discovery_mode, n_procs)
     local_groups = [g for g in groups if set(g) <= sel.agents]
     if sum(map(len, local_groups)) != len(sel.agents):
         raise ValueError(f"--nodes: agents {sorted(sel.agents)} split a group of --agents-per-process "
                          f"{agents_per_process}; select whole groups")
-    here = (len(local_groups) + int(sel.world) + int(sc.leader is not None and sel.leader) + int(record and sel.recorder)
-            + len(extra_processes) + len(side_processes)
-            + (int(markers_process) + int(foxglove_port is not None) if sel.viewers else 0))
+    here = processes(sel, local_groups)
     if here > (cap := discovery.max_processes(how)):
         need = -(-len(sel.agents) // (cap - (here - len(local_groups))))
         raise ValueError(f"{here} ROS processes on this machine: one ROS domain holds at most {cap} here "

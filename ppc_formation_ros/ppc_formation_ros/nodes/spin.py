@@ -6,7 +6,7 @@ SIGINT and SIGTERM are ours, not rclpy's: they end the spin loop between callbac
 node then closes normally (the recorder its bag, the world its partial output).
 
 rclpy's teardown (removing the nodes from the executor, destroying them, shutting the context
-down) is bounded by TEARDOWN_LIMIT_S, because rclpy 7.1.6 can block in it forever. It was seen
+down) is bounded, phase by phase, because rclpy 7.1.6 can block in it forever. It was seen
 once in six full test suites: the world hung in Node.destroy_node at destroy_when_not_in_use,
 after it had written its output, until the launcher killed it 154 s later.
 - A blocked C call holds the GIL, so no Python thread could act. The guard is outside Python:
@@ -34,10 +34,12 @@ from rclpy.task import Future
 
 
 STOP_POLL_S = 0.1  # how soon a SIGINT or SIGTERM is acted on
-TEARDOWN_LIMIT_S = 10.0  # each of the two rclpy teardown phases, at most (then the stacks, and the end),
-TEARDOWN_PER_ENTITY_S = 0.2  # plus this per entity of the process's nodes: at n = 100 with a Discovery
-# Server, the world's ~215 took more than 10 s to destroy, and cutting that short left its readers
-# for the agents to wait out (30 s)
+# Each of the two rclpy teardown phases may take TEARDOWN_LIMIT_S plus TEARDOWN_PER_ENTITY_S per
+# entity of the process's nodes (then the stacks, and the end): at n = 100 with a Discovery
+# Server, the world's ~215 took more than 10 s to destroy, and cutting that short left its
+# readers for the agents to wait out (30 s).
+TEARDOWN_LIMIT_S = 10.0
+TEARDOWN_PER_ENTITY_S = 0.2
 
 
 class NodeFailed(RuntimeError):
@@ -144,11 +146,10 @@ def _entities(node) -> int:
 
 
 @contextmanager
-def bounded_teardown(ended_well: bool, limit_s: float | None = None):
+def bounded_teardown(ended_well: bool, limit_s: float):
     """Bound a phase of rclpy's teardown (module docstring): past `limit_s`, every thread's
     stack goes to stderr, then the process ends: by SIGALRM if `ended_well`, else with exit
     code 1. Neither needs the GIL, which a call blocked in rclpy holds."""
-    limit_s = TEARDOWN_LIMIT_S if limit_s is None else limit_s
     sys.stderr.flush()
     faulthandler.dump_traceback_later(limit_s, exit=not ended_well)
     if ended_well:
