@@ -27,6 +27,7 @@ setup(
             "player = ppc_formation_ros.nodes.player:entry_point",
             "markers = ppc_formation_ros.nodes.markers:main",
             "foxglove_bridge = ppc_formation_ros.nodes.foxglove_bridge:main",
+            "container = ppc_formation_ros.nodes.container:main",
             # the launcher and the keyboard teleop
             "run_formation = ppc_formation_ros.launcher.cli:entry_point",
             "teleop = ppc_formation_ros.teleop_keyboard:entry_point",

@@ -130,24 +130,41 @@ def ros(args) -> None:
         s_plain["whole_run_s"], "s")
     say(f"lockstep pentagon {pent.duration:g} s: whole run (start-up and end included), recorded",
         s_rec["whole_run_s"], "s")
+    one, _, s_one = lockstep(pent, single_process=True)
+    one_rec, one_exact, s_one_rec = lockstep(pent, record=True, single_process=True)
+    say("lockstep pentagon, every node in one process (--single-process): steps/s", one)
+    say("  its step / ping-pong round trip", (1e6 / one) / rtt["median_us"])
+    say("  speed-up over one process per node", one / plain)
+    say("  + recorder (in the same process): steps/s", one_rec)
+    say("  recording slow-down: steps/s without / with", one / one_rec)
+    say("  recorded bag: every topic's count exact", "yes" if one_exact else "NO")
+    say(f"  whole run {pent.duration:g} s, unrecorded / recorded", f"{s_one['whole_run_s']:.2f} / "
+        f"{s_one_rec['whole_run_s']:.2f}", "s")
     if not args.quick:
         paper = load_scenario(ROOT / "config" / "pentagon.yaml").with_overrides(method="sampled")
         _, _, s = lockstep(paper)
         say("paper's pentagon 20 s at 1 kHz, lockstep: real-time factor (goal >= 1.5)", s["real_time_factor"])
         say("paper's pentagon 20 s at 1 kHz, lockstep: whole run, unrecorded", s["whole_run_s"], "s")
+        _, _, s = lockstep(paper, single_process=True)
+        say("paper's pentagon 20 s at 1 kHz, lockstep, one process: real-time factor (goal >= 1.5)",
+            s["real_time_factor"])
+        say("paper's pentagon 20 s at 1 kHz, lockstep, one process: whole run, unrecorded", s["whole_run_s"], "s")
         realtime()
+        realtime(single_process=True)
     hosts(pent, plain)
     sizes = args.sizes
     with tempfile.TemporaryDirectory() as tmp:
         for n in sizes:
             sc = load_scenario(generated(n, Path(tmp))).with_overrides(duration=args.scale_duration)
-            for per in (1, 10):
-                if per > 1 and n <= 5:
+            for per in (1, 10, "all"):
+                if per == 10 and n <= 5:
                     continue
                 t0 = time.perf_counter()
-                label = f"lockstep n={n} 3D, {'one process per agent' if per == 1 else f'{per} agents per process'}"
+                layout = {1: "one process per agent", 10: "10 agents per process", "all": "every node in one process"}
+                label = f"lockstep n={n} 3D, {layout[per]}"
+                kw = dict(single_process=True) if per == "all" else dict(agents_per_process=per)
                 try:
-                    rate, _, _ = lockstep(sc, agents_per_process=per)
+                    rate, _, _ = lockstep(sc, **kw)
                 except RunFailed as err:  # reported, and the other sizes are still measured
                     FAILED.append(label)
                     say(f"{label}: steps/s (run {time.perf_counter() - t0:.0f} s)", "FAILED")
@@ -189,16 +206,19 @@ def hosts(pent, one_host_rate: float) -> None:
     say("lockstep over 3 hosts: lossless / 5 % loss steps/s", rates[0.0] / rates[5.0])
 
 
-def realtime() -> None:
+def realtime(single_process: bool = False) -> None:
     from ppc_formation_ros.launcher import run_formation
 
     sc = load_scenario(ROOT / "config" / "pentagon_realtime.yaml").with_overrides(method="sampled", duration=5.0)
+    how = ", one process" if single_process else ""
     with tempfile.TemporaryDirectory() as tmp:
-        res = run_formation(sc, "realtime", Path(tmp), plots=False, report=lambda m: None)
+        res = run_formation(sc, "realtime", Path(tmp), plots=False, report=lambda m: None,
+                            single_process=single_process)
         if res.exit_code != 0:
             raise SystemExit("the real-time run failed:\n" + "\n".join(res.messages[-5:]))
-        say("real time 100 Hz: measurement->command latency p50", res.summary["latency_p50_ms"], "ms")
-        say("real time 100 Hz: measurement->command latency p99 (goal <= 2)", res.summary["latency_p99_ms"], "ms")
+        say(f"real time 100 Hz{how}: measurement->command latency p50", res.summary["latency_p50_ms"], "ms")
+        say(f"real time 100 Hz{how}: measurement->command latency p99 (goal <= 2)", res.summary["latency_p99_ms"],
+            "ms")
 
 
 def _bag_check(bag: Path, sc) -> bool:

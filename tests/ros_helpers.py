@@ -15,12 +15,14 @@ from ppc_formation_ros.core.scenario import load_scenario
 from ppc_formation_ros.launcher import run_formation
 
 
-def _run(config: str, mode: str, overrides: tuple, out: str, agents_per_process: int = 1):
+def _run(config: str, mode: str, overrides: tuple, out: str, agents_per_process: int = 1,
+         single_process: bool = False):
     kw = dict(overrides)
     if "controller" in kw:
         kw["law"] = kw.pop("controller")
     sc = load_scenario(CONFIG / config).with_overrides(method="sampled", **kw)
-    res = run_formation(sc, mode, Path(out), plots=False, agents_per_process=agents_per_process)
+    res = run_formation(sc, mode, Path(out), plots=False, agents_per_process=agents_per_process,
+                        single_process=single_process)
     assert res.exit_code == 0, "\n".join(res.messages)
     assert not lingering_readers(Path(out)), lingering_readers(Path(out))
     z = np.load(Path(out) / "trajectory.npz")
@@ -48,23 +50,26 @@ _cached = functools.lru_cache(maxsize=None)(_run)
 def ros_run_again(tmp_root: Path, config: str, mode: str = "lockstep", **overrides):
     """`ros_run` without its cache: a new run each call (for a test retried after a real-time
     scheduling stall, which must not get the stalled run back)."""
-    return _run(config, mode, tuple(sorted(overrides.items())), str(ros_run_dir(tmp_root, config, mode, 1, **overrides)))
+    return _run(config, mode, tuple(sorted(overrides.items())), str(ros_run_dir(tmp_root, config, mode, 1, False, **overrides)))
 
 
-def ros_run(tmp_root: Path, config: str, mode: str = "lockstep", agents_per_process: int = 1, **overrides):
+def ros_run(tmp_root: Path, config: str, mode: str = "lockstep", agents_per_process: int = 1,
+            single_process: bool = False, **overrides):
     """Run (once per session for the same arguments) and return (scenario, summary, npz arrays).
     `agents_per_process` > 1 groups the agent nodes (still one node each, on their own topics):
-    the same trajectory (tests/test_scale.py checks it), about 1.3x faster at n = 5 here."""
+    the same trajectory (tests/test_scale.py checks it), about 1.3x faster at n = 5 here.
+    `single_process` runs every node in one process (tests/test_single_process.py)."""
     key = tuple(sorted(overrides.items()))
-    out = ros_run_dir(tmp_root, config, mode, agents_per_process, **overrides)
-    return _cached(config, mode, key, str(out), agents_per_process)
+    out = ros_run_dir(tmp_root, config, mode, agents_per_process, single_process, **overrides)
+    return _cached(config, mode, key, str(out), agents_per_process, single_process)
 
 
 def ros_run_dir(tmp_root: Path, config: str, mode: str = "lockstep", agents_per_process: int = 1,
-                **overrides) -> Path:
+                single_process: bool = False, **overrides) -> Path:
     """The run directory `ros_run` uses for these arguments."""
     key = tuple(sorted(overrides.items()))
-    return tmp_root / (f"{Path(config).stem}_{mode}_k{agents_per_process}_" + "_".join(f"{k}{v}" for k, v in key))
+    layout = "one" if single_process else f"k{agents_per_process}"
+    return tmp_root / (f"{Path(config).stem}_{mode}_{layout}_" + "_".join(f"{k}{v}" for k, v in key))
 
 
 def expected_counts(n: int, steps: int, rate_hz: float = 1000.0) -> dict:

@@ -16,7 +16,7 @@ from conftest import CONFIG, ROOT
 pytestmark = [pytest.mark.ros, pytest.mark.slow]
 
 NODES = ("agent", "world", "leader", "recorder")  # the processes of a recorded run (markers: in the recorder's)
-ENTRY_POINTS = NODES + ("markers", "player", "foxglove_bridge", "run_formation", "teleop")
+ENTRY_POINTS = NODES + ("markers", "player", "foxglove_bridge", "container", "run_formation", "teleop")
 
 
 def _clean_env() -> dict:

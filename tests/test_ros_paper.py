@@ -1,9 +1,12 @@
-"""The paper's claims through the real multi-process ROS system, for the full durations, with
-the sampled-data-aware law (issue: make the paper's guarantees hold in the sampled system).
+"""The paper's claims through the real ROS system, for the full durations, with the
+sampled-data-aware law (issue: make the paper's guarantees hold in the sampled system).
 
-The agents run grouped in one process (GROUPED agent nodes, each its own node and topics): the
-same trajectories as one process per agent (tests/test_scale.py), and 1.3x faster here, for
-130 s of simulated time at 1 kHz. One process per agent is what tests/test_ros_system.py runs."""
+130 s of simulated time at 1 kHz. The headline run (the pentagon at the paper's disturbance)
+runs its agents grouped in one process (GROUPED agent nodes, each its own node and topics,
+beside the world's process): the same trajectories as one process per agent
+(tests/test_scale.py). The others run every node in one process (`single_process`, the same
+nodes and topics, equal to the offline oracle in tests/test_single_process.py), 1.45x faster
+here than grouped. One process per agent is what tests/test_ros_system.py runs."""
 import numpy as np
 import pytest
 
@@ -21,8 +24,8 @@ def runs(tmp_path_factory):
 
 @pytest.mark.parametrize("scale", [1.0, 2.0, 4.0])
 def test_pentagon_ppc_20s_at_1khz_through_ros(runs, scale, pentagon):
-    sc, s, z = ros_run(runs, "pentagon.yaml", agents_per_process=GROUPED, disturbance_scale=scale, rate_hz=1000.0,
-                       duration=20.0)
+    layout = dict(agents_per_process=GROUPED) if scale == 1.0 else dict(single_process=True)
+    sc, s, z = ros_run(runs, "pentagon.yaml", disturbance_scale=scale, rate_hz=1000.0, duration=20.0, **layout)
     assert s["duration_s"] == 20.0 and s["steps"] == 20000
     assert np.all(np.isfinite(z["q"]))
     assert s["final_shape_error"] < 0.01
@@ -36,19 +39,19 @@ def test_pentagon_ppc_20s_at_1khz_through_ros(runs, scale, pentagon):
 
 @pytest.mark.parametrize("scale", [2.0, 4.0])
 def test_pentagon_robust_conventional_20s_through_ros_reaches_the_wrong_shape(runs, scale):
-    sc, s, z = ros_run(runs, "pentagon.yaml", agents_per_process=GROUPED, controller="robust_conventional",
+    sc, s, z = ros_run(runs, "pentagon.yaml", single_process=True, controller="robust_conventional",
                        disturbance_scale=scale, rate_hz=1000.0, duration=20.0)
     assert s["final_shape_error"] > 0.5
 
 
 def test_tetrahedron_full_run_through_ros(runs):
-    sc, s, z = ros_run(runs, "tetrahedron.yaml", agents_per_process=GROUPED, rate_hz=1000.0, frame_seed=5)
+    sc, s, z = ros_run(runs, "tetrahedron.yaml", single_process=True, rate_hz=1000.0, frame_seed=5)
     assert s["duration_s"] == 10.0 and np.all(np.isfinite(z["q"]))
     assert s["min_funnel_margin"] > 0
 
 
 def test_maneuver_full_run_through_ros(runs, maneuver):
-    sc, s, z = ros_run(runs, "maneuver.yaml", agents_per_process=GROUPED, rate_hz=1000.0, frame_seed=6)
+    sc, s, z = ros_run(runs, "maneuver.yaml", single_process=True, rate_hz=1000.0, frame_seed=6)
     assert s["duration_s"] == 20.0 and np.all(np.isfinite(z["q"]))
     c = z["q"].mean(axis=1)
     v_d = np.array([maneuver.v_d.value(t) for t in z["t"][:-1]])

@@ -55,6 +55,10 @@ def main(argv=None) -> int:
                         f"{discovery.LOCALHOST_MAX_PROCESSES} processes (default: %(default)s)")
     p.add_argument("--agents-per-process", type=int, default=1, metavar="K",
                    help="run K agent nodes in each process, for machines with fewer cores than robots (default: 1)")
+    p.add_argument("--single-process", action="store_true",
+                   help="run every node (world, agents, leader, recorder, markers) in one process and executor, "
+                        "as ROS 2 components in one container: the fastest simulation on few cores, but no robot "
+                        "runs or fails apart (docs/conventions.md \"Process layout\")")
     p.add_argument("--on-agent-exit", choices=EXIT_POLICIES, default="fail",
                    help="when an agent process exits: fail the run, let its robot stop, or restart it "
                         "(default: %(default)s; docs/reliability.md)")
@@ -98,7 +102,8 @@ def main(argv=None) -> int:
                             record=not args.no_record, foxglove_port=args.foxglove, discovery_mode=args.discovery,
                             agents_per_process=args.agents_per_process, on_agent_exit=args.on_agent_exit,
                             max_restarts=args.max_restarts, nodes=nodes, domain_id=args.domain_id,
-                            discovery_server=args.discovery_server, hosts=args.hosts, loss_pct=args.loss_pct)
+                            discovery_server=args.discovery_server, hosts=args.hosts, loss_pct=args.loss_pct,
+                            single_process=args.single_process)
     except (ValueError, HostsUnavailable) as err:
         return cli.bad_input(err)
     if res.summary and not args.hosts:  # with --hosts, host 0's launcher printed these lines

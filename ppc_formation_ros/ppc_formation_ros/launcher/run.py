@@ -2,6 +2,8 @@
 
 It starts the world, the leader (if the scenario has one), the agents (one process per robot,
 or `agents_per_process` agent nodes per process), a recorder if asked, and any extra processes,
+or, with `single_process`, all of these nodes but the extra processes in one process
+(nodes/container.py),
 each as `sys.executable` in its own session, on a unique ROS_DOMAIN_ID, with LOCALHOST
 discovery or, past what that holds, a Discovery Server of the run's own (discovery.py).
 
@@ -68,7 +70,8 @@ def run_formation(sc: Scenario, mode: str, out: Path, plots: bool = True, extra_
                   agents_per_process: int = 1, on_agent_exit: str = "fail", max_restarts: int = 3,
                   side_processes=(), foxglove_port: int | None = None, stale_periods: float = 3.0,
                   nodes: Selection | None = None, domain_id: int | None = None,
-                  discovery_server: str | None = None, hosts: int = 0, loss_pct: float = 0.0) -> RunResult:
+                  discovery_server: str | None = None, hosts: int = 0, loss_pct: float = 0.0,
+                  single_process: bool = False) -> RunResult:
     """Run the multi-process system. `extra_processes` are callables (env, logs) -> Proc started
     with the nodes: recorders or probes that subscribe to every world topic (/clock,
     /world/poses and every /agent_<i>/neighbors); the world holds back the first step until
@@ -84,9 +87,17 @@ def run_formation(sc: Scenario, mode: str, out: Path, plots: bool = True, extra_
     'subnet' or through `discovery_server` (HOST:PORT); without the world, it runs until its
     agents have answered the last step. `hosts` = K runs the system over K emulated hosts
     (network namespaces, hosts.py), each a partial launch, with `loss_pct` % of the UDP packets
-    leaving each host dropped."""
+    leaving each host dropped.
+
+    `single_process` runs the world, the agents, the leader, the recorder and the markers as
+    nodes of one process and one executor (nodes/container.py): the same nodes and topics, with
+    no process boundary in a step. It takes no partial launch, no hosts, no grouping and no
+    exit policy but 'fail', since no robot's process can fail apart from the others."""
     if mode == "lockstep":
         sc.channel.whole_steps(sc.rate_hz)  # lockstep delays by whole steps: ScenarioError (exit 2) if not
+    if single_process and (hosts or nodes is not None or agents_per_process != 1 or on_agent_exit != "fail"):
+        raise ValueError("--single-process runs every node in one process: it takes no --hosts, --nodes, "
+                         "--agents-per-process or --on-agent-exit other than fail")
     if hosts:
         from .multi_host import run_on_hosts
 
@@ -102,7 +113,7 @@ def run_formation(sc: Scenario, mode: str, out: Path, plots: bool = True, extra_
         raise ValueError("a partial launch (--nodes) needs --domain-id, the same on every machine of the run")
     markers = record or foxglove_port is not None
     # a recorded run's markers node rides in the recorder's process (nodes/recorder.py main)
-    markers_process = markers and not record
+    markers_process = markers and not record and not single_process
     if on_agent_exit not in EXIT_POLICIES:
         raise ValueError(f"on_agent_exit: must be one of {list(EXIT_POLICIES)}, got {on_agent_exit!r}")
     if agents_per_process < 1 or max_restarts < 0:
@@ -124,14 +135,16 @@ def run_formation(sc: Scenario, mode: str, out: Path, plots: bool = True, extra_
 
     def processes(part: Selection, agent_processes: list) -> int:
         """The ROS processes that `part` of the run starts (probes go with every part)."""
+        if single_process:
+            return 1 + len(extra_processes) + len(side_processes) + int(foxglove_port is not None)
         return (len(agent_processes) + int(part.world) + int(sc.leader is not None and part.leader)
                 + int(record and part.recorder) + len(extra_processes) + len(side_processes)
                 + (int(markers_process) + int(foxglove_port is not None) if part.viewers else 0))
 
     n_procs = processes(Selection.everything(sc.n), groups)  # of the whole run, on every machine
     how = "external server" if discovery_server else discovery.choose(discovery_mode, n_procs)
-    local_groups = [g for g in groups if set(g) <= sel.agents]
-    if sum(map(len, local_groups)) != len(sel.agents):
+    local_groups = [] if single_process else [g for g in groups if set(g) <= sel.agents]
+    if not single_process and sum(map(len, local_groups)) != len(sel.agents):
         raise ValueError(f"--nodes: agents {sorted(sel.agents)} split a group of --agents-per-process "
                          f"{agents_per_process}; select whole groups")
     here = processes(sel, local_groups)
@@ -176,7 +189,7 @@ def run_formation(sc: Scenario, mode: str, out: Path, plots: bool = True, extra_
                     procs.append(start_process(f"agents_{group[0]}-{group[-1]}", "ppc_formation_ros.nodes.agent",
                                                common, agent_env, logs, agents=group,
                                                extra_args=["--agents", ",".join(map(str, group))]))
-            if sc.leader is not None and sel.leader:
+            if sc.leader is not None and sel.leader and not single_process:
                 procs.append(start_process("leader", "ppc_formation_ros.nodes.leader", common, agent_env, logs))
             for factory in (*extra_processes, *side_processes):
                 procs.append(factory(tool_env, logs))
@@ -184,16 +197,22 @@ def run_formation(sc: Scenario, mode: str, out: Path, plots: bool = True, extra_
                        if sel.viewers else [])
             procs += viewers
             recorder = world = None
-            if record and sel.recorder:
+            if single_process:
+                world = start_process("container", "ppc_formation_ros.nodes.container", common, tool_env, logs,
+                                      stdout=sys.stdout, extra_args=container_args(sc, record, markers))
+                procs.append(world)
+            if record and sel.recorder and not single_process:
                 recorder = start_process("recorder", "ppc_formation_ros.nodes.recorder", common, tool_env, logs,
                                          extra_args=["--markers"] if markers else [])
                 procs.append(recorder)
-            if sel.world:
+            if sel.world and not single_process:
                 world = start_process("world", "ppc_formation_ros.nodes.world", common, tool_env, logs,
                                       stdout=sys.stdout)
                 procs.append(world)
             here = "" if sel.is_everything(sc.n) else f" (--nodes {sel.text()} of the run)"
-            say(f"started {len(procs)} processes ({len(local_groups)} for {len(sel.agents)} of {sc.n} agents){here} "
+            layout = ("all nodes in one" if single_process
+                      else f"{len(local_groups)} for {len(sel.agents)} of {sc.n} agents")
+            say(f"started {len(procs)} processes ({layout}){here} "
                 f"on ROS_DOMAIN_ID {domain} ({mode}, {sc.rate_hz:g} Hz, {sc.duration:g} s, discovery {how}); "
                 f"logs in {logs}")
             limit = timeout_s if timeout_s is not None else (start_timeout(n_procs) + 60.0
@@ -242,7 +261,7 @@ def run_formation(sc: Scenario, mode: str, out: Path, plots: bool = True, extra_
                     break
                 time.sleep(POLL_S)
             if world is not None and world.returncode is not None and not world.exited_well:  # reported now
-                say(f"world failed with exit code {world.returncode}:\n{tail(world.log)}{stuck_agents(world, procs)}")
+                say(f"{world.name} failed with exit code {world.returncode}:\n{tail(world.log)}{stuck_agents(world, procs)}")
                 result.exit_code = 1
             if recorder is not None and (world is None or world.exited_well):
                 wait_for_exit([recorder], 60.0, POLL_S)  # the recorder drains its queues and stops by itself
@@ -289,6 +308,12 @@ def run_formation(sc: Scenario, mode: str, out: Path, plots: bool = True, extra_
         say("the world finished without writing its output")
         result.exit_code = 1
     return result
+
+
+def container_args(sc: Scenario, record: bool, markers: bool) -> list[str]:
+    """nodes/container.py's arguments for every node of the run."""
+    return (["--agents", ",".join(map(str, range(1, sc.n + 1)))] + (["--leader"] if sc.leader is not None else [])
+            + (["--recorder"] if record else []) + (["--markers"] if markers else []))
 
 
 def report_summary(s: dict, sc: Scenario, say) -> None:

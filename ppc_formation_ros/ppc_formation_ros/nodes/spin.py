@@ -61,7 +61,8 @@ def run_nodes(factories, args=None, companions=()) -> int:
     every node's `done` completes with 0, or any with an error, or the process is interrupted.
     Returns 0, or the code of the first node that failed. `companions` are factories of nodes
     that share the process but not the decision to end it (the markers node beside the
-    recorder): they run until the others are done, and close with them."""
+    recorder, the agents beside the world in nodes/container.py): they run until the others are
+    done, and close with them; one that fails ends the process with its code."""
     faulthandler.register(signal.SIGUSR1, all_threads=True)  # `kill -USR1` dumps every stack to stderr
     # SIGINT and SIGTERM only ask the spin loop to stop: rclpy's own handlers shut the context
     # down under a running callback (its next publish raises "context is invalid") and raise
@@ -89,7 +90,7 @@ def run_nodes(factories, args=None, companions=()) -> int:
         executor = EventsExecutor()
         for node in nodes:
             executor.add_node(node)
-        done = deciding[0].done if len(deciding) == 1 else _all_or_failure([n.done for n in deciding])
+        done = _all_or_failure([n.done for n in deciding], [n.done for n in nodes[len(deciding):]])
         # rclpy 7.1.6's EventsExecutor.spin_until_future_complete(f) with no timeout never
         # returns and never runs a callback (measured); with a timeout it works.
         while not done.done() and not stop.done():
@@ -175,9 +176,9 @@ def take_queued(subscription) -> list:
     return out
 
 
-def _all_or_failure(futures) -> Future:
+def _all_or_failure(futures, watched=()) -> Future:
     """A Future done with 0 once every one of `futures` is done with 0, or with the first
-    non-zero result."""
+    non-zero result of those or of `watched` (whose 0 does not count)."""
     out = Future()
 
     def check(g):
@@ -188,6 +189,6 @@ def _all_or_failure(futures) -> Future:
         elif all(f.done() for f in futures):
             out.set_result(0)
 
-    for f in futures:
+    for f in (*futures, *watched):
         f.add_done_callback(check)
     return out

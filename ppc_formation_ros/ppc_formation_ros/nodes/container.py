@@ -1,0 +1,76 @@
+"""Every node of a run in one process and one executor: `run_formation --single-process`, the
+way ROS 2 composes component nodes into one container process.
+
+The nodes are the same classes, each in its own namespace with its own parameters and topics:
+the world, the agents (`--agents 1,2,...`), the leader (`--leader`), the recorder (`--recorder`)
+and the markers (`--markers`). Only the process is shared, so a lockstep step crosses no process
+boundary: Fast DDS delivers between the writers and readers of one participant without a
+transport, and no other process is woken. What a robot of its own would see is unchanged; what
+a one-process run cannot show is a robot's process failing apart from the others, so the
+launcher takes only `--on-agent-exit fail` with it (docs/conventions.md "Process layout").
+
+The process ends once the world is done, and the recorder if there is one (it holds the last
+message of every topic then: nodes/recorder.py); it fails as soon as any of its nodes fails.
+The agents, the leader and the markers do not decide the end: an agent's own end waits for the
+readers of its writers to leave (nodes/agent.py), and here the world's readers leave only with
+the process.
+"""
+from __future__ import annotations
+
+import sys
+
+from .spin import run_nodes
+
+USAGE = "usage: container [--agents 1,2,...] [--leader] [--recorder] [--markers] --ros-args ..."
+
+
+def parse(plain: list[str]) -> dict:
+    """The nodes asked for (`plain`: the arguments without the ROS ones, program name first).
+    ValueError for anything else."""
+    out = dict(agents=[], leader=False, recorder=False, markers=False)
+    it = iter(plain[1:])
+    for arg in it:
+        if arg == "--agents":
+            text = next(it, "")
+            try:
+                out["agents"] = [int(x) for x in text.split(",")]
+            except ValueError:
+                raise ValueError(f"--agents needs a comma-separated list of agent ids, e.g. 1,2,3; got {text!r}") from None
+        elif arg in ("--leader", "--recorder", "--markers"):
+            out[arg[2:]] = True
+        else:
+            raise ValueError(f"unknown argument {arg!r}")
+    return out
+
+
+def main(args=None):
+    from rclpy.utilities import remove_ros_args
+
+    argv = sys.argv if args is None else args
+    try:
+        asked = parse(remove_ros_args(argv))
+    except ValueError as err:
+        print(f"error: {err}\n{USAGE}", file=sys.stderr)
+        sys.exit(2)
+    from .agent import AgentNode
+    from .world import WorldNode
+
+    deciding = [WorldNode]
+    companions = [lambda i=i: AgentNode(namespace=f"/agent_{i}") for i in asked["agents"]]
+    if asked["recorder"]:
+        from .recorder import RecorderNode
+
+        deciding.append(RecorderNode)
+    if asked["leader"]:
+        from .leader import LeaderNode
+
+        companions.append(LeaderNode)
+    if asked["markers"]:
+        from .markers import MarkersNode
+
+        companions.append(MarkersNode)
+    sys.exit(run_nodes(deciding, argv, companions=companions))
+
+
+if __name__ == "__main__":
+    main()
