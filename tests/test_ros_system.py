@@ -40,12 +40,14 @@ def test_lockstep_pentagon_matches_the_offline_sampled_oracle(runs, pentagon, la
         np.testing.assert_allclose(z[key], getattr(offline, key), atol=1e-9)
 
 
-@pytest.mark.parametrize("config,duration", [("pentagon.yaml", 2.0), ("tetrahedron.yaml", 2.0)])
-def test_world_trajectories_do_not_depend_on_the_agents_frames(runs, config, duration):
-    """The decentralized law is invariant to every agent's frame rotation (paper Remark 6)."""
-    ref = ros_run(runs, config, duration=duration)[2]["q"]
+@pytest.mark.parametrize("config,overrides", [("pentagon.yaml", dict(duration=2.0, rate_hz=1000.0)),
+                                              ("tetrahedron.yaml", dict(duration=2.0))])
+def test_world_trajectories_do_not_depend_on_the_agents_frames(runs, config, overrides):
+    """The decentralized law is invariant to every agent's frame rotation (paper Remark 6). The
+    pentagon's unrotated run is the oracle test's (the same arguments: one run)."""
+    ref = ros_run(runs, config, **overrides)[2]["q"]
     for seed in (1, 2):
-        q = ros_run(runs, config, duration=duration, frame_seed=seed)[2]["q"]
+        q = ros_run(runs, config, frame_seed=seed, **overrides)[2]["q"]
         err = np.max(np.abs(q - ref))
         assert err <= 1e-9, f"seed {seed}: world trajectories differ by {err:.3g}"
 
