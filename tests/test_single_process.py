@@ -1,7 +1,10 @@
 """`run_formation --single-process`: every node of a run in one process (nodes/container.py).
 The same nodes and topics as one process per robot, so the same trajectory, and a complete bag."""
+import json
+import signal
 import subprocess
 import sys
+import time
 
 import numpy as np
 import pytest
@@ -14,6 +17,7 @@ from ppc_formation_ros.launcher import run_formation
 from ppc_formation_ros.nodes import container
 from ppc_formation_ros.nodes.spin import _all_or_failure
 from ros_helpers import bag_counts, expected_counts
+import yaml
 
 
 @pytest.mark.ros
@@ -34,6 +38,31 @@ def test_one_process_run_with_a_leader_equals_the_oracle_and_records_every_messa
     want = expected_counts(sc.n, sc.steps) | {f"/agent_{sc.leader}/feedforward": sc.steps + 1}
     assert {t: got[t] for t in want} == want
     assert got["/formation/markers"] >= 20  # 20 a second of sim time: the markers node ran too
+
+
+@pytest.mark.ros
+def test_ctrl_c_stops_a_busy_one_process_run_and_keeps_its_bag_and_partial_run(tmp_path):
+    """A lockstep executor that always has work never reached its spin timeout: SIGINT went
+    unheard and the launcher had to SIGKILL the process, with no summary and an unfinished
+    bag."""
+    out = tmp_path / "run"
+    p = subprocess.Popen([sys.executable, str(ROOT / "scripts" / "run_formation.py"), str(CONFIG / "pentagon.yaml"),
+                          "--duration", "60", "--out", str(out), "--no-plots", "--single-process"],
+                         stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    deadline = time.monotonic() + 90
+    while time.monotonic() < deadline:
+        if "[world] t =" in p.stdout.readline():
+            break
+    p.send_signal(signal.SIGINT)
+    text, _ = p.communicate(timeout=90)
+    assert p.returncode == 130, text
+    assert "had to send" not in text, text
+    s = json.loads((out / "summary.json").read_text())
+    assert s["complete"] is False and s["steps"] > 100
+    meta = yaml.safe_load((out / "bag" / "metadata.yaml").read_text())["rosbag2_bagfile_information"]
+    in_meta = {t["topic_metadata"]["name"]: t["message_count"] for t in meta["topics_with_message_count"]}
+    assert dict(bag_counts(out / "bag")) == {t: c for t, c in in_meta.items() if c}
+    assert abs(in_meta["/world/poses"] - (s["steps"] + 1)) <= 1
 
 
 @pytest.mark.parametrize("extra,word", [(["--on-agent-exit", "restart"], "--on-agent-exit"),

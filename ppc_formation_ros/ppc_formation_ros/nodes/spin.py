@@ -92,9 +92,13 @@ def run_nodes(factories, args=None, companions=()) -> int:
             executor.add_node(node)
         done = _all_or_failure([n.done for n in deciding], [n.done for n in nodes[len(deciding):]])
         # rclpy 7.1.6's EventsExecutor.spin_until_future_complete(f) with no timeout never
-        # returns and never runs a callback (measured); with a timeout it works.
+        # returns and never runs a callback (measured); with a timeout it works, but only once
+        # it is idle: an executor that always has work (every node of a lockstep run in one
+        # process, nodes/container.py) never reached its timeout, and SIGINT went unheard until
+        # SIGKILL. A future's completion stops it at once, so it waits on `done` or `stop`.
+        until = _first_of(done, stop)
         while not done.done() and not stop.done():
-            executor.spin_until_future_complete(done, timeout_sec=STOP_POLL_S)
+            executor.spin_until_future_complete(until, timeout_sec=STOP_POLL_S)
         if not done.done():
             ended_well = True
             return code  # stopped by a signal (the finally below closes every node)
@@ -173,6 +177,14 @@ def take_queued(subscription) -> list:
     with subscription.handle:
         while (info := subscription.handle.take_message(subscription.msg_type, subscription.raw)) is not None:
             out.append(info[0])
+    return out
+
+
+def _first_of(*futures) -> Future:
+    """A Future done (with None) as soon as any of `futures` is."""
+    out = Future()
+    for f in futures:
+        f.add_done_callback(lambda _f: out.done() or out.set_result(None))
     return out
 
 
