@@ -60,6 +60,11 @@ class Rogue(Node):
             return
         if self._round >= 5:  # five of each, then listen
             return
+        # a side process the world does not wait for: its writers may match after sim t = 1 s
+        # (seen once: agent 1 had heard none of them), and what a volatile writer sends before
+        # that reaches no one
+        if self.meas.get_subscription_count() < 1 or self.cmd.get_subscription_count() < 1:
+            return
         self._round += 1
         frame = f"agent_{self.target}"
         stamp = convert.ns_to_stamp(self.now_ns)
