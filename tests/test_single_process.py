@@ -8,6 +8,7 @@ import time
 
 import numpy as np
 import pytest
+import yaml
 from rclpy.task import Future
 
 from conftest import CONFIG, ROOT
@@ -17,7 +18,6 @@ from ppc_formation_ros.launcher import run_formation
 from ppc_formation_ros.nodes import container
 from ppc_formation_ros.nodes.spin import _all_or_failure
 from ros_helpers import bag_counts, expected_counts
-import yaml
 
 
 @pytest.mark.ros
