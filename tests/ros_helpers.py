@@ -4,13 +4,16 @@ from __future__ import annotations
 import collections
 import functools
 import re
+import signal
+import subprocess
+import sys
 import threading
 import time
 from pathlib import Path
 
 import numpy as np
 
-from conftest import CONFIG
+from conftest import CONFIG, ROOT
 from ppc_formation_ros.core.scenario import load_scenario
 from ppc_formation_ros.launcher import run_formation
 
@@ -137,3 +140,18 @@ def run_processes(out: Path) -> dict:
         if key in cmd:
             found[int(pid.name)] = cmd
     return found
+
+
+def interrupted_run(out: Path, *args) -> tuple[int, str]:
+    """The CLI's 60 s recorded pentagon with `args`, sent SIGINT (Ctrl-C) at its first progress
+    line: (exit code, everything it printed)."""
+    p = subprocess.Popen([sys.executable, str(ROOT / "scripts" / "run_formation.py"), str(CONFIG / "pentagon.yaml"),
+                          "--duration", "60", "--out", str(out), "--no-plots", *args],
+                         stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    deadline = time.monotonic() + 90
+    while time.monotonic() < deadline:
+        if "[world] t =" in p.stdout.readline():
+            break
+    p.send_signal(signal.SIGINT)
+    text, _ = p.communicate(timeout=90)
+    return p.returncode, text

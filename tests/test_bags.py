@@ -14,7 +14,7 @@ import yaml
 
 from conftest import CONFIG, ROOT
 from ppc_formation_ros.core.metrics import SUMMARY_KEYS
-from ros_helpers import bag_counts, expected_counts
+from ros_helpers import bag_counts, expected_counts, interrupted_run
 
 pytestmark = pytest.mark.ros
 
@@ -143,16 +143,8 @@ def _payloads(bag, topic_names):
 
 def test_sigint_to_the_launcher_leaves_a_complete_bag(tmp_path):
     out = tmp_path / "run"
-    p = subprocess.Popen([sys.executable, str(ROOT / "scripts" / "run_formation.py"), str(CONFIG / "pentagon.yaml"),
-                          "--duration", "60", "--out", str(out), "--no-plots"],
-                         stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
-    deadline = time.monotonic() + 90
-    while time.monotonic() < deadline:
-        if "[world] t =" in p.stdout.readline():
-            break
-    p.send_signal(signal.SIGINT)
-    text, _ = p.communicate(timeout=90)
-    assert p.returncode == 130, text
+    code, text = interrupted_run(out)
+    assert code == 130, text
     meta = yaml.safe_load((out / "bag" / "metadata.yaml").read_text())["rosbag2_bagfile_information"]
     in_meta = {t["topic_metadata"]["name"]: t["message_count"] for t in meta["topics_with_message_count"]}
     counts = bag_counts(out / "bag")

@@ -1,10 +1,8 @@
 """`run_formation --single-process`: every node of a run in one process (nodes/container.py).
 The same nodes and topics as one process per robot, so the same trajectory, and a complete bag."""
 import json
-import signal
 import subprocess
 import sys
-import time
 
 import numpy as np
 import pytest
@@ -17,7 +15,7 @@ from ppc_formation_ros.core.simulate import simulate
 from ppc_formation_ros.launcher import run_formation
 from ppc_formation_ros.nodes import container
 from ppc_formation_ros.nodes.spin import _all_or_failure
-from ros_helpers import bag_counts, expected_counts
+from ros_helpers import bag_counts, expected_counts, interrupted_run
 
 
 @pytest.mark.ros
@@ -46,16 +44,8 @@ def test_ctrl_c_stops_a_busy_one_process_run_and_keeps_its_bag_and_partial_run(t
     unheard and the launcher had to SIGKILL the process, with no summary and an unfinished
     bag."""
     out = tmp_path / "run"
-    p = subprocess.Popen([sys.executable, str(ROOT / "scripts" / "run_formation.py"), str(CONFIG / "pentagon.yaml"),
-                          "--duration", "60", "--out", str(out), "--no-plots", "--single-process"],
-                         stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
-    deadline = time.monotonic() + 90
-    while time.monotonic() < deadline:
-        if "[world] t =" in p.stdout.readline():
-            break
-    p.send_signal(signal.SIGINT)
-    text, _ = p.communicate(timeout=90)
-    assert p.returncode == 130, text
+    code, text = interrupted_run(out, "--single-process")
+    assert code == 130, text
     assert "had to send" not in text, text
     s = json.loads((out / "summary.json").read_text())
     assert s["complete"] is False and s["steps"] > 100
