@@ -23,6 +23,7 @@ from __future__ import annotations
 import faulthandler
 import signal
 import sys
+import time
 from contextlib import contextmanager
 
 import rclpy
@@ -34,6 +35,10 @@ from rclpy.task import Future
 
 
 STOP_POLL_S = 0.1  # how soon a SIGINT or SIGTERM is acted on
+# after a SIGINT or SIGTERM, the callbacks of what already arrived still run for this long before
+# the nodes close: every process of a run is stopped at once, and a recorder that closed its bag
+# at once lost the commands an agent had just sent (2 of one agent, once)
+STOP_GRACE_S = 0.1
 # Each of the two rclpy teardown phases may take TEARDOWN_LIMIT_S plus TEARDOWN_PER_ENTITY_S per
 # entity of the process's nodes (then the stacks, and the end): at n = 100 with a Discovery
 # Server, the world's ~215 took more than 10 s to destroy, and cutting that short left its
@@ -101,6 +106,9 @@ def run_nodes(factories, args=None, companions=()) -> int:
             executor.spin_until_future_complete(until, timeout_sec=STOP_POLL_S)
         if not done.done():
             ended_well = True
+            end = time.monotonic() + STOP_GRACE_S
+            while not done.done() and (left := end - time.monotonic()) > 0:
+                executor.spin_once(timeout_sec=min(left, 0.01))  # one callback, or a wait of 10 ms
             return code  # stopped by a signal (the finally below closes every node)
         code = done.result()
         for node in nodes:
