@@ -196,19 +196,20 @@ def run_formation(sc: Scenario, mode: str, out: Path, plots: bool = True, extra_
             viewers = (start_viewers(start_process, common, tool_env, logs, markers_process, foxglove_port)
                        if sel.viewers else [])
             procs += viewers
-            recorder = world = None
+            recorder = world = None  # `world`: the process whose end is the run's (the container's, in one)
             if single_process:
                 world = start_process("container", "ppc_formation_ros.nodes.container", common, tool_env, logs,
                                       stdout=sys.stdout, extra_args=container_args(sc, record, markers))
                 procs.append(world)
-            if record and sel.recorder and not single_process:
-                recorder = start_process("recorder", "ppc_formation_ros.nodes.recorder", common, tool_env, logs,
-                                         extra_args=["--markers"] if markers else [])
-                procs.append(recorder)
-            if sel.world and not single_process:
-                world = start_process("world", "ppc_formation_ros.nodes.world", common, tool_env, logs,
-                                      stdout=sys.stdout)
-                procs.append(world)
+            else:
+                if record and sel.recorder:
+                    recorder = start_process("recorder", "ppc_formation_ros.nodes.recorder", common, tool_env, logs,
+                                             extra_args=["--markers"] if markers else [])
+                    procs.append(recorder)
+                if sel.world:
+                    world = start_process("world", "ppc_formation_ros.nodes.world", common, tool_env, logs,
+                                          stdout=sys.stdout)
+                    procs.append(world)
             here = "" if sel.is_everything(sc.n) else f" (--nodes {sel.text()} of the run)"
             layout = ("all nodes in one" if single_process
                       else f"{len(local_groups)} for {len(sel.agents)} of {sc.n} agents")

@@ -469,6 +469,21 @@ class AgentNode(PPCNode):
             self.diag_pub.publish(arr)
 
 
+def parse_agent_ids(text: str) -> list[int]:
+    """The value of `--agents` (here and in nodes/container.py): ValueError unless it is a
+    comma-separated list of agent ids."""
+    try:
+        return [int(x) for x in text.split(",")]
+    except ValueError:
+        raise ValueError(f"--agents needs a comma-separated list of agent ids, e.g. --agents 1,2,3; "
+                         f"got {text!r}") from None
+
+
+def agent_factories(ids) -> list:
+    """One AgentNode factory per agent id, each node in its own namespace /agent_<i>."""
+    return [lambda i=i: AgentNode(namespace=topics.agent_namespace(i)) for i in ids]
+
+
 def main(args=None):
     """One agent (namespace given by `-r __ns:=/agent_<i>`), or, with `--agents 1,2,3`, several
     agent nodes in this one process and executor, each in its own namespace /agent_<i> with
@@ -479,14 +494,15 @@ def main(args=None):
     plain = remove_ros_args(argv)
     ids = []
     if "--agents" in plain:
+        at = plain.index("--agents") + 1
         try:
-            ids = [int(x) for x in plain[plain.index("--agents") + 1].split(",")]
-        except (IndexError, ValueError):
-            print("error: --agents needs a comma-separated list of agent ids, e.g. --agents 1,2,3", file=sys.stderr)
+            ids = parse_agent_ids(plain[at] if at < len(plain) else "")
+        except ValueError as err:
+            print(f"error: {err}", file=sys.stderr)
             sys.exit(2)
     if not ids:
         sys.exit(run_nodes([AgentNode], argv))
-    sys.exit(run_nodes([lambda i=i: AgentNode(namespace=f"/agent_{i}") for i in ids], argv))
+    sys.exit(run_nodes(agent_factories(ids), argv))
 
 
 if __name__ == "__main__":

@@ -27,15 +27,13 @@ USAGE = "usage: container [--agents 1,2,...] [--leader] [--recorder] [--markers]
 def parse(plain: list[str]) -> dict:
     """The nodes asked for (`plain`: the arguments without the ROS ones, program name first).
     ValueError for anything else."""
+    from .agent import parse_agent_ids
+
     out = dict(agents=[], leader=False, recorder=False, markers=False)
     it = iter(plain[1:])
     for arg in it:
         if arg == "--agents":
-            text = next(it, "")
-            try:
-                out["agents"] = [int(x) for x in text.split(",")]
-            except ValueError:
-                raise ValueError(f"--agents needs a comma-separated list of agent ids, e.g. 1,2,3; got {text!r}") from None
+            out["agents"] = parse_agent_ids(next(it, ""))
         elif arg in ("--leader", "--recorder", "--markers"):
             out[arg[2:]] = True
         else:
@@ -52,11 +50,11 @@ def main(args=None):
     except ValueError as err:
         print(f"error: {err}\n{USAGE}", file=sys.stderr)
         sys.exit(2)
-    from .agent import AgentNode
+    from .agent import agent_factories
     from .world import WorldNode
 
     deciding = [WorldNode]
-    companions = [lambda i=i: AgentNode(namespace=f"/agent_{i}") for i in asked["agents"]]
+    companions = agent_factories(asked["agents"])
     if asked["recorder"]:
         from .recorder import RecorderNode
 
