@@ -4,8 +4,9 @@
 Offline: the continuous pentagon, the sampled method at n = 5, 100 and 1000, and the agent's
 command for 4 neighbours. With ROS (default): the 2-process ping-pong, the lockstep pentagon
 without and with recording (its bag's counts checked exactly), the step in round trips, the
-paper's pentagon 20 s at 1 kHz, real time at 100 Hz, and lockstep at n = 5, 20, 50 and 100
-(3D, generated) with one process per agent and grouped. As root with `ip` and `nft`: the
+paper's pentagon 20 s at 1 kHz, real time at 100 Hz (SCHED_FIFO 50, its default where allowed,
+and normal scheduling), the lockstep pentagon with its control loop under SCHED_FIFO, and
+lockstep at n = 5, 20, 50 and 100 (3D, generated) with one process per agent and grouped. As root with `ip` and `nft`: the
 lockstep pentagon over 3 emulated hosts, lossless and at 5 % loss, and the ping-pong across two
 namespaces (issue 11).
 
@@ -19,7 +20,7 @@ from pathlib import Path
 
 import numpy as np
 
-from ppc_formation_ros import cli
+from ppc_formation_ros import cli, scheduling
 from ppc_formation_ros.core.scenario import load_scenario, random_formation_scenario
 from ppc_formation_ros.core.simulate import simulate
 
@@ -140,6 +141,19 @@ def ros(args) -> None:
     say("  recorded bag: every topic's count exact", "yes" if one_exact else "NO")
     say(f"  whole run {pent.duration:g} s, unrecorded / recorded", f"{s_one['whole_run_s']:.2f} / "
         f"{s_one_rec['whole_run_s']:.2f}", "s")
+    rt_refused = scheduling.refusal(scheduling.DEFAULT_PRIORITY)
+    if rt_refused:
+        say("lockstep pentagon under SCHED_FIFO", f"skipped: {rt_refused}")
+    else:
+        p = scheduling.DEFAULT_PRIORITY
+        fifo, _, _ = lockstep(pent, rt_priority=p)
+        fifo_rec, fifo_exact, _ = lockstep(pent, record=True, rt_priority=p)
+        say(f"lockstep pentagon, control loop under SCHED_FIFO {p} (--rt-priority {p}): steps/s", fifo)
+        say("  its step / ping-pong round trip (the ping-pong at normal priority)", (1e6 / fifo) / rtt["median_us"])
+        say("  speed-up over normal scheduling", fifo / plain)
+        say("  + recorder (normal priority): steps/s", fifo_rec)
+        say("  recording slow-down: steps/s without / with", fifo / fifo_rec)
+        say("  recorded bag: every topic's count exact", "yes" if fifo_exact else "NO")
     if not args.quick:
         paper = load_scenario(ROOT / "config" / "pentagon.yaml").with_overrides(method="sampled")
         _, _, s = lockstep(paper)
@@ -150,6 +164,7 @@ def ros(args) -> None:
             s["real_time_factor"])
         say("paper's pentagon 20 s at 1 kHz, lockstep, one process: whole run, unrecorded", s["whole_run_s"], "s")
         realtime()
+        realtime(rt_priority=0)
         realtime(single_process=True)
     hosts(pent, plain)
     sizes = args.sizes
@@ -206,16 +221,18 @@ def hosts(pent, one_host_rate: float) -> None:
     say("lockstep over 3 hosts: lossless / 5 % loss steps/s", rates[0.0] / rates[5.0])
 
 
-def realtime(single_process: bool = False) -> None:
+def realtime(single_process: bool = False, rt_priority: int | None = None) -> None:
+    """Real time at 100 Hz: by default (SCHED_FIFO 50 where allowed), or at `rt_priority`."""
     from ppc_formation_ros.launcher import run_formation
 
     sc = load_scenario(ROOT / "config" / "pentagon_realtime.yaml").with_overrides(method="sampled", duration=5.0)
-    how = ", one process" if single_process else ""
     with tempfile.TemporaryDirectory() as tmp:
         res = run_formation(sc, "realtime", Path(tmp), plots=False, report=lambda m: None,
-                            single_process=single_process)
+                            single_process=single_process, rt_priority=rt_priority)
         if res.exit_code != 0:
             raise SystemExit("the real-time run failed:\n" + "\n".join(res.messages[-5:]))
+        fifo = res.summary["rt_priority"]
+        how = (", one process" if single_process else "") + (f", SCHED_FIFO {fifo}" if fifo else ", normal scheduling")
         say(f"real time 100 Hz{how}: measurement->command latency p50", res.summary["latency_p50_ms"], "ms")
         say(f"real time 100 Hz{how}: measurement->command latency p99 (goal <= 2)", res.summary["latency_p99_ms"],
             "ms")

@@ -59,6 +59,10 @@ def main(argv=None) -> int:
                    help="run every node (world, agents, leader, recorder, markers) in one process and executor, "
                         "as ROS 2 components in one container: the fastest simulation on few cores, but no robot "
                         "runs or fails apart (docs/conventions.md \"Process layout\")")
+    p.add_argument("--rt-priority", type=int, metavar="P",
+                   help="SCHED_FIFO priority 1..99 of the control loop's processes (the world, the agents, the "
+                        "leader), or 0 for normal scheduling (default: 50 in real time where this machine allows "
+                        "it, else normal; normal in lockstep; docs/conventions.md \"Scheduling\")")
     p.add_argument("--on-agent-exit", choices=EXIT_POLICIES, default="fail",
                    help="when an agent process exits: fail the run, let its robot stop, or restart it "
                         "(default: %(default)s; docs/reliability.md)")
@@ -103,7 +107,7 @@ def main(argv=None) -> int:
                             agents_per_process=args.agents_per_process, on_agent_exit=args.on_agent_exit,
                             max_restarts=args.max_restarts, nodes=nodes, domain_id=args.domain_id,
                             discovery_server=args.discovery_server, hosts=args.hosts, loss_pct=args.loss_pct,
-                            single_process=args.single_process)
+                            single_process=args.single_process, rt_priority=args.rt_priority)
     except (ValueError, HostsUnavailable) as err:
         return cli.bad_input(err)
     if res.summary and not args.hosts:  # with --hosts, host 0's launcher printed these lines

@@ -36,14 +36,15 @@ class HostsUnavailable(RuntimeError):
 
 
 def host_arguments(sc, mode: str, out: Path, selection: str, domain: int, *, record: bool,
-                   agents_per_process: int, on_agent_exit: str, max_restarts: int, timeout_s: float | None) -> list:
+                   agents_per_process: int, on_agent_exit: str, max_restarts: int, timeout_s: float | None,
+                   rt_priority: int = 0) -> list:
     """The run_formation command line of one host: the scenario file with every override the
     Scenario carries, so that each host builds the same run."""
     args = [str(Path(sc.source).resolve()), "--mode", mode, "--controller", sc.law,
             "--disturbance-scale", repr(sc.disturbance_scale), "--rate", repr(sc.rate_hz),
             "--duration", repr(sc.duration), "--out", str(out), "--no-plots", "--nodes", selection,
             "--domain-id", str(domain), "--discovery", "subnet", "--agents-per-process", str(agents_per_process),
-            "--on-agent-exit", on_agent_exit, "--max-restarts", str(max_restarts)]
+            "--on-agent-exit", on_agent_exit, "--max-restarts", str(max_restarts), "--rt-priority", str(rt_priority)]
     if sc.frame_seed is not None:
         args += ["--frame-seed", str(sc.frame_seed)]
     ch = sc.channel
@@ -57,7 +58,9 @@ def host_arguments(sc, mode: str, out: Path, selection: str, domain: int, *, rec
 
 
 def run_on_hosts(sc, mode: str, out: Path, hosts: int, loss_pct: float, *, plots: bool, timeout_s, report,
-                 record: bool, agents_per_process: int, on_agent_exit: str, max_restarts: int):
+                 record: bool, agents_per_process: int, on_agent_exit: str, max_restarts: int,
+                 rt_priority: int | None = None):
+    from .. import scheduling
     from .run import RunResult, report_summary, write_live_run
 
     problem = missing_requirements(loss_pct)
@@ -68,6 +71,7 @@ def run_on_hosts(sc, mode: str, out: Path, hosts: int, loss_pct: float, *, plots
     if hosts - 1 > sc.n:
         raise ValueError(f"--hosts {hosts}: more agent hosts ({hosts - 1}) than agents ({sc.n})")
     selections = split_over_hosts(sc.n, hosts)
+    priority, _ = scheduling.control_priority(rt_priority, mode)  # every host is this machine: decided once
     if agents_per_process > 1 and any(len(s.agents) % agents_per_process for s in selections[1:-1]):
         raise ValueError("--agents-per-process must divide each host's block of agents")
     out.mkdir(parents=True, exist_ok=True)
@@ -94,7 +98,7 @@ def run_on_hosts(sc, mode: str, out: Path, hosts: int, loss_pct: float, *, plots
             for h in reversed(range(hosts)):  # the agents' hosts first: the world waits for them
                 args = host_arguments(sc, mode, dirs[h], selections[h].text(), domain, record=record,
                                       agents_per_process=agents_per_process, on_agent_exit=on_agent_exit,
-                                      max_restarts=max_restarts, timeout_s=timeout_s)
+                                      max_restarts=max_restarts, timeout_s=timeout_s, rt_priority=priority)
                 dirs[h].mkdir(parents=True, exist_ok=True)
                 cmd = [*net.exec_prefix(h), sys.executable, "-m", "ppc_formation_ros.launcher.cli", *args]
                 procs.append(start_command(f"host_{h}", cmd, env, logs / f"host_{h}.log",
@@ -136,7 +140,7 @@ def run_on_hosts(sc, mode: str, out: Path, hosts: int, loss_pct: float, *, plots
         except (OSError, ValueError, KeyError):
             pass
     if (out / "world.npz").exists():
-        extra = dict(hosts=hosts, loss_pct=loss_pct, network=traffic,
+        extra = dict(hosts=hosts, loss_pct=loss_pct, network=traffic, rt_priority=priority,
                      udp_packets_dropped=int(sum(t.get("udp_dropped", 0) for t in traffic)),
                      launch_wall_time_s=time.monotonic() - started)
         result.summary = s = write_live_run(sc, out / "world.npz", out, plots, restarts,

@@ -40,6 +40,7 @@ from ..core.feasibility import analyze
 from ..core.scenario import Scenario
 from ..core.simulate import make_trajectory
 from ..run_io import write_run
+from .. import scheduling
 from . import discovery
 from .environment import isolated_env, unique_domain
 from .parameters import start_timeout, write_parameters
@@ -71,7 +72,7 @@ def run_formation(sc: Scenario, mode: str, out: Path, plots: bool = True, extra_
                   side_processes=(), foxglove_port: int | None = None, stale_periods: float = 3.0,
                   nodes: Selection | None = None, domain_id: int | None = None,
                   discovery_server: str | None = None, hosts: int = 0, loss_pct: float = 0.0,
-                  single_process: bool = False) -> RunResult:
+                  single_process: bool = False, rt_priority: int | None = None) -> RunResult:
     """Run the multi-process system. `extra_processes` are callables (env, logs) -> Proc started
     with the nodes: recorders or probes that subscribe to every world topic (/clock,
     /world/poses and every /agent_<i>/neighbors); the world holds back the first step until
@@ -92,7 +93,11 @@ def run_formation(sc: Scenario, mode: str, out: Path, plots: bool = True, extra_
     `single_process` runs the world, the agents, the leader, the recorder and the markers as
     nodes of one process and one executor (nodes/container.py): the same nodes and topics, with
     no process boundary in a step. It takes no partial launch, no hosts, no grouping and no
-    exit policy but 'fail', since no robot's process can fail apart from the others."""
+    exit policy but 'fail', since no robot's process can fail apart from the others.
+
+    `rt_priority` is the SCHED_FIFO priority of the control loop's processes (the world, the
+    agents, the leader; the container in one process), 0 for normal scheduling; None: 50 in
+    real time where this machine allows it, normal in lockstep (scheduling.py)."""
     if mode == "lockstep":
         sc.channel.whole_steps(sc.rate_hz)  # lockstep delays by whole steps: ScenarioError (exit 2) if not
     if single_process and (hosts or nodes is not None or agents_per_process != 1 or on_agent_exit != "fail"):
@@ -105,7 +110,7 @@ def run_formation(sc: Scenario, mode: str, out: Path, plots: bool = True, extra_
             raise ValueError("--hosts runs the whole system itself: it takes no --nodes, --foxglove or probes")
         return run_on_hosts(sc, mode, out, hosts, loss_pct, plots=plots, timeout_s=timeout_s, report=report,
                             record=record, agents_per_process=agents_per_process, on_agent_exit=on_agent_exit,
-                            max_restarts=max_restarts)
+                            max_restarts=max_restarts, rt_priority=rt_priority)
     if loss_pct:
         raise ValueError("--loss-pct needs --hosts (loss is real: it is applied on the emulated hosts' links)")
     sel = nodes if nodes is not None else Selection.everything(sc.n)
@@ -118,6 +123,7 @@ def run_formation(sc: Scenario, mode: str, out: Path, plots: bool = True, extra_
         raise ValueError(f"on_agent_exit: must be one of {list(EXIT_POLICIES)}, got {on_agent_exit!r}")
     if agents_per_process < 1 or max_restarts < 0:
         raise ValueError("agents_per_process must be >= 1 and max_restarts >= 0")
+    priority, scheduling_note = scheduling.control_priority(rt_priority, mode)  # ValueError (exit 2) if refused
     out.mkdir(parents=True, exist_ok=True)
     logs = out / "logs"
     logs.mkdir(exist_ok=True)
@@ -153,7 +159,7 @@ def run_formation(sc: Scenario, mode: str, out: Path, plots: bool = True, extra_
         raise ValueError(f"{here} ROS processes on this machine: one ROS domain holds at most {cap} here "
                          f"(Fast DDS's ports, discovery {how}); group the agents with --agents-per-process "
                          f"{max(need, 2)} or more")
-    for line in analyze(sc, mode=mode).lines():
+    for line in [*analyze(sc, mode=mode).lines(), *([scheduling_note] if scheduling_note else [])]:
         say(line)
     restarts = np.zeros(sc.n, dtype=int)
     interrupted = False
@@ -180,6 +186,9 @@ def run_formation(sc: Scenario, mode: str, out: Path, plots: bool = True, extra_
                     f"(LOCALHOST holds {discovery.LOCALHOST_MAX_PROCESSES}); its log is {server.log}")
             agent_env = server.client_env(env) if server else env
             tool_env = server.client_env(env, super_client=True) if server else discovery.super_client(env)
+            control = {scheduling.ENV: str(priority)} if priority else {}  # the control loop's processes
+            world_env = dict(tool_env, **control)
+            agent_env = dict(agent_env, **control)
             for group in local_groups:
                 if len(group) == 1:
                     procs.append(start_process(f"agent_{group[0]}", "ppc_formation_ros.nodes.agent",
@@ -198,7 +207,7 @@ def run_formation(sc: Scenario, mode: str, out: Path, plots: bool = True, extra_
             procs += viewers
             recorder = world = None  # `world`: the process whose end is the run's (the container's, in one)
             if single_process:
-                world = start_process("container", "ppc_formation_ros.nodes.container", common, tool_env, logs,
+                world = start_process("container", "ppc_formation_ros.nodes.container", common, world_env, logs,
                                       stdout=sys.stdout, extra_args=container_args(sc, record, markers))
                 procs.append(world)
             else:
@@ -207,7 +216,7 @@ def run_formation(sc: Scenario, mode: str, out: Path, plots: bool = True, extra_
                                              extra_args=["--markers"] if markers else [])
                     procs.append(recorder)
                 if sel.world:
-                    world = start_process("world", "ppc_formation_ros.nodes.world", common, tool_env, logs,
+                    world = start_process("world", "ppc_formation_ros.nodes.world", common, world_env, logs,
                                           stdout=sys.stdout)
                     procs.append(world)
             here = "" if sel.is_everything(sc.n) else f" (--nodes {sel.text()} of the run)"
@@ -303,7 +312,7 @@ def run_formation(sc: Scenario, mode: str, out: Path, plots: bool = True, extra_
     if not sel.world:
         return result  # the world's machine writes the summary
     if world_out.exists():
-        result.summary = s = write_live_run(sc, world_out, out, plots, restarts)
+        result.summary = s = write_live_run(sc, world_out, out, plots, restarts, extra_summary=dict(rt_priority=priority))
         report_summary(s, sc, say)
     elif result.exit_code == 0:
         say("the world finished without writing its output")
