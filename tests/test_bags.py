@@ -38,7 +38,8 @@ def recorded(tmp_path_factory):
 def test_rosbags_reads_every_message_with_the_bags_own_schemas(recorded):
     from rosbags.highlevel import AnyReader
 
-    sc, out, _ = recorded
+    sc, out, summary = recorded
+    assert summary["bag_lost_messages"] == {}  # the recorder counted no gap in any writer's numbers
     counts = collections.Counter()
     with AnyReader([out / "bag"]) as r:  # no default typestore: the definitions come from the bag
         for conn, _, raw in r.messages():
@@ -193,6 +194,34 @@ def test_sigkill_of_the_recorder_keeps_what_was_flushed(tmp_path):
     assert n > 1000
     counts = bag_counts(tmp_path / "recovered")
     assert sum(counts.values()) == n and counts["/agent_1/cmd_vel"] > 100
+
+
+def test_a_stalled_recorder_names_what_its_bag_lacks_and_fails_the_run(tmp_path):
+    """Stopped (SIGSTOP) for a second while the lockstep run goes on, the recorder falls more
+    than the writers' history (100 samples) behind: the bag lacks those messages. The recorder
+    counts them from the writers' sequence numbers, exactly, and the run fails with their topics."""
+    import os
+
+    from ppc_formation_ros.core.scenario import load_scenario
+    from ros_helpers import run_in_thread, run_processes, started_at, wait_for
+
+    sc = load_scenario(CONFIG / "pentagon.yaml").with_overrides(method="sampled", duration=4.0)
+    out = tmp_path / "run"
+    t, box = run_in_thread(sc=sc, mode="lockstep", out=out, plots=False, record=True)
+    wait_for(lambda: started_at(out) is not None or not t.is_alive(), 120, "the run's first step")
+    pid = next(p for p, cmd in run_processes(out).items() if b"ppc_formation_ros.nodes.recorder" in cmd)
+    os.kill(pid, signal.SIGSTOP)
+    time.sleep(1.0)
+    os.kill(pid, signal.SIGCONT)
+    t.join(timeout=180)
+    res = box["r"]
+    assert res.exit_code == 1 and any("the bag lacks" in m for m in res.messages), res.messages
+    lost = res.summary["bag_lost_messages"]
+    assert sum(lost.values()) > 100 * 5, lost  # a second at hundreds of steps a second, on every agent's topics
+    meta = yaml.safe_load((out / "bag" / "metadata.yaml").read_text())["rosbag2_bagfile_information"]
+    counts = {t["topic_metadata"]["name"]: t["message_count"] for t in meta["topics_with_message_count"]}
+    for topic, n in expected_counts(sc.n, sc.steps).items():
+        assert counts[topic] + lost.get(topic, 0) == n, (topic, counts[topic], lost.get(topic))
 
 
 def test_replay_round_trip_gives_byte_identical_payloads(recorded, tmp_path):

@@ -1,6 +1,6 @@
 """Real-time scheduling of the control loop (ppc_formation_ros/scheduling.py, docs/conventions.md
-"Scheduling"): SCHED_FIFO for the world, the agents and the leader, inherited by their ROS and
-Fast DDS threads; refused rights are a reason, never a silent normal priority."""
+"Scheduling"): SCHED_FIFO for the world, the agents, the leader and the recorder, inherited by
+their ROS and Fast DDS threads; refused rights are a reason, never a silent normal priority."""
 import os
 import subprocess
 import sys
@@ -130,8 +130,10 @@ def test_a_real_time_run_puts_its_control_loop_and_every_dds_thread_under_sched_
         dds = {name: pol for name, pol in threads.items() if name.startswith("dds.")}
         assert dds and all(pol == {fifo} for pol in dds.values()), threads  # every Fast DDS thread inherited it
         assert fifo in threads["python"], threads  # the executor's thread
-    for threads in seen["recorder"]:  # not part of the control loop: normal
-        assert all(pol == {("SCHED_OTHER", 0)} for pol in threads.values()), threads
+    for threads in seen["recorder"]:  # the recorder too, so that it keeps up with the writers
+        assert {fifo} == threads["dds.ev.0"] and fifo in threads["python"], threads
+    assert scheduling.policy_of() == ("SCHED_OTHER", 0)  # the launcher's own thread (this test's) stays normal
     assert res.summary["rt_priority"] == scheduling.DEFAULT_PRIORITY
     assert any("scheduling: SCHED_FIFO 50" in m for m in res.messages), res.messages
+    assert res.summary["bag_lost_messages"] == {}
     assert "SCHED_FIFO priority 50" in (out / "logs" / "agent_1.log").read_text()

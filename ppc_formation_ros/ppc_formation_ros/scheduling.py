@@ -3,7 +3,8 @@ loops run (ros2_control's controller manager asks for SCHED_FIFO 50 and goes on 
 when the system refuses). docs/conventions.md "Scheduling" has the rules.
 
 The launcher decides the priority and gives it to the world, the agents and the leader (or the
-one-process container) in the environment, `PPC_RT_PRIORITY`. Each of those processes applies
+one-process container), and to the recorder, which must keep up with them, in the environment,
+`PPC_RT_PRIORITY`. Each of those processes applies
 it in `nodes/spin.py` just before `rclpy.init`: its imports ran at normal priority (a hundred
 processes importing at SCHED_FIFO would starve discovery), and every thread ROS and Fast DDS
 create afterwards inherits the policy (a new thread takes its creator's scheduling).
@@ -98,5 +99,5 @@ def control_priority(asked: int | None, mode: str) -> tuple[int, str | None]:
 
 
 def _using(priority: int) -> str:
-    return (f"scheduling: SCHED_FIFO {priority} for the world, the agents and the leader (the control loop; "
-            f"--rt-priority 0: normal)")
+    return (f"scheduling: SCHED_FIFO {priority} for the world, the agents and the leader (the control loop) "
+            f"and the recorder; --rt-priority 0: normal")

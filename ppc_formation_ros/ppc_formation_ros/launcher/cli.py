@@ -61,7 +61,7 @@ def main(argv=None) -> int:
                         "runs or fails apart (docs/conventions.md \"Process layout\")")
     p.add_argument("--rt-priority", type=int, metavar="P",
                    help="SCHED_FIFO priority 1..99 of the control loop's processes (the world, the agents, the "
-                        "leader), or 0 for normal scheduling (default: 50 in real time where this machine allows "
+                        "leader) and the recorder, or 0 for normal scheduling (default: 50 in real time where this machine allows "
                         "it, else normal; normal in lockstep; docs/conventions.md \"Scheduling\")")
     p.add_argument("--on-agent-exit", choices=EXIT_POLICIES, default="fail",
                    help="when an agent process exits: fail the run, let its robot stop, or restart it "

@@ -101,7 +101,8 @@ def write_parameters(sc: Scenario, mode: str, out: Path, world_output: Path, ext
             "stats_file": str(stats / "world.json")}},
     }
     if record_to is not None:
-        params["/recorder"] = {"ros__parameters": recorder_parameters(sc, mode, record_to, markers)}
+        params["/recorder"] = {"ros__parameters": dict(recorder_parameters(sc, mode, record_to, markers),
+                                                       stats_file=str(stats / "recorder.json"))}
     params.update(viewer_parameters(sc, markers, foxglove_port))
     if sc.leader is not None:
         params["/leader"] = {"ros__parameters": {"scenario": str(Path(sc.source).resolve()), "use_sim_time": True,

@@ -96,8 +96,9 @@ def run_formation(sc: Scenario, mode: str, out: Path, plots: bool = True, extra_
     exit policy but 'fail', since no robot's process can fail apart from the others.
 
     `rt_priority` is the SCHED_FIFO priority of the control loop's processes (the world, the
-    agents, the leader; the container in one process), 0 for normal scheduling; None: 50 in
-    real time where this machine allows it, normal in lockstep (scheduling.py)."""
+    agents, the leader; the container in one process) and of the recorder, 0 for normal
+    scheduling; None: 50 in real time where this machine allows it, normal in lockstep
+    (scheduling.py)."""
     if mode == "lockstep":
         sc.channel.whole_steps(sc.rate_hz)  # lockstep delays by whole steps: ScenarioError (exit 2) if not
     if single_process and (hosts or nodes is not None or agents_per_process != 1 or on_agent_exit != "fail"):
@@ -186,9 +187,11 @@ def run_formation(sc: Scenario, mode: str, out: Path, plots: bool = True, extra_
                     f"(LOCALHOST holds {discovery.LOCALHOST_MAX_PROCESSES}); its log is {server.log}")
             agent_env = server.client_env(env) if server else env
             tool_env = server.client_env(env, super_client=True) if server else discovery.super_client(env)
-            control = {scheduling.ENV: str(priority)} if priority else {}  # the control loop's processes
-            world_env = dict(tool_env, **control)
-            agent_env = dict(agent_env, **control)
+            # the control loop's processes, and the recorder: at normal priority under a control loop
+            # at SCHED_FIFO, it fell more than the writers' history behind (lost 1 877 of 3 000 steps
+            # of every topic, lockstep), and just below the loop's priority still did
+            control = {scheduling.ENV: str(priority)} if priority else {}
+            world_env, agent_env, recorder_env = (dict(e, **control) for e in (tool_env, agent_env, tool_env))
             for group in local_groups:
                 if len(group) == 1:
                     procs.append(start_process(f"agent_{group[0]}", "ppc_formation_ros.nodes.agent",
@@ -212,7 +215,7 @@ def run_formation(sc: Scenario, mode: str, out: Path, plots: bool = True, extra_
                 procs.append(world)
             else:
                 if record and sel.recorder:
-                    recorder = start_process("recorder", "ppc_formation_ros.nodes.recorder", common, tool_env, logs,
+                    recorder = start_process("recorder", "ppc_formation_ros.nodes.recorder", common, recorder_env, logs,
                                              extra_args=["--markers"] if markers else [])
                     procs.append(recorder)
                 if sel.world:
@@ -344,17 +347,18 @@ def report_summary(s: dict, sc: Scenario, say) -> None:
         say(f"steps with a stale or absent command (velocity zero), per agent: {s['stale_command_steps']}")
 
 
-def collect_stats(*logs: Path) -> dict:
-    """The nodes' drop counts (logs/stats/*.json, written at shutdown), added up per reason."""
-    dropped: dict[str, int] = {}
+def collect_stats(*logs: Path, key: str = "dropped_messages") -> dict:
+    """The nodes' counts under `key` (logs/stats/*.json, written at shutdown), added up per name:
+    the drops per reason, or the recorder's lost messages per topic (`bag_lost_messages`)."""
+    total: dict[str, int] = {}
     for path in sorted(p for d in logs for p in (d / "stats").glob("*.json")):
         try:
             stats = json.loads(path.read_text())
         except (OSError, ValueError):
             continue
-        for reason, count in stats.get("dropped_messages", {}).items():
-            dropped[reason] = dropped.get(reason, 0) + int(count)
-    return dropped
+        for name, count in stats.get(key, {}).items():
+            total[name] = total.get(name, 0) + int(count)
+    return total
 
 
 def write_live_run(sc: Scenario, world_npz: Path, out: Path, plots: bool, restarts=None, more_logs=(),
@@ -378,6 +382,7 @@ def write_live_run(sc: Scenario, world_npz: Path, out: Path, plots: bool, restar
                      unanswered_steps=[int(x) for x in np.isnan(per_step).sum(axis=0)])
     extra.update(channel_delay_ms=sc.channel.delay_s * 1e3, channel_jitter_ms=sc.channel.jitter_s * 1e3,
                  complete=not bool(z["partial"]), dropped_messages=collect_stats(out / "logs", *more_logs),
+                 bag_lost_messages=collect_stats(out / "logs", *more_logs, key="bag_lost_messages"),
                  stale_command_steps=[int(x) for x in z["stale_command_steps"]],
                  agent_restarts=[int(x) for x in (restarts if restarts is not None else np.zeros(sc.n))],
                  **(extra_summary or {}))

@@ -13,6 +13,14 @@ subscriptions are a `Tap` (nodes/tap.py): no executor wakes for each message; ev
 Queues are KEEP_ALL, so nothing is dropped while the writer catches up. Every `flush_period`
 it finishes the current chunk, so a hard kill loses at most the last period (bag/reader.recover).
 
+Lost messages are counted, never silent. The writers keep the last 100 samples
+(ppc_formation_msgs_py.qos), so a recorder that fell further behind (a loaded machine, or a
+control loop at a real-time priority above its own) misses what they no longer hold. Each
+writer numbers its samples 1, 2, ...: on a topic with one writer, a jump in those numbers is
+that many messages lost. A topic whose numbers ever go back has had several writers (a restarted
+agent, /rosout, a rogue node); its numbers say nothing, so it is not judged. At the end the
+recorder names each topic that lost messages, and exits 1: the bag is not the run's whole record.
+
 Start-up: it subscribes first to every topic it is told to expect, and only when those are
 matched to the world's topics (/clock, /world/poses, /agent_<i>/neighbors); the world waits for
 that, so the first step is recorded. It stops by itself once it has seen `end_topic` (default
@@ -21,6 +29,7 @@ bag and writes metadata.yaml.
 """
 from __future__ import annotations
 
+import json
 import struct
 import sys
 import time
@@ -70,13 +79,13 @@ class RecorderNode(Node):
         self.lead_ns = int(round(lead * 1e9))
         self.drain_period = declare(self, "drain_period", 0.005, "s between takes of what was received (with "
                                     "many topics, a multiple of it)", min_value=0.0005)
+        self.stats_file = declare(self, "stats_file", "", "JSON file written at the end: bag_lost_messages, the "
+                                  "messages lost per topic (the launcher adds them to summary.json)")
         scenario_file = declare(self, "scenario", "", "scenario YAML, stored in the bag")
         run_json = declare(self, "run", "{}", "JSON run description, stored in the bag")
         reject_changes(self)
         self.writer = BagWriter(Path(out))
         if scenario_file:
-            import json
-
             self.writer.add_run_metadata(Path(scenario_file).read_text(), json.loads(run_json))
         self.tap = Tap(self, "recorder_tap")
         self.subs = self.tap.subs
@@ -95,6 +104,9 @@ class RecorderNode(Node):
         self._end_seen_at = None
         self._others_ready = False
         self._ticks = 0
+        self.last_seq = {}  # topic -> the newest publication sequence number taken
+        self.seq_lost = {}  # topic -> messages its writer numbered but we never got
+        self.several_writers = set()  # topics whose sequence numbers went back (not judged)
 
     def _qos_for(self, infos) -> QoSProfile:
         reliable = all(i.qos_profile.reliability == ReliabilityPolicy.RELIABLE for i in infos)
@@ -140,7 +152,15 @@ class RecorderNode(Node):
         if not taken:
             return
         pending, stamped, write = self.pending, self.stamped, self.writer.write
-        for _, topic, data, source_ns in taken:
+        last_seq, lost = self.last_seq, self.seq_lost
+        for _, topic, data, source_ns, seq in taken:
+            before = last_seq.get(topic)
+            if before is not None and seq != before + 1:
+                if seq > before:
+                    lost[topic] = lost.get(topic, 0) + seq - before - 1
+                else:
+                    self.several_writers.add(topic)
+            last_seq[topic] = seq
             stamp = _stamp(data) if stamped[topic] or topic == topics.CLOCK else -1
             if topic == topics.CLOCK:
                 self.sim_ns = max(self.sim_ns, stamp)  # rosgraph_msgs/Clock is a Time alone
@@ -164,7 +184,14 @@ class RecorderNode(Node):
                 return
             self.get_logger().warning(f"stopping without the last message of {len(self.pending)} topics "
                                       f"(e.g. {sorted(self.pending)[:3]}) after {self.drain_timeout:g} s")
-        self.done.set_result(0)
+        lost = self.lost_messages()
+        if lost:
+            self.get_logger().error(_lost_line(lost))
+        self.done.set_result(1 if lost else 0)
+
+    def lost_messages(self) -> dict:
+        """{topic: messages lost} of the topics with one writer that lost any (module docstring)."""
+        return {t: n for t, n in sorted(self.seq_lost.items()) if n and t not in self.several_writers}
 
     def on_shutdown(self) -> None:
         """Close the bag: the end of the MCAP file and metadata.yaml (also after SIGINT/SIGTERM),
@@ -173,8 +200,19 @@ class RecorderNode(Node):
         self._drain()
         self.writer.close()
         self.tap.destroy()
+        lost = self.lost_messages()
+        if self.stats_file:
+            path = Path(self.stats_file)
+            path.parent.mkdir(parents=True, exist_ok=True)
+            path.write_text(json.dumps({"bag_lost_messages": lost}))
         print(f"[recorder] {self.writer.count} messages on {len(self.writer.topics)} topics -> "
-              f"{self.writer.directory}", flush=True)
+              f"{self.writer.directory}" + (f"; {_lost_line(lost)}" if lost else ""), flush=True)
+
+
+def _lost_line(lost: dict) -> str:
+    shown = ", ".join(f"{t} {n}" for t, n in list(lost.items())[:4]) + (", ..." if len(lost) > 4 else "")
+    return (f"the bag lacks {sum(lost.values())} messages on {len(lost)} topics ({shown}): their writers no "
+            f"longer held them, as the recorder had fallen more than their history (100 samples) behind")
 
 
 def _stamp(data: bytes) -> int:

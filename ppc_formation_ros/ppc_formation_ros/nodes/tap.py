@@ -8,7 +8,8 @@ acknowledges and keeps their samples (KEEP_ALL queues) until `drain()` takes the
 
 `drain()` returns every message taken, in the order of receipt across topics (DDS's received
 timestamp; each topic keeps its own order), each with its source timestamp: what rosbag2
-records as publish_time, which an EventsExecutor callback cannot get (docs/bags.md).
+records as publish_time, which an EventsExecutor callback cannot get (docs/bags.md), and its
+writer's publication sequence number, whose gaps are messages lost (nodes/recorder.py).
 """
 from __future__ import annotations
 
@@ -24,6 +25,7 @@ class Taken(NamedTuple):
     topic: str
     data: bytes  # the CDR bytes as received
     source_ns: int  # DDS source timestamp (the writer's wall clock at publication)
+    seq: int  # the writer's publication sequence number (1, 2, ... per writer)
 
 
 class Tap:
@@ -47,7 +49,8 @@ class Tap:
                 take, msg_type = sub.handle.take_message, sub.msg_type
                 while (item := take(msg_type, True)) is not None:
                     data, info = item
-                    got.append(Taken(info["received_timestamp"], topic, data, info["source_timestamp"]))
+                    got.append(Taken(info["received_timestamp"], topic, data, info["source_timestamp"],
+                                     info["publication_sequence_number"]))
             if got:
                 batches.append(got)
         if len(batches) == 1:
