@@ -153,14 +153,15 @@ def test_sigint_to_the_launcher_leaves_a_complete_bag(tmp_path):
     k = counts["/agent_1/neighbors"]
     assert k > 100
     # what was published up to the stop: one measurement, command and edge view per agent per
-    # step (the last step may be cut between them, in either order: over UDP a datagram lost to
-    # the recorder is resent after the next one may have arrived), one pose per step and /clock
-    # at its 100 Hz of sim time
+    # step (the last measurement may be unanswered), one pose per step and /clock at its 100 Hz
+    # of sim time. The recorder is stopped last, once the others' readers acknowledged all they
+    # sent (nodes/spin.py): before, one run's bag lacked an agent's last 24 measurements but
+    # held its commands answering them
     from ppc_formation_ros.launcher.parameters import clock_steps
 
     for i in range(1, 6):
         assert abs(counts[f"/agent_{i}/neighbors"] - k) <= 1
-        assert abs(counts[f"/agent_{i}/cmd_vel"] - counts[f"/agent_{i}/neighbors"]) <= 1
+        assert 0 <= counts[f"/agent_{i}/neighbors"] - counts[f"/agent_{i}/cmd_vel"] <= 1, i
     assert abs(counts["/world/poses"] - k) <= 1
     assert abs(counts["/clock"] - len(clock_steps(counts["/world/poses"] - 1, 1000.0))) <= 1
 

@@ -179,6 +179,7 @@ def run_formation(sc: Scenario, mode: str, out: Path, plots: bool = True, extra_
                                   on_agent_exit, markers, foxglove_port, stale_periods, n_procs)
         common = ["--params-file", str(params)]
         procs = []
+        recorder = None
         t0 = time.monotonic()
         try:
             if how == "server":
@@ -291,7 +292,10 @@ def run_formation(sc: Scenario, mode: str, out: Path, plots: bool = True, extra_
             interrupted = True
             say("interrupted: stopping every process")
         finally:
-            stop_all(procs, say)
+            # the recorder last: the others' writers first wait for it to acknowledge what they
+            # sent (nodes/spin.py), so that a stopped run's bag holds all of it
+            stop_all([p for p in procs if p is not recorder], say)
+            stop_all([p for p in procs if p is recorder], say)
             if server is not None:
                 server.stop()
         if cut_short := [p.name for p in procs if p.returncode == TEARDOWN_CUT_SHORT]:

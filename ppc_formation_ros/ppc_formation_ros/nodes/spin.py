@@ -40,6 +40,9 @@ STOP_POLL_S = 0.1  # how soon a SIGINT or SIGTERM is acted on
 # the nodes close: every process of a run is stopped at once, and a recorder that closed its bag
 # at once lost the commands an agent had just sent (2 of one agent, once)
 STOP_GRACE_S = 0.1
+# then, before the nodes' writers go, their readers get this long in all to acknowledge what was
+# sent: a recorder stopped after the others (launcher/run.py) then holds every message they sent
+STOP_ACK_S = 1.0
 # Each of the two rclpy teardown phases may take TEARDOWN_LIMIT_S plus TEARDOWN_PER_ENTITY_S per
 # entity of the process's nodes (then the stacks, and the end): at n = 100 with a Discovery
 # Server, the world's ~215 took more than 10 s to destroy, and cutting that short left its
@@ -146,6 +149,8 @@ def run_nodes(factories, args=None, companions=()) -> int:
                 for node in nodes:
                     executor.remove_node(node)
                 executor.shutdown(timeout_sec=2.0)
+        if stop.done():
+            _wait_for_acks(nodes, STOP_ACK_S)
         for node in nodes:
             closing = getattr(node, "on_shutdown", None)  # e.g. the recorder closes its bag
             if closing is not None:
@@ -155,6 +160,25 @@ def run_nodes(factories, args=None, companions=()) -> int:
                 node.destroy_node()
             rclpy.try_shutdown()
     return code
+
+
+def _wait_for_acks(nodes, limit_s: float) -> None:
+    """Wait, `limit_s` in all, until every reader of the nodes' reliable writers has acknowledged
+    all they sent. A writer destroyed first takes the samples still being repaired with it: a
+    Ctrl-C'd recorded run lacked the last 24 measurements of one agent whose commands answering
+    them it had."""
+    from rclpy.duration import Duration
+
+    deadline = time.monotonic() + limit_s
+    for node in nodes:
+        for pub in node.publishers:
+            left = deadline - time.monotonic()
+            if left <= 0:
+                return
+            try:
+                pub.wait_for_all_acked(Duration(nanoseconds=int(left * 1e9)))
+            except RCLError:  # a writer rmw could not ask (its context going away): nothing to wait for
+                pass
 
 
 def _entities(node) -> int:
