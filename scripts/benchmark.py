@@ -151,7 +151,7 @@ def ros(args) -> None:
         say(f"lockstep pentagon, control loop under SCHED_FIFO {p} (--rt-priority {p}): steps/s", fifo)
         say("  its step / ping-pong round trip (the ping-pong at normal priority)", (1e6 / fifo) / rtt["median_us"])
         say("  speed-up over normal scheduling", fifo / plain)
-        say("  + recorder (normal priority): steps/s", fifo_rec)
+        say("  + recorder (at the same priority): steps/s", fifo_rec)
         say("  recording slow-down: steps/s without / with", fifo / fifo_rec)
         say("  recorded bag: every topic's count exact", "yes" if fifo_exact else "NO")
     if not args.quick:
@@ -163,6 +163,10 @@ def ros(args) -> None:
         say("paper's pentagon 20 s at 1 kHz, lockstep, one process: real-time factor (goal >= 1.5)",
             s["real_time_factor"])
         say("paper's pentagon 20 s at 1 kHz, lockstep, one process: whole run, unrecorded", s["whole_run_s"], "s")
+        if not rt_refused:
+            _, _, s = lockstep(paper, rt_priority=scheduling.DEFAULT_PRIORITY)
+            say(f"paper's pentagon 20 s at 1 kHz, lockstep, SCHED_FIFO {scheduling.DEFAULT_PRIORITY}: real-time factor "
+                f"(goal >= 1.5)", s["real_time_factor"])
         realtime()
         realtime(rt_priority=0)
         realtime(single_process=True)
