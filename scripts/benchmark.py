@@ -175,13 +175,15 @@ def ros(args) -> None:
     with tempfile.TemporaryDirectory() as tmp:
         for n in sizes:
             sc = load_scenario(generated(n, Path(tmp))).with_overrides(duration=args.scale_duration)
-            for per in (1, 10, "all"):
+            fifo = scheduling.DEFAULT_PRIORITY
+            for per, prio in ((1, 0), (10, 0), ("all", 0), *(((1, fifo), (10, fifo)) if not rt_refused else ())):
                 if per == 10 and n <= 5:
                     continue
                 t0 = time.perf_counter()
                 layout = {1: "one process per agent", 10: "10 agents per process", "all": "every node in one process"}
-                label = f"lockstep n={n} 3D, {layout[per]}"
+                label = f"lockstep n={n} 3D, {layout[per]}" + (f", SCHED_FIFO {prio}" if prio else "")
                 kw = dict(single_process=True) if per == "all" else dict(agents_per_process=per)
+                kw["rt_priority"] = prio
                 try:
                     rate, _, _ = lockstep(sc, **kw)
                 except RunFailed as err:  # reported, and the other sizes are still measured
