@@ -41,7 +41,7 @@ from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPo
 from rclpy.task import Future
 from std_msgs.msg import Empty
 
-from ppc_formation_msgs_py import raw, topics
+from ppc_formation_msgs_py import qos, raw, topics
 
 from ..bag.qos_yaml import profile_dict
 from ..bag.schema import message_class as get_message
@@ -212,7 +212,7 @@ class RecorderNode(Node):
 def _lost_line(lost: dict) -> str:
     shown = ", ".join(f"{t} {n}" for t, n in list(lost.items())[:4]) + (", ..." if len(lost) > 4 else "")
     return (f"the bag lacks {sum(lost.values())} messages on {len(lost)} topics ({shown}): their writers no "
-            f"longer held them, as the recorder had fallen more than their history (100 samples) behind")
+            f"longer held them, as the recorder had fallen more than their history ({qos.CONTROL.depth} samples) behind")
 
 
 def _stamp(data: bytes) -> int:

@@ -37,8 +37,8 @@ from .. import scheduling
 
 STOP_POLL_S = 0.1  # how soon a SIGINT or SIGTERM is acted on
 # after a SIGINT or SIGTERM, the callbacks of what already arrived still run for this long before
-# the nodes close: every process of a run is stopped at once, and a recorder that closed its bag
-# at once lost the commands an agent had just sent (2 of one agent, once)
+# the nodes close: the launcher stops the processes of a run at once (but the recorder), and what
+# an agent had just received would go unanswered
 STOP_GRACE_S = 0.1
 # then, before the nodes' writers go, their readers get this long in all to acknowledge what was
 # sent: a recorder stopped after the others (launcher/run.py) then holds every message they sent
