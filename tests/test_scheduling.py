@@ -73,6 +73,33 @@ def test_a_user_without_the_right_gets_the_reason():
     assert "SCHED_FIFO 50 refused" in why and "ulimit -r" in why and "CAP_SYS_NICE" in why
 
 
+def _without_cap_sys_nice() -> list[str]:
+    """The command prefix that runs a program as root without CAP_SYS_NICE (as in a container)."""
+    import shutil
+
+    if os.geteuid() != 0 or shutil.which("setpriv") is None:
+        pytest.skip("needs root and util-linux's setpriv to take CAP_SYS_NICE away")
+    return ["setpriv", "--inh-caps=-sys_nice", "--bounding-set=-sys_nice"]
+
+
+@pytest.mark.ros
+def test_without_the_right_real_time_runs_at_normal_priority_and_says_why_and_asking_exits_2(tmp_path):
+    drop = _without_cap_sys_nice()
+    cmd = [*drop, sys.executable, str(ROOT / "scripts" / "run_formation.py"), str(CONFIG / "pentagon_realtime.yaml"),
+           "--mode", "realtime", "--duration", "1", "--no-record", "--no-plots"]
+    p = subprocess.run([*cmd, "--out", str(tmp_path / "run")], capture_output=True, text=True, timeout=120)
+    assert p.returncode == 0, p.stdout + p.stderr
+    assert "scheduling: normal, not real-time: SCHED_FIFO 50 refused" in p.stdout, p.stdout
+    import json
+
+    assert json.loads((tmp_path / "run" / "summary.json").read_text())["rt_priority"] == 0
+    asked = subprocess.run([*cmd, "--rt-priority", "50", "--out", str(tmp_path / "asked")], capture_output=True,
+                           text=True, timeout=60)
+    lines = asked.stderr.strip().splitlines()
+    assert asked.returncode == 2 and len(lines) == 1 and "--rt-priority 50" in lines[0] and "CAP_SYS_NICE" in lines[0]
+    assert not (tmp_path / "asked").exists()
+
+
 def test_the_launchers_choice(monkeypatch):
     assert scheduling.control_priority(None, "lockstep") == (0, None)  # lockstep never waits for a clock
     assert scheduling.control_priority(0, "realtime") == (0, None)

@@ -43,8 +43,8 @@ def refusal(priority: int) -> str | None:
     t.start()
     t.join()
     why = box.get("why")
-    return None if why is None else (f"SCHED_FIFO {priority} refused ({why}): it needs root, CAP_SYS_NICE "
-                                     f"or `ulimit -r` of at least {priority}")
+    return None if why is None else (f"SCHED_FIFO {priority} refused ({why}): it needs CAP_SYS_NICE (root "
+                                     f"has it, unless a container took it away) or `ulimit -r` of at least {priority}")
 
 
 def apply_from_env(environ=None) -> str | None:
