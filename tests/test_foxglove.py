@@ -40,12 +40,22 @@ async def _client(port: int, deadline: float, launcher):
             if time.monotonic() > deadline or launcher.poll() is not None:
                 raise
             await asyncio.sleep(0.2)
-    channels, received, sub_id = {}, [], 7
+    channels, received, sub_ids, delivering = {}, [], [], None
+
+    async def subscribe(channel_id):
+        sub_ids.append(7 + len(sub_ids))
+        await ws.send(json.dumps({"op": "subscribe", "subscriptions": [{"id": sub_ids[-1], "channelId": channel_id}]}))
+
     async with ws:
         while (len(received) < WANT or not set(CHANNELS) <= channels.keys()) and time.monotonic() < deadline:
             try:
-                frame = await asyncio.wait_for(ws.recv(), timeout=1.0)
+                frame = await asyncio.wait_for(ws.recv(), timeout=0.5)
             except asyncio.TimeoutError:
+                # foxglove-sdk's server can refuse a subscription that follows its advertisement at
+                # once ("attempted to subscribe to unknown channel", once in a full suite here):
+                # a client that hears nothing subscribes again
+                if sub_ids and not received:
+                    await subscribe(channels["/world/poses"]["id"])
                 continue
             if isinstance(frame, str):
                 msg = json.loads(frame)
@@ -53,11 +63,13 @@ async def _client(port: int, deadline: float, launcher):
                     for ch in msg["channels"]:
                         channels[ch["topic"]] = ch
                         if ch["topic"] == "/world/poses":
-                            await ws.send(json.dumps({"op": "subscribe",
-                                                      "subscriptions": [{"id": sub_id, "channelId": ch["id"]}]}))
+                            await subscribe(ch["id"])
             elif frame[0] == 0x01:  # message data: opcode, subscription id, log time, payload
                 sid, _log_ns = struct.unpack_from("<IQ", frame, 1)
-                assert sid == sub_id
+                assert sid in sub_ids
+                delivering = sid if delivering is None else delivering
+                if sid != delivering:
+                    continue  # the messages of one subscription only, should two have been granted
                 if len(received) < WANT:
                     received.append(bytes(frame[13:]))
     return channels, received
