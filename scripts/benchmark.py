@@ -6,9 +6,9 @@ command for 4 neighbours. With ROS (default): the 2-process ping-pong, the locks
 without and with recording (its bag's counts checked exactly), the step in round trips, the
 paper's pentagon 20 s at 1 kHz, real time at 100 Hz (SCHED_FIFO 50, its default where allowed,
 and normal scheduling), the lockstep pentagon with its control loop under SCHED_FIFO, and
-lockstep at n = 5, 20, 50 and 100 (3D, generated) with one process per agent and grouped. As root with `ip` and `nft`: the
-lockstep pentagon over 3 emulated hosts, lossless and at 5 % loss, and the ping-pong across two
-namespaces (issue 11).
+lockstep at n = 5, 20, 50 and 100 (3D, generated) with one process per agent and grouped,
+also under SCHED_FIFO. As root with `ip` and `nft`: the lockstep pentagon over 3 emulated
+hosts, lossless and at 5 % loss, and the ping-pong across two namespaces (issue 11).
 
 This machine is shared and noisy: compare ratios measured in one run (docs/performance.md).
 """
@@ -141,18 +141,18 @@ def ros(args) -> None:
     say("  recorded bag: every topic's count exact", "yes" if one_exact else "NO")
     say(f"  whole run {pent.duration:g} s, unrecorded / recorded", f"{s_one['whole_run_s']:.2f} / "
         f"{s_one_rec['whole_run_s']:.2f}", "s")
-    rt_refused = scheduling.refusal(scheduling.DEFAULT_PRIORITY)
+    rt = scheduling.DEFAULT_PRIORITY
+    rt_refused = scheduling.refusal(rt)
     if rt_refused:
         say("lockstep pentagon under SCHED_FIFO", f"skipped: {rt_refused}")
     else:
-        p = scheduling.DEFAULT_PRIORITY
-        fifo, _, _ = lockstep(pent, rt_priority=p)
-        fifo_rec, fifo_exact, _ = lockstep(pent, record=True, rt_priority=p)
-        say(f"lockstep pentagon, control loop under SCHED_FIFO {p} (--rt-priority {p}): steps/s", fifo)
-        say("  its step / ping-pong round trip (the ping-pong at normal priority)", (1e6 / fifo) / rtt["median_us"])
-        say("  speed-up over normal scheduling", fifo / plain)
+        fifo_rate, _, _ = lockstep(pent, rt_priority=rt)
+        fifo_rec, fifo_exact, _ = lockstep(pent, record=True, rt_priority=rt)
+        say(f"lockstep pentagon, control loop under SCHED_FIFO {rt} (--rt-priority {rt}): steps/s", fifo_rate)
+        say("  its step / ping-pong round trip (the ping-pong at normal priority)", (1e6 / fifo_rate) / rtt["median_us"])
+        say("  speed-up over normal scheduling", fifo_rate / plain)
         say("  + recorder (at the same priority): steps/s", fifo_rec)
-        say("  recording slow-down: steps/s without / with", fifo / fifo_rec)
+        say("  recording slow-down: steps/s without / with", fifo_rate / fifo_rec)
         say("  recorded bag: every topic's count exact", "yes" if fifo_exact else "NO")
     if not args.quick:
         paper = load_scenario(ROOT / "config" / "pentagon.yaml").with_overrides(method="sampled")
@@ -164,9 +164,9 @@ def ros(args) -> None:
             s["real_time_factor"])
         say("paper's pentagon 20 s at 1 kHz, lockstep, one process: whole run, unrecorded", s["whole_run_s"], "s")
         if not rt_refused:
-            _, _, s = lockstep(paper, rt_priority=scheduling.DEFAULT_PRIORITY)
-            say(f"paper's pentagon 20 s at 1 kHz, lockstep, SCHED_FIFO {scheduling.DEFAULT_PRIORITY}: real-time factor "
-                f"(goal >= 1.5)", s["real_time_factor"])
+            _, _, s = lockstep(paper, rt_priority=rt)
+            say(f"paper's pentagon 20 s at 1 kHz, lockstep, SCHED_FIFO {rt}: real-time factor (goal >= 1.5)",
+                s["real_time_factor"])
         realtime()
         realtime(rt_priority=0)
         realtime(single_process=True)
@@ -175,8 +175,7 @@ def ros(args) -> None:
     with tempfile.TemporaryDirectory() as tmp:
         for n in sizes:
             sc = load_scenario(generated(n, Path(tmp))).with_overrides(duration=args.scale_duration)
-            fifo = scheduling.DEFAULT_PRIORITY
-            for per, prio in ((1, 0), (10, 0), ("all", 0), *(((1, fifo), (10, fifo)) if not rt_refused else ())):
+            for per, prio in ((1, 0), (10, 0), ("all", 0), *(((1, rt), (10, rt)) if not rt_refused else ())):
                 if per == 10 and n <= 5:
                     continue
                 t0 = time.perf_counter()

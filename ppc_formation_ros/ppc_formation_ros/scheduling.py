@@ -4,10 +4,10 @@ when the system refuses). docs/conventions.md "Scheduling" has the rules.
 
 The launcher decides the priority and gives it to the world, the agents and the leader (or the
 one-process container), and to the recorder, which must keep up with them, in the environment,
-`PPC_RT_PRIORITY`. Each of those processes applies
-it in `nodes/spin.py` just before `rclpy.init`: its imports ran at normal priority (a hundred
-processes importing at SCHED_FIFO would starve discovery), and every thread ROS and Fast DDS
-create afterwards inherits the policy (a new thread takes its creator's scheduling).
+`PPC_RT_PRIORITY`. Each of those processes applies it in `nodes/spin.py` just before
+`rclpy.init`: its imports ran at normal priority (a hundred processes importing at SCHED_FIFO
+would starve discovery), and every thread ROS and Fast DDS create afterwards inherits the
+policy (a new thread takes its creator's scheduling).
 Nothing here imports rclpy.
 """
 from __future__ import annotations
@@ -27,19 +27,21 @@ def check_priority(priority: int) -> None:
                          f"got {priority}")
 
 
+def _set_fifo(priority: int) -> str | None:
+    """Put the calling thread under SCHED_FIFO at `priority`; None, or why the system refused."""
+    try:
+        os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(priority))
+    except (OSError, AttributeError) as err:  # AttributeError: no SCHED_FIFO on this platform
+        return f"{type(err).__name__}: {err}"
+    return None
+
+
 def refusal(priority: int) -> str | None:
     """Why this machine refuses SCHED_FIFO at `priority` to this user, or None if it allows it.
     Asked for real, on a thread of its own that ends at once (a thread's policy is its own), so
     a container without CAP_SYS_NICE is found out as surely as a user without `ulimit -r`."""
     box = {}
-
-    def attempt():
-        try:
-            os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(priority))
-        except (OSError, AttributeError) as err:  # AttributeError: no SCHED_FIFO on this platform
-            box["why"] = f"{type(err).__name__}: {err}"
-
-    t = threading.Thread(target=attempt, name="rt-probe")
+    t = threading.Thread(target=lambda: box.setdefault("why", _set_fifo(priority)), name="rt-probe")
     t.start()
     t.join()
     why = box.get("why")
@@ -61,10 +63,9 @@ def apply_from_env(environ=None) -> str | None:
         return f"{ENV}={value!r} is not a priority 0..{MAX_PRIORITY}: normal scheduling"
     if priority == 0:
         return None
-    try:
-        os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(priority))
-    except (OSError, AttributeError) as err:
-        return f"SCHED_FIFO {priority} refused ({err}): normal scheduling"
+    why = _set_fifo(priority)
+    if why is not None:
+        return f"SCHED_FIFO {priority} refused ({why}): normal scheduling"
     return f"SCHED_FIFO priority {priority} (real-time scheduling; every thread started from here inherits it)"
 
 

@@ -192,7 +192,8 @@ def run_formation(sc: Scenario, mode: str, out: Path, plots: bool = True, extra_
             # at SCHED_FIFO, it fell more than the writers' history behind (lost 1 877 of 3 000 steps
             # of every topic, lockstep), and just below the loop's priority still did
             control = {scheduling.ENV: str(priority)} if priority else {}
-            world_env, agent_env, recorder_env = (dict(e, **control) for e in (tool_env, agent_env, tool_env))
+            agent_env = dict(agent_env, **control)
+            loop_env = dict(tool_env, **control)  # the world (or the container) and the recorder
             for group in local_groups:
                 if len(group) == 1:
                     procs.append(start_process(f"agent_{group[0]}", "ppc_formation_ros.nodes.agent",
@@ -209,18 +210,18 @@ def run_formation(sc: Scenario, mode: str, out: Path, plots: bool = True, extra_
             viewers = (start_viewers(start_process, common, tool_env, logs, markers_process, foxglove_port)
                        if sel.viewers else [])
             procs += viewers
-            recorder = world = None  # `world`: the process whose end is the run's (the container's, in one)
+            world = None  # the process whose end is the run's (the container's, in one)
             if single_process:
-                world = start_process("container", "ppc_formation_ros.nodes.container", common, world_env, logs,
+                world = start_process("container", "ppc_formation_ros.nodes.container", common, loop_env, logs,
                                       stdout=sys.stdout, extra_args=container_args(sc, record, markers))
                 procs.append(world)
             else:
                 if record and sel.recorder:
-                    recorder = start_process("recorder", "ppc_formation_ros.nodes.recorder", common, recorder_env, logs,
+                    recorder = start_process("recorder", "ppc_formation_ros.nodes.recorder", common, loop_env, logs,
                                              extra_args=["--markers"] if markers else [])
                     procs.append(recorder)
                 if sel.world:
-                    world = start_process("world", "ppc_formation_ros.nodes.world", common, world_env, logs,
+                    world = start_process("world", "ppc_formation_ros.nodes.world", common, loop_env, logs,
                                           stdout=sys.stdout)
                     procs.append(world)
             here = "" if sel.is_everything(sc.n) else f" (--nodes {sel.text()} of the run)"
