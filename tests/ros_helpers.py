@@ -85,6 +85,15 @@ def expected_counts(n: int, steps: int, rate_hz: float = 1000.0) -> dict:
     return c
 
 
+def bag_metadata(bag: Path) -> tuple[dict, dict]:
+    """(the rosbag2_bagfile_information of bag/metadata.yaml, {topic: message_count} from it):
+    what the recorder wrote beside the .mcap, read as plain YAML."""
+    import yaml
+
+    meta = yaml.safe_load((bag / "metadata.yaml").read_text())["rosbag2_bagfile_information"]
+    return meta, {t["topic_metadata"]["name"]: t["message_count"] for t in meta["topics_with_message_count"]}
+
+
 def bag_counts(bag: Path) -> collections.Counter:
     """Messages per topic, each deserialized by rosbags (an independent reader)."""
     from rosbags.highlevel import AnyReader

@@ -2,6 +2,7 @@
 mcap_ros2), figures from the bag alone, and what survives SIGINT and SIGKILL."""
 import collections
 import json
+import os
 import signal
 import subprocess
 import sys
@@ -14,7 +15,8 @@ import yaml
 
 from conftest import CONFIG, ROOT
 from ppc_formation_ros.core.metrics import SUMMARY_KEYS
-from ros_helpers import bag_counts, expected_counts, interrupted_run
+from ros_helpers import (bag_counts, bag_metadata, expected_counts, interrupted_run, run_in_thread, run_processes,
+                         started_at, wait_for)
 
 pytestmark = pytest.mark.ros
 
@@ -45,8 +47,7 @@ def test_rosbags_reads_every_message_with_the_bags_own_schemas(recorded):
         for conn, _, raw in r.messages():
             r.deserialize(raw, conn.msgtype)
             counts[conn.topic] += 1
-    meta = yaml.safe_load((out / "bag" / "metadata.yaml").read_text())["rosbag2_bagfile_information"]
-    in_meta = {t["topic_metadata"]["name"]: t["message_count"] for t in meta["topics_with_message_count"]}
+    meta, in_meta = bag_metadata(out / "bag")
     for topic, n in expected_counts(sc.n, N_STEPS).items():
         assert counts[topic] == n == in_meta[topic], topic
     assert meta["message_count"] == sum(counts.values()) and meta["version"] == 9
@@ -146,8 +147,7 @@ def test_sigint_to_the_launcher_leaves_a_complete_bag(tmp_path):
     out = tmp_path / "run"
     code, text = interrupted_run(out)
     assert code == 130, text
-    meta = yaml.safe_load((out / "bag" / "metadata.yaml").read_text())["rosbag2_bagfile_information"]
-    in_meta = {t["topic_metadata"]["name"]: t["message_count"] for t in meta["topics_with_message_count"]}
+    _, in_meta = bag_metadata(out / "bag")
     counts = bag_counts(out / "bag")
     assert {t: c for t, c in counts.items()} == {t: c for t, c in in_meta.items() if c}
     k = counts["/agent_1/neighbors"]
@@ -201,10 +201,7 @@ def test_a_stalled_recorder_names_what_its_bag_lacks_and_fails_the_run(tmp_path)
     """Stopped (SIGSTOP) for a second while the lockstep run goes on, the recorder falls more
     than the writers' history (100 samples) behind: the bag lacks those messages. The recorder
     counts them from the writers' sequence numbers, exactly, and the run fails with their topics."""
-    import os
-
     from ppc_formation_ros.core.scenario import load_scenario
-    from ros_helpers import run_in_thread, run_processes, started_at, wait_for
 
     sc = load_scenario(CONFIG / "pentagon.yaml").with_overrides(method="sampled", duration=4.0)
     out = tmp_path / "run"
@@ -219,8 +216,7 @@ def test_a_stalled_recorder_names_what_its_bag_lacks_and_fails_the_run(tmp_path)
     assert res.exit_code == 1 and any("the bag lacks" in m for m in res.messages), res.messages
     lost = res.summary["bag_lost_messages"]
     assert sum(lost.values()) > 100 * 5, lost  # a second at hundreds of steps a second, on every agent's topics
-    meta = yaml.safe_load((out / "bag" / "metadata.yaml").read_text())["rosbag2_bagfile_information"]
-    counts = {t["topic_metadata"]["name"]: t["message_count"] for t in meta["topics_with_message_count"]}
+    _, counts = bag_metadata(out / "bag")
     for topic, n in expected_counts(sc.n, sc.steps).items():
         assert counts[topic] + lost.get(topic, 0) == n, (topic, counts[topic], lost.get(topic))
 

@@ -9,9 +9,9 @@ import time
 from pathlib import Path
 
 import pytest
-import yaml
 
 from conftest import CONFIG, ROOT
+from ros_helpers import bag_metadata
 
 pytestmark = [pytest.mark.ros, pytest.mark.slow]
 
@@ -72,7 +72,6 @@ def test_colcon_workspace_runs_through_installed_entry_points(tmp_path):
     assert set(NODES) <= started, (started, sorted(seen))
     assert not [cmd for cmd in seen if " -m ppc_formation_ros" in cmd], sorted(seen)
     assert [cmd for cmd in seen if f"{lib}/recorder --markers --ros-args" in cmd], sorted(seen)
-    meta = yaml.safe_load((out / "bag" / "metadata.yaml").read_text())["rosbag2_bagfile_information"]
-    counts = {t["topic_metadata"]["name"]: t["message_count"] for t in meta["topics_with_message_count"]}
+    _, counts = bag_metadata(out / "bag")
     assert counts["/world/poses"] == 201 and counts["/formation/markers"] >= 4, counts
     assert "replayed 201 messages on 1 topics" in run.stdout, text

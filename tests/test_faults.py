@@ -16,7 +16,7 @@ from ppc_formation_ros.core.scenario import load_scenario
 from ppc_formation_ros.core.simulate import simulate
 from ppc_formation_ros.launcher import run_formation
 from ppc_formation_ros.launcher.processes import start_process
-from ros_helpers import lingering_readers, run_in_thread, run_processes, started_at, wait_for
+from ros_helpers import bag_metadata, lingering_readers, run_in_thread, run_processes, started_at, wait_for
 
 pytestmark = pytest.mark.ros
 
@@ -187,8 +187,7 @@ def test_fail_policy_exits_1_and_keeps_the_partial_run_and_a_complete_bag(tmp_pa
     assert s["complete"] is False and 0 < s["steps"] < sc.steps
     z = np.load(out / "trajectory.npz")
     assert len(z["t"]) == s["steps"] + 1 and np.all(np.isfinite(z["q"]))
-    meta = yaml.safe_load((out / "bag" / "metadata.yaml").read_text())["rosbag2_bagfile_information"]
-    counts = {t["topic_metadata"]["name"]: t["message_count"] for t in meta["topics_with_message_count"]}
+    meta, counts = bag_metadata(out / "bag")
     with AnyReader([out / "bag"]) as reader:
         assert sum(1 for _ in reader.messages()) == meta["message_count"]
     assert counts["/world/poses"] >= s["steps"] + 1  # everything the trajectory holds was recorded

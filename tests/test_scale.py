@@ -4,13 +4,13 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-import yaml
 
 from ppc_formation_ros.core.generate import GeneratorOptions, generate
 from ppc_formation_ros.core.scenario import load_scenario
 from ppc_formation_ros.core.simulate import simulate
 from ppc_formation_ros.launcher import run_formation
 from ppc_formation_ros.launcher.parameters import clock_steps
+from ros_helpers import bag_metadata
 
 pytestmark = [pytest.mark.ros, pytest.mark.slow]
 
@@ -55,8 +55,7 @@ def test_a_hundred_agents_complete_with_recording_and_exact_bag_counts(tmp_path)
     res = run_formation(sc, "lockstep", tmp_path / "run", plots=False, report=lambda m: None, record=True,
                         agents_per_process=10)
     assert res.exit_code == 0, res.messages
-    info = yaml.safe_load((tmp_path / "run" / "bag" / "metadata.yaml").read_text())["rosbag2_bagfile_information"]
-    got = {t["topic_metadata"]["name"]: t["message_count"] for t in info["topics_with_message_count"]}
+    _, got = bag_metadata(tmp_path / "run" / "bag")
     for i in range(1, sc.n + 1):
         for topic in ("neighbors", "cmd_vel", "edges"):
             assert got[f"/agent_{i}/{topic}"] == sc.steps, (i, topic)

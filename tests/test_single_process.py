@@ -6,7 +6,6 @@ import sys
 
 import numpy as np
 import pytest
-import yaml
 from rclpy.task import Future
 
 from conftest import CONFIG, ROOT
@@ -15,7 +14,7 @@ from ppc_formation_ros.core.simulate import simulate
 from ppc_formation_ros.launcher import run_formation
 from ppc_formation_ros.nodes import container
 from ppc_formation_ros.nodes.spin import _all_or_failure
-from ros_helpers import bag_counts, expected_counts, interrupted_run
+from ros_helpers import bag_counts, bag_metadata, expected_counts, interrupted_run
 
 
 @pytest.mark.ros
@@ -49,8 +48,7 @@ def test_ctrl_c_stops_a_busy_one_process_run_and_keeps_its_bag_and_partial_run(t
     assert "had to send" not in text, text
     s = json.loads((out / "summary.json").read_text())
     assert s["complete"] is False and s["steps"] > 100
-    meta = yaml.safe_load((out / "bag" / "metadata.yaml").read_text())["rosbag2_bagfile_information"]
-    in_meta = {t["topic_metadata"]["name"]: t["message_count"] for t in meta["topics_with_message_count"]}
+    _, in_meta = bag_metadata(out / "bag")
     assert dict(bag_counts(out / "bag")) == {t: c for t, c in in_meta.items() if c}
     assert abs(in_meta["/world/poses"] - (s["steps"] + 1)) <= 1
 

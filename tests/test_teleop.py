@@ -10,7 +10,7 @@ import pytest
 import yaml
 
 from conftest import CONFIG
-from ros_helpers import lingering_readers, spin_for
+from ros_helpers import bag_metadata, lingering_readers, spin_for
 
 pytestmark = pytest.mark.ros
 
@@ -184,8 +184,7 @@ def test_the_centroid_follows_teleop_twists_and_invalid_ones_are_dropped(tmp_pat
     assert sum("exceeds the limit" in r for r in reasons) == 1 and sum("linear.z" in r for r in reasons) == 1
     assert all(s.level == b"\x01" or s.level == 1 for s in diags)
     # the bag of a real-time run holds every step, the last one too, and the teleop commands
-    meta = yaml.safe_load((tmp_path / "run" / "bag" / "metadata.yaml").read_text())["rosbag2_bagfile_information"]
-    counts = {t["topic_metadata"]["name"]: t["message_count"] for t in meta["topics_with_message_count"]}
+    _, counts = bag_metadata(tmp_path / "run" / "bag")
     assert counts["/world/poses"] == sc.steps + 1 and counts["/formation/cmd_vel"] > 80, counts
     assert lingering_readers(tmp_path / "run") == []  # no agent waited for the recorder (it waited 30 s)
     log = (tmp_path / "run" / "logs" / "leader.log").read_text()
