@@ -1,7 +1,9 @@
 """A run on one machine talks UDP on 127.0.0.1 only, never Fast DDS's shared memory (in which
-one killed reader stalls the others: docs/reliability.md). Checked on the live processes."""
+one killed reader stalls the others: docs/reliability.md), and its writers do not wake Fast
+DDS's event thread per sample (discovery.NACK_SUPPRESSION_NS). Checked on the live processes."""
 import re
 import subprocess
+import time
 from pathlib import Path
 
 import pytest
@@ -22,13 +24,23 @@ def test_every_process_of_a_run_uses_loopback_udp_and_no_shared_memory(tmp_path,
     t, box = run_in_thread(sc=sc, mode="lockstep", out=out, plots=False, discovery_mode=discovery)
     wait_for(lambda: started_at(out) is not None or not t.is_alive(), 120, "the run's first step")
     assert t.is_alive(), "the run ended before its first step"
-    pids = list(run_processes(out))
+    processes = run_processes(out)
+    pids = list(processes)
     maps = {p: Path(f"/proc/{p}/maps").read_text() for p in pids}
     sockets = subprocess.run(["ss", "-uanp"], capture_output=True, text=True).stdout
+    loop = [p for p, cmd in processes.items() if b"ppc_formation_ros.nodes.world" in cmd
+            or b"__ns:=/agent_1" in cmd]
+    before = {p: _wake_ups(p) for p in loop}
+    time.sleep(1.0)
+    after = {p: _wake_ups(p) for p in loop}
     t.join(timeout=180)
     assert box["r"].exit_code == 0, box["r"].messages
     assert (discovery == "server") == any("Discovery Server on 127.0.0.1" in m for m in box["r"].messages)
     assert len(pids) >= 6, pids  # the world and five agents
+    assert len(loop) == 2, processes
+    for p in loop:  # discovery.NACK_SUPPRESSION_NS: Fast DDS's event thread is not woken per sample
+        woke = {name: after[p][name] - before[p][name] for name in ("dds.ev.0", "python")}
+        assert woke["python"] > 100 and woke["dds.ev.0"] < 0.25 * woke["python"], (processes[p], woke)
     assert not [p for p, m in maps.items() if "/dev/shm/fastrtps_" in m], "a process mapped Fast DDS shared memory"
     bound = set()
     for line in sockets.splitlines():
@@ -41,6 +53,20 @@ def test_every_process_of_a_run_uses_loopback_udp_and_no_shared_memory(tmp_path,
         listening = [line.split()[3] for line in sockets.splitlines() if "fast-discovery" in line
                      and line.split()[3].endswith(f":{port}")]
         assert listening == [f"127.0.0.1:{port}"], listening
+
+
+def _wake_ups(pid: int) -> dict:
+    """{thread name: voluntary context switches (times it slept and was woken)} of a live process;
+    threads of one name are summed (rclpy starts more than one "python" thread)."""
+    out = {}
+    for task in Path(f"/proc/{pid}/task").iterdir():
+        try:
+            name = (task / "comm").read_text().strip()
+            switches = re.search(r"^voluntary_ctxt_switches:\s+(\d+)", (task / "status").read_text(), re.M)
+        except OSError:  # a thread that ended meanwhile
+            continue
+        out[name] = out.get(name, 0) + int(switches[1])
+    return out
 
 
 @pytest.mark.parametrize("discovery,fix", [("localhost", "--discovery server"), ("server", "--agents-per-process K")])

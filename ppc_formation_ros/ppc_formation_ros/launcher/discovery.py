@@ -99,6 +99,21 @@ _LOOPBACK_TRANSPORT = f"""    <transport_descriptors>
 """
 
 
+#: How long a reliable writer of a run on one machine ignores NACKs of a sample it has just
+#: sent. Fast DDS's default, 0, arms a timer per sample and reader that fires at once: each
+#: write woke the process's event thread (dds.ev) to expire it, and that thread then waited for
+#: the writer's lock that the writing thread still held. In a lockstep pentagon that was 7.8
+#: event-thread wake-ups per step in the world and 3.2 in each agent, and the world's executor
+#: thread was preempted 7.3 times a step. A pending timer is not re-armed, so with 50 ms it
+#: fires at most 20 times a second per reader (266 wake-ups a second in the world, against
+#: 8 879). What it costs: a NACK that comes within 50 ms of the sample's send is ignored, and the
+#: sample is resent after the next heartbeat instead. On one machine a sample is lost only to a
+#: full socket buffer, and a reader asks for it again only when a heartbeat comes (every 3 s,
+#: Fast DDS's default here). A run over a network (PROFILES_XML) keeps Fast DDS's 0: there,
+#: repairs within its 5 ms heartbeat matter more (docs/performance.md "Session 14").
+NACK_SUPPRESSION_NS = 50_000_000
+
+
 def _loopback_profiles(name: str, builtin: str, rtps: str = "") -> str:
     """A profiles file whose default participant (`name`) is on the loopback transport alone;
     `builtin` goes inside its <builtin>, `rtps` before it."""
@@ -114,6 +129,11 @@ def _loopback_profiles(name: str, builtin: str, rtps: str = "") -> str:
         <useBuiltinTransports>false</useBuiltinTransports>
       </rtps>
     </participant>
+    <data_writer profile_name="ppc_formation_loopback_writer" is_default_profile="true">
+      <times>
+        <nackSupressionDuration><sec>0</sec><nanosec>{NACK_SUPPRESSION_NS}</nanosec></nackSupressionDuration>
+      </times>
+    </data_writer>
   </profiles>
 </dds>
 """
