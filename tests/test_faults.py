@@ -296,14 +296,25 @@ def test_a_stalled_agent_answers_the_newest_measurement_not_its_backlog(tmp_path
 
 
 def test_a_stalled_world_gets_stale_zeros_that_are_not_counted_as_invalid(tmp_path):
-    """SIGSTOP the world of a real-time run for 0.4 s: every agent hears no measurement for more
-    than measurement_timeout and commands zero each period, stamped with the newest measurement
-    it has. Those zeros repeat a step the world already holds: it counts them per agent
+    """SIGSTOP the world of a real-time run for 0.4 s (40 periods): every agent hears no
+    measurement for more than measurement_timeout and commands zero at once, then every
+    stale_zero_period (0.1 s), not every period: a world too slow for real time was flooded
+    with its 50 agents' zeros, which slowed it further. Each zero is stamped with the newest
+    measurement the agent has, a step the world already holds: it counts them per agent
     (repeated_zero_commands), and they are not invalid messages (they were stamp_past)."""
+    from ppc_formation_ros.nodes.agent import STALE_ZERO_PERIOD_S
+
     out = tmp_path / "run"
     res, stats = _stalled_run(out, lambda: next(p for p, cmd in run_processes(out).items()
                                                 if b"ppc_formation_ros.nodes.world" in cmd))
-    assert all(stats[f"agent_{i}"]["stale_measurement_periods"] > 0 for i in range(1, 6)), stats
+    dt = load_scenario(CONFIG / "pentagon_realtime.yaml").dt
+    for i in range(1, 6):
+        a = stats[f"agent_{i}"]
+        periods, zeros = a["stale_measurement_periods"], a["stale_zero_commands"]
+        spells = (out / "logs" / f"agent_{i}.log").read_text().count("s: commanding zero")
+        assert periods >= 20 and spells >= 1, (i, a)  # stale through most of the stall
+        # one zero when a stale spell begins, then one per STALE_ZERO_PERIOD_S (each period before)
+        assert 1 <= zeros <= spells + periods * dt / STALE_ZERO_PERIOD_S < periods, (i, a, spells)
     assert "stamp_past" not in stats["world"]["dropped_messages"], stats["world"]
     assert sum(stats["world"]["repeated_zero_commands"]) > 0, stats["world"]
     assert not res.summary["dropped_messages"], res.summary["dropped_messages"]

@@ -33,6 +33,13 @@ from .params import declare, reject_changes
 from .spin import NodeFailed, run_nodes, take_queued
 
 END_ACK_TIMEOUT_S = 30.0  # at the run's end: how long to wait for every reader to be done and gone
+#: A stale agent's zero commands: the first at once, then one every this many seconds while it
+#: stays stale. Every period (1 ms at 1 kHz), 50 agents of a world too slow for real time sent it
+#: more zeros than commands (about 600 each in 500 steps), and taking them slowed the world
+#: further: a feedback loop. The world stops a robot whose command is stale by itself
+#: (command_timeout); a real base's own watchdog, e.g. ros2_control's diff_drive_controller
+#: (cmd_vel_timeout 0.5 s), needs a zero at most this often to stay stopped.
+STALE_ZERO_PERIOD_S = 0.1
 EDGES_WATCH_S = 0.25  # how often the agent asks whether /agent_<i>/edges has a reader
 #: The links come up on DDS matched events (_link_up, _release_held); this slow poll is only a
 #: safety net. Polling alone (every 10 and 5 ms) cost an idle agent 2.9 % of a core: 50 agents
@@ -58,6 +65,9 @@ class AgentNode(PPCNode):
                                   "a restarted process continues with it (empty: nowhere)")
         self.meas_timeout = declare(self, "measurement_timeout", 0.0, "real time: s (wall) without a valid "
                                     "measurement after which the agent commands zero (0: never)", min_value=0.0)
+        self.zero_period = declare(self, "stale_zero_period", STALE_ZERO_PERIOD_S, "real time: s (wall) between the "
+                                   "zero commands of a stale agent (the first is sent at once; never more often "
+                                   "than every control period)", min_value=0.0)
         self.need_cmd = declare(self, "cmd_subscribers", 1, "matched subscriptions (the world, a recorder) the "
                                 "command publisher must have before the first command", min_value=0)
         self.need_edges = declare(self, "edges_subscribers", 0, "matched subscriptions (a recorder) the edges "
@@ -98,6 +108,8 @@ class AgentNode(PPCNode):
         self._stale = self._ff_stale = False
         self._ending = None  # (why, deadline) once the run's end was reached
         self.stale_periods = 0
+        self.stale_zeros = 0
+        self._last_zero = -math.inf  # time.monotonic() of the last stale zero sent
         self.skipped = 0  # answer_newest: steps between two answered measurements, never answered
         self._answered_ns = -1
         if self.leader:
@@ -312,12 +324,14 @@ class AgentNode(PPCNode):
                     del pending[old]
 
     def _check_stale(self) -> None:
-        """Real time: no valid measurement for measurement_timeout -> command zero, every period.
-        Not after the last step: no measurement is due then, and the zeros would keep a recorder
-        (which stops once its topics are quiet) from ever leaving."""
+        """Real time, every period: no valid measurement for measurement_timeout -> command zero
+        at once, then every stale_zero_period while stale (STALE_ZERO_PERIOD_S). Not after the
+        last step: no measurement is due then, and the zeros would keep a recorder (which stops
+        once its topics are quiet) from ever leaving."""
         if self._last_meas_wall is None or self._ending is not None:
             return
-        stale = time.monotonic() - self._last_meas_wall > self.meas_timeout
+        now = time.monotonic()
+        stale = now - self._last_meas_wall > self.meas_timeout
         if stale != self._stale:
             self._stale = stale
             self.publish_status(DiagnosticStatus.WARN if stale else DiagnosticStatus.OK,
@@ -327,8 +341,13 @@ class AgentNode(PPCNode):
                 self.get_logger().warning(f"no valid measurement for {self.meas_timeout:g} s: commanding zero")
             else:
                 self.get_logger().info("measurements fresh again")
-        if stale and self.cmd_pub is not None:
-            self.stale_periods += 1
+            self._last_zero = -math.inf  # the first zero of a stale spell goes at once
+        if not stale or self.cmd_pub is None:
+            return
+        self.stale_periods += 1
+        if now - self._last_zero >= self.zero_period:
+            self._last_zero = now
+            self.stale_zeros += 1
             self.cmd_pub.publish(self.cmd_codec.encode(self._newest_meas, (0.0, 0.0, 0.0)))
 
     def _step(self, ns: int, rows, feedforward) -> None:
@@ -425,7 +444,7 @@ class AgentNode(PPCNode):
 
     def stats(self) -> dict:
         return {**super().stats(), "stale_measurement_periods": self.stale_periods,
-                "skipped_measurements": self.skipped}
+                "stale_zero_commands": self.stale_zeros, "skipped_measurements": self.skipped}
 
     def _log_funnel(self) -> None:
         """At start-up (after Algorithm 1): each edge's bounds and, for the PPC laws, from when
