@@ -6,7 +6,6 @@ world saw them matched, and miss step 0 on one topic (a fresh-clone suite saw th
 import sys
 
 import numpy as np
-import rclpy
 import scipy.spatial.transform  # noqa: F401  (convert imports it in the first callback: >1 s on a loaded machine, enough
 #                                  for a 0.1 s run to end and the launcher to stop the probe before it wrote anything)
 from geometry_msgs.msg import PoseArray

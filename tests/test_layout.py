@@ -1,6 +1,5 @@
 """The house rules a reader relies on: the core is pure, imports run one way."""
 import ast
-from pathlib import Path
 
 from conftest import ROOT
 

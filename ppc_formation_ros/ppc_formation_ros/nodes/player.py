@@ -9,7 +9,6 @@ from __future__ import annotations
 
 import sys
 import time
-from pathlib import Path
 
 from rclpy.node import Node
 from rosgraph_msgs.msg import Clock as ClockMsg
