@@ -11,8 +11,12 @@ also under SCHED_FIFO. As root with `ip` and `nft`: the lockstep pentagon over 3
 hosts, lossless and at 5 % loss, and the ping-pong across two namespaces (issue 11).
 
 This machine is shared and noisy: compare ratios measured in one run (docs/performance.md).
+The pentagon's goal figures (the step in round trips, the recording slow-down), by default and
+under SCHED_FIFO, are the medians of `--pairs` rounds (default 3) of ping-pong, unrecorded and
+recorded run, each ratio taken within its round; every round's values are printed too.
 """
 import argparse
+import statistics
 import tempfile
 import time
 import timeit
@@ -116,25 +120,44 @@ def ros(args) -> None:
             counts = _bag_check(Path(tmp) / "bag", sc) if kw.get("record") else None
             return res.summary["steps"] / res.summary["wall_time_s"], counts, dict(res.summary, whole_run_s=whole)
 
-    rtt = round_trips(2000)
-    say("ping-pong round trip, 2 processes: median", rtt["median_us"], "us")
-    say("ping-pong round trip, 2 processes: p99", rtt["p99_us"], "us")
     pent = load_scenario(ROOT / "config" / "pentagon.yaml").with_overrides(method="sampled", duration=args.ros_duration)
-    plain, _, s_plain = lockstep(pent)
-    rec, exact, s_rec = lockstep(pent, record=True)
-    say("lockstep pentagon n=5 (6 processes): steps/s", plain)
-    say("lockstep step / ping-pong round trip (goal <= 3)", (1e6 / plain) / rtt["median_us"])
-    say("lockstep pentagon + recorder: steps/s", rec)
-    say("recording slow-down: steps/s without / with (goal <= 1.3)", plain / rec)
-    say("recorded bag: every topic's count exact", "yes" if exact else "NO")
+
+    def pairs(**kw) -> dict:
+        """The issue-9 goal figures of the lockstep pentagon, from `args.pairs` rounds of a
+        ping-pong (at normal priority), then the pentagon unrecorded, then recorded, back to back:
+        one run moves by 10-20 % on this machine, so each ratio is taken within its round and the
+        median of the rounds is reported, with every round's values."""
+        rounds = []
+        for _ in range(args.pairs):
+            rtt = round_trips(2000)
+            plain, _, s_plain = lockstep(pent, **kw)
+            rec, exact, s_rec = lockstep(pent, record=True, **kw)
+            rounds.append(dict(rtt=rtt["median_us"], p99=rtt["p99_us"], plain=plain, rec=rec, exact=exact,
+                               trips=(1e6 / plain) / rtt["median_us"], slow=plain / rec,
+                               whole=s_plain["whole_run_s"], whole_rec=s_rec["whole_run_s"]))
+        out = {k: statistics.median(r[k] for r in rounds) for k in rounds[0] if k != "exact"}
+        out["exact"] = all(r["exact"] for r in rounds)
+        say(f"  {len(rounds)} rounds: ping-pong us / steps/s unrecorded / recorded",
+            "; ".join(f"{r['rtt']:.0f} / {r['plain']:.0f} / {r['rec']:.0f}" for r in rounds))
+        return out
+
+    base = pairs()
+    say(f"ping-pong round trip, 2 processes: median (median of {args.pairs} rounds)", base["rtt"], "us")
+    say("ping-pong round trip, 2 processes: p99 (median of the rounds)", base["p99"], "us")
+    plain, rec = base["plain"], base["rec"]
+    say("lockstep pentagon n=5 (6 processes): steps/s (median of the rounds)", plain)
+    say("lockstep step / ping-pong round trip (goal <= 3), median of the rounds' ratios", base["trips"])
+    say("lockstep pentagon + recorder: steps/s (median of the rounds)", rec)
+    say("recording slow-down: steps/s without / with (goal <= 1.3), median of the rounds' ratios", base["slow"])
+    say("recorded bag: every topic's count exact (every round)", "yes" if base["exact"] else "NO")
     say(f"lockstep pentagon {pent.duration:g} s: whole run (start-up and end included), unrecorded",
-        s_plain["whole_run_s"], "s")
+        base["whole"], "s")
     say(f"lockstep pentagon {pent.duration:g} s: whole run (start-up and end included), recorded",
-        s_rec["whole_run_s"], "s")
+        base["whole_rec"], "s")
     one, _, s_one = lockstep(pent, single_process=True)
     one_rec, one_exact, s_one_rec = lockstep(pent, record=True, single_process=True)
     say("lockstep pentagon, every node in one process (--single-process): steps/s", one)
-    say("  its step / ping-pong round trip", (1e6 / one) / rtt["median_us"])
+    say("  its step / ping-pong round trip (the rounds' median)", (1e6 / one) / base["rtt"])
     say("  speed-up over one process per node", one / plain)
     say("  + recorder (in the same process): steps/s", one_rec)
     say("  recording slow-down: steps/s without / with", one / one_rec)
@@ -146,14 +169,15 @@ def ros(args) -> None:
     if rt_refused:
         say("lockstep pentagon under SCHED_FIFO", f"skipped: {rt_refused}")
     else:
-        fifo_rate, _, _ = lockstep(pent, rt_priority=rt)
-        fifo_rec, fifo_exact, _ = lockstep(pent, record=True, rt_priority=rt)
-        say(f"lockstep pentagon, control loop under SCHED_FIFO {rt} (--rt-priority {rt}): steps/s", fifo_rate)
-        say("  its step / ping-pong round trip (the ping-pong at normal priority)", (1e6 / fifo_rate) / rtt["median_us"])
-        say("  speed-up over normal scheduling", fifo_rate / plain)
-        say("  + recorder (at the same priority): steps/s", fifo_rec)
-        say("  recording slow-down: steps/s without / with", fifo_rate / fifo_rec)
-        say("  recorded bag: every topic's count exact", "yes" if fifo_exact else "NO")
+        say(f"lockstep pentagon, control loop under SCHED_FIFO {rt} (--rt-priority {rt})", "")
+        fifo = pairs(rt_priority=rt)
+        say("  steps/s (median of the rounds)", fifo["plain"])
+        say("  its step / ping-pong round trip (the ping-pong at normal priority), median of the rounds' ratios",
+            fifo["trips"])
+        say("  speed-up over normal scheduling (medians)", fifo["plain"] / plain)
+        say("  + recorder (at the same priority): steps/s (median of the rounds)", fifo["rec"])
+        say("  recording slow-down: steps/s without / with, median of the rounds' ratios", fifo["slow"])
+        say("  recorded bag: every topic's count exact (every round)", "yes" if fifo["exact"] else "NO")
     if not args.quick:
         paper = load_scenario(ROOT / "config" / "pentagon.yaml").with_overrides(method="sampled")
         _, _, s = lockstep(paper)
@@ -263,11 +287,14 @@ def main(argv=None) -> int:
     p.add_argument("--no-ros", action="store_true", help="offline figures only")
     p.add_argument("--quick", action="store_true", help="skip the 20 s paper run and the real-time run")
     p.add_argument("--ros-duration", type=float, default=3.0, help="simulated seconds of the pentagon runs")
+    p.add_argument("--pairs", type=int, default=3, help="rounds of ping-pong, unrecorded and recorded pentagon "
+                   "behind each goal figure of issue 9 (the median is reported)")
     p.add_argument("--sizes", type=int, nargs="*", default=[5, 20, 50, 100], help="lockstep n (3D, generated)")
     p.add_argument("--scale-duration", type=float, default=0.3, help="simulated seconds of the scaling runs")
     args = p.parse_args(argv)
-    if args.repeat < 1 or args.ros_duration <= 0 or args.scale_duration <= 0 or any(n < 4 for n in args.sizes):
-        p.error("--repeat >= 1, durations > 0 and sizes >= 4")
+    if (args.repeat < 1 or args.pairs < 1 or args.ros_duration <= 0 or args.scale_duration <= 0
+            or any(n < 4 for n in args.sizes)):
+        p.error("--repeat and --pairs >= 1, durations > 0 and sizes >= 4")
     offline(args.repeat)
     if not args.no_ros:
         try:
