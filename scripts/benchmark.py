@@ -4,16 +4,18 @@
 Offline: the continuous pentagon, the sampled method at n = 5, 100 and 1000, and the agent's
 command for 4 neighbours. With ROS (default): the 2-process ping-pong, the lockstep pentagon
 without and with recording (its bag's counts checked exactly), the step in round trips, the
-paper's pentagon 20 s at 1 kHz, real time at 100 Hz (SCHED_FIFO 50, its default where allowed,
-and normal scheduling), the lockstep pentagon with its control loop under SCHED_FIFO, and
-lockstep at n = 5, 20, 50 and 100 (3D, generated) with one process per agent and grouped,
-also under SCHED_FIFO. As root with `ip` and `nft`: the lockstep pentagon over 3 emulated
-hosts, lossless and at 5 % loss, and the ping-pong across two namespaces (issue 11).
+same with the pentagon's 5 agents in one process, the paper's pentagon 20 s at 1 kHz (also
+grouped so), real time at 100 Hz (SCHED_FIFO 50, its default where allowed, and normal
+scheduling), the lockstep pentagon with its control loop under SCHED_FIFO, and lockstep at
+n = 5, 20, 50 and 100 (3D, generated) with one process per agent and grouped, also under
+SCHED_FIFO. As root with `ip` and `nft`: the lockstep pentagon over 3 emulated hosts, lossless
+and at 5 % loss, and the ping-pong across two namespaces (issue 11).
 
 This machine is shared and noisy: compare ratios measured in one run (docs/performance.md).
-The pentagon's goal figures (the step in round trips, the recording slow-down), by default and
-under SCHED_FIFO, are the medians of `--pairs` rounds (default 3) of ping-pong, unrecorded and
-recorded run, each ratio taken within its round; every round's values are printed too.
+The pentagon's goal figures (the step in round trips, the recording slow-down), by default,
+with its 5 agents in one process and under SCHED_FIFO, are the medians of `--pairs` rounds
+(default 3) of ping-pong, unrecorded and recorded run, each ratio taken within its round;
+every round's values are printed too.
 """
 import argparse
 import statistics
@@ -164,6 +166,14 @@ def ros(args) -> None:
     say("  recorded bag: every topic's count exact", "yes" if one_exact else "NO")
     say(f"  whole run {pent.duration:g} s, unrecorded / recorded", f"{s_one['whole_run_s']:.2f} / "
         f"{s_one_rec['whole_run_s']:.2f}", "s")
+    say(f"lockstep pentagon, its {pent.n} agents in one process (--agents-per-process {pent.n}; 2 processes)", "")
+    grouped = pairs(agents_per_process=pent.n)
+    say("  steps/s (median of the rounds)", grouped["plain"])
+    say("  its step / ping-pong round trip, median of the rounds' ratios", grouped["trips"])
+    say("  speed-up over one process per agent (medians)", grouped["plain"] / plain)
+    say("  + recorder: steps/s (median of the rounds)", grouped["rec"])
+    say("  recording slow-down: steps/s without / with, median of the rounds' ratios", grouped["slow"])
+    say("  recorded bag: every topic's count exact (every round)", "yes" if grouped["exact"] else "NO")
     rt = scheduling.DEFAULT_PRIORITY
     rt_refused = scheduling.refusal(rt)
     if rt_refused:
@@ -187,6 +197,9 @@ def ros(args) -> None:
         say("paper's pentagon 20 s at 1 kHz, lockstep, one process: real-time factor (goal >= 1.5)",
             s["real_time_factor"])
         say("paper's pentagon 20 s at 1 kHz, lockstep, one process: whole run, unrecorded", s["whole_run_s"], "s")
+        _, _, s = lockstep(paper, agents_per_process=paper.n)
+        say(f"paper's pentagon 20 s at 1 kHz, lockstep, its agents in one process (--agents-per-process {paper.n}): "
+            "real-time factor (goal >= 1.5)", s["real_time_factor"])
         if not rt_refused:
             _, _, s = lockstep(paper, rt_priority=rt)
             say(f"paper's pentagon 20 s at 1 kHz, lockstep, SCHED_FIFO {rt}: real-time factor (goal >= 1.5)",
