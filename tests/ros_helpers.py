@@ -151,6 +151,19 @@ def run_processes(out: Path) -> dict:
     return found
 
 
+def per_thread(pid: int, read) -> dict:
+    """{thread name: [read(its /proc/PID/task/TID directory) for each thread of that name]} of a
+    live process; a thread that ends meanwhile is left out."""
+    out = {}
+    for task in Path(f"/proc/{pid}/task").iterdir():
+        try:
+            name = (task / "comm").read_text().strip()
+            out.setdefault(name, []).append(read(task))
+        except OSError:
+            continue
+    return out
+
+
 def interrupted_run(out: Path, *args) -> tuple[int, str]:
     """The CLI's 60 s recorded pentagon with `args`, sent SIGINT (Ctrl-C) at its first progress
     line: (exit code, everything it printed)."""

@@ -5,14 +5,13 @@ import os
 import subprocess
 import sys
 import threading
-from pathlib import Path
 
 import pytest
 
 from conftest import CONFIG, ROOT
 from ppc_formation_ros import scheduling
 from ppc_formation_ros.core.scenario import load_scenario
-from ros_helpers import run_in_thread, run_processes, started_at, wait_for
+from ros_helpers import per_thread, run_in_thread, run_processes, started_at, wait_for
 
 
 def _in_a_thread(fn):
@@ -126,14 +125,8 @@ def test_a_priority_out_of_range_exits_2_with_one_line_and_writes_nothing(tmp_pa
 
 def _threads(pid: int) -> dict:
     """{thread name: set of (policy, priority)} of a live process."""
-    out = {}
-    for task in Path(f"/proc/{pid}/task").iterdir():
-        try:
-            name = (task / "comm").read_text().strip()
-            out.setdefault(name, set()).add(scheduling.policy_of(int(task.name)))
-        except OSError:  # a thread that ended meanwhile
-            continue
-    return out
+    return {name: set(policies) for name, policies in
+            per_thread(pid, lambda task: scheduling.policy_of(int(task.name))).items()}
 
 
 @pytest.mark.ros

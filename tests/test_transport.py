@@ -10,7 +10,7 @@ import pytest
 
 from conftest import CONFIG
 from ppc_formation_ros.core.scenario import load_scenario
-from ros_helpers import run_in_thread, run_processes, started_at, wait_for
+from ros_helpers import per_thread, run_in_thread, run_processes, started_at, wait_for
 
 pytestmark = pytest.mark.ros
 
@@ -58,15 +58,10 @@ def test_every_process_of_a_run_uses_loopback_udp_and_no_shared_memory(tmp_path,
 def _wake_ups(pid: int) -> dict:
     """{thread name: voluntary context switches (times it slept and was woken)} of a live process;
     threads of one name are summed (rclpy starts more than one "python" thread)."""
-    out = {}
-    for task in Path(f"/proc/{pid}/task").iterdir():
-        try:
-            name = (task / "comm").read_text().strip()
-            switches = re.search(r"^voluntary_ctxt_switches:\s+(\d+)", (task / "status").read_text(), re.M)
-        except OSError:  # a thread that ended meanwhile
-            continue
-        out[name] = out.get(name, 0) + int(switches[1])
-    return out
+    def switches(task):
+        return int(re.search(r"^voluntary_ctxt_switches:\s+(\d+)", (task / "status").read_text(), re.M)[1])
+
+    return {name: sum(counts) for name, counts in per_thread(pid, switches).items()}
 
 
 @pytest.mark.parametrize("discovery,fix", [("localhost", "--discovery server"), ("server", "--agents-per-process K")])
