@@ -225,7 +225,10 @@ def test_a_node_whose_teardown_hangs_after_it_ended_well_does_not_fail_the_run(t
     took = time.monotonic() - t0
     said = "\n".join(res.messages)
     assert res.exit_code == code, said
-    assert ("rclpy's teardown hung in stuck after the work was done" in said) == (how == "ok"), said
+    # rclpy's own teardown hang (the one nodes/spin.py guards against) may also catch a real node
+    # of the run, as agent_5 once did in CI: the line then names it beside "stuck"
+    cut = re.search(r"rclpy's teardown hung in (.+?) after the work was done", said)
+    assert ("stuck" in (cut.group(1).split(", ") if cut else [])) == (how == "ok"), said
     assert "Timeout (0:00:01)!" in (tmp_path / "run" / "logs" / "stuck.log").read_text()  # its stacks
     if how == "ok":
         assert res.summary["complete"]
