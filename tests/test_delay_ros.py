@@ -1,6 +1,7 @@
 """The modelled channel delay through ROS (issue 11): the world holds each measurement and
 command for its delay; in lockstep the delays are whole steps drawn from the core's own seeded
 arrays, so the offline `sampled` method with the same channel stays an exact oracle."""
+import time
 from pathlib import Path
 
 import numpy as np
@@ -56,3 +57,30 @@ def test_a_delay_the_analysis_rejects_is_flagged_before_the_run_which_reports_it
     z = np.load(tmp_path / "run" / "trajectory.npz")
     assert np.all(np.isfinite(z["q"])) and np.max(np.abs(z["q"])) < 100.0
     assert "non_finite" not in s["dropped_messages"]  # no agent ever sent a non-finite command
+
+
+def test_a_realtime_delay_longer_than_a_period_still_delivers_and_records_the_last_step(tmp_path):
+    """12 +- 1 ms each way at 100 Hz holds each measurement past the next tick, so the last one
+    is still in the channel when the run's time ends. The world delivers it and waits for the
+    answers: every agent answers the last step, the bag holds every measurement, command and
+    edge view, and the run ends at once. Before, no agent saw its last measurement, the recorder
+    waited its 30 s for it and the bag lacked it."""
+    from ros_helpers import bag_metadata
+
+    sc = load_scenario(CONFIG / "pentagon_wifi.yaml").with_overrides(
+        duration=1.0, channel=Channel(delay_s=0.012, jitter_s=0.001, seed=1))
+    said = []
+    t0 = time.monotonic()
+    res = run_formation(sc, "realtime", tmp_path / "run", plots=False, record=True, report=said.append)
+    took = time.monotonic() - t0
+    assert res.exit_code == 0, "\n".join(said)
+    _, counts = bag_metadata(tmp_path / "run" / "bag")
+    for i in range(1, sc.n + 1):  # consecutive delays differ by < a period: none is overtaken
+        assert counts[f"/agent_{i}/neighbors"] == sc.steps, counts
+        assert counts[f"/agent_{i}/edges"] == sc.steps, counts
+        assert "answered the last step" in (tmp_path / "run" / "logs" / f"agent_{i}.log").read_text()
+    assert "stopping without the last message" not in (tmp_path / "run" / "logs" / "recorder.log").read_text()
+    latency = np.load(tmp_path / "run" / "world.npz")["latency_s"]
+    assert np.all(np.isfinite(latency[sc.steps - 1])) and np.all(latency[sc.steps - 1] > 0.012)
+    assert res.summary["real_time_factor"] > 0.9  # the run's time still ends with its last step
+    assert took < 25, took

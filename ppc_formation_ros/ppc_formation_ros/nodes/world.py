@@ -13,7 +13,10 @@ Modes:
   (zero-order hold) and the node measures each measurement -> command latency.
 
 At the end it writes `output` (npz: t, q, rotations, wall time, latencies, stale steps) and
-exits 0. Stopped before the end (SIGINT, a failed agent), it writes the steps done so far,
+exits 0. In real time the run's time ends with the last step, but the world first lets the
+channel deliver the measurements it still holds (a modelled delay of a period or more holds
+the last ones past the last tick), and waits up to `command_timeout` after the last of them for
+the agents' answers, only to measure their latency (`_end_of_run`). Stopped before the end (SIGINT, a failed agent), it writes the steps done so far,
 marked partial, so that the launcher can still write the run's summary and trajectory.
 
 Faults (docs/reliability.md): every command is validated (ppc_formation_msgs_py.raw) and an
@@ -153,6 +156,8 @@ class WorldNode(PPCNode):
         self.n_gone = 0
         self.cmd_step = np.full(n, -1)  # real time: the step each held command answers
         self.cmd_timeout_steps = (3 if cmd_timeout < 0 else cmd_timeout * sc.rate_hz)
+        self._released_at = None  # real time: when the last measurement went out (_end_of_run)
+        self._finishing = False
         self.stale = np.zeros(n, dtype=bool)
         self.stale_steps = np.zeros(n, dtype=np.int64)
         # real time: zero commands repeating the step held, an agent's "no fresh measurement" (its
@@ -225,6 +230,7 @@ class WorldNode(PPCNode):
                 continue
             self._released[a] = k
             self.meas_pubs[a].publish(data)
+            self._released_at = now
 
     def _activate_commands(self) -> None:
         """Real time, with delay: a command takes effect once its delay has passed, the newest
@@ -342,6 +348,30 @@ class WorldNode(PPCNode):
         self._publish_step(self.k)
         self._progress()
         if self.k == self.n_steps:
+            if self.mode == "realtime":
+                self._end_of_run()
+            else:
+                self._finish_run()
+
+    def _end_of_run(self) -> None:
+        """Real time, after the last step: the run's time is over (its wall time and real-time
+        factor end here), but the measurements the modelled channel still holds are delivered,
+        and the agents' answers to the last one are waited for, up to command_timeout after it
+        went out, only to measure their latency. Before, a delay of a period or more held each
+        agent's last measurement back for good: no agent saw the run's last step, and a
+        recorder waited 30 s for it (docs/conventions.md "The run's end")."""
+        self.wall_end = time.perf_counter()
+        self._tick_timer.cancel()
+        if not self.delayed:
+            self._released_at = self.sent_wall[self.n_steps - 1]
+        self.create_timer(DELIVERY_POLL_S, self._try_finish, clock=self._steady)
+
+    def _try_finish(self) -> None:
+        if self._finishing or (self.delayed and self._meas_queue):
+            return
+        answered = not np.isnan(self.latency[self.n_steps - 1]).any()
+        if answered or time.perf_counter() - self._released_at > self.cmd_timeout_steps / self.sc.rate_hz:
+            self._finishing = True
             self._finish_run()
 
     def _expire_commands(self) -> None:
@@ -367,7 +397,11 @@ class WorldNode(PPCNode):
             k = self._step_of(ns)
         except raw.Invalid as err:
             return self.drop(topics.cmd_vel(agent), err)
-        if not self.started or self.k >= self.n_steps:
+        if not self.started:
+            return
+        if self.k >= self.n_steps:
+            if self.mode == "realtime" and k < self.n_steps and k > self.cmd_step[a] and np.isnan(self.latency[k, a]):
+                self.latency[k, a] = time.perf_counter() - self.sent_wall[k]  # measured only (_end_of_run)
             return
         if self.mode == "realtime":
             if k > self.k:
@@ -491,7 +525,8 @@ class WorldNode(PPCNode):
             self._fail(f"no progress for {limit:g} s at step {self.k}: no command yet from agents {missing}{why}")
 
     def _finish_run(self) -> None:
-        self.wall_end = time.perf_counter()
+        if self.wall_end is None:  # real time: set at the last step (_end_of_run)
+            self.wall_end = time.perf_counter()
         self._write_output()
         self.get_logger().info(f"done: {self.n_steps} steps in {self.wall_end - self.wall_start:.3f} s")
         self._drain()
