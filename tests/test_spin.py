@@ -87,3 +87,67 @@ def test_a_teardown_blocked_in_rclpy_is_cut_short_with_the_stacks_in_the_log(tmp
     assert "Timeout (0:00:01)!" in log and "destroy_node" in log, log  # faulthandler's dump of the stacks
     assert "run_node returned" not in log
     assert (popen.returncode == TEARDOWN_CUT_SHORT) == (how == "ok")  # what the launcher takes as done
+
+
+# two nodes in one process (as grouped agents, or the container): `argv[1]` says what goes wrong
+TWO_NODES = """
+import sys
+from pathlib import Path
+from rclpy.node import Node
+from rclpy.task import Future
+from ppc_formation_ros.nodes import spin
+
+how, marker = sys.argv[1], Path(sys.argv[2])
+
+
+class Ends(Node):
+    def __init__(self, name, fail_close=False):
+        super().__init__(name, namespace="/probe")
+        self.done, self.failure, self.fail_close = Future(), None, fail_close
+        self.create_timer(0.05, lambda: self.done.done() or self.done.set_result(0))
+
+    def on_shutdown(self):
+        if self.fail_close:
+            raise OSError(28, "No space left on device")
+        marker.write_text("closed")
+
+
+class BadParameters(Node):
+    def __init__(self):
+        super().__init__("agent", namespace="/agent_3")
+        raise spin.NodeFailed("invalid parameters: k must be > 0", code=2)
+
+
+if how == "close":  # the first node's close fails; the second still closes its files
+    factories = [lambda: Ends("first", fail_close=True), lambda: Ends("second")]
+else:  # the second node fails while it is built
+    factories = [lambda: Ends("first"), BadParameters]
+sys.exit(spin.run_nodes(factories))
+"""
+
+
+def _run_two_nodes(tmp_path, how):
+    from ppc_formation_ros.launcher.discovery import loopback_env
+    from ppc_formation_ros.launcher.environment import isolated_env, unique_domain
+
+    script = tmp_path / "two_nodes.py"
+    script.write_text(TWO_NODES)
+    with unique_domain() as domain:
+        env = loopback_env(isolated_env(domain), tmp_path / "profiles.xml")
+        return subprocess.run([sys.executable, str(script), how, str(tmp_path / "closed")], env=env,
+                              capture_output=True, text=True, timeout=60)
+
+
+def test_one_nodes_failing_close_does_not_skip_the_others_and_the_process_fails(tmp_path):
+    """In one process (the container: the world's output, then the recorder's bag), the world's
+    close failing on a full disk used to skip the recorder's: the bag lost its end."""
+    done = _run_two_nodes(tmp_path, "close")
+    assert (tmp_path / "closed").read_text() == "closed", done.stderr  # the second node closed
+    assert done.returncode == 1 and "No space left on device" in done.stderr, done.stderr
+
+
+def test_a_node_that_fails_while_built_is_named_itself_not_the_one_before(tmp_path):
+    done = _run_two_nodes(tmp_path, "build")
+    assert done.returncode == 2, done.stderr
+    assert "[/agent_3/agent] error: invalid parameters: k must be > 0" in done.stderr, done.stderr
+    assert "[/probe/first] error" not in done.stderr

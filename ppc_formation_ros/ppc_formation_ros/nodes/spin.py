@@ -16,7 +16,9 @@ after it had written its output, until the launcher killed it 154 s later.
   (launcher/processes.TEARDOWN_CUT_SHORT). A process that was failing anyway exits 1 instead
   (faulthandler's exit).
 - The nodes' own closing (the recorder's bag, the world's output, the stats files) runs
-  between the two guarded phases, unbounded.
+  between the two guarded phases, unbounded. One node's failing close does not skip the
+  others' (in one process, the world's output and the recorder's bag): the first error is
+  raised once every node has closed and rclpy is down, so the process exits 1 with it.
 """
 from __future__ import annotations
 
@@ -133,10 +135,8 @@ def run_nodes(factories, args=None, companions=()) -> int:
         # fault (seen on a loaded machine: "publisher's context is invalid")
         ended_well = True
     except NodeFailed as err:
-        name = nodes[-1].get_fully_qualified_name() if nodes else "node"
-        for node in nodes:
-            if getattr(node, "failure", None) is err:
-                name = node.get_fully_qualified_name()
+        name = next((node.get_fully_qualified_name() for node in nodes if getattr(node, "failure", None) is err),
+                    None) or _failed_node_name(err)
         print(f"[{name}] error: {err}", file=sys.stderr, flush=True)
         code = err.code
     finally:
@@ -151,15 +151,41 @@ def run_nodes(factories, args=None, companions=()) -> int:
                 executor.shutdown(timeout_sec=2.0)
         if stop.done():
             _wait_for_acks(nodes, STOP_ACK_S)
+        failed_close = None
         for node in nodes:
             closing = getattr(node, "on_shutdown", None)  # e.g. the recorder closes its bag
-            if closing is not None:
+            if closing is None:
+                continue
+            try:
                 closing()
+            except Exception as err:  # raised below, once the others have closed
+                failed_close = failed_close or err
+                ended_well = False
         with bounded_teardown(ended_well, limit):
             for node in nodes:
                 node.destroy_node()
             rclpy.try_shutdown()
+        if failed_close is not None:
+            raise failed_close
     return code
+
+
+def _failed_node_name(err: NodeFailed) -> str:
+    """The node a NodeFailed raised while it was being built came from: the innermost frame
+    of its traceback that runs a method of a node whose rclpy part exists (its name is known).
+    Grouped agents are built one after another, and the one that failed is not in `nodes`."""
+    from rclpy.node import Node
+
+    name, tb = "node", err.__traceback__
+    while tb is not None:
+        owner = tb.tb_frame.f_locals.get("self")
+        if isinstance(owner, Node):
+            try:
+                name = owner.get_fully_qualified_name()
+            except Exception:  # it failed before its rclpy node existed
+                pass
+        tb = tb.tb_next
+    return name
 
 
 def _wait_for_acks(nodes, limit_s: float) -> None:
