@@ -111,16 +111,24 @@ def main(argv=None) -> int:
     except (ValueError, HostsUnavailable) as err:
         return cli.bad_input(err)
     if res.summary and not args.hosts:  # with --hosts, host 0's launcher printed these lines
-        s = res.summary
-        lat = (f", latency p50 {s['latency_p50_ms']:.3f} ms / p99 {s['latency_p99_ms']:.3f} ms"
-               if "latency_p50_ms" in s else "")
-        print(f"{s['scenario']}: {s['controller']} over ROS ({args.mode}, {s['rate_hz']:g} Hz), {s['steps']} steps "
-              f"in {s['wall_time_s']:.2f} s (real-time factor {s['real_time_factor']:.2f}): final shape error "
-              f"{s['final_shape_error']:.3g}, min funnel margin {s['min_funnel_margin']:.3g}{lat}")
+        print(result_line(res.summary, args.mode))
         print(f"wrote {args.out}/summary.json, {args.out}/trajectory.npz" + ("" if args.no_plots else f", {args.out}/plots/"))
     elif nodes is not None and not nodes.world and res.exit_code == 0:
         print(f"this machine's part of the run ({nodes.text()}) is done; the world's machine writes the summary")
     return res.exit_code
+
+
+def result_line(s: dict, mode: str) -> str:
+    """The run's one-line result, from its summary.json. A real-time run stopped before any
+    command answered a measurement has no latency (None in the summary)."""
+    lat = ""
+    if s.get("latency_p50_ms") is not None:
+        lat = f", latency p50 {s['latency_p50_ms']:.3f} ms / p99 {s['latency_p99_ms']:.3f} ms"
+    elif "latency_p50_ms" in s:
+        lat = ", no latency (no command answered a measurement)"
+    return (f"{s['scenario']}: {s['controller']} over ROS ({mode}, {s['rate_hz']:g} Hz), {s['steps']} steps "
+            f"in {s['wall_time_s']:.2f} s (real-time factor {s['real_time_factor']:.2f}): final shape error "
+            f"{s['final_shape_error']:.3g}, min funnel margin {s['min_funnel_margin']:.3g}{lat}")
 
 
 def entry_point() -> None:

@@ -322,6 +322,9 @@ def run_formation(sc: Scenario, mode: str, out: Path, plots: bool = True, extra_
     if world_out.exists():
         result.summary = s = write_live_run(sc, world_out, out, plots, restarts, extra_summary=dict(rt_priority=priority))
         report_summary(s, sc, say)
+        if (line := bag_lacks(s)) and result.exit_code == 0:
+            say(line)
+            result.exit_code = 1
     elif result.exit_code == 0:
         say("the world finished without writing its output")
         result.exit_code = 1
@@ -350,6 +353,18 @@ def report_summary(s: dict, sc: Scenario, say) -> None:
             f"{s['unanswered_steps']}")
     if any(s["stale_command_steps"]):
         say(f"steps with a stale or absent command (velocity zero), per agent: {s['stale_command_steps']}")
+
+
+def bag_lacks(s: dict) -> str | None:
+    """The line that fails a run whose bag lacks messages, from the recorder's own count
+    (summary.json's `bag_lost_messages`), however the recorder ended: one stopped by a signal
+    (its 60 s to finish past, or a Ctrl-C) writes its count but exits 0."""
+    lost = s.get("bag_lost_messages") or {}
+    if not lost:
+        return None
+    shown = ", ".join(f"{t} {n}" for t, n in list(lost.items())[:5]) + (" ..." if len(lost) > 5 else "")
+    return (f"the bag lacks {sum(lost.values())} messages that were published ({shown}): the recorder fell "
+            f"behind the writers' history (docs/bags.md \"Keeping up\")")
 
 
 def collect_stats(*logs: Path, key: str = "dropped_messages") -> dict:
