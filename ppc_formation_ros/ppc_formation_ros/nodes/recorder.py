@@ -199,7 +199,6 @@ class RecorderNode(Node):
         self._drain_ticks = -1  # the next drain runs whatever the tick
         self._drain()
         self.writer.close()
-        self.tap.destroy()
         lost = self.lost_messages()
         if self.stats_file:
             path = Path(self.stats_file)
@@ -207,6 +206,8 @@ class RecorderNode(Node):
             path.write_text(json.dumps({"bag_lost_messages": lost}))
         print(f"[recorder] {self.writer.count} messages on {len(self.writer.topics)} topics -> "
               f"{self.writer.directory}" + (f"; {_lost_line(lost)}" if lost else ""), flush=True)
+        # last: destroying rclpy entities is what can hang (nodes/spin.py), and this runs unguarded
+        self.tap.destroy()
 
 
 def _lost_line(lost: dict) -> str:
