@@ -160,8 +160,12 @@ def test_lockstep_kill_and_restart_leaves_the_trajectory_unchanged(tmp_path):
 def test_stop_policy_leaves_the_robot_standing_and_the_others_finish(tmp_path):
     sc = load_scenario(CONFIG / "pentagon_realtime.yaml").with_overrides(method="sampled", duration=5.0)
     out = tmp_path / "run"
-    res = _killed_run(sc, "realtime", out, 3, 2.0, on_agent_exit="stop")
+    res = _killed_run(sc, "realtime", out, 3, 2.0, on_agent_exit="stop", record=True)
     assert res.exit_code == 0, res.messages
+    # the recorder did not wait out its drain_timeout (30 s) for the killed agent's last step:
+    # once DDS drops the dead writers (their lease), it stops waiting for their topics
+    said = (out / "logs" / "recorder.log").read_text()
+    assert "whose writers left" in said and "/agent_3/cmd_vel" in said and "stopping without" not in said, said
     s = res.summary
     stale = s["stale_command_steps"]
     assert stale[2] > 100 and max(stale[:2] + stale[3:]) < 20, stale  # agent 3, for the rest of the run

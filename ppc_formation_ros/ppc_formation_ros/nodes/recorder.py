@@ -24,8 +24,9 @@ recorder names each topic that lost messages, and exits 1: the bag is not the ru
 Start-up: it subscribes first to every topic it is told to expect, and only when those are
 matched to the world's topics (/clock, /world/poses, /agent_<i>/neighbors); the world waits for
 that, so the first step is recorded. It stops by itself once it has seen `end_topic` (default
-/world/poses) stamped `end_stamp_ns` and no message for `quiet_period`, or on SIGINT/SIGTERM; either way it closes the
-bag and writes metadata.yaml.
+/world/poses) stamped `end_stamp_ns` and no message for `quiet_period`, and each of `final_stamps`
+delivered its last step (at most `drain_timeout`; a topic whose writers all left is not waited
+for), or on SIGINT/SIGTERM; either way it closes the bag and writes metadata.yaml.
 """
 from __future__ import annotations
 
@@ -177,6 +178,13 @@ class RecorderNode(Node):
     def _maybe_finish(self) -> None:
         if not self._seen_end or self.done.done() or time.monotonic() - self._last_rx <= self.quiet:
             return
+        if self.pending and (gone := [t for t in sorted(self.pending) if self._writers(t) == 0]):
+            # a writer that left without its last step (an agent killed under --on-agent-exit
+            # stop) sends nothing more: its topics are not waited for (they waited drain_timeout)
+            self.get_logger().info(f"not waiting for the last message of {len(gone)} topics whose writers left "
+                                   f"(e.g. {gone[:3]})")
+            for t in gone:
+                del self.pending[t]
         if self.pending:
             if self._end_seen_at is None:
                 self._end_seen_at = time.monotonic()
@@ -188,6 +196,10 @@ class RecorderNode(Node):
         if lost:
             self.get_logger().error(_lost_line(lost))
         self.done.set_result(1 if lost else 0)
+
+    def _writers(self, topic: str) -> int:
+        sub = self.subs.get(topic)
+        return sub.get_publisher_count() if sub is not None else self.count_publishers(topic)
 
     def lost_messages(self) -> dict:
         """{topic: messages lost} of the topics with one writer that lost any (module docstring)."""
