@@ -73,7 +73,8 @@ def markdown(rows: list[dict], args, sc, command: str) -> str:
         lines.append(f"| {r['delay_ms']:g} | {r['loss_pct']:g} | {r['loop_delay_steps']} | {r['prediction']} | "
                      f"{_num(r['final_shape_error'], '.4f')} | {_num(r['min_funnel_margin'], '+.4f')} | "
                      f"{r['funnel_exit_events']} | "
-                     f"{r['latency_p99_ms']:.2f} | {r['udp_dropped_pct']:.2f} % | {r['outcome']} | "
+                     f"{'none' if r['latency_p99_ms'] is None else format(r['latency_p99_ms'], '.2f')} | "
+                     f"{r['udp_dropped_pct']:.2f} % | {r['outcome']} | "
                      f"{'yes' if r['matched'] else '**no**'} |")
     matched = sum(r["matched"] for r in rows)
     lines += ["", f"{matched} of {len(rows)} predictions matched their runs."]

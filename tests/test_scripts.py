@@ -51,3 +51,17 @@ def test_check_reports_rigidity_bounds_and_admissibility():
     assert "infinitesimally rigid" in r.stdout and "margin" in r.stdout
     assert "initial state: admissible" in r.stdout
     assert r.stdout.count("\n(") == 6  # one row per edge
+
+
+def test_delay_loss_table_renders_a_cell_that_no_command_answered(tmp_path):
+    """A cell whose run had no latency (None: no command answered a measurement) is rendered as
+    such; it was a TypeError that lost the whole page."""
+    saved = json.loads((ROOT / "docs" / "delay_loss" / "results.json").read_text())
+    saved["rows"][0]["latency_p99_ms"] = None
+    (tmp_path / "results.json").write_text(json.dumps(saved))
+    done = subprocess.run([sys.executable, str(ROOT / "scripts" / "delay_loss_table.py"), "--render",
+                           str(tmp_path / "results.json"), "--doc", str(tmp_path / "page.md")],
+                          capture_output=True, text=True, timeout=60)
+    assert done.returncode in (0, 1), done.stderr
+    row = [line for line in (tmp_path / "page.md").read_text().splitlines() if line.startswith("| 0 | 0 |")][0]
+    assert "| none |" in row, row
