@@ -14,7 +14,7 @@ from ppc_formation_ros.from_bag import open_run_bag
 
 
 def main(argv=None) -> int:
-    p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p = cli.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("bags", nargs="+", metavar="BAG_OR_RUN_DIR", help="one or more bags (drawn side by side)")
     p.add_argument("--out", help="output .gif or .mp4 (default: BAG/../animation.gif of the first bag)")
     p.add_argument("--frames", type=int, default=100, help="number of frames (default %(default)s)")
@@ -37,7 +37,7 @@ def main(argv=None) -> int:
     trajs = []
     for bag in bags:
         sc, traj, run = trajectory_from_bag(bag)
-        print(f"{bag.path}: {sc.name}, {traj.meta['controller']} ({run['mode']}, {sc.rate_hz:g} Hz), "
+        print(f"{bag.path}: {sc.name}, {traj.meta['controller']} ({run.get('mode', '?')}, {sc.rate_hz:g} Hz), "
               f"{len(traj.t)} samples", flush=True)
         trajs.append(traj)
     n = animate(trajs, out, frames=args.frames, fps=args.fps, dpi=args.dpi, progress=lambda m: print(m, flush=True))

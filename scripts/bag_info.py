@@ -11,7 +11,7 @@ from ppc_formation_ros.bag.validate import open_bag
 
 
 def main(argv=None) -> int:
-    p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p = cli.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("bag", help="bag directory, .mcap file, or run directory holding bag/")
     args = p.parse_args(argv)
     print("\n".join(info_lines(open_bag(args.bag))))

@@ -31,7 +31,7 @@ def main(argv=None) -> int:
     p.add_argument("--rate", type=float, help="also analyze sampled-data feasibility at this control rate (Hz)")
     p.add_argument("--controller", choices=LAWS, help="law for the feasibility analysis (default: the scenario's)")
     p.add_argument("--disturbance-scale", type=float, help="multiply the scenario's disturbance")
-    p.add_argument("--disturbance-bound", type=float,
+    p.add_argument("--disturbance-bound", type=cli.non_negative,
                    help="declared bound on every agent's ||delta_i|| in m/s (real robots), instead of the model")
     p.add_argument("--delay-ms", type=float, help="one-way delay of every measurement and command (default: the "
                                                   "scenario's channel.delay_ms)")
@@ -51,12 +51,12 @@ def main(argv=None) -> int:
         raise ScenarioError("--loss-pct", f"must be a percentage in [0, 100), got {args.loss_pct:g}")
     if args.rate is None and (delay_s is not None or jitter_s is not None or args.loss_pct > 0 or args.mode != "lockstep"):
         raise ScenarioError("--delay-ms", "the delay, loss and mode options need --rate HZ")
+    if args.rate is None and args.disturbance_bound is not None:
+        raise ScenarioError("--disturbance-bound", "the sampled-data feasibility it bounds needs --rate HZ")
     sc = load_scenario(args.config).with_overrides(  # raises ScenarioError (exit 2) for any infeasibility
         law=args.controller, disturbance_scale=args.disturbance_scale, rate_hz=args.rate, delay_bound_s=bound_s)
     print("\n".join(check_lines(sc)))
     if args.rate is not None:
-        if args.disturbance_bound is not None and args.disturbance_bound < 0:
-            raise ScenarioError("--disturbance-bound", "must be >= 0")
         report = analyze(sc, args.rate, declared_bound=args.disturbance_bound, delay_s=delay_s, jitter_s=jitter_s,
                          loss_pct=args.loss_pct, mode=args.mode, compute_s=compute_s)
         print("\n".join(report.lines()))

@@ -4,7 +4,6 @@ delay, with and without a declared delay bound, offline `sampled` method (the lo
 semantics: loss costs no steps there): final shape error, min funnel margin, exit events, and
 what `scripts/check.py --rate HZ --delay-ms D` predicted before the run.
 """
-import argparse
 import warnings
 from pathlib import Path
 
@@ -36,7 +35,7 @@ INTRO = ("Produced by `scripts/delay_sweep.py` (the aware law `ppc`, offline `sa
 
 
 def main(argv=None) -> int:
-    p = argparse.ArgumentParser(description=__doc__)
+    p = cli.ArgumentParser(description=__doc__)
     p.add_argument("--out", default=str(ROOT / "docs" / "delay_sweep.md"))
     args = p.parse_args(argv)
     rows = []

@@ -8,7 +8,6 @@
    shape at every level; the robust conventional law ends in the wrong (ambiguous, flipped)
    shape at x2 and x4, although its edge errors are small.
 """
-import argparse
 import os
 import sys
 from pathlib import Path
@@ -32,7 +31,7 @@ def bag_commands(run_dir: Path) -> list[str]:
 
 
 def main(argv=None) -> int:
-    p = argparse.ArgumentParser(description=__doc__)
+    p = cli.ArgumentParser(description=__doc__)
     p.add_argument("--out", default="runs/demo", help="output directory (default: %(default)s)")
     p.add_argument("--no-ros", action="store_true", help="skip the real-time ROS 2 part")
     args = p.parse_args(argv)

@@ -4,7 +4,6 @@
 BAG_OR_RUN_DIR is a bag directory, its .mcap, or a run directory holding bag/. The bag must be
 one of ours (it carries the scenario); a broken or foreign bag exits 2 with one line.
 """
-import argparse
 from pathlib import Path
 
 from ppc_formation_ros import cli
@@ -13,7 +12,7 @@ from ppc_formation_ros.run_io import write_run
 
 
 def main(argv=None) -> int:
-    p = argparse.ArgumentParser(description=__doc__)
+    p = cli.ArgumentParser(description=__doc__)
     p.add_argument("bag", help="bag directory, .mcap file, or run directory")
     p.add_argument("--out", help="output directory (default: BAG/../from_bag)")
     args = p.parse_args(argv)

@@ -3,7 +3,6 @@
 the sampled-data-aware (ppc) laws from 10 Hz to 2 kHz, offline `sampled` method: final shape
 error, min funnel margin, and what the feasibility analysis predicted before the run.
 """
-import argparse
 from pathlib import Path
 
 from ppc_formation_ros import cli
@@ -26,7 +25,7 @@ INTRO = ("Produced by `scripts/rate_sweep.py` (offline `sampled` method, the sce
 
 
 def main(argv=None) -> int:
-    p = argparse.ArgumentParser(description=__doc__)
+    p = cli.ArgumentParser(description=__doc__)
     p.add_argument("--out", default=str(ROOT / "docs" / "rate_sweep.md"))
     args = p.parse_args(argv)
     rows = []

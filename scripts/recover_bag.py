@@ -14,7 +14,7 @@ from ppc_formation_ros.bag.validate import BagError, check_magic, locate
 
 
 def main(argv=None) -> int:
-    p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p = cli.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("bag", help="the damaged bag directory or .mcap")
     p.add_argument("out", help="new bag directory to create")
     args = p.parse_args(argv)

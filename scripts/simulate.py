@@ -1,6 +1,5 @@
 #!/usr/bin/env python3
 """Offline simulation of a scenario: writes DIR/summary.json, DIR/trajectory.npz, DIR/plots/."""
-import argparse
 import sys
 
 from ppc_formation_ros import cli
@@ -9,7 +8,7 @@ from ppc_formation_ros.run_io import write_run
 
 
 def main(argv=None) -> int:
-    p = argparse.ArgumentParser(description=__doc__)
+    p = cli.ArgumentParser(description=__doc__)
     cli.add_scenario_args(p)
     p.add_argument("--out", default="runs/simulate", help="output directory (default: %(default)s)")
     p.add_argument("--no-plots", action="store_true", help="skip the PNG figures")

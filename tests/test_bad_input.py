@@ -86,3 +86,39 @@ def test_bad_command_line_override(tmp_path):
             "--out", tmp_path / "o")
     assert r.returncode == 2 and "whole number of periods" in r.stderr
     assert not (tmp_path / "o").exists()
+
+
+@pytest.mark.parametrize("args, says", [
+    (["scripts/check.py", "config/pentagon.yaml", "--rate", "10", "--disturbance-bound", "nan"],
+     "argument --disturbance-bound: must be finite"),
+    (["scripts/check.py", "config/pentagon.yaml", "--disturbance-bound", "1"], "--disturbance-bound: "),
+    (["scripts/check.py", "scripts/check.py.not-there"], "cannot read"),
+    (["scripts/simulate.py", "/bin/ls"], "not a text (UTF-8) file"),
+    (["scripts/run_formation.py", "config/pentagon.yaml", "--timeout", "nan"], "argument --timeout: must be finite"),
+    (["scripts/run_formation.py", "config/pentagon.yaml", "--timeout", "0"], "argument --timeout: must be > 0"),
+    (["scripts/replay_bag.py", "x", "--rate", "inf"], "argument --rate: must be finite"),
+    (["scripts/replay_bag.py", "x", "--clock", "-1"], "argument --clock: must be >= 0"),
+    (["scripts/simulate.py", "config/pentagon.yaml", "--out", "README.md"], "README.md: File exists"),
+    (["scripts/make_formation.py", "--agents", "5", "--dimension", "2", "--seed", "1", "--out", "config"],
+     "config: Is a directory"),
+    (["scripts/plot_run.py", "--frames", "3", "x"], "unrecognized arguments"),
+])
+def test_front_ends_refuse_bad_numbers_and_paths_in_one_line(args, says, tmp_path):
+    """NaN and inf pass every `< 0` check: check.py called a NaN disturbance bound FEASIBLE. A
+    path that cannot be written, a file that is not text, or an unknown option: one line, exit 2."""
+    done = subprocess.run([sys.executable, *args], cwd=ROOT, capture_output=True, text=True, timeout=120)
+    assert done.returncode == 2, (done.returncode, done.stderr)
+    lines = done.stderr.strip().splitlines()
+    assert len(lines) == 1 and lines[0].startswith("error: ") and says in lines[0], done.stderr
+    assert "Traceback" not in done.stderr
+
+
+def test_a_constant_disturbance_that_is_not_numbers_is_refused_by_name():
+    from ppc_formation_ros.core.errors import ScenarioError
+    from ppc_formation_ros.core.scenario import scenario_from_text
+
+    for value in (["abc", 0], [{}, 1], ["1", 2]):
+        data = copy.deepcopy(BASE)
+        data["disturbance"] = {"components": [{"type": "constant", "agent": 1, "value": value}]}
+        with pytest.raises(ScenarioError, match=r"value.*must be a list of 2 finite numbers"):
+            scenario_from_text(yaml.safe_dump(data))

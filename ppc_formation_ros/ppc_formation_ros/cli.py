@@ -6,6 +6,7 @@ Exit codes: 0 success; 1 the run failed (e.g. the exact law left its funnel); 2 
 from __future__ import annotations
 
 import argparse
+import errno
 import signal
 import sys
 
@@ -16,6 +17,30 @@ from .core.laws import LAWS
 from .core.scenario import METHODS, Scenario, load_scenario
 
 EXIT_OK, EXIT_FAILED, EXIT_BAD_INPUT = 0, 1, 2
+
+
+def _number(text: str, above: float | None, at_least: float | None) -> float:
+    try:
+        x = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"must be a number, got {text!r}") from None
+    if x != x or x in (float("inf"), float("-inf")):
+        raise argparse.ArgumentTypeError(f"must be finite, got {text!r}")
+    if above is not None and not x > above:
+        raise argparse.ArgumentTypeError(f"must be > {above:g}, got {text!r}")
+    if at_least is not None and not x >= at_least:
+        raise argparse.ArgumentTypeError(f"must be >= {at_least:g}, got {text!r}")
+    return x
+
+
+def positive(text: str) -> float:
+    """argparse type: a finite number > 0 (NaN and inf pass every `< 0` check, so checked here)."""
+    return _number(text, above=0.0, at_least=None)
+
+
+def non_negative(text: str) -> float:
+    """argparse type: a finite number >= 0."""
+    return _number(text, above=None, at_least=0.0)
 
 
 class ArgumentParser(argparse.ArgumentParser):
@@ -63,16 +88,29 @@ def bad_input(err: Exception) -> int:
 
 def run_main(main) -> None:
     """Call main() and exit with its code; ScenarioError and BagError become exit 2, Ctrl-C
-    exit 130. Ctrl-C works even where the parent left SIGINT ignored (a shell starts a
-    background job so, and its children inherit it): we restore Python's handler."""
+    exit 130. A file that cannot be written or read where the command line said (`--out` a file
+    where a directory goes, a directory that exists, no permission) is one line too: exit 2,
+    and exit 1 for a failure of the machine's (a full disk). Ctrl-C works even where the parent
+    left SIGINT ignored (a shell starts a background job so, and its children inherit it): we
+    restore Python's handler."""
     signal.signal(signal.SIGINT, signal.default_int_handler)
     try:
         code = main()
     except (ScenarioError, BagError) as err:
         code = bad_input(err)
+    except OSError as err:
+        if err.filename is None:
+            raise
+        print(f"error: {err.filename}: {err.strerror or err}", file=sys.stderr)
+        code = EXIT_BAD_INPUT if err.errno in _BAD_PATH else EXIT_FAILED
     except KeyboardInterrupt:
         code = 130
     sys.exit(code)
+
+
+#: the errors of a path given on the command line (as opposed to the machine's, like ENOSPC)
+_BAD_PATH = {errno.EEXIST, errno.EISDIR, errno.ENOTDIR, errno.ENOENT, errno.EACCES, errno.EPERM, errno.EROFS,
+             errno.ENAMETOOLONG}
 
 
 def write_sweep(out, title: str, intro: str, header: list[str], rows: list[str]) -> None:

@@ -68,6 +68,8 @@ def load_config(spec: str) -> Config:
             text = Path(spec).read_text()
         except OSError as exc:
             raise ScenarioError(spec, f"cannot read: {exc.strerror}") from None
+        except UnicodeDecodeError:
+            raise ScenarioError(spec, "not a text (UTF-8) file: a scenario is YAML") from None
     return Config(spec, text, scenario_from_text(text, source=spec))
 
 

@@ -59,7 +59,7 @@ def _read_key(timeout: float) -> str | None:
 
 
 def main(argv=None) -> int:
-    p = argparse.ArgumentParser(prog="teleop", description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p = cli.ArgumentParser(prog="teleop", description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--domain", type=int, help="ROS_DOMAIN_ID of the run (the launcher prints it); "
                    "discovery is then limited to this machine, as the launcher's")
     p.add_argument("--speed", type=float, default=0.3, help="initial speed in m/s (default %(default)s)")

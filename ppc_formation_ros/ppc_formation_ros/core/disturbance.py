@@ -174,7 +174,8 @@ def parse_profile(components, *, n: int | None, m: int, path: str) -> Profile:
             _check_keys(c, {"type", "agent", "value"}, p)
             agent = agent_of(c, p)
             v = c.get("value")
-            arr = np.asarray(v, dtype=float) if isinstance(v, list) else None
+            numbers = isinstance(v, list) and all(isinstance(x, (int, float)) and not isinstance(x, bool) for x in v)
+            arr = np.asarray(v, dtype=float) if numbers else None
             if arr is None or arr.shape != (m,) or not np.all(np.isfinite(arr)):
                 raise ScenarioError(f"{p}.value", f"must be a list of {m} finite numbers, got {v!r}")
             if agent is None:

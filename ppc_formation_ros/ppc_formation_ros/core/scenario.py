@@ -257,6 +257,8 @@ def load_scenario(path: str | Path) -> Scenario:
         text = path.read_text()
     except OSError as exc:
         raise ScenarioError(str(path), f"cannot read: {exc.strerror}") from None
+    except UnicodeDecodeError:
+        raise ScenarioError(str(path), "not a text (UTF-8) file: a scenario is YAML") from None
     return scenario_from_text(text, source=str(path))
 
 

@@ -45,7 +45,7 @@ def main(argv=None) -> int:
     p.add_argument("--frame-seed", type=int, help="rotate every agent's frame uniformly at random (seeded)")
     p.add_argument("--out", default="runs/formation", help="output directory (default: %(default)s)")
     p.add_argument("--no-plots", action="store_true", help="skip the PNG figures")
-    p.add_argument("--timeout", type=float, help="give up after this many wall seconds")
+    p.add_argument("--timeout", type=cli.positive, help="give up after this many wall seconds")
     p.add_argument("--no-record", action="store_true", help="do not record the run to DIR/bag (rosbag2 MCAP)")
     p.add_argument("--foxglove", nargs="?", type=_port, const=FOXGLOVE_DEFAULT_PORT, metavar="PORT",
                    help=f"stream every topic to Foxglove over its WebSocket protocol on 127.0.0.1:PORT "

@@ -30,7 +30,8 @@ class PlayerNode(Node):
         self.pubs = {}
         for name in self.topic_names:
             ti = info[name]
-            profile = rclpy_profile(ti.profiles[0]) if ti.profiles else qos.STATE
+            first = ti.profiles[0] if isinstance(ti.profiles, list) and ti.profiles else None
+            profile = rclpy_profile(first) if isinstance(first, dict) else qos.STATE
             self.pubs[name] = self.create_publisher(message_class(ti.type), name, profile)
         self.clock_hz = clock_hz
         self.clock_pub = self.create_publisher(ClockMsg, topics.CLOCK, qos.CLOCK) if clock_hz > 0 else None
@@ -95,20 +96,16 @@ def main(argv=None) -> int:
     from ..bag.validate import open_bag
 
     argv = sys.argv[1:] if argv is None else argv
-    p = argparse.ArgumentParser(prog="player", description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p = cli.ArgumentParser(prog="player", description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("bag", help="bag directory or .mcap (a run directory's bag/ is found too)")
-    p.add_argument("--rate", type=float, default=1.0, help="playback speed factor")
+    p.add_argument("--rate", type=cli.positive, default=1.0, help="playback speed factor")
     p.add_argument("--loop", action="store_true", help="start again at the end")
     p.add_argument("--topics", nargs="+", help="only these topics")
-    p.add_argument("--clock", type=float, default=0.0, metavar="HZ",
+    p.add_argument("--clock", type=cli.non_negative, default=0.0, metavar="HZ",
                    help="publish /clock from the bag's time at HZ (the recorded /clock is left out)")
     p.add_argument("--wait-for-subscribers", type=int, default=0, metavar="N",
                    help="before playing, wait until every topic has N matched subscribers")
     args = p.parse_args(remove_ros_args(argv))
-    if not args.rate > 0:
-        return cli.bad_input(f"--rate: must be > 0, got {args.rate}")
-    if not args.clock >= 0:
-        return cli.bad_input(f"--clock: must be >= 0, got {args.clock}")
     bag = open_bag(args.bag, topics=args.topics, messages=True, types=True)  # BagError: exit 2
     rclpy.init(args=argv)
     node = None
