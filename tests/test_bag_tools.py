@@ -353,3 +353,28 @@ def test_a_bag_split_over_two_files_is_read_in_log_time_order(tmp_path):
     assert got == ["1", "2", "3", "4", "5", "6", "8"]
     code, stdout, err = tool("bag_info.py", bag)
     assert code == 0 and "messages:  7" in stdout and "(2 files:" in stdout, stdout + err
+
+
+def test_replay_takes_any_bags_qos_profiles_jazzy_humble_or_partial():
+    """Jazzy's rosbag2 writes offered_qos_profiles with policy names, Humble's with their enum
+    numbers, and a hand-made bag may leave keys out: each becomes a profile (a KeyError after
+    rclpy.init before, for the last two)."""
+    from rclpy.qos import DurabilityPolicy, HistoryPolicy, LivelinessPolicy, ReliabilityPolicy
+
+    from ppc_formation_ros.bag.qos_yaml import REPLAY_DEPTH, rclpy_profile
+
+    jazzy = dict(history="keep_last", depth=7, reliability="best_effort", durability="transient_local",
+                 deadline={"sec": 1, "nsec": 0}, lifespan={"sec": 9223372036, "nsec": 854775807},
+                 liveliness="automatic", liveliness_lease_duration={"sec": 9223372036, "nsec": 854775807},
+                 avoid_ros_namespace_conventions=False)
+    humble = dict(jazzy, history=3, depth=0, reliability=2, durability=1, liveliness=1)
+    for d in (jazzy, humble):
+        q = rclpy_profile(d)
+        assert (q.reliability, q.durability, q.liveliness) == (
+            ReliabilityPolicy.BEST_EFFORT, DurabilityPolicy.TRANSIENT_LOCAL, LivelinessPolicy.AUTOMATIC)
+        assert q.deadline.nanoseconds == 10 ** 9
+    assert (rclpy_profile(jazzy).history, rclpy_profile(jazzy).depth) == (HistoryPolicy.KEEP_LAST, 7)
+    assert rclpy_profile(humble).depth == REPLAY_DEPTH  # history unknown: as rosbag2 replays it
+    bare = rclpy_profile({"depth": "x", "reliability": 99, "deadline": "never"})
+    assert (bare.reliability, bare.durability, bare.depth) == (
+        ReliabilityPolicy.RELIABLE, DurabilityPolicy.VOLATILE, REPLAY_DEPTH)

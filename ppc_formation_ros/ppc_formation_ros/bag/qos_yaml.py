@@ -41,23 +41,35 @@ REPLAY_DEPTH = 1000
 def rclpy_profile(d: dict):
     """An rclpy QoSProfile from one recorded profile (for replay): the recorded reliability,
     durability, deadline, lifespan and liveliness; an unknown history becomes KEEP_LAST
-    REPLAY_DEPTH."""
+    REPLAY_DEPTH. Any bag's profile is taken: Jazzy's rosbag2 writes the policies as strings,
+    Humble's as their enum numbers; a policy missing or unknown is ROS's default (reliable,
+    volatile, automatic), a duration that is not {sec, nsec} infinite."""
     from rclpy.duration import Duration
     from rclpy.qos import DurabilityPolicy, HistoryPolicy, LivelinessPolicy, QoSProfile, ReliabilityPolicy
 
     def dur(x):
-        if x == INFINITE or x is None:
+        if not isinstance(x, dict) or x == INFINITE:
             return Duration()
-        return Duration(seconds=x["sec"], nanoseconds=x["nsec"])
+        sec, nsec = x.get("sec"), x.get("nsec")
+        if not all(isinstance(v, int) and not isinstance(v, bool) and v >= 0 for v in (sec, nsec)):
+            return Duration()
+        return Duration(seconds=sec, nanoseconds=nsec)
 
-    inv = lambda table, v: {s: k for k, s in table.items()}[v]  # noqa: E731
-    known = d.get("history") in ("keep_last", "keep_all") and int(d.get("depth", 0)) > 0
-    history = HistoryPolicy(inv(_HISTORY, d["history"])) if known else HistoryPolicy.KEEP_LAST
+    def policy(table: dict, key: str, default: int) -> int:
+        v = d.get(key)
+        if isinstance(v, int) and not isinstance(v, bool):
+            return v if v in table else default
+        return next((k for k, name in table.items() if name == v), default)
+
+    depth = d.get("depth")
+    depth = depth if isinstance(depth, int) and not isinstance(depth, bool) else 0
+    history = policy(_HISTORY, "history", 3)
+    known = history in (1, 2) and depth > 0
     return QoSProfile(
-        history=history, depth=int(d["depth"]) if known else REPLAY_DEPTH,
-        reliability=ReliabilityPolicy(inv(_RELIABILITY, d["reliability"])),
-        durability=DurabilityPolicy(inv(_DURABILITY, d["durability"])),
+        history=HistoryPolicy(history) if known else HistoryPolicy.KEEP_LAST, depth=depth if known else REPLAY_DEPTH,
+        reliability=ReliabilityPolicy(policy(_RELIABILITY, "reliability", 1)),
+        durability=DurabilityPolicy(policy(_DURABILITY, "durability", 2)),
         deadline=dur(d.get("deadline")), lifespan=dur(d.get("lifespan")),
-        liveliness=LivelinessPolicy(inv(_LIVELINESS, d["liveliness"])),
+        liveliness=LivelinessPolicy(policy(_LIVELINESS, "liveliness", 1)),
         liveliness_lease_duration=dur(d.get("liveliness_lease_duration")),
         avoid_ros_namespace_conventions=bool(d.get("avoid_ros_namespace_conventions", False)))
