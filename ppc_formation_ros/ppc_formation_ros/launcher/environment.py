@@ -22,12 +22,25 @@ DOMAIN_IDS = range(1, 101)  # 0 is everyone's default; ids above ~101 collide wi
 
 @contextlib.contextmanager
 def unique_domain():
-    """Yield a ROS_DOMAIN_ID no other run on this machine holds, for the duration of the block."""
+    """Yield a ROS_DOMAIN_ID no other run on this machine holds, for the duration of the block.
+    The lock directory is shared by every user of the machine, as /tmp is (sticky, writable by
+    all), and a lock file another user created is locked through a read-only descriptor."""
     LOCK_DIR.mkdir(parents=True, exist_ok=True)
+    st = LOCK_DIR.stat()
+    if st.st_uid == os.getuid() and st.st_mode & 0o7777 != 0o1777:
+        with contextlib.suppress(OSError):
+            os.chmod(LOCK_DIR, 0o1777)
     ids = list(DOMAIN_IDS)
     random.SystemRandom().shuffle(ids)
     for domain in ids:
-        fh = open(LOCK_DIR / f"{domain}.lock", "w")
+        path = LOCK_DIR / f"{domain}.lock"
+        try:
+            fh = open(os.open(path, os.O_RDWR | os.O_CREAT, 0o666), "r+")
+        except PermissionError:
+            try:
+                fh = open(path)
+            except OSError:
+                continue
         try:
             fcntl.flock(fh, fcntl.LOCK_EX | fcntl.LOCK_NB)
         except OSError:
@@ -51,7 +64,9 @@ def isolated_env(domain: int, base: dict | None = None) -> dict:
     env.pop("ROS_DISCOVERY_SERVER", None)  # only a run's own server (discovery.py), never an inherited one
     env.pop("ROS_SUPER_CLIENT", None)
     env.pop(RT_PRIORITY_ENV, None)  # the launcher gives it to the control loop's processes only (scheduling.py)
-    env.setdefault("RMW_IMPLEMENTATION", "rmw_fastrtps_cpp")
+    # always Fast DDS: the isolation (its XML profiles, its Discovery Server, LOCALHOST's 32
+    # participants) is Fast DDS's; an inherited rmw_cyclonedds_cpp would discover on the LAN
+    env["RMW_IMPLEMENTATION"] = "rmw_fastrtps_cpp"
     env["PYTHONUNBUFFERED"] = "1"
     return env
 

@@ -1,0 +1,25 @@
+"""launcher/environment: what isolates a run, without starting ROS."""
+import os
+
+from ppc_formation_ros.launcher import environment
+from ppc_formation_ros.launcher.environment import isolated_env, unique_domain
+
+
+def test_domain_locks_are_exclusive_and_their_directory_is_shared_like_tmp(tmp_path, monkeypatch):
+    """The lock directory is sticky and writable by every user: the first user's 0755 directory
+    made every other user's run fail with Permission denied."""
+    monkeypatch.setattr(environment, "LOCK_DIR", tmp_path / "domains")
+    with unique_domain() as a, unique_domain() as b:
+        assert a != b
+    assert (tmp_path / "domains").stat().st_mode & 0o7777 == 0o1777
+
+
+def test_a_run_is_always_on_fast_dds_whatever_the_user_exported(monkeypatch):
+    """Its isolation (the XML profiles, the Discovery Server, LOCALHOST) is Fast DDS's: an
+    exported rmw_cyclonedds_cpp would have discovered on the LAN."""
+    monkeypatch.setenv("RMW_IMPLEMENTATION", "rmw_cyclonedds_cpp")
+    monkeypatch.setenv("ROS_DISCOVERY_SERVER", "10.0.0.1:11811")
+    env = isolated_env(7)
+    assert env["RMW_IMPLEMENTATION"] == "rmw_fastrtps_cpp" and env["ROS_DOMAIN_ID"] == "7"
+    assert "ROS_DISCOVERY_SERVER" not in env and env["ROS_AUTOMATIC_DISCOVERY_RANGE"] == "LOCALHOST"
+    assert os.environ["RMW_IMPLEMENTATION"] == "rmw_cyclonedds_cpp"  # the launcher's own is untouched
