@@ -268,3 +268,27 @@ def test_a_results_file_of_another_layout_is_refused(tmp_path):
     r = run(CONFIG / "pentagon.yaml", "--draws", 1, "--seed", 1, "--out", tmp_path)
     assert r.returncode == 2 and "other columns" in r.stderr
     assert list(csv.reader((tmp_path / RESULTS).open())) == [["a", "b"], ["1", "2"]]
+
+
+@pytest.mark.parametrize("law", ["ppc", "conventional", "robust_conventional"])
+def test_a_law_with_no_runs_for_a_formation_is_never_ranked(law, tmp_path, monkeypatch):
+    """A law with no rows for a formation had a NaN rate, and every comparison with NaN is
+    false: the report called it lowest or highest "with disjoint 95 % intervals"."""
+    from ppc_formation_ros.study_report import LAW_LABEL, Study, _findings
+
+    monkeypatch.chdir(ROOT)
+    with open(COMMITTED / "results.csv", newline="") as fh:
+        rows = list(csv.DictReader(fh))
+    name = "pentagon"
+    kept = [r for r in rows if not (r["name"] == name and r["law"] == law)]
+    assert len(kept) < len(rows)
+    with open(tmp_path / "results.csv", "w", newline="") as fh:
+        w = csv.DictWriter(fh, fieldnames=list(rows[0]))
+        w.writeheader()
+        w.writerows(kept)
+    lines = [f for f in _findings(Study(tmp_path)) if f.startswith(f"- **{name}, disturbance")]
+    assert lines
+    label = LAW_LABEL[law]
+    for line in lines:
+        verdict = line.rsplit("; ", 1)[1]
+        assert not verdict.startswith(f"{label} is lowest") and f"and {label} highest" not in verdict, line

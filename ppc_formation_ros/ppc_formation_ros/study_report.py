@@ -124,14 +124,18 @@ def _findings(st: Study) -> list[str]:
                 k, n = st.pooled(name, law, ds)
                 kc, nc = st.pooled(name, law, ds, outcomes=("wrong_shape", "right_shape"))
                 rates.append((k / n if n else float("nan"), law, k, n, kc))
-            rates.sort()
-            lo, hi = rates[0], rates[-1]
-            overlap = study.wilson_interval(lo[2], lo[3])[1] >= study.wilson_interval(hi[2], hi[3])[0]
+            rates.sort(key=lambda r: (not r[3], r[0] if r[3] else 0.0, r[1:]))  # by rate; no rows (NaN) last
             parts = ", ".join(f"{LAW_LABEL[law]} {rate_cell(k, n)} (wrong / converged: "
                               f"{_pct(k, kc)} %)" for _, law, k, n, kc in rates)
-            verdict = ("the intervals of the lowest and highest overlap: no law is distinguishable here"
-                       if overlap else f"{LAW_LABEL[lo[1]]} is lowest and {LAW_LABEL[hi[1]]} highest, "
-                                       f"with disjoint 95 % intervals")
+            ranked = [r for r in rates if r[3]]  # a law with no rows here has no rate to compare
+            if len(ranked) < 2:
+                verdict = "fewer than two laws have runs here: nothing to compare"
+            else:
+                lo, hi = ranked[0], ranked[-1]
+                overlap = study.wilson_interval(lo[2], lo[3])[1] >= study.wilson_interval(hi[2], hi[3])[0]
+                verdict = ("the intervals of the lowest and highest overlap: no law is distinguishable here"
+                           if overlap else f"{LAW_LABEL[lo[1]]} is lowest and {LAW_LABEL[hi[1]]} highest, "
+                                           f"with disjoint 95 % intervals")
             out.append(f"- **{name}, disturbance {_dist_label(ds)}**, all scales pooled: {parts}; {verdict}.")
     return out
 
