@@ -292,3 +292,17 @@ def test_a_law_with_no_runs_for_a_formation_is_never_ranked(law, tmp_path, monke
     for line in lines:
         verdict = line.rsplit("; ", 1)[1]
         assert not verdict.startswith(f"{label} is lowest") and f"and {label} highest" not in verdict, line
+
+
+def test_one_formation_file_is_one_formation_however_it_is_spelled(tmp_path, monkeypatch):
+    """`./config/x.yaml`, `config/x.yaml` and the absolute path are one file: a study resumed
+    with another spelling ran every row again and its report counted each draw twice."""
+    monkeypatch.chdir(ROOT)
+    spellings = ["config/pentagon.yaml", "./config/pentagon.yaml", str(CONFIG / "pentagon.yaml")]
+    assert {load_config(s).spec for s in spellings} == {"config/pentagon.yaml"}
+    plan = dataclasses.replace(small_plan(draws=2), configs=(load_config(spellings[1]),), laws=("ppc",),
+                               scales=("0.3",))
+    assert run_study(plan, tmp_path, workers=0, progress=False)["rows_run"] == 4
+    again = dataclasses.replace(plan, configs=(load_config(spellings[2]),))
+    s = run_study(again, tmp_path, workers=0, progress=False)
+    assert (s["rows_run"], s["rows_skipped"]) == (0, 4) and len(read_results(tmp_path / RESULTS)) == 4

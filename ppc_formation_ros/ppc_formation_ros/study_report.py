@@ -207,7 +207,10 @@ def _paired(st: Study) -> list[str]:
 
     outcome = {}
     for r in st.main:
-        outcome[(r["name"], r["scale"], r["draw"], r["disturbance_scale"], r["law"])] = r["outcome"]
+        # a draw is its formation's file and digest, its master seed, scale and index: two seeds or
+        # two versions of a formation in one directory are different draws, never one pair
+        draw = (r["formation"], r["digest"], r["master_seed"], r["draw"])
+        outcome[(r["name"], r["scale"], draw, r["disturbance_scale"], r["law"])] = r["outcome"]
     lines = ["| formation | disturbance | ppc vs | draws | both wrong | only ppc wrong | only the other wrong | sign test p |",
              "|---|---|---|---|---|---|---|---|"]
     for name, *_ in st.formations:

@@ -41,13 +41,24 @@ _KEY_TYPES = dict(formation=str, digest=str, scale=str, draw=int, master_seed=in
 
 @dataclass(frozen=True)
 class Config:
-    spec: str  # as given on the command line
+    spec: str  # a path relative to the current directory when it is under it (else absolute), or generated:...
     text: str  # the scenario's YAML text
     scenario: Scenario
 
     @property
     def digest(self) -> str:
         return study.text_digest(self.text)
+
+
+def canonical_path(spec: str) -> str:
+    """One spelling per file: a row's key names its formation's file, so `./config/x.yaml`,
+    `config/x.yaml` and its absolute path must be one formation, or a resumed study reruns
+    every row and its report counts each draw twice."""
+    path = Path(spec).resolve()
+    try:
+        return str(path.relative_to(Path.cwd().resolve()))
+    except ValueError:
+        return str(path)
 
 
 def load_config(spec: str) -> Config:
@@ -64,6 +75,7 @@ def load_config(spec: str) -> Config:
             raise ScenarioError(spec, "the seed must be >= 0")
         text, _, _ = generate(n, m, seed)
     else:
+        spec = canonical_path(spec)
         try:
             text = Path(spec).read_text()
         except OSError as exc:
@@ -204,16 +216,19 @@ def run_study(plan: Plan, out: Path, workers: int = 2, scheduler: str | None = N
     path = out / RESULTS
     done = {row_key(r): r for r in read_results(path)}
     todo = []
+    skipped = 0
     for cfg, rows in plan.tasks():
         for r in rows:
-            if r.key() in done and on_row:
-                on_row(done[r.key()], True)
+            if r.key() in done:
+                skipped += 1
+                if on_row:
+                    on_row(done[r.key()], True)
         rows = [r for r in rows if r.key() not in done]
         if rows:
             todo.append((cfg, rows))
     total = sum(len(r) for _, r in todo)
     t0 = time.monotonic()
-    summary = dict(argv=sys.argv, rows_run=0, rows_skipped=len(done), wall_time_s=0.0,
+    summary = dict(argv=sys.argv, rows_run=0, rows_skipped=skipped, wall_time_s=0.0,
                    workers=(None if scheduler else workers), scheduler=scheduler)
     if total:
         new_file = not path.exists() or path.stat().st_size == 0
