@@ -228,3 +228,29 @@ def test_a_naive_law_fails_safely_through_ros(tmp_path):
     assert np.all(np.isfinite(z["q"])) and np.max(np.abs(z["q"])) < 100
     logs = "".join((tmp_path / "logs" / f"agent_{i}.log").read_text() for i in range(1, 6))
     assert "left its funnel by" in logs
+
+
+def test_a_partial_launch_with_the_leader_but_not_the_world_ends_with_its_agents(tmp_path):
+    """Two launches of one run on one domain (docs/multi_host.md): the world's, and one with the
+    leader and every agent. The second ends once its agents answered the last step, its leader
+    stopped then; before, it waited for the leader, which never ends by itself, to the run's
+    time limit (140 s here) and failed."""
+    from ppc_formation_ros.core.scenario import load_scenario
+    from ppc_formation_ros.launcher.environment import unique_domain
+    from ppc_formation_ros.launcher.selection import Selection
+    from ros_helpers import run_in_thread
+
+    sc = load_scenario(CONFIG / "maneuver.yaml").with_overrides(method="sampled", duration=0.3)
+    with unique_domain() as domain:
+        t0 = time.monotonic()
+        tw, world = run_in_thread(sc=sc, mode="lockstep", out=tmp_path / "world", plots=False, domain_id=domain,
+                                  nodes=Selection.parse("world", sc.n))
+        ta, agents = run_in_thread(sc=sc, mode="lockstep", out=tmp_path / "agents", plots=False, domain_id=domain,
+                                   nodes=Selection.parse("leader,agents:all", sc.n))
+        ta.join(timeout=180)
+        took = time.monotonic() - t0
+        tw.join(timeout=60)
+    assert world["r"].exit_code == 0, world["r"].messages
+    assert agents["r"].exit_code == 0, agents["r"].messages
+    assert world["r"].summary["complete"]
+    assert took < 60, took

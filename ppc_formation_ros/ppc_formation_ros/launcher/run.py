@@ -237,7 +237,11 @@ def run_formation(sc: Scenario, mode: str, out: Path, plots: bool = True, extra_
             def running() -> bool:
                 if world is not None:
                     return world.returncode is None
-                return any(p.returncode is None and id(p) not in gone for p in procs)  # until our agents end
+                # without the world: until our agents (and a recorder) end by themselves; the
+                # leader and the viewers never do, and are stopped then. A machine of neither
+                # runs until it is stopped (docs/multi_host.md)
+                ending = [p for p in procs if p.agents or p is recorder] or procs
+                return any(p.returncode is None and id(p) not in gone for p in ending)
 
             while running():
                 failed = False
