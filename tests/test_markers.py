@@ -107,3 +107,48 @@ def test_recorded_markers_follow_the_truth_and_the_margins(naive_run):
         np.testing.assert_allclose(pairwise_distances(g), pairwise_distances(z["q_star"]), atol=1e-9)
         np.testing.assert_allclose(g.mean(axis=0), z["q"][k].mean(axis=0), atol=1e-9)
     assert seen_inside > 50 and seen_outside > 50, (seen_inside, seen_outside)
+
+
+def test_an_agent_that_sends_no_views_greys_its_edges_and_the_markers_go_on(tmp_path):
+    """The markers node fed by hand (no executor): agent 3 of the pentagon sends no edge views
+    (killed under --on-agent-exit stop). Each step is drawn once poses VIEW_WAIT_S newer have
+    come, with agent 3's edges grey and the others coloured by their margins, and the node keeps
+    no more than that window. Before, it drew nothing more, and kept every later pose."""
+    import rclpy
+    from rclpy.context import Context
+    from rclpy.serialization import serialize_message
+
+    from ppc_formation_msgs_py import convert, frames
+    from ppc_formation_ros.core.scenario import load_scenario
+    from ppc_formation_ros.launcher.environment import isolated_process_env
+    from ppc_formation_ros.nodes.markers import VIEW_WAIT_S, MarkersNode
+
+    sc = load_scenario(CONFIG / "pentagon.yaml")
+    with isolated_process_env():
+        ctx = Context()
+        try:
+            rclpy.init(context=ctx)
+            node = MarkersNode(context=ctx, parameter_overrides=[
+                rclpy.parameter.Parameter("scenario", value=str(CONFIG / "pentagon.yaml"))])
+            drawn = []
+            node.pub.publish = drawn.append
+            rot = [np.eye(2)] * sc.n
+            for k in range(400):  # 0.4 s of a 1 kHz run
+                stamp = convert.ns_to_stamp(k * 1_000_000)
+                node._on_poses(serialize_message(convert.poses_to_msg(stamp, frames.WORLD, sc.formation.q_star, rot)))
+                for a in (1, 2, 4):
+                    ids = sc.formation.neighbors(a)
+                    half = np.full(len(ids), 0.5)
+                    msg = convert.edges_to_msg(stamp, frames.agent_frame(a), ids, 0 * half, -half, half, half)
+                    node._on_edges(a, serialize_message(msg))
+                assert len(node.poses) <= VIEW_WAIT_S * 1000 + 1
+            node.destroy_node()
+        finally:
+            ctx.try_shutdown()
+    stamps = [convert.stamp_to_ns(m.markers[0].header.stamp) for m in drawn]
+    # 20 Hz of sim time, from step 0, each once poses 0.25 s newer came (the last is at 399 ms)
+    assert stamps == [0, 50_000_000, 100_000_000], stamps
+    edges = {m.id: m for m in drawn[-1].markers if m.ns == "edges"}
+    for k, (i, j) in enumerate(sc.formation.edges):
+        grey = (edges[k].color.r, edges[k].color.g, edges[k].color.b) == convert.NO_VIEW_RGBA[:3]
+        assert grey == (i == 3), (i, j)

@@ -210,10 +210,15 @@ def _point(p):
     return Point(x=float(p[0]), y=float(p[1]), z=float(p[2]) if len(p) > 2 else 0.0)
 
 
-def markers_to_msg(stamp: Time, frame: str, q, radii, edges, margins, ghost=None, ghost_edges=()):
+#: an edge whose margin is not known (its agent sent no view of that step): grey, opaque
+NO_VIEW_RGBA = (0.55, 0.55, 0.55, 1.0)
+
+
+def markers_to_msg(stamp: Time, frame: str, q, radii, edges, margins, ghost=None, ghost_edges=(), unknown=()):
     """The formation as a visualization_msgs/MarkerArray, in namespaces
     - `agents`: a sphere per agent (id i, diameter 2 r_si), and `labels`: its id as text;
-    - `edges`: a 2-point LINE_LIST per edge (id = the edge's index), coloured by `margin_rgba`;
+    - `edges`: a 2-point LINE_LIST per edge (id = the edge's index), coloured by `margin_rgba`,
+      or NO_VIEW_RGBA for the edges indexed in `unknown`;
     - `target`: the target shape `ghost` (already aligned to q) as translucent lines (id 0) and
       spheres (id 1), over `ghost_edges` (pairs of agent ids)."""
     from std_msgs.msg import ColorRGBA
@@ -239,7 +244,9 @@ def markers_to_msg(stamp: Time, frame: str, q, radii, edges, margins, ghost=None
         txt.pose.position = _point(p)
         txt.pose.position.z += d
         txt.text = str(a + 1)
-    for k, ((i, j), rgba) in enumerate(zip(edges, margin_rgba(margins))):
+    colours = margin_rgba(margins)
+    colours[list(unknown)] = NO_VIEW_RGBA
+    for k, ((i, j), rgba) in enumerate(zip(edges, colours)):
         mk = marker("edges", k, Marker.LINE_LIST, rgba, (0.04, 0.0, 0.0))
         mk.points = [_point(q[i - 1]), _point(q[j - 1])]
     if ghost is not None:

@@ -9,7 +9,10 @@ frame `world`), from /world/poses and the agents' /agent_<i>/edges. The agents a
 
 Rate limit: at most `rate_hz` MarkerArrays per second of sim time (the messages' stamps). It
 publishes the first step t_k >= the previous one + 1/rate_hz whose pose and edge views have all
-arrived, so a lockstep run gives the same markers on every run. Messages are taken raw and
+arrived, so a lockstep run gives the same markers on every run. A step whose views have not all
+arrived when poses `VIEW_WAIT_S` of sim time newer have is drawn with those it has, the other
+edges grey: an agent that stopped (killed under --on-agent-exit stop) sends no more views, and
+before, the markers stopped for good and kept every later pose. Messages are taken raw and
 only the chosen steps are deserialized, so the node keeps up with a 1 kHz lockstep run.
 """
 from __future__ import annotations
@@ -35,6 +38,7 @@ from .spin import NodeFailed, run_node
 from .tap import Tap
 
 DRAIN_PERIOD_S = 0.01  # wall s between takes of what was received
+VIEW_WAIT_S = 0.25  # sim s a step waits for its edge views before it is drawn without the missing ones
 
 
 class MarkersNode(Node):
@@ -52,6 +56,7 @@ class MarkersNode(Node):
             raise NodeFailed(str(err), code=2) from None
         self.sc = sc
         self.period_ns = int(round(1e9 / rate))
+        self.view_wait_ns = int(round(VIEW_WAIT_S * 1e9))
         self.edges = list(sc.formation.edges)
         self.agents = sorted({i for i, _ in self.edges})
         self.next_due = 0
@@ -90,6 +95,9 @@ class MarkersNode(Node):
         if ns >= self.next_due:
             self.poses[ns] = data
             self._try_publish(ns)
+        # steps still waiting for a view when this much newer poses came: drawn as they are
+        while (late := [s for s in self.poses if s <= ns - self.view_wait_ns]):
+            self._publish(min(late))
 
     def _on_edges(self, agent: int, data: bytes) -> None:
         ns = convert.stamp_ns_from_cdr(data)
@@ -98,17 +106,22 @@ class MarkersNode(Node):
             self._try_publish(ns)
 
     def _try_publish(self, ns: int) -> None:
+        if ns in self.poses and len(self.views.get(ns, {})) == len(self.agents):
+            self._publish(ns)
+
+    def _publish(self, ns: int) -> None:
+        """Draw step ns from its poses and the edge views that arrived; then prune."""
         views = self.views.get(ns, {})
-        if ns not in self.poses or len(views) < len(self.agents):
-            return
         poses = deserialize_message(self.poses[ns], PoseArray)
         q, _ = convert.msg_to_poses(poses, self.sc.m)
         per_agent = {a: convert.msg_to_edges(deserialize_message(raw, PointCloud2)) for a, raw in views.items()}
         # edge (i, j), i < j, is drawn from agent i's view of it
-        margins = [float(per_agent[i]["margin"][per_agent[i]["id"] == j][0]) for i, j in self.edges]
+        margins = [float(per_agent[i]["margin"][per_agent[i]["id"] == j][0]) if i in per_agent else float("nan")
+                   for i, j in self.edges]
+        unknown = [k for k, (i, _) in enumerate(self.edges) if i not in per_agent]
         ghost = align_target(self.sc.formation.q_star, q)
         self.pub.publish(convert.markers_to_msg(poses.header.stamp, frames.WORLD, q, self.sc.r_s, self.edges,
-                                                margins, ghost, self.edges))
+                                                margins, ghost, self.edges, unknown=unknown))
         self.published += 1
         self.next_due = ns + self.period_ns
         self.poses = {s: d for s, d in self.poses.items() if s >= self.next_due}
