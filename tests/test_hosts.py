@@ -98,6 +98,27 @@ def test_hosts_without_what_they_need_exit_2_with_one_line(tmp_path):
 
 
 @needs_hosts
+def test_a_kernel_that_refuses_the_loss_rule_is_one_line_and_exit_2_and_leaves_nothing(tmp_path):
+    """A kernel without nf_tables (a container's) fails `nft add table`, which `which nft` cannot
+    foresee: an `nft` that fails so is put first on PATH. It was a traceback; now one line, and
+    every namespace made before is gone."""
+    fake = tmp_path / "bin"
+    fake.mkdir()
+    (fake / "nft").write_text("#!/bin/sh\necho 'Error: Could not process rule: Operation not supported' >&2\nexit 1\n")
+    (fake / "nft").chmod(0o755)
+    env = dict(os.environ, PATH=f"{fake}:{os.environ['PATH']}")
+    p = subprocess.Popen([sys.executable, str(ROOT / "scripts" / "run_formation.py"), str(CONFIG / "pentagon.yaml"),
+                          "--duration", "0.1", "--hosts", "2", "--loss-pct", "1", "--out", str(tmp_path / "run")],
+                         stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env)
+    _, err = p.communicate(timeout=60)
+    assert p.returncode == 2, err
+    lines = [line for line in err.strip().splitlines() if line.startswith("error: ")]
+    assert len(lines) == 1 and "could not build its emulated network" in lines[0], err
+    assert "Operation not supported" in lines[0] and "Traceback" not in err, err
+    _assert_nothing_left(tmp_path / "run", p.pid)
+
+
+@needs_hosts
 @pytest.mark.flaky(reruns=1)
 def test_realtime_over_a_wifi_like_link_reaches_the_right_shape_as_predicted(tmp_path):
     """100 Hz over 3 hosts, 5 +- 1 ms of modelled delay each way and 2 % real loss: the aware

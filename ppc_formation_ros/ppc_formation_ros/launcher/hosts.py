@@ -33,6 +33,11 @@ _seq = itertools.count()
 _NAME = re.compile(rf"^{PREFIX}(\d+)x\d+(br|h\d+)$")
 
 
+class HostsUnavailable(RuntimeError):
+    """This machine cannot emulate hosts (no root, no `ip` or `nft`, or a kernel without veth,
+    bridges or nf_tables): bad input, exit 2."""
+
+
 def missing_requirements(loss_pct: float) -> str | None:
     """One line saying what --hosts needs and this machine lacks, or None."""
     if not hasattr(os, "geteuid") or os.geteuid() != 0:
@@ -124,6 +129,10 @@ class Hosts:
         remove_stale(self.report)
         try:
             self._create()
+        except subprocess.CalledProcessError as err:  # a kernel without veth, bridges or nf_tables
+            self.remove()
+            raise HostsUnavailable(f"--hosts could not build its emulated network: `{' '.join(err.cmd)}` failed: "
+                              f"{(err.stderr or '').strip() or f'exit code {err.returncode}'}") from None
         except BaseException:
             self.remove()
             raise

@@ -20,7 +20,7 @@ import numpy as np
 
 from ..core.feasibility import analyze
 from .environment import isolated_env, unique_domain
-from .hosts import Hosts, missing_requirements
+from .hosts import Hosts, HostsUnavailable, missing_requirements
 from .processes import Proc, start_command, stop_all, tail
 from .selection import split_over_hosts
 
@@ -29,10 +29,6 @@ POLL_S = 0.05
 # wait for its readers to leave (nodes/agent.END_ACK_TIMEOUT_S, 30 s), which may have begun
 # only at the last step, so that the agent gives up first and exits 0, never killed here
 HOST_EXIT_GRACE_S = 45.0
-
-
-class HostsUnavailable(RuntimeError):
-    """This machine cannot emulate hosts (no root, no `ip` or `nft`): bad input, exit 2."""
 
 
 def host_arguments(sc, mode: str, out: Path, selection: str, domain: int, *, record: bool,
