@@ -102,6 +102,7 @@ def test_bad_command_line_override(tmp_path):
     (["scripts/make_formation.py", "--agents", "5", "--dimension", "2", "--seed", "1", "--out", "config"],
      "config: Is a directory"),
     (["scripts/plot_run.py", "--frames", "3", "x"], "unrecognized arguments"),
+    (["scripts/run_formation.py", "config/pentagon.yaml", "--hosts", "255"], "--hosts: at most 254"),
 ])
 def test_front_ends_refuse_bad_numbers_and_paths_in_one_line(args, says, tmp_path):
     """NaN and inf pass every `< 0` check: check.py called a NaN disturbance bound FEASIBLE. A

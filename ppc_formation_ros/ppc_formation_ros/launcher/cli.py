@@ -18,6 +18,7 @@ from pathlib import Path
 
 from .. import cli
 from . import discovery
+from .hosts import MAX_HOSTS
 from .selection import Selection
 from .viewers import FOXGLOVE_DEFAULT_PORT
 
@@ -89,6 +90,8 @@ def main(argv=None) -> int:
         p.error("--domain-id must be in 0..232")
     if args.hosts and args.hosts < 2:
         p.error("--hosts needs at least 2 hosts (the world's and one for agents)")
+    if args.hosts > MAX_HOSTS:
+        p.error(f"--hosts: at most {MAX_HOSTS} (one /24 of 198.18.0.0/15, its broadcast address left out)")
     if args.loss_pct and not args.hosts:
         p.error("--loss-pct needs --hosts (the loss is applied on the emulated hosts' links)")
     if not 0.0 <= args.loss_pct < 100.0:

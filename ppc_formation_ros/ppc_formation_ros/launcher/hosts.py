@@ -29,6 +29,7 @@ import time
 
 PREFIX = "ppc"
 NETWORK = "198.18.0.0/24"  # inside 198.18.0.0/15
+MAX_HOSTS = 254  # 198.18.0.1 .. 198.18.0.254: .255 is the /24's broadcast address
 _seq = itertools.count()
 _NAME = re.compile(rf"^{PREFIX}(\d+)x\d+(br|h\d+)$")
 
