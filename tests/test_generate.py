@@ -120,6 +120,7 @@ def test_front_end_round_trip_is_byte_identical(tmp_path):
     (["--agents", 5, "--dimension", 2, "--seed", 1, "--perturbation", "nan"], "--perturbation"),
     (["--agents", 5, "--dimension", 2, "--seed", 1, "--edge-length", 0.2, 2.0], "--edge-length"),
     (["--agents", 5, "--dimension", 2, "--seed", 1, "--split-share", 1.5], "--split-share"),
+    (["--agents", 5, "--dimension", 2, "--seed", 1, "--sensing-radius", "nan"], "--sensing-radius"),
     (["--agents", 5, "--dimension", 2, "--seed", 1, "--duration", -1], "simulation.duration"),
 ])
 def test_bad_arguments_exit_2_with_one_line(args, field, tmp_path):

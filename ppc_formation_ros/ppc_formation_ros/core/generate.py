@@ -112,6 +112,8 @@ def check_options(n: int, m: int, opt: GeneratorOptions) -> None:
     for name in ("perturbation", "disturbance_amplitude", "safety_radius"):
         if not np.isfinite(getattr(opt, name)) or getattr(opt, name) < 0:
             raise ScenarioError(f"--{name.replace('_', '-')}", f"must be >= 0, got {getattr(opt, name)}")
+    if not (np.isfinite(opt.sensing_radius) and opt.sensing_radius > 0):
+        raise ScenarioError("--sensing-radius", f"must be a finite number > 0, got {opt.sensing_radius}")
     lo = 2.0 * opt.safety_radius + opt.mu_lower
     hi = opt.sensing_radius - opt.mu_upper
     if opt.edge_min < lo or opt.edge_max > hi:
