@@ -81,6 +81,7 @@ def test_a_realtime_delay_longer_than_a_period_still_delivers_and_records_the_la
         assert "answered the last step" in (tmp_path / "run" / "logs" / f"agent_{i}.log").read_text()
     assert "stopping without the last message" not in (tmp_path / "run" / "logs" / "recorder.log").read_text()
     latency = np.load(tmp_path / "run" / "world.npz")["latency_s"]
-    assert np.all(np.isfinite(latency[sc.steps - 1])) and np.all(latency[sc.steps - 1] > 0.012)
+    # measured, and at least the measurement's own delay (12 - 1 ms): the answers came after the end
+    assert np.all(np.isfinite(latency[sc.steps - 1])) and np.all(latency[sc.steps - 1] >= 0.011)
     assert res.summary["real_time_factor"] > 0.9  # the run's time still ends with its last step
     assert took < 25, took
