@@ -16,8 +16,9 @@ At the end it writes `output` (npz: t, q, rotations, wall time, latencies, stale
 exits 0. In real time the run's time ends with the last step, but the world first lets the
 channel deliver the measurements it still holds (a modelled delay of a period or more holds
 the last ones past the last tick), and waits up to `command_timeout` after the last of them for
-the agents' answers, only to measure their latency (`_end_of_run`). Stopped before the end (SIGINT, a failed agent), it writes the steps done so far,
-marked partial, so that the launcher can still write the run's summary and trajectory.
+the agents' answers, only to measure their latency (`_end_of_run`). Stopped before the end
+(SIGINT, a failed agent), it writes the steps done so far, marked partial, so that the launcher
+can still write the run's summary and trajectory.
 
 Faults (docs/reliability.md): every command is validated (ppc_formation_msgs_py.raw) and an
 invalid one is dropped and counted, never applied. In real time a command older than
@@ -359,7 +360,7 @@ class WorldNode(PPCNode):
         and the agents' answers to the last one are waited for, up to command_timeout after it
         went out, only to measure their latency. Before, a delay of a period or more held each
         agent's last measurement back for good: no agent saw the run's last step, and a
-        recorder waited 30 s for it (docs/conventions.md "The run's end")."""
+        recorder waited 30 s for it (docs/conventions.md "The run's end in real time")."""
         self.wall_end = time.perf_counter()
         self._tick_timer.cancel()
         if not self.delayed:
