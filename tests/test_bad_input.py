@@ -103,6 +103,8 @@ def test_bad_command_line_override(tmp_path):
      "config: Is a directory"),
     (["scripts/plot_run.py", "--frames", "3", "x"], "unrecognized arguments"),
     (["scripts/run_formation.py", "config/pentagon.yaml", "--hosts", "255"], "--hosts: at most 254"),
+    (["scripts/run_formation.py", "config/pentagon.yaml", "--hosts", "2", "--domain-id", "7"],
+     "it takes no --domain-id, --discovery-server or --discovery"),
 ])
 def test_front_ends_refuse_bad_numbers_and_paths_in_one_line(args, says, tmp_path):
     """NaN and inf pass every `< 0` check: check.py called a NaN disturbance bound FEASIBLE. A

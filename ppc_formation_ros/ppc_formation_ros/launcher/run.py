@@ -109,6 +109,9 @@ def run_formation(sc: Scenario, mode: str, out: Path, plots: bool = True, extra_
 
         if extra_processes or side_processes or foxglove_port is not None or nodes is not None:
             raise ValueError("--hosts runs the whole system itself: it takes no --nodes, --foxglove or probes")
+        if domain_id is not None or discovery_server is not None or discovery_mode != "auto":
+            raise ValueError("--hosts chooses its own domain and discovery (SUBNET over its emulated network): "
+                             "it takes no --domain-id, --discovery-server or --discovery")
         return run_on_hosts(sc, mode, out, hosts, loss_pct, plots=plots, timeout_s=timeout_s, report=report,
                             record=record, agents_per_process=agents_per_process, on_agent_exit=on_agent_exit,
                             max_restarts=max_restarts, rt_priority=rt_priority)
