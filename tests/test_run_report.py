@@ -22,4 +22,4 @@ def test_a_summary_whose_bag_lost_messages_fails_the_run_with_the_topics_named()
     assert bag_lacks(dict(SUMMARY, bag_lost_messages={})) is None
     assert bag_lacks(SUMMARY) is None  # an unrecorded run
     line = bag_lacks(dict(SUMMARY, bag_lost_messages={"/agent_1/cmd_vel": 3, "/world/poses": 2}))
-    assert line.startswith("the bag lacks 5 messages that were published (/agent_1/cmd_vel 3, /world/poses 2)")
+    assert line.startswith("the bag lacks 5 messages on 2 topics (/agent_1/cmd_vel 3, /world/poses 2)"), line

@@ -46,3 +46,13 @@ def info_lines(bag: Bag) -> list[str]:
         t = tops[name]
         lines.append(f"  {name:<{wn}}  {t.type:<{wt}}  {st.counts.get(name, 0):>8}  {_qos(t.profiles)}")
     return lines
+
+
+def lost_line(lost: dict, history: int | None = None) -> str:
+    """One line for the messages a recording lacks ({topic: count}, from the writers' sequence
+    numbers: nodes/recorder.py), as the recorder logs it and the launcher fails a run with it;
+    `history`, the writers' depth, when it is known."""
+    shown = ", ".join(f"{t} {n}" for t, n in list(lost.items())[:4]) + (", ..." if len(lost) > 4 else "")
+    depth = f" ({history} samples)" if history else ""
+    return (f"the bag lacks {sum(lost.values())} messages on {len(lost)} topics ({shown}): their writers no "
+            f"longer held them, as the recorder had fallen more than their history{depth} behind")

@@ -36,6 +36,7 @@ import numpy as np
 
 from ppc_formation_msgs_py import topics
 
+from ..bag.info import lost_line
 from ..core.feasibility import analyze
 from ..core.scenario import Scenario
 from ..core.simulate import make_trajectory
@@ -367,11 +368,7 @@ def bag_lacks(s: dict) -> str | None:
     (summary.json's `bag_lost_messages`), however the recorder ended: one stopped by a signal
     (its 60 s to finish past, or a Ctrl-C) writes its count but exits 0."""
     lost = s.get("bag_lost_messages") or {}
-    if not lost:
-        return None
-    shown = ", ".join(f"{t} {n}" for t, n in list(lost.items())[:5]) + (" ..." if len(lost) > 5 else "")
-    return (f"the bag lacks {sum(lost.values())} messages that were published ({shown}): the recorder fell "
-            f"behind the writers' history (docs/bags.md \"Keeping up\")")
+    return lost_line(lost) if lost else None
 
 
 def collect_stats(*logs: Path, key: str = "dropped_messages") -> dict:

@@ -44,6 +44,7 @@ from std_msgs.msg import Empty
 
 from ppc_formation_msgs_py import qos, raw, topics
 
+from ..bag.info import lost_line
 from ..bag.qos_yaml import profile_dict
 from ..bag.schema import message_class as get_message
 from ..bag.writer import BagWriter
@@ -194,7 +195,7 @@ class RecorderNode(Node):
                                       f"(e.g. {sorted(self.pending)[:3]}) after {self.drain_timeout:g} s")
         lost = self.lost_messages()
         if lost:
-            self.get_logger().error(_lost_line(lost))
+            self.get_logger().error(lost_line(lost, qos.CONTROL.depth))
         self.done.set_result(1 if lost else 0)
 
     def _writers(self, topic: str) -> int:
@@ -217,15 +218,9 @@ class RecorderNode(Node):
             path.parent.mkdir(parents=True, exist_ok=True)
             path.write_text(json.dumps({"bag_lost_messages": lost}))
         print(f"[recorder] {self.writer.count} messages on {len(self.writer.topics)} topics -> "
-              f"{self.writer.directory}" + (f"; {_lost_line(lost)}" if lost else ""), flush=True)
+              f"{self.writer.directory}" + (f"; {lost_line(lost, qos.CONTROL.depth)}" if lost else ""), flush=True)
         # last: destroying rclpy entities is what can hang (nodes/spin.py), and this runs unguarded
         self.tap.destroy()
-
-
-def _lost_line(lost: dict) -> str:
-    shown = ", ".join(f"{t} {n}" for t, n in list(lost.items())[:4]) + (", ..." if len(lost) > 4 else "")
-    return (f"the bag lacks {sum(lost.values())} messages on {len(lost)} topics ({shown}): their writers no "
-            f"longer held them, as the recorder had fallen more than their history ({qos.CONTROL.depth} samples) behind")
 
 
 def _stamp(data: bytes) -> int:
