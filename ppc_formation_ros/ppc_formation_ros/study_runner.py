@@ -29,7 +29,7 @@ from pathlib import Path
 
 from .core import study
 from .core.errors import ScenarioError
-from .core.scenario import Scenario, scenario_from_text
+from .core.scenario import Scenario, read_scenario_text, scenario_from_text
 
 RESULTS = "results.csv"
 LOG = "invocations.jsonl"
@@ -76,12 +76,7 @@ def load_config(spec: str) -> Config:
         text, _, _ = generate(n, m, seed)
     else:
         spec = canonical_path(spec)
-        try:
-            text = Path(spec).read_text()
-        except OSError as exc:
-            raise ScenarioError(spec, f"cannot read: {exc.strerror}") from None
-        except UnicodeDecodeError:
-            raise ScenarioError(spec, "not a text (UTF-8) file: a scenario is YAML") from None
+        text = read_scenario_text(spec)
     return Config(spec, text, scenario_from_text(text, source=spec))
 
 

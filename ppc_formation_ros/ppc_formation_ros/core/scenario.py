@@ -251,15 +251,18 @@ def _embed_distances(v, n, m) -> np.ndarray:
 
 # --------------------------------------------------------------------------------------- load
 
-def load_scenario(path: str | Path) -> Scenario:
-    path = Path(path)
+def read_scenario_text(path: str | Path) -> str:
+    """A scenario file's YAML text; ScenarioError (one line) if it cannot be read or is not text."""
     try:
-        text = path.read_text()
+        return Path(path).read_text()
     except OSError as exc:
         raise ScenarioError(str(path), f"cannot read: {exc.strerror}") from None
     except UnicodeDecodeError:
         raise ScenarioError(str(path), "not a text (UTF-8) file: a scenario is YAML") from None
-    return scenario_from_text(text, source=str(path))
+
+
+def load_scenario(path: str | Path) -> Scenario:
+    return scenario_from_text(read_scenario_text(path), source=str(path))
 
 
 def scenario_from_text(text: str, source: str = "") -> Scenario:
