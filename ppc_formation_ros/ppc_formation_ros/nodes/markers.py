@@ -96,8 +96,8 @@ class MarkersNode(Node):
             self.poses[ns] = data
             self._try_publish(ns)
         # steps still waiting for a view when this much newer poses came: drawn as they are
-        while (late := [s for s in self.poses if s <= ns - self.view_wait_ns]):
-            self._publish(min(late))
+        while self.poses and (oldest := min(self.poses)) <= ns - self.view_wait_ns:
+            self._publish(oldest)
 
     def _on_edges(self, agent: int, data: bytes) -> None:
         ns = convert.stamp_ns_from_cdr(data)

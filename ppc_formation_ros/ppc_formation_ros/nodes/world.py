@@ -158,7 +158,6 @@ class WorldNode(PPCNode):
         self.cmd_step = np.full(n, -1)  # real time: the step each held command answers
         self.cmd_timeout_steps = (3 if cmd_timeout < 0 else cmd_timeout * sc.rate_hz)
         self._released_at = None  # real time: when the last measurement went out (_end_of_run)
-        self._finishing = False
         self.stale = np.zeros(n, dtype=bool)
         self.stale_steps = np.zeros(n, dtype=np.int64)
         # real time: zero commands repeating the step held, an agent's "no fresh measurement" (its
@@ -365,14 +364,14 @@ class WorldNode(PPCNode):
         self._tick_timer.cancel()
         if not self.delayed:
             self._released_at = self.sent_wall[self.n_steps - 1]
-        self.create_timer(DELIVERY_POLL_S, self._try_finish, clock=self._steady)
+        self._end_timer = self.create_timer(DELIVERY_POLL_S, self._try_finish, clock=self._steady)
 
     def _try_finish(self) -> None:
-        if self._finishing or (self.delayed and self._meas_queue):
+        if self.delayed and self._meas_queue:
             return
         answered = not np.isnan(self.latency[self.n_steps - 1]).any()
         if answered or time.perf_counter() - self._released_at > self.cmd_timeout_steps / self.sc.rate_hz:
-            self._finishing = True
+            self._end_timer.cancel()
             self._finish_run()
 
     def _expire_commands(self) -> None:
