@@ -64,19 +64,25 @@ def test_take_queued_drains_the_backlog_and_the_executor_never_repeats_a_message
             ctx.try_shutdown()
 
 
-@pytest.mark.parametrize("how, status", [("ok", -signal.SIGALRM), ("fail", 1), ("clean", 0)])
-def test_a_teardown_blocked_in_rclpy_is_cut_short_with_the_stacks_in_the_log(tmp_path, how, status):
+def _run_node_script(tmp_path, *args, timeout: float) -> subprocess.CompletedProcess:
+    """A node script in a domain of its own, on UDP on loopback as a run's processes are (one
+    that ends by SIGALRM leaves no shared memory)."""
     from ppc_formation_ros.launcher.discovery import loopback_env
     from ppc_formation_ros.launcher.environment import isolated_env, unique_domain
-    from ppc_formation_ros.launcher.processes import TEARDOWN_CUT_SHORT
 
     with unique_domain() as domain:
-        # UDP on loopback, as a run's processes: one that ends by SIGALRM leaves no shared memory
         env = loopback_env(isolated_env(domain), tmp_path / "profiles.xml")
-        t0 = time.monotonic()
-        popen = subprocess.run([sys.executable, str(STUCK_NODE), how], env=env,
-                               capture_output=True, text=True, timeout=45)
-        took = time.monotonic() - t0
+        return subprocess.run([sys.executable, *map(str, args)], env=env, capture_output=True, text=True,
+                              timeout=timeout)
+
+
+@pytest.mark.parametrize("how, status", [("ok", -signal.SIGALRM), ("fail", 1), ("clean", 0)])
+def test_a_teardown_blocked_in_rclpy_is_cut_short_with_the_stacks_in_the_log(tmp_path, how, status):
+    from ppc_formation_ros.launcher.processes import TEARDOWN_CUT_SHORT
+
+    t0 = time.monotonic()
+    popen = _run_node_script(tmp_path, STUCK_NODE, how, timeout=45)
+    took = time.monotonic() - t0
     log = popen.stderr
     assert "destroying the node" in log, log
     assert popen.returncode == status, log
@@ -127,15 +133,9 @@ sys.exit(spin.run_nodes(factories))
 
 
 def _run_two_nodes(tmp_path, how):
-    from ppc_formation_ros.launcher.discovery import loopback_env
-    from ppc_formation_ros.launcher.environment import isolated_env, unique_domain
-
     script = tmp_path / "two_nodes.py"
     script.write_text(TWO_NODES)
-    with unique_domain() as domain:
-        env = loopback_env(isolated_env(domain), tmp_path / "profiles.xml")
-        return subprocess.run([sys.executable, str(script), how, str(tmp_path / "closed")], env=env,
-                              capture_output=True, text=True, timeout=60)
+    return _run_node_script(tmp_path, script, how, tmp_path / "closed", timeout=60)
 
 
 def test_one_nodes_failing_close_does_not_skip_the_others_and_the_process_fails(tmp_path):
