@@ -1,13 +1,14 @@
 """A rogue participant for the fault tests: during a run it publishes every kind of malformed
-measurement on /agent_<target>/neighbors and malformed commands on /agent_<target>/cmd_vel,
-and records which drop reasons the nodes report on /diagnostics. It writes a JSON file when
-the run's clock reaches `until` (s of sim time)."""
+measurement on /agent_<target>/neighbors and malformed commands on /agent_<target>/cmd_vel
+(or, with `viewers:=true`, garbage on /world/poses and /agent_<target>/edges, which only the
+markers node and the recorder read), and records which drop reasons the nodes report on
+/diagnostics. It writes a JSON file when the run's clock reaches `until` (s of sim time)."""
 import json
 import sys
 
 import numpy as np
 from diagnostic_msgs.msg import DiagnosticArray
-from geometry_msgs.msg import TwistStamped
+from geometry_msgs.msg import PoseArray, TwistStamped
 from rclpy.clock import Clock, ClockType
 from rclpy.node import Node
 from rclpy.serialization import serialize_message
@@ -30,11 +31,14 @@ class Rogue(Node):
         self.start = declare(self, "start", 1.0, "sim s at which to start")
         self.until = declare(self, "until", 3.0, "sim s at which to write the output")
         self.out = declare(self, "output", "", "JSON file")
+        self.viewers = declare(self, "viewers", False, "attack the viewers' inputs instead")
         self.now_ns = 0
         self.sent = {}
         self.reported = set()
         self.meas = self.create_publisher(PointCloud2, topics.neighbors(self.target), qos.CONTROL)
         self.cmd = self.create_publisher(TwistStamped, topics.cmd_vel(self.target), qos.CONTROL)
+        self.poses = self.create_publisher(PoseArray, topics.WORLD_POSES, qos.STATE)
+        self.edges = self.create_publisher(PointCloud2, topics.edges(self.target), qos.STATE)
         self.create_subscription(ClockMsg, topics.CLOCK, self._on_clock, qos.CLOCK)
         self.create_subscription(DiagnosticArray, topics.DIAGNOSTICS, self._on_diag, qos.DIAGNOSTICS)
         self.create_timer(0.05, self._attack, clock=Clock(clock_type=ClockType.STEADY_TIME))
@@ -63,6 +67,8 @@ class Rogue(Node):
         # a side process the world does not wait for: its writers may match after sim t = 1 s
         # (seen once: agent 1 had heard none of them), and what a volatile writer sends before
         # that reaches no one
+        if self.viewers:
+            return self._attack_viewers()
         if self.meas.get_subscription_count() < 1 or self.cmd.get_subscription_count() < 1:
             return
         self._round += 1
@@ -98,6 +104,20 @@ class Rogue(Node):
             self.sent[f"{topics.cmd_vel(self.target)}:{reason}"] = 1
         self.cmd.publish(serialize_message(cmds["frame_id"])[:-5])
         self.sent[f"{topics.cmd_vel(self.target)}:malformed"] = 1
+
+
+    def _attack_viewers(self):
+        """Bytes with no stamp, and a stamp on the grid followed by garbage, on each topic."""
+        if self.poses.get_subscription_count() < 1 or self.edges.get_subscription_count() < 1:
+            return
+        self._round += 1
+        ns = self.now_ns - self.now_ns % 10_000_000  # on the grid of any rate dividing 100 Hz
+        junk = b"\x00\x01\x00\x00" + convert.ns_to_stamp(ns).sec.to_bytes(4, "little") + \
+            convert.ns_to_stamp(ns).nanosec.to_bytes(4, "little") + b"junk"
+        for name, pub in (("poses", self.poses), ("edges", self.edges)):
+            for data in (b"\x00\x01", junk):
+                pub.publish(data)
+                self.sent[f"{pub.topic_name}:malformed"] = self.sent.get(f"{pub.topic_name}:malformed", 0) + 1
 
 
 if __name__ == "__main__":

@@ -88,6 +88,32 @@ def test_rogue_measurements_and_commands_are_dropped_counted_and_reported(tmp_pa
     assert "dropped a message on /agent_1/neighbors" in (tmp_path / "run" / "logs" / "agent_1.log").read_text()
 
 
+def test_garbage_for_the_viewers_is_dropped_and_the_recorded_run_ends_well(tmp_path):
+    """A rogue node sends garbage on /world/poses and /agent_1/edges during a recorded lockstep
+    run. Only the markers node, in the recorder's process, decodes those: it used to raise, and
+    took the recorder down with it. Now the run exits 0, the markers go on to the end, and their
+    drops are counted in summary.json."""
+    sc = load_scenario(CONFIG / "pentagon.yaml").with_overrides(method="sampled", duration=2.5)
+    rogue_out = tmp_path / "rogue.json"
+
+    def rogue(env, logs):
+        return start_process("rogue", None, ["-p", "target:=1", "-p", "viewers:=true", "-p", "start:=0.5",
+                                             "-p", "until:=2.0", "-p", f"output:={rogue_out}"],
+                             env, logs, script=ROOT / "tests" / "rogue_node.py")
+
+    out = tmp_path / "run"
+    res = run_formation(sc, "lockstep", out, plots=False, record=True, side_processes=[rogue], report=lambda m: None)
+    assert res.exit_code == 0, res.messages
+    sent = json.loads(rogue_out.read_text())["sent"]
+    assert sent == {"/world/poses:malformed": 10, "/agent_1/edges:malformed": 10}, sent
+    markers = json.loads((out / "logs" / "stats" / "markers.json").read_text())["dropped_messages"]
+    assert markers.get("malformed", 0) >= 10, markers  # at least those without a stamp
+    assert res.summary["dropped_messages"]["malformed"] >= markers["malformed"]
+    assert res.summary["bag_lost_messages"] == {}
+    drawn = int(re.search(r"published (\d+) MarkerArrays", (out / "logs" / "recorder.log").read_text()).group(1))
+    assert drawn >= sc.duration * 20 - 2, drawn  # 20 a second of sim time, to the end
+
+
 def _others(out: Path, reason: str) -> int:
     total = 0
     for path in (out / "logs" / "stats").glob("*.json"):

@@ -109,19 +109,15 @@ def test_recorded_markers_follow_the_truth_and_the_margins(naive_run):
     assert seen_inside > 50 and seen_outside > 50, (seen_inside, seen_outside)
 
 
-def test_an_agent_that_sends_no_views_greys_its_edges_and_the_markers_go_on(tmp_path):
-    """The markers node fed by hand (no executor): agent 3 of the pentagon sends no edge views
-    (killed under --on-agent-exit stop). Each step is drawn once poses VIEW_WAIT_S newer have
-    come, with agent 3's edges grey and the others coloured by their margins, and the node keeps
-    no more than that window. Before, it drew nothing more, and kept every later pose."""
+def _hand_fed_markers(feed) -> tuple[list, object]:
+    """A pentagon markers node fed by hand (no executor): `feed(node, sc)` calls its handlers.
+    Returns the MarkerArrays it drew and the node (destroyed)."""
     import rclpy
     from rclpy.context import Context
-    from rclpy.serialization import serialize_message
 
-    from ppc_formation_msgs_py import convert, frames
     from ppc_formation_ros.core.scenario import load_scenario
     from ppc_formation_ros.launcher.environment import isolated_process_env
-    from ppc_formation_ros.nodes.markers import VIEW_WAIT_S, MarkersNode
+    from ppc_formation_ros.nodes.markers import MarkersNode
 
     sc = load_scenario(CONFIG / "pentagon.yaml")
     with isolated_process_env():
@@ -132,23 +128,115 @@ def test_an_agent_that_sends_no_views_greys_its_edges_and_the_markers_go_on(tmp_
                 rclpy.parameter.Parameter("scenario", value=str(CONFIG / "pentagon.yaml"))])
             drawn = []
             node.pub.publish = drawn.append
-            rot = [np.eye(2)] * sc.n
-            for k in range(400):  # 0.4 s of a 1 kHz run
-                stamp = convert.ns_to_stamp(k * 1_000_000)
-                node._on_poses(serialize_message(convert.poses_to_msg(stamp, frames.WORLD, sc.formation.q_star, rot)))
-                for a in (1, 2, 4):
-                    ids = sc.formation.neighbors(a)
-                    half = np.full(len(ids), 0.5)
-                    msg = convert.edges_to_msg(stamp, frames.agent_frame(a), ids, 0 * half, -half, half, half)
-                    node._on_edges(a, serialize_message(msg))
-                assert len(node.poses) <= VIEW_WAIT_S * 1000 + 1
+            feed(node, sc)
             node.destroy_node()
         finally:
             ctx.try_shutdown()
+    return drawn, node
+
+
+def _poses(sc, k):
+    from rclpy.serialization import serialize_message
+
+    from ppc_formation_msgs_py import convert, frames
+
+    stamp = convert.ns_to_stamp(k * 1_000_000)
+    return serialize_message(convert.poses_to_msg(stamp, frames.WORLD, sc.formation.q_star, [np.eye(2)] * sc.n))
+
+
+def _view(sc, k, a, ids=None, margin=0.5, frame=None, ns=None):
+    from rclpy.serialization import serialize_message
+
+    from ppc_formation_msgs_py import convert, frames
+
+    ids = sc.formation.neighbors(a) if ids is None else ids
+    half = np.full(len(ids), 0.5)
+    msg = convert.edges_to_msg(convert.ns_to_stamp(k * 1_000_000 if ns is None else ns), frame or frames.agent_frame(a), ids, 0 * half,
+                               -half, half, np.full(len(ids), margin))
+    return serialize_message(msg)
+
+
+def _grey(sc, array) -> set:
+    """The edges a MarkerArray draws grey (no view)."""
+    from ppc_formation_msgs_py import convert
+
+    edges = {m.id: m for m in array.markers if m.ns == "edges"}
+    return {e for k, e in enumerate(sc.formation.edges)
+            if (edges[k].color.r, edges[k].color.g, edges[k].color.b) == convert.NO_VIEW_RGBA[:3]}
+
+
+def test_an_agent_that_sends_no_views_greys_its_edges_and_the_markers_go_on():
+    """Agent 3 of the pentagon sends no edge views (killed under --on-agent-exit stop). Each
+    step is drawn once poses VIEW_WAIT_S newer have come, with agent 3's edges grey and the
+    others coloured by their margins, and the node keeps no more than that window. Before, it
+    drew nothing more, and kept every later pose."""
+    from ppc_formation_msgs_py import convert
+    from ppc_formation_ros.nodes.markers import VIEW_WAIT_S
+
+    def feed(node, sc):
+        for k in range(400):  # 0.4 s of a 1 kHz run
+            node._on_poses(_poses(sc, k))
+            for a in (1, 2, 4):
+                node._on_edges(a, _view(sc, k, a))
+            assert len(node.poses) <= VIEW_WAIT_S * 1000 + 1
+
+    drawn, _ = _hand_fed_markers(feed)
     stamps = [convert.stamp_to_ns(m.markers[0].header.stamp) for m in drawn]
     # 20 Hz of sim time, from step 0, each once poses 0.25 s newer came (the last is at 399 ms)
     assert stamps == [0, 50_000_000, 100_000_000], stamps
-    edges = {m.id: m for m in drawn[-1].markers if m.ns == "edges"}
-    for k, (i, j) in enumerate(sc.formation.edges):
-        grey = (edges[k].color.r, edges[k].color.g, edges[k].color.b) == convert.NO_VIEW_RGBA[:3]
-        assert grey == (i == 3), (i, j)
+    from ppc_formation_ros.core.scenario import load_scenario
+
+    sc = load_scenario(CONFIG / "pentagon.yaml")
+    assert _grey(sc, drawn[-1]) == {(i, j) for i, j in sc.formation.edges if i == 3}
+
+
+def test_bad_poses_and_views_are_dropped_counted_and_the_markers_go_on():
+    """Like every node of ours, the markers node never dies of a message (docs/reliability.md).
+    It used to raise on bytes without a stamp, on a view of another layout or with a missing
+    edge: in a recorded run it shares the recorder's process, so one rogue message ended the
+    bag. Now each bad one is dropped and counted per reason; a bad view's edges are grey, and a
+    step whose poses are bad is not drawn."""
+    import struct
+
+    from ppc_formation_msgs_py import convert
+
+    def stamped_junk(k):  # a stamp on the grid, then garbage
+        return b"\x00\x01\x00\x00" + struct.pack("<iI", 0, k * 1_000_000) + b"junk"
+
+    def feed(node, sc):
+        for k in range(300):
+            if k == 50:  # no stamp at all: dropped as it arrives
+                node._on_poses(b"\x00\x01\x00\x00garbage")
+                node._on_poses(b"\x00\x01")
+            elif k == 201:  # truncated: dropped when its step is due, which is then not drawn
+                node._on_poses(_poses(sc, k)[:-7])
+            else:
+                node._on_poses(_poses(sc, k))
+            views = {a: _view(sc, k, a) for a in (1, 2, 3, 4)}
+            if k == 101:
+                views[1] = _view(sc, k, 1, margin=float("nan"))
+                views[2] = _view(sc, k, 2, frame="agent_9")
+                views[3] = _view(sc, k, 3, ids=[9] + sc.formation.neighbors(3)[1:])
+            if k == 151:
+                views[4] = stamped_junk(k)
+            for a, data in views.items():
+                node._on_edges(a, data)
+            node._on_edges(1, _view(sc, k, 1)[:3])  # too short for a stamp
+        node._on_edges(2, _view(sc, 0, 2, ns=299_000_001))  # off the 1 kHz grid
+
+    drawn, node = _hand_fed_markers(feed)
+    from ppc_formation_ros.core.scenario import load_scenario
+
+    sc = load_scenario(CONFIG / "pentagon.yaml")
+    stamps = [convert.stamp_to_ns(m.markers[0].header.stamp) // 1_000_000 for m in drawn]
+    # 20 Hz of sim time from each drawn step: 50 and 201 had bad poses, so 51 and 202 were next
+    assert stamps == [0, 51, 101, 151, 202, 252], stamps
+    assert dict(node.dropped_by_topic) == {
+        ("/world/poses", "malformed"): 3, ("/agent_1/edges", "malformed"): 300,
+        ("/agent_1/edges", "non_finite"): 1, ("/agent_2/edges", "frame_id"): 1,
+        ("/agent_3/edges", "neighbor_ids"): 1, ("/agent_4/edges", "malformed"): 1,
+        ("/agent_2/edges", "stamp_grid"): 1}
+    assert node.stats()["dropped_messages"]["malformed"] == 304
+    assert _grey(sc, drawn[2]) == {(i, j) for i, j in sc.formation.edges if i in (1, 2, 3)}
+    assert _grey(sc, drawn[3]) == {(i, j) for i, j in sc.formation.edges if i == 4}
+    assert _grey(sc, drawn[4]) == set()

@@ -103,7 +103,7 @@ def write_parameters(sc: Scenario, mode: str, out: Path, world_output: Path, ext
     if record_to is not None:
         params["/recorder"] = {"ros__parameters": dict(recorder_parameters(sc, mode, record_to, markers),
                                                        stats_file=str(stats / "recorder.json"))}
-    params.update(viewer_parameters(sc, markers, foxglove_port))
+    params.update(viewer_parameters(sc, markers, foxglove_port, stats))
     if sc.leader is not None:
         params["/leader"] = {"ros__parameters": {"scenario": str(Path(sc.source).resolve()), "use_sim_time": True,
                                                  "rate_hz": float(sc.rate_hz), "stats_file": str(stats / "leader.json"),

@@ -14,11 +14,13 @@ MARKERS_RATE_HZ = 20.0  # MarkerArrays per second of sim time
 FOXGLOVE_DEFAULT_PORT = 8765
 
 
-def viewer_parameters(sc: Scenario, markers: bool, foxglove_port: int | None) -> dict:
+def viewer_parameters(sc: Scenario, markers: bool, foxglove_port: int | None, stats: Path) -> dict:
+    """`stats`: the directory of the nodes' drop counts (the markers node's are added up too)."""
     params = {}
     if markers:
         params["/markers"] = {"ros__parameters": {"scenario": str(Path(sc.source).resolve()),
-                                                  "rate_hz": MARKERS_RATE_HZ}}
+                                                  "rate_hz": MARKERS_RATE_HZ,
+                                                  "stats_file": str(stats / "markers.json")}}
     if foxglove_port is not None:
         params["/foxglove_bridge"] = {"ros__parameters": {"port": int(foxglove_port), "name": sc.name}}
     return params

@@ -14,6 +14,13 @@ arrived when poses `VIEW_WAIT_S` of sim time newer have is drawn with those it h
 edges grey: an agent that stopped (killed under --on-agent-exit stop) sends no more views, and
 before, the markers stopped for good and kept every later pose. Messages are taken raw and
 only the chosen steps are deserialized, so the node keeps up with a 1 kHz lockstep run.
+
+Bad input (docs/reliability.md): like every node of ours, it never dies of a message. A pose
+or edge view whose bytes hold no stamp, or whose stamp is off the run's grid or more than
+`STAMP_LEAD_S` of sim time ahead of its clock, is dropped at once; one that fails to decode
+when its step is drawn (malformed, wrong frame, size or layout, a missing edge, non-finite) is
+dropped then: a bad pose skips its step, a bad view leaves its edges grey. Each drop is
+counted per reason, reported on /diagnostics and written to `stats_file` (nodes/base.py).
 """
 from __future__ import annotations
 
@@ -22,30 +29,27 @@ import sys
 import numpy as np
 from geometry_msgs.msg import PoseArray
 from rclpy.clock import Clock, ClockType
-from rclpy.node import Node
-from rclpy.serialization import deserialize_message
-from rclpy.task import Future
 from sensor_msgs.msg import PointCloud2
 from visualization_msgs.msg import MarkerArray
 
-from ppc_formation_msgs_py import convert, frames, qos, topics
+from ppc_formation_msgs_py import convert, frames, qos, raw, topics
 
 from ..core.alignment import align_target
 from ..core.errors import ScenarioError
 from ..core.scenario import load_scenario
+from .base import PPCNode
 from .params import declare, reject_changes
 from .spin import NodeFailed, run_node
 from .tap import Tap
 
 DRAIN_PERIOD_S = 0.01  # wall s between takes of what was received
 VIEW_WAIT_S = 0.25  # sim s a step waits for its edge views before it is drawn without the missing ones
+STAMP_LEAD_S = 1.0  # sim s a message's stamp may be ahead of the node's clock (/clock goes at 100 Hz)
 
 
-class MarkersNode(Node):
+class MarkersNode(PPCNode):
     def __init__(self, **kwargs):
         super().__init__("markers", **kwargs)
-        self.done = Future()
-        self.failure = None
         path = declare(self, "scenario", "", "scenario YAML file (the edges, the target shape and the radii)")
         rate = declare(self, "rate_hz", 20.0, "at most this many MarkerArrays per second of sim time",
                        min_value=0.001)
@@ -57,8 +61,12 @@ class MarkersNode(Node):
         self.sc = sc
         self.period_ns = int(round(1e9 / rate))
         self.view_wait_ns = int(round(VIEW_WAIT_S * 1e9))
+        self.lead_ns = int(round(STAMP_LEAD_S * 1e9))
         self.edges = list(sc.formation.edges)
         self.agents = sorted({i for i, _ in self.edges})
+        # each agent's view: its neighbours' records, in its own frame (nodes/agent.py)
+        self.view_codecs = {i: raw.CloudCodec(frames.agent_frame(i), convert.EDGE_FIELDS,
+                                              len(sc.formation.neighbors(i))) for i in self.agents}
         self.next_due = 0
         self.poses: dict[int, bytes] = {}
         self.views: dict[int, dict[int, bytes]] = {}
@@ -82,7 +90,12 @@ class MarkersNode(Node):
 
         q = self.sc.formation.q_star
         msg = convert.poses_to_msg(convert.time_to_stamp(0.0), frames.WORLD, q, [np.eye(self.sc.m)] * self.sc.n)
-        q, _ = convert.msg_to_poses(deserialize_message(serialize_message(msg), PoseArray), self.sc.m)
+        _, q, _ = raw.decode_poses(serialize_message(msg), self.sc.n, self.sc.m, frames.WORLD)
+        for a, codec in self.view_codecs.items():
+            ids = self.sc.formation.neighbors(a)
+            zeros = np.zeros(len(ids))
+            view = convert.edges_to_msg(msg.header.stamp, frames.agent_frame(a), ids, zeros, zeros, zeros, zeros)
+            codec.decode(serialize_message(view))  # the slow path: a view whose bytes we did not build
         convert.markers_to_msg(msg.header.stamp, frames.WORLD, q, self.sc.r_s, self.edges, np.zeros(len(self.edges)),
                                align_target(self.sc.formation.q_star, q), self.edges)
 
@@ -90,8 +103,22 @@ class MarkersNode(Node):
         for taken in self.tap.drain():  # in the order of receipt
             self.handlers[taken.topic](taken.data)
 
+    def _stamp(self, topic: str, data: bytes) -> int | None:
+        """The stamp of a pose or view as it arrives, or None once it is dropped."""
+        try:
+            try:
+                ns = convert.stamp_ns_from_cdr(data)
+            except ValueError as err:
+                raise raw.Invalid("malformed", str(err)) from None
+            raw.check_stamp(ns, self.sc.rate_hz, -1, self.get_clock().now().nanoseconds, self.lead_ns)
+        except raw.Invalid as err:
+            self.drop(topic, err)
+            return None
+        return ns
+
     def _on_poses(self, data: bytes) -> None:
-        ns = convert.stamp_ns_from_cdr(data)
+        if (ns := self._stamp(topics.WORLD_POSES, data)) is None:
+            return
         if ns >= self.next_due:
             self.poses[ns] = data
             self._try_publish(ns)
@@ -100,7 +127,8 @@ class MarkersNode(Node):
             self._publish(oldest)
 
     def _on_edges(self, agent: int, data: bytes) -> None:
-        ns = convert.stamp_ns_from_cdr(data)
+        if (ns := self._stamp(topics.edges(agent), data)) is None:
+            return
         if ns >= self.next_due:
             self.views.setdefault(ns, {})[agent] = data
             self._try_publish(ns)
@@ -111,23 +139,40 @@ class MarkersNode(Node):
 
     def _publish(self, ns: int) -> None:
         """Draw step ns from its poses and the edge views that arrived; then prune."""
-        views = self.views.get(ns, {})
-        poses = deserialize_message(self.poses[ns], PoseArray)
-        q, _ = convert.msg_to_poses(poses, self.sc.m)
-        per_agent = {a: convert.msg_to_edges(deserialize_message(raw, PointCloud2)) for a, raw in views.items()}
+        views = self.views.pop(ns, {})
+        try:
+            _, q, _ = raw.decode_poses(self.poses.pop(ns), self.sc.n, self.sc.m, frames.WORLD)
+        except raw.Invalid as err:  # the step is not drawn; the next one may be
+            return self.drop(topics.WORLD_POSES, err)
+        margins = {}  # (i, j) -> agent i's margin for it
+        for a, data in views.items():
+            try:
+                margins.update(self._view_margins(a, data))
+            except raw.Invalid as err:  # its edges are drawn grey
+                self.drop(topics.edges(a), err)
         # edge (i, j), i < j, is drawn from agent i's view of it
-        margins = [float(per_agent[i]["margin"][per_agent[i]["id"] == j][0]) if i in per_agent else float("nan")
-                   for i, j in self.edges]
-        unknown = [k for k, (i, _) in enumerate(self.edges) if i not in per_agent]
+        unknown = [k for k, e in enumerate(self.edges) if e not in margins]
         ghost = align_target(self.sc.formation.q_star, q)
-        self.pub.publish(convert.markers_to_msg(poses.header.stamp, frames.WORLD, q, self.sc.r_s, self.edges,
-                                                margins, ghost, self.edges, unknown=unknown))
+        self.pub.publish(convert.markers_to_msg(convert.ns_to_stamp(ns), frames.WORLD, q, self.sc.r_s, self.edges,
+                                                [margins.get(e, float("nan")) for e in self.edges], ghost,
+                                                self.edges, unknown=unknown))
         self.published += 1
         self.next_due = ns + self.period_ns
         self.poses = {s: d for s, d in self.poses.items() if s >= self.next_due}
         self.views = {s: v for s, v in self.views.items() if s >= self.next_due}
 
+    def _view_margins(self, agent: int, data: bytes) -> dict:
+        """{(agent, j): margin} of agent's view for its edges to larger ids, validated."""
+        _, rec = self.view_codecs[agent].decode(data)
+        ids = [int(j) for j in rec["id"]]
+        if sorted(ids) != sorted(self.sc.formation.neighbors(agent)):
+            raise raw.Invalid("neighbor_ids", f"ids {ids}, expected {self.sc.formation.neighbors(agent)}")
+        if not np.all(np.isfinite(rec["margin"])):
+            raise raw.Invalid("non_finite")
+        return {(agent, j): float(m) for j, m in zip(ids, rec["margin"]) if j > agent}
+
     def on_shutdown(self) -> None:
+        super().on_shutdown()
         self.tap.destroy()
         print(f"[markers] published {self.published} MarkerArrays", flush=True)
 
