@@ -95,8 +95,10 @@ def test_a_teardown_blocked_in_rclpy_is_cut_short_with_the_stacks_in_the_log(tmp
     assert (popen.returncode == TEARDOWN_CUT_SHORT) == (how == "ok")  # what the launcher takes as done
 
 
-# two nodes in one process (as grouped agents, or the container): `argv[1]` says what goes wrong
+# nodes in one process (two, as grouped agents or the container): `argv[1]` says what goes wrong
 TWO_NODES = """
+import os
+import signal
 import sys
 from pathlib import Path
 from rclpy.node import Node
@@ -124,8 +126,33 @@ class BadParameters(Node):
         raise spin.NodeFailed("invalid parameters: k must be > 0", code=2)
 
 
+class FailsInTheGrace(Node):
+    # sends itself SIGINT, then fails in a callback of the grace that follows (spin's handler
+    # is wrapped, so the failure comes only after the signal)
+
+    def __init__(self):
+        super().__init__("grace", namespace="/probe")
+        self.done, self.failure, self.signalled = Future(), None, False
+        ours = signal.getsignal(signal.SIGINT)
+
+        def wrapped(signum, frame):
+            ours(signum, frame)
+            self.signalled = True
+
+        signal.signal(signal.SIGINT, wrapped)
+        self.create_timer(0.2, lambda: os.kill(os.getpid(), signal.SIGINT))
+        self.create_timer(0.005, self.check)
+
+    def check(self):
+        if self.signalled and self.failure is None:
+            self.failure = spin.NodeFailed("failed in the grace", code=4)
+            self.done.set_result(4)
+
+
 if how == "close":  # the first node's close fails; the second still closes its files
     factories = [lambda: Ends("first", fail_close=True), lambda: Ends("second")]
+elif how == "grace":  # a node fails after SIGINT, while what already arrived is handled
+    factories = [FailsInTheGrace]
 else:  # the second node fails while it is built
     factories = [lambda: Ends("first"), BadParameters]
 sys.exit(spin.run_nodes(factories))
@@ -151,3 +178,11 @@ def test_a_node_that_fails_while_built_is_named_itself_not_the_one_before(tmp_pa
     assert done.returncode == 2, done.stderr
     assert "[/agent_3/agent] error: invalid parameters: k must be > 0" in done.stderr, done.stderr
     assert "[/probe/first] error" not in done.stderr
+
+
+def test_a_node_that_fails_in_the_grace_after_sigint_fails_the_process(tmp_path):
+    """After SIGINT, what already arrived is still handled for spin.STOP_GRACE_S; a node that
+    failed then used to exit 0, its error unreported."""
+    done = _run_two_nodes(tmp_path, "grace")
+    assert done.returncode == 4, done.stderr
+    assert "[/probe/grace] error: failed in the grace" in done.stderr, done.stderr

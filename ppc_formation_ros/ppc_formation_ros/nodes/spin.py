@@ -3,7 +3,9 @@
 rclpy's MultiThreadedExecutor stalls on Jazzy (ros2/rclpy#1452); the EventsExecutor was 4-5x
 faster than the SingleThreadedExecutor for lockstep (shared/notes/ros2_performance.md).
 SIGINT and SIGTERM are ours, not rclpy's: they end the spin loop between callbacks, and every
-node then closes normally (the recorder its bag, the world its partial output).
+node then closes normally (the recorder its bag, the world its partial output). What had
+already arrived is still handled for STOP_GRACE_S first; a node that ends then decides the
+exit code as it would have without the signal, so a failure in the grace is reported, not 0.
 
 rclpy's teardown (removing the nodes from the executor, destroying them, shutting the context
 down) is bounded, phase by phase, because rclpy 7.1.6 can block in it forever. It was seen
@@ -119,7 +121,11 @@ def run_nodes(factories, args=None, companions=()) -> int:
             end = time.monotonic() + STOP_GRACE_S
             while not done.done() and (left := end - time.monotonic()) > 0:
                 executor.spin_once(timeout_sec=min(left, 0.01))  # one callback, or a wait of 10 ms
-            return code  # stopped by a signal (the finally below closes every node)
+            if not done.done():
+                return code  # stopped by a signal (the finally below closes every node)
+            # a node ended during the grace: its code counts, and a failure is reported as
+            # below (it used to be lost: the process exited 0)
+            ended_well = False
         code = done.result()
         for node in nodes:
             failure = getattr(node, "failure", None)
