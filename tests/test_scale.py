@@ -147,10 +147,18 @@ def test_more_processes_than_a_domain_holds_is_refused_before_anything_starts(tm
     from ppc_formation_ros.launcher import discovery
 
     sc = _scenario(tmp_path, 150, 0.05)
+    # a previous run's files in DIR: a refused command line leaves them as they were (it used
+    # to delete the kept funnel states, the drop counts and world.npz before refusing)
+    previous = [tmp_path / "run" / "state" / "agent_1.json", tmp_path / "run" / "logs" / "stats" / "world.json",
+                tmp_path / "run" / "world.npz"]
+    for path in previous:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        path.write_text("kept")
     with pytest.raises(ValueError, match=r"151 ROS processes on this machine: one ROS domain holds at most 120 "
                                          r"here .*discovery server.*--agents-per-process 2 or more"):
         run_formation(sc, "lockstep", tmp_path / "run", plots=False, report=lambda m: None)
-    assert not (tmp_path / "run" / "logs").exists() or not any((tmp_path / "run" / "logs").iterdir())
+    assert [path.read_text() for path in previous] == ["kept"] * 3
+    assert sorted(p.name for p in (tmp_path / "run" / "logs").iterdir()) == ["stats"]  # nothing started
     assert discovery.max_processes("server") == discovery.MUTATION_TRIES + 1 == 120
     # a network run keeps Fast DDS's default tries: 101 participants
     with pytest.raises(ValueError, match=r"151 ROS processes .* at most 101 here \(Fast DDS's ports, discovery subnet"):

@@ -129,13 +129,6 @@ def run_formation(sc: Scenario, mode: str, out: Path, plots: bool = True, extra_
     if agents_per_process < 1 or max_restarts < 0:
         raise ValueError("agents_per_process must be >= 1 and max_restarts >= 0")
     priority, scheduling_note = scheduling.control_priority(rt_priority, mode)  # ValueError (exit 2) if refused
-    out.mkdir(parents=True, exist_ok=True)
-    logs = out / "logs"
-    logs.mkdir(exist_ok=True)
-    for stale in (out / "state", logs / "stats"):  # a previous run's funnels and counts are not ours
-        shutil.rmtree(stale, ignore_errors=True)
-    world_out = out / "world.npz"
-    world_out.unlink(missing_ok=True)
     result = RunResult(exit_code=0)
 
     def say(msg):
@@ -164,6 +157,15 @@ def run_formation(sc: Scenario, mode: str, out: Path, plots: bool = True, extra_
         raise ValueError(f"{here} ROS processes on this machine: one ROS domain holds at most {cap} here "
                          f"(Fast DDS's ports, discovery {how}); group the agents with --agents-per-process "
                          f"{max(need, 2)} or more")
+    # DIR is touched only once the command line is known to be good: a refused one leaves a
+    # previous run's files as they were
+    out.mkdir(parents=True, exist_ok=True)
+    logs = out / "logs"
+    logs.mkdir(exist_ok=True)
+    for stale in (out / "state", logs / "stats"):  # a previous run's funnels and counts are not ours
+        shutil.rmtree(stale, ignore_errors=True)
+    world_out = out / "world.npz"
+    world_out.unlink(missing_ok=True)
     for line in [*analyze(sc, mode=mode).lines(), *([scheduling_note] if scheduling_note else [])]:
         say(line)
     restarts = np.zeros(sc.n, dtype=int)
