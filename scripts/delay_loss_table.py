@@ -60,8 +60,8 @@ def markdown(rows: list[dict], args, sc, command: str) -> str:
         f"UDP). **Delay is modelled** (the world holds each measurement and each command for its delay, ± "
         f"{args.jitter_ms:g} ms of seeded jitter; the kernel here has no netem). **Loss is real**: nftables drops "
         f"that share of the UDP packets leaving every host, and RELIABLE delivery resends them. The prediction is "
-        f"`scripts/check.py --rate {sc.rate_hz:g} --delay-ms D --jitter-ms {args.jitter_ms:g} --loss-pct P`'s "
-        f"real-time verdict, made before the run; a run matches a feasible (or marginal) prediction when it reaches "
+        f"`scripts/check.py --rate {sc.rate_hz:g} --delay-ms D --jitter-ms {args.jitter_ms:g} --loss-pct P "
+        f"--mode realtime`'s verdict, made before the run; a run matches a feasible (or marginal) prediction when it reaches "
         f"the right shape (final shape error < {RIGHT_SHAPE}) with its funnel held, and an unstable or infeasible "
         f"one when it does not.",
         "",

@@ -46,7 +46,7 @@ def missing_requirements(loss_pct: float) -> str | None:
     if shutil.which("ip") is None:
         return "--hosts needs the `ip` command (Debian package iproute2)"
     if loss_pct > 0 and shutil.which("nft") is None:
-        return "--loss-pct needs the `nft` command (Debian package nftables; `make venv` installs it as root)"
+        return "--loss-pct needs the `nft` command (Debian package nftables; `make test` installs it as root)"
     if not os.path.isdir("/proc/self/ns") or not os.path.exists("/proc/self/ns/net"):
         return "--hosts needs network namespace support in the kernel"
     probe = f"{PREFIX}{os.getpid()}probe"  # root in a container may still lack the capability
