@@ -45,15 +45,25 @@ def test_lockstep_pentagon_matches_the_offline_sampled_oracle(runs, pentagon, la
 def test_world_trajectories_do_not_depend_on_the_agents_frames(runs, config, overrides):
     """The decentralized law is invariant to every agent's frame rotation (paper Remark 6). The
     pentagon's unrotated run is the oracle test's (the same arguments: one run)."""
-    ref = ros_run(runs, config, **overrides)[2]["q"]
+    sc, _, z = ros_run(runs, config, **overrides)
+    ref = z["q"]
+    # and the run in identity frames is the offline oracle's (3D here, for the tetrahedron)
+    oracle = simulate(sc).q
+    assert ref.shape == oracle.shape and np.max(np.abs(ref - oracle)) <= 1e-9
     for seed in (1, 2):
         q = ros_run(runs, config, frame_seed=seed, **overrides)[2]["q"]
+        # the frames were rotated: the world's record of them is not the identity
+        rotations = np.load(ros_run_dir(runs, config, frame_seed=seed, **overrides) / "world.npz")["rotations"]
+        assert min(np.max(np.abs(r - np.eye(sc.m))) for r in rotations) > 1e-3
         err = np.max(np.abs(q - ref))
         assert err <= 1e-9, f"seed {seed}: world trajectories differ by {err:.3g}"
 
 
 def test_lockstep_maneuver_centroid_moves_by_dt_v_d_each_step(runs, maneuver):
+    """The leader in its own process: n v_d(t) moves the centroid, and the whole run is the
+    offline oracle's, feed-forward and rotated frames included."""
     sc, summary, z = ros_run(runs, "maneuver.yaml", duration=2.0, frame_seed=3)
+    assert np.max(np.abs(z["q"] - simulate(sc).q)) <= 1e-9
     c = z["q"].mean(axis=1)
     v_d = np.array([maneuver.v_d.value(t) for t in z["t"][:-1]])
     np.testing.assert_allclose(np.diff(c, axis=0), v_d * 1e-3, atol=1e-9, rtol=0)
