@@ -221,6 +221,14 @@ def test_fail_policy_exits_1_and_keeps_the_partial_run_and_a_complete_bag(tmp_pa
     with AnyReader([out / "bag"]) as reader:
         assert sum(1 for _ in reader.messages()) == meta["message_count"]
     assert counts["/world/poses"] >= s["steps"] + 1  # everything the trajectory holds was recorded
+    assert s["bag_lost_messages"] == {}
+    steps = s["steps"]  # the world published step `steps` too, and waited for agent 3's answer
+    for i in range(1, sc.n + 1):
+        assert steps <= counts[f"/agent_{i}/neighbors"] <= steps + 1, (i, counts)
+        if i != 3:
+            assert steps <= counts[f"/agent_{i}/cmd_vel"] <= steps + 1, (i, counts)
+            assert counts[f"/agent_{i}/edges"] == counts[f"/agent_{i}/cmd_vel"], (i, counts)
+    assert counts["/agent_3/cmd_vel"] <= steps, counts  # it was killed before it answered that step
 
 
 def test_a_dead_world_is_reported_within_a_second(tmp_path):

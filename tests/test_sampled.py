@@ -57,3 +57,19 @@ def test_sampled_maneuver_centroid_moves_by_dt_v_d(maneuver):
     step = np.diff(c, axis=0)
     expected = samp.v_d / 1000.0
     np.testing.assert_allclose(step, expected, atol=1e-12)
+
+
+@pytest.mark.parametrize("steps, rate_hz, expected", [
+    (3000, 1000.0, list(range(0, 3001, 10))),  # 100 Hz of sim time: every 10th step, 301 ticks
+    (25, 100.0, list(range(26))),  # at 100 Hz, every step
+    (1005, 1000.0, list(range(0, 1001, 10)) + [1005]),  # and always the last step
+    (7, 250.0, [0, 3, 6, 7]),  # at most 100 Hz: every 3rd of 250 Hz (83 Hz)
+    (4, 50.0, [0, 1, 2, 3, 4]),  # slower than 100 Hz: every step
+])
+def test_the_worlds_clock_ticks_are_counted_by_hand(steps, rate_hz, expected):
+    """The /clock steps a launched run publishes (what the bag tests expect): written out here,
+    not derived from the code that the world and those tests share."""
+    from ppc_formation_ros.launcher.parameters import CLOCK_RATE_HZ, clock_steps
+
+    assert CLOCK_RATE_HZ == 100.0
+    assert clock_steps(steps, rate_hz) == expected
