@@ -3,6 +3,7 @@ from __future__ import annotations
 
 import collections
 import functools
+import itertools
 import re
 import signal
 import subprocess
@@ -51,9 +52,12 @@ _cached = functools.lru_cache(maxsize=None)(_run)
 
 
 def ros_run_again(tmp_root: Path, config: str, mode: str = "lockstep", **overrides):
-    """`ros_run` without its cache: a new run each call (for a test retried after a real-time
-    scheduling stall, which must not get the stalled run back)."""
-    return _run(config, mode, tuple(sorted(overrides.items())), str(ros_run_dir(tmp_root, config, mode, 1, False, **overrides)))
+    """`ros_run` without its cache: a new run each call, in a directory of its own (for a test
+    retried after a real-time scheduling stall, which must not get the stalled run back, nor
+    read its logs: the nodes append to theirs)."""
+    base = ros_run_dir(tmp_root, config, mode, 1, False, **overrides)
+    out = next(base.with_name(f"{base.name}_{k}") for k in itertools.count() if not base.with_name(f"{base.name}_{k}").exists())
+    return _run(config, mode, tuple(sorted(overrides.items())), str(out))
 
 
 def ros_run(tmp_root: Path, config: str, mode: str = "lockstep", agents_per_process: int = 1,

@@ -21,6 +21,9 @@ from ros_helpers import bag_counts, expected_counts
 pytestmark = [pytest.mark.ros, pytest.mark.slow]
 MISSING = missing_requirements(loss_pct=1.0)
 needs_hosts = pytest.mark.skipif(MISSING is not None, reason=str(MISSING))
+# the tests that drop no packet need no `nft` (one brings a fake of its own)
+MISSING_LOSSLESS = missing_requirements(loss_pct=0.0)
+needs_lossless_hosts = pytest.mark.skipif(MISSING_LOSSLESS is not None, reason=str(MISSING_LOSSLESS))
 
 
 def _processes_mentioning(text: str) -> list[str]:
@@ -79,11 +82,21 @@ def test_ctrl_c_during_a_hosts_run_removes_every_namespace_and_process(tmp_path)
     while time.monotonic() < deadline and not any(ns.startswith(f"ppc{p.pid}x") for ns in our_namespaces()):
         time.sleep(0.1)
     assert any(ns.startswith(f"ppc{p.pid}x") for ns in our_namespaces()), "the hosts never appeared"
-    time.sleep(3.0)  # processes running in every namespace
+    # a process running in every host's namespace (the world's and the agents'; the bridge's runs none)
+    wait_for_processes = time.monotonic() + 60
+    while time.monotonic() < wait_for_processes and not _every_host_runs(p.pid):
+        time.sleep(0.1)
+    assert _every_host_runs(p.pid), "a host never ran its processes"
     os.killpg(p.pid, signal.SIGINT)
     text, _ = p.communicate(timeout=60)
     assert p.returncode == 130, text
     _assert_nothing_left(out, p.pid)
+
+
+def _every_host_runs(launcher_pid: int) -> bool:
+    hosts = [ns for ns in our_namespaces() if ns.startswith(f"ppc{launcher_pid}x") and not ns.endswith("br")]
+    return bool(hosts) and all(subprocess.run(["ip", "netns", "pids", ns], capture_output=True, text=True).stdout.split()
+                               for ns in hosts)
 
 
 def test_hosts_without_what_they_need_exit_2_with_one_line(tmp_path):
@@ -97,7 +110,7 @@ def test_hosts_without_what_they_need_exit_2_with_one_line(tmp_path):
     assert not (tmp_path / "run" / "summary.json").exists()
 
 
-@needs_hosts
+@needs_lossless_hosts
 def test_a_kernel_that_refuses_the_loss_rule_is_one_line_and_exit_2_and_leaves_nothing(tmp_path):
     """A kernel without nf_tables (a container's) fails `nft add table`, which `which nft` cannot
     foresee: an `nft` that fails so is put first on PATH. It was a traceback; now one line, and
@@ -142,7 +155,7 @@ def test_realtime_over_a_wifi_like_link_reaches_the_right_shape_as_predicted(tmp
     _assert_nothing_left(tmp_path / "run")
 
 
-@needs_hosts
+@needs_lossless_hosts
 def test_a_hosts_run_that_fails_removes_every_namespace_and_process(tmp_path):
     """A run whose hosts cannot finish (a 1 s limit: the agents' hosts give up before the world
     starts) exits 1, and leaves nothing behind."""

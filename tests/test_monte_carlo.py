@@ -191,7 +191,6 @@ def test_a_small_study_gives_identical_rows_on_one_and_two_workers_resumes_and_r
 COMMITTED = ROOT / "docs" / "monte_carlo"
 
 
-@pytest.mark.skipif(not (COMMITTED / RESULTS).exists(), reason="no committed study")
 def test_the_committed_reports_examples_reproduce_their_class(monkeypatch):
     """Each example of docs/monte_carlo.md, re-run from its seed with today's code, gets its class."""
     monkeypatch.chdir(ROOT)  # the rows name their configs relative to the repository root

@@ -50,19 +50,26 @@ def _refusal_as_nobody(priority: int) -> str | None:
         return scheduling.refusal(priority)
     r, w = os.pipe()
     pid = os.fork()
-    if pid == 0:  # the child: no rights, then the question
+    if pid == 0:  # the child: no rights, then the question; any error is the parent's failure
+        status = 1
         try:
             os.setgroups([])
             os.setgid(65534)
             os.setuid(65534)
-            os.write(w, (scheduling.refusal(priority) or "").encode())
+            os.write(w, ("ok:" + (scheduling.refusal(priority) or "")).encode())
+            status = 0
+        except BaseException:
+            import traceback
+
+            os.write(w, ("error:" + traceback.format_exc()).encode())
         finally:
-            os._exit(0)
+            os._exit(status)
     os.close(w)
     with os.fdopen(r) as fh:
         text = fh.read()
-    os.waitpid(pid, 0)
-    return text or None
+    _, status = os.waitpid(pid, 0)
+    assert os.waitstatus_to_exitcode(status) == 0 and text.startswith("ok:"), text  # not a skip
+    return text[len("ok:"):] or None
 
 
 def test_a_user_without_the_right_gets_the_reason():
