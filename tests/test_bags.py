@@ -62,7 +62,7 @@ def test_log_time_is_each_steps_sim_time_and_publish_time_the_source_timestamp(r
     from ppc_formation_msgs_py.raw import stamp_ns
 
     _, out, _ = recorded
-    started = (out / "bag" / "bag_0.mcap").stat().st_ctime_ns - 600 * 10**9  # generous: the run's start
+    started = (out / "params.yaml").stat().st_mtime_ns  # written by the launcher before any node starts
     last_publish = {}
     seen = collections.Counter()
     late = []  # log_time - header stamp, ns

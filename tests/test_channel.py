@@ -321,7 +321,9 @@ def test_check_passes_the_declared_bound_and_the_realtime_mode(capsys):
     spec.loader.exec_module(check)
     cfg = str(CONFIG / "pentagon_realtime.yaml")
     common = ["--rate", "200", "--disturbance-scale", "0.25", "--delay-ms", "5"]
-    assert check.main([cfg, *common, "--delay-bound-ms", "10"]) == 0 and "FEASIBLE" in capsys.readouterr().out
+    assert check.main([cfg, *common, "--delay-bound-ms", "10"]) == 0
+    said = capsys.readouterr().out
+    assert "FEASIBLE" in said and "INFEASIBLE" not in said and "UNSTABLE" not in said
     # real time: L = 2 x 5 + 6 ms = 16 ms -> 3 steps at 200 Hz, beyond a 2-step bound
     assert check.main([cfg, *common, "--delay-bound-ms", "10", "--mode", "realtime"]) == 1
     assert "d = floor(L / dt) = 3 steps" in capsys.readouterr().out

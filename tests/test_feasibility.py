@@ -55,6 +55,8 @@ def test_funnel_prediction_is_right_against_simulation(name, scale, rate, reques
         assert first < sc.duration
     elif rep.verdict == "feasible":
         assert s["min_funnel_margin"] > 0, rep.lines()
+    else:  # "may or may not hold" (docs/sampled_data_law.md): no claim to test; the aware law is never unstable
+        assert rep.verdict == "marginal", rep.lines()
     assert s["final_shape_error"] < 0.05 or rep.verdict == "infeasible"
 
 

@@ -26,3 +26,5 @@ def test_core_never_imports_ros_messages_or_plotting():
         for name in imports_of(f):
             assert not name.startswith(ROS_MODULES), f"{f.name} imports {name}"
             assert name != "..(outside core)", f"{f.name} imports from outside core/"
+            assert not name.startswith("ppc_formation_ros.") or name.startswith("ppc_formation_ros.core"), \
+                f"{f.name} imports {name}, outside core/"
