@@ -4,6 +4,8 @@ import json
 import os
 import re
 import signal
+import subprocess
+import sys
 import time
 from pathlib import Path
 
@@ -231,20 +233,52 @@ def test_fail_policy_exits_1_and_keeps_the_partial_run_and_a_complete_bag(tmp_pa
     assert counts["/agent_3/cmd_vel"] <= steps, counts  # it was killed before it answered that step
 
 
-def test_a_dead_world_is_reported_within_a_second(tmp_path):
-    sc = load_scenario(CONFIG / "pentagon.yaml").with_overrides(method="sampled", duration=20.0)
+@pytest.mark.parametrize("config, node, line", [("pentagon.yaml", "world", "world failed"),
+                                                ("maneuver.yaml", "leader", "leader exited early with code -9")])
+def test_a_dead_world_or_leader_is_reported_within_a_second(tmp_path, config, node, line):
+    sc = load_scenario(CONFIG / config).with_overrides(method="sampled", duration=20.0)
     out = tmp_path / "run"
     said = []
     t, box = run_in_thread(sc=sc, mode="lockstep", out=out, plots=False,
                            report=lambda m: said.append((time.monotonic(), m)))
     wait_for(lambda: _since_start(out) >= 0.3, 120, "the world to step")
-    pid = next(p for p, cmd in run_processes(out).items() if b"ppc_formation_ros.nodes.world" in cmd)
+    pid = next(p for p, cmd in run_processes(out).items() if f"ppc_formation_ros.nodes.{node}".encode() in cmd)
     os.kill(pid, signal.SIGKILL)
     killed = time.monotonic()
     t.join(timeout=60)
     assert box["r"].exit_code == 1
-    when = [at for at, m in said if m.startswith("world failed")]
+    when = [at for at, m in said if m.startswith(line)]
     assert when and when[0] - killed < 1.0, said[-3:]
+    assert not run_processes(out)  # and the run's other processes were stopped
+
+
+def test_an_agent_restarted_as_often_as_allowed_fails_the_run(tmp_path):
+    """--on-agent-exit restart with --max-restarts 0: the first exit is one too many."""
+    sc = load_scenario(CONFIG / "pentagon.yaml").with_overrides(method="sampled", duration=3.0)
+    res = _killed_run(sc, "lockstep", tmp_path / "run", 3, 0.3, on_agent_exit="restart", max_restarts=0)
+    assert res.exit_code == 1, res.messages
+    assert any("agent_3 exited with code -9 (it was restarted 0 times already): stopping the run" in m
+               for m in res.messages), res.messages
+    assert res.summary["agent_restarts"] == [0] * 5 and not res.summary["complete"]
+
+
+def test_a_launcher_killed_hard_takes_its_nodes_with_it(tmp_path):
+    """SIGKILL to the launcher (it cannot stop anything itself): every node process of its run
+    gets SIGTERM from the kernel (PR_SET_PDEATHSIG) and ends, so nothing is left on a domain
+    whose lock is free again."""
+    out = tmp_path / "run"
+    p = subprocess.Popen([sys.executable, str(ROOT / "scripts" / "run_formation.py"), str(CONFIG / "pentagon.yaml"),
+                          "--duration", "60", "--out", str(out), "--no-plots"],
+                         stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, start_new_session=True)
+    try:
+        wait_for(lambda: _since_start(out) >= 0.3, 120, "the world to step")
+        assert len(run_processes(out)) >= 7, run_processes(out)  # world, 5 agents, recorder
+        p.kill()
+        p.wait(timeout=10)
+        wait_for(lambda: not run_processes(out), 30, "the nodes to end with their launcher")
+    finally:
+        for pid in run_processes(out):
+            os.kill(pid, signal.SIGKILL)
 
 
 @pytest.mark.parametrize("how, code", [("ok", 0), ("fail", 1)])
