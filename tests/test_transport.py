@@ -1,6 +1,7 @@
 """A run on one machine talks UDP on 127.0.0.1 only, never Fast DDS's shared memory (in which
-one killed reader stalls the others: docs/reliability.md), and its writers do not wake Fast
-DDS's event thread per sample (discovery.NACK_SUPPRESSION_NS). Checked on the live processes."""
+one killed reader stalls the others: docs/reliability.md), its writers do not wake Fast DDS's
+event thread per sample (discovery.NACK_SUPPRESSION_NS), and they learn within a second that
+their readers hold everything (discovery.LOOPBACK_HEARTBEAT_PERIOD_NS). Checked on live processes."""
 import re
 import subprocess
 import time
@@ -87,3 +88,65 @@ def test_a_start_timeout_names_the_unmatched_endpoints_and_the_fix_for_its_disco
     assert "/agent_5/cmd_vel" in error, error
     assert f"Fix: run with {fix}" in error or f"Fix: fewer processes ({fix})" in error, error
     assert ("Discovery Server" in error) == (discovery == "server"), error
+
+
+# a reliable writer and its reader, each in its own process (in one process Fast DDS delivers
+# and acknowledges directly, without heartbeats); `argv[1]` is the role
+ACK_PROBE = """
+import sys, time
+import rclpy
+from rclpy.duration import Duration
+from rclpy.qos import QoSProfile, ReliabilityPolicy
+from std_msgs.msg import String
+
+rclpy.init()
+node = rclpy.create_node("ack_probe_" + sys.argv[1])
+qos = QoSProfile(depth=100, reliability=ReliabilityPolicy.RELIABLE)
+if sys.argv[1] == "reader":
+    node.create_subscription(String, "ack_probe", lambda m: None, qos)
+    end = time.monotonic() + 60
+    while time.monotonic() < end and node.count_publishers("ack_probe") == 0:
+        rclpy.spin_once(node, timeout_sec=0.05)
+    while node.count_publishers("ack_probe") > 0:  # until the writer leaves
+        rclpy.spin_once(node, timeout_sec=0.05)
+else:
+    pub = node.create_publisher(String, "ack_probe", qos)
+    while pub.get_subscription_count() == 0:
+        time.sleep(0.05)
+    time.sleep(0.5)
+    waits = []
+    for trial in range(5):
+        for k in range(60):  # 0.3 s of samples: acknowledged only in answer to a heartbeat
+            pub.publish(String(data=str(k)))
+            time.sleep(0.005)
+        t0 = time.monotonic()
+        acked = pub.wait_for_all_acked(Duration(seconds=10))
+        waits.append(time.monotonic() - t0 if acked else float("inf"))
+    print("waits", " ".join(f"{w:.3f}" for w in waits), flush=True)
+node.destroy_node()
+rclpy.try_shutdown()
+"""
+
+
+def test_a_writer_on_one_machine_learns_within_a_heartbeat_period_that_its_reader_has_everything(tmp_path):
+    """discovery.LOOPBACK_HEARTBEAT_PERIOD_NS: every wait for acknowledgements at a run's end
+    lasts until the writer's next periodic heartbeat. Fast DDS's default period is 3 s, where
+    five waits all under 1.5 s would have a chance of 1 in 32."""
+    import sys
+
+    from ppc_formation_ros.launcher.discovery import LOOPBACK_HEARTBEAT_PERIOD_NS, loopback_env
+    from ppc_formation_ros.launcher.environment import isolated_env, unique_domain
+
+    script = tmp_path / "ack_probe.py"
+    script.write_text(ACK_PROBE)
+    with unique_domain() as domain:
+        env = loopback_env(isolated_env(domain), tmp_path / "profiles.xml")
+        reader = subprocess.Popen([sys.executable, str(script), "reader"], env=env)
+        try:
+            writer = subprocess.run([sys.executable, str(script), "writer"], env=env, capture_output=True, text=True,
+                                    timeout=120)
+        finally:
+            reader.wait(timeout=30)
+    assert writer.returncode == 0, writer.stderr
+    waits = [float(w) for w in writer.stdout.split("waits", 1)[1].split()]
+    assert len(waits) == 5 and max(waits) < LOOPBACK_HEARTBEAT_PERIOD_NS / 1e9 + 0.5, waits

@@ -108,10 +108,26 @@ _LOOPBACK_TRANSPORT = f"""    <transport_descriptors>
 #: fires at most 20 times a second per reader (266 wake-ups a second in the world, against
 #: 8 879). What it costs: a NACK that comes within 50 ms of the sample's send is ignored, and the
 #: sample is resent after the next heartbeat instead. On one machine a sample is lost only to a
-#: full socket buffer, and a reader asks for it again only when a heartbeat comes (every 3 s,
-#: Fast DDS's default here). A run over a network (PROFILES_XML) keeps Fast DDS's 0: there,
+#: full socket buffer, and a reader asks for it again only when a heartbeat comes (every
+#: LOOPBACK_HEARTBEAT_PERIOD_NS). A run over a network (PROFILES_XML) keeps Fast DDS's 0: there,
 #: repairs within its 5 ms heartbeat matter more (docs/performance.md "Session 14").
 NACK_SUPPRESSION_NS = 50_000_000
+#: How often a reliable writer of a run on one machine sends its readers a heartbeat while they
+#: have not acknowledged everything (Fast DDS's default is 3 s). Only a heartbeat's answer tells
+#: a writer what its readers hold, and piggybacked heartbeats come only every few MiB sent (the
+#: 4 MiB socket buffers). So every wait for acknowledgements at a run's end (the world's before
+#: it exits, the agents', a stopped node's) waited for the next periodic one: up to 3 s each, in
+#: a chain. With 1 s, a 3 s lockstep pentagon's whole run took 6.4-6.9 s recorded instead of
+#: 8.3-8.5 (three alternating pairs), and n = 50 with 10 agents per process 7.2-7.5 s instead of
+#: 9.4-9.6 (four pairs), at the same steps/s; a loss on one machine is repaired within 1 s too.
+#: At 200 ms the ends were as short, but n = 50 stepped about 9 % slower (five pairs).
+LOOPBACK_HEARTBEAT_PERIOD_NS = 1_000_000_000
+
+
+def _duration_xml(ns: int) -> str:
+    """A Fast DDS XML duration (nanosec must be below 1e9: a profile with more is refused, and
+    a node given it hung in its start-up, deaf to SIGTERM)."""
+    return f"<sec>{ns // 1_000_000_000}</sec><nanosec>{ns % 1_000_000_000}</nanosec>"
 
 
 def _loopback_profiles(name: str, builtin: str, rtps: str = "") -> str:
@@ -131,7 +147,8 @@ def _loopback_profiles(name: str, builtin: str, rtps: str = "") -> str:
     </participant>
     <data_writer profile_name="ppc_formation_loopback_writer" is_default_profile="true">
       <times>
-        <nackSupressionDuration><sec>0</sec><nanosec>{NACK_SUPPRESSION_NS}</nanosec></nackSupressionDuration>
+        <heartbeatPeriod>{_duration_xml(LOOPBACK_HEARTBEAT_PERIOD_NS)}</heartbeatPeriod>
+        <nackSupressionDuration>{_duration_xml(NACK_SUPPRESSION_NS)}</nackSupressionDuration>
       </times>
     </data_writer>
   </profiles>
