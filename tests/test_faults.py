@@ -190,10 +190,12 @@ def test_stop_policy_leaves_the_robot_standing_and_the_others_finish(tmp_path):
     out = tmp_path / "run"
     res = _killed_run(sc, "realtime", out, 3, 2.0, on_agent_exit="stop", record=True)
     assert res.exit_code == 0, res.messages
-    # the recorder did not wait out its drain_timeout (30 s) for the killed agent's last step:
-    # once DDS drops the dead writers (their lease), it stops waiting for their topics
+    # the recorder did not wait out its drain_timeout (30 s) for the killed agent's last step,
+    # nor DDS's 20 s lease for the dead writers to leave: their newest messages were from the kill
     said = (out / "logs" / "recorder.log").read_text()
-    assert "whose writers left" in said and "/agent_3/cmd_vel" in said and "stopping without" not in said, said
+    assert "whose writers left or stopped" in said and "/agent_3/cmd_vel" in said, said
+    assert "stopping without" not in said, said
+    assert res.summary["bag_lost_messages"] == {}
     s = res.summary
     stale = s["stale_command_steps"]
     assert stale[2] > 100 and max(stale[:2] + stale[3:]) < 20, stale  # agent 3, for the rest of the run
@@ -206,6 +208,30 @@ def test_stop_policy_leaves_the_robot_standing_and_the_others_finish(tmp_path):
     still = np.all(np.isclose(moved, pushed, rtol=0, atol=1e-12), axis=1)
     assert 100 < _trailing(still) <= stale[2]  # standing still from the kill to the end
     assert not still[:100].all()  # it did move before
+
+
+def test_lockstep_stop_policy_takes_a_silent_agent_as_stopped_and_the_others_finish(tmp_path):
+    """In lockstep, the world waits agent_loss_timeout (2 s) for a killed agent, then takes it as
+    stopped (zero velocity) and steps on without it: the others finish, and from the step it
+    missed, agent 3 moves only by its disturbance."""
+    sc = load_scenario(CONFIG / "pentagon.yaml").with_overrides(method="sampled", duration=1.5)
+    out = tmp_path / "run"
+    res = _killed_run(sc, "lockstep", out, 3, 0.3, on_agent_exit="stop")
+    assert res.exit_code == 0, res.messages
+    s = res.summary
+    assert s["complete"] and s["steps"] == sc.steps
+    stale = s["stale_command_steps"]
+    assert stale[2] > 100 and max(stale[:2] + stale[3:]) == 0, stale
+    z = np.load(out / "trajectory.npz")
+    dist = sc.scaled_disturbance()
+    tk = z["t"]
+    moved = np.diff(z["q"][:, 2], axis=0)
+    pushed = np.array([dist.integral(a, b)[2] for a, b in zip(tk[:-1], tk[1:])])
+    still = np.all(np.isclose(moved, pushed, rtol=0, atol=1e-12), axis=1)
+    assert _trailing(still) == stale[2], (_trailing(still), stale[2])  # standing still from then to the end
+    assert not still[:100].all()  # it did move before
+    # the others went on with their own law: not the oracle of an uninterrupted run
+    assert np.max(np.abs(z["q"] - simulate(sc).q)) > 1e-6
 
 
 def test_fail_policy_exits_1_and_keeps_the_partial_run_and_a_complete_bag(tmp_path):

@@ -25,8 +25,9 @@ Start-up: it subscribes first to every topic it is told to expect, and only when
 matched to the world's topics (/clock, /world/poses, /agent_<i>/neighbors); the world waits for
 that, so the first step is recorded. It stops by itself once it has seen `end_topic` (default
 /world/poses) stamped `end_stamp_ns` and no message for `quiet_period`, and each of `final_stamps`
-delivered its last step (at most `drain_timeout`; a topic whose writers all left is not waited
-for), or on SIGINT/SIGTERM; either way it closes the bag and writes metadata.yaml.
+delivered its last step (at most `drain_timeout`; a topic whose writers all left, or whose newest
+message is more than STOPPED_WRITER_LAG_NS of sim time older than the end, is not waited for),
+or on SIGINT/SIGTERM; either way it closes the bag and writes metadata.yaml.
 """
 from __future__ import annotations
 
@@ -55,6 +56,10 @@ from .tap import Tap
 #: how many subscriptions one drain may visit per `drain_period`: an empty take costs a few
 #: microseconds, so with hundreds of topics the drains are spaced out (each costs as much)
 SUBS_PER_DRAIN_PERIOD = 25
+#: a topic whose newest message is stamped this much sim time before the run's end had a writer
+#: that stopped during the run (an agent killed under --on-agent-exit stop): its last message
+#: is not waited for. A live writer is at most a few steps behind the world at the end.
+STOPPED_WRITER_LAG_NS = 1_000_000_000
 
 
 class RecorderNode(Node):
@@ -107,6 +112,7 @@ class RecorderNode(Node):
         self._others_ready = False
         self._ticks = 0
         self.last_seq = {}  # topic -> the newest publication sequence number taken
+        self.newest_stamp = {}  # topic -> the newest header stamp taken (stamped topics)
         self.seq_lost = {}  # topic -> messages its writer numbered but we never got
         self.several_writers = set()  # topics whose sequence numbers went back (not judged)
 
@@ -154,7 +160,7 @@ class RecorderNode(Node):
         if not taken:
             return
         pending, stamped, write = self.pending, self.stamped, self.writer.write
-        last_seq, lost = self.last_seq, self.seq_lost
+        last_seq, lost, newest = self.last_seq, self.seq_lost, self.newest_stamp
         for _, topic, data, source_ns, seq in taken:
             before = last_seq.get(topic)
             if before is not None and seq != before + 1:
@@ -169,8 +175,10 @@ class RecorderNode(Node):
             sim = self.sim_ns
             write(topic, data, max(sim, min(stamp, sim + self.lead_ns)), source_ns)
             final = pending.get(topic)
-            if final is not None and stamp >= final:
-                del pending[topic]
+            if final is not None:
+                newest[topic] = max(stamp, newest.get(topic, -1))
+                if stamp >= final:
+                    del pending[topic]
             if topic == self.end_topic and self.end_ns >= 0 and not self._seen_end:
                 self._seen_end = stamp >= self.end_ns
         self.received += len(taken)
@@ -179,11 +187,12 @@ class RecorderNode(Node):
     def _maybe_finish(self) -> None:
         if not self._seen_end or self.done.done() or time.monotonic() - self._last_rx <= self.quiet:
             return
-        if self.pending and (gone := [t for t in sorted(self.pending) if self._writers(t) == 0]):
-            # a writer that left without its last step (an agent killed under --on-agent-exit
-            # stop) sends nothing more: its topics are not waited for (they waited drain_timeout)
+        if self.pending and (gone := [t for t in sorted(self.pending) if self._stopped(t)]):
+            # a writer that left or stopped without its last step (an agent killed under
+            # --on-agent-exit stop) sends nothing more: its topics are not waited for (they
+            # waited drain_timeout, then DDS's 20 s lease for a dead writer to leave)
             self.get_logger().info(f"not waiting for the last message of {len(gone)} topics whose writers left "
-                                   f"(e.g. {gone[:3]})")
+                                   f"or stopped during the run (e.g. {gone[:3]})")
             for t in gone:
                 del self.pending[t]
         if self.pending:
@@ -197,6 +206,11 @@ class RecorderNode(Node):
         if lost:
             self.get_logger().error(lost_line(lost, qos.CONTROL.depth))
         self.done.set_result(1 if lost else 0)
+
+    def _stopped(self, topic: str) -> bool:
+        """Its writers left, or its newest message is from long before the run's end."""
+        return (self._writers(topic) == 0
+                or self.newest_stamp.get(topic, -1) < self.end_ns - STOPPED_WRITER_LAG_NS)
 
     def _writers(self, topic: str) -> int:
         sub = self.subs.get(topic)

@@ -61,6 +61,9 @@ MODES = ("lockstep", "realtime")
 REJOIN_CHECK_S = 0.25  # lockstep: a step waited for this long is checked for a restarted agent
 LOSS_POLICIES = ("wait", "zero")
 DELIVERY_POLL_S = 0.0005  # real time with a modelled delay: how often held messages are checked
+#: s the final wait for acknowledgements gives the measurements of an agent that stopped answering:
+#: two heartbeat periods on one machine (launcher/discovery.LOOPBACK_HEARTBEAT_PERIOD_NS)
+SILENT_ACK_WAIT_S = 2.0
 
 
 def _timeout_hint(server: bool) -> str:
@@ -159,6 +162,9 @@ class WorldNode(PPCNode):
         self.cmd_timeout_steps = (3 if cmd_timeout < 0 else cmd_timeout * sc.rate_hz)
         self._released_at = None  # real time: when the last measurement went out (_end_of_run)
         self.stale = np.zeros(n, dtype=bool)
+        # agents that stopped answering at some time (stale, taken as stopped, or replaced by a
+        # restarted process): a reader of theirs may be a dead one (_drain)
+        self.went_silent = np.zeros(n, dtype=bool)
         self.stale_steps = np.zeros(n, dtype=np.int64)
         # real time: zero commands repeating the step held, an agent's "no fresh measurement" (its
         # stale-measurement rule stamps them with the newest measurement it has): not invalid
@@ -389,6 +395,7 @@ class WorldNode(PPCNode):
             else:
                 self.get_logger().info(line)
         self.stale = stale
+        self.went_silent |= stale
 
     def _on_cmd(self, agent: int, data: bytes) -> None:
         a = agent - 1
@@ -462,8 +469,9 @@ class WorldNode(PPCNode):
                        else self._measurements(self.q[self.k]))[self._slices[a]:self._slices[a + 1]]
                 self.meas_pubs[a].publish(self.meas_codecs[a].encode(self.ns[self.k], rel))
                 self._links[a] = now_ids
+                self.went_silent[a] = True
             if self.on_loss == "zero" and waited > loss_after and not self.gone[a]:
-                self.gone[a] = True
+                self.gone[a] = self.went_silent[a] = True
                 self.n_gone += 1
                 self.publish_status(DiagnosticStatus.WARN, f"world/command/agent_{a + 1}",
                                     "agent stopped answering: velocity zero", stamp=convert.ns_to_stamp(self.ns[self.k]))
@@ -534,11 +542,20 @@ class WorldNode(PPCNode):
 
     def _drain(self, timeout_s: float = 30.0) -> None:
         """Before exiting, wait until every subscriber (a recorder that is behind, above all)
-        acknowledged everything we published: unacknowledged samples die with our writers."""
+        acknowledged everything we published: unacknowledged samples die with our writers. The
+        measurements of an agent that stopped answering at some time (taken as stopped or
+        restarted in lockstep, stale in real time) are waited for at most SILENT_ACK_WAIT_S:
+        the reader of its process that died never acknowledges, and DDS drops it only at its
+        lease, 20 s after the death (the world waited that long after every such run)."""
         deadline = time.monotonic() + timeout_s
-        for pub in (self.clock_pub, self.poses_pub, *self.meas_pubs):
+        silent = self.went_silent
+        for a, pub in ((None, self.clock_pub), (None, self.poses_pub), *enumerate(self.meas_pubs)):
             left = deadline - time.monotonic()
-            if left <= 0 or not pub.wait_for_all_acked(Duration(nanoseconds=int(left * 1e9))):
+            quiet = a is not None and bool(silent[a])
+            limit = min(left, SILENT_ACK_WAIT_S) if quiet else left
+            if limit <= 0 or not pub.wait_for_all_acked(Duration(nanoseconds=int(limit * 1e9))):
+                if quiet and left > 0:
+                    continue  # a live recorder had two heartbeats' time to acknowledge
                 self.get_logger().warning(f"{pub.topic_name}: not every sample was acknowledged within "
                                           f"{timeout_s:g} s; a slow subscriber may miss the last ones")
                 return
