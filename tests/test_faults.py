@@ -55,6 +55,16 @@ def _killed_run(sc, mode, out, agent, after, **kw):
     return box["r"]
 
 
+def _standing_still(sc, z, agent: int) -> np.ndarray:
+    """Per step of the trajectory `z`, whether `agent` moved only by its disturbance (its
+    velocity was zero)."""
+    dist = sc.scaled_disturbance()
+    tk = z["t"]
+    moved = np.diff(z["q"][:, agent - 1], axis=0)
+    pushed = np.array([dist.integral(a, b)[agent - 1] for a, b in zip(tk[:-1], tk[1:])])
+    return np.all(np.isclose(moved, pushed, rtol=0, atol=1e-12), axis=1)
+
+
 def _trailing(flags) -> int:
     return len(flags) - (np.flatnonzero(~np.asarray(flags))[-1] + 1 if (~np.asarray(flags)).any() else 0)
 
@@ -199,13 +209,7 @@ def test_stop_policy_leaves_the_robot_standing_and_the_others_finish(tmp_path):
     s = res.summary
     stale = s["stale_command_steps"]
     assert stale[2] > 100 and max(stale[:2] + stale[3:]) < 20, stale  # agent 3, for the rest of the run
-    z = np.load(out / "trajectory.npz")
-    dist = sc.scaled_disturbance()
-    tk = z["t"]
-    # while it is gone, agent 3 moves only by the disturbance: its velocity is zero
-    moved = np.diff(z["q"][:, 2], axis=0)
-    pushed = np.array([dist.integral(a, b)[2] for a, b in zip(tk[:-1], tk[1:])])
-    still = np.all(np.isclose(moved, pushed, rtol=0, atol=1e-12), axis=1)
+    still = _standing_still(sc, np.load(out / "trajectory.npz"), 3)
     assert 100 < _trailing(still) <= stale[2]  # standing still from the kill to the end
     assert not still[:100].all()  # it did move before
 
@@ -223,11 +227,7 @@ def test_lockstep_stop_policy_takes_a_silent_agent_as_stopped_and_the_others_fin
     stale = s["stale_command_steps"]
     assert stale[2] > 100 and max(stale[:2] + stale[3:]) == 0, stale
     z = np.load(out / "trajectory.npz")
-    dist = sc.scaled_disturbance()
-    tk = z["t"]
-    moved = np.diff(z["q"][:, 2], axis=0)
-    pushed = np.array([dist.integral(a, b)[2] for a, b in zip(tk[:-1], tk[1:])])
-    still = np.all(np.isclose(moved, pushed, rtol=0, atol=1e-12), axis=1)
+    still = _standing_still(sc, z, 3)
     assert _trailing(still) == stale[2], (_trailing(still), stale[2])  # standing still from then to the end
     assert not still[:100].all()  # it did move before
     # the others went on with their own law: not the oracle of an uninterrupted run
