@@ -463,3 +463,35 @@ def test_a_first_step_after_a_long_discovery_gets_the_full_timeouts(tmp_path, po
     assert world.popen.returncode == 0, said
     assert "answered step 0 for 5 agents" in (logs / "late_agents.log").read_text()
     assert "taken as stopped" not in said and f"done: {sc.steps} steps" in said, said
+
+
+@pytest.mark.parametrize("content", [json.dumps({"agent": 2, "neighbors": [1, 3], "funnel": {}}),  # agent 2's
+                                     json.dumps({"agent": 1, "neighbors": [2, 3], "funnel": {}}),  # another graph
+                                     "{not json"])
+def test_a_state_file_of_another_agent_or_graph_is_refused_with_exit_2(tmp_path, content):
+    """A restarted agent resumes the Algorithm 1 funnel in its state file (docs/reliability.md),
+    never one that belongs to another agent or graph, or a torn file: it refuses to start, with
+    the exit code of bad input."""
+    import rclpy
+    from rclpy.context import Context
+    from rclpy.parameter import Parameter
+
+    from ppc_formation_ros.launcher.environment import isolated_process_env
+    from ppc_formation_ros.launcher.parameters import agent_parameters
+    from ppc_formation_ros.nodes.agent import AgentNode
+    from ppc_formation_ros.nodes.spin import NodeFailed
+
+    sc = load_scenario(CONFIG / "pentagon.yaml")
+    state = tmp_path / "agent_1.json"
+    state.write_text(content)
+    params = dict(agent_parameters(sc, 1, sc.law, sc.dt, wait_for_feedforward=True), state_file=str(state))
+    with isolated_process_env():
+        ctx = Context()
+        try:
+            rclpy.init(context=ctx)
+            with pytest.raises(NodeFailed, match=r"state_file .*agent_1\.json: unreadable funnel state") as err:
+                AgentNode(context=ctx, namespace="/agent_1",
+                          parameter_overrides=[Parameter(k, value=v) for k, v in params.items()])
+            assert err.value.code == 2
+        finally:
+            ctx.try_shutdown()
