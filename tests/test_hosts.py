@@ -94,9 +94,19 @@ def test_ctrl_c_during_a_hosts_run_removes_every_namespace_and_process(tmp_path)
 
 
 def _every_host_runs(launcher_pid: int) -> bool:
+    """Whether a node process (not only its host's launcher) runs in every host's namespace."""
     hosts = [ns for ns in our_namespaces() if ns.startswith(f"ppc{launcher_pid}x") and not ns.endswith("br")]
-    return bool(hosts) and all(subprocess.run(["ip", "netns", "pids", ns], capture_output=True, text=True).stdout.split()
-                               for ns in hosts)
+
+    def runs_a_node(ns: str) -> bool:
+        for pid in subprocess.run(["ip", "netns", "pids", ns], capture_output=True, text=True).stdout.split():
+            try:
+                if b"ppc_formation_ros.nodes." in Path(f"/proc/{pid}/cmdline").read_bytes():
+                    return True
+            except OSError:
+                continue
+        return False
+
+    return bool(hosts) and all(runs_a_node(ns) for ns in hosts)
 
 
 def test_hosts_without_what_they_need_exit_2_with_one_line(tmp_path):

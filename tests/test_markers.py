@@ -240,3 +240,39 @@ def test_bad_poses_and_views_are_dropped_counted_and_the_markers_go_on():
     assert _grey(sc, drawn[2]) == {(i, j) for i, j in sc.formation.edges if i in (1, 2, 3)}
     assert _grey(sc, drawn[3]) == {(i, j) for i, j in sc.formation.edges if i == 4}
     assert _grey(sc, drawn[4]) == set()
+
+
+def test_poses_that_decode_but_cannot_be_drawn_are_dropped():
+    """A zero orientation quaternion (scipy refuses to make a rotation of it) and finite but
+    absurd positions (the aligned ghost overflows): well-formed poses that used to raise out
+    of the node all the same. Each such step is dropped, and the next one is drawn."""
+    from geometry_msgs.msg import Quaternion
+    from rclpy.serialization import serialize_message
+
+    from ppc_formation_msgs_py import convert, frames
+
+    def poses(sc, k, q=None, zero_orientation=False):
+        msg = convert.poses_to_msg(convert.ns_to_stamp(k * 1_000_000), frames.WORLD,
+                                   sc.formation.q_star if q is None else q, [np.eye(2)] * sc.n)
+        if zero_orientation:
+            msg.poses[0].orientation = Quaternion(x=0.0, y=0.0, z=0.0, w=0.0)
+        return serialize_message(msg)
+
+    def feed(node, sc):
+        for k in range(60):
+            if k == 0:
+                data = poses(sc, k, zero_orientation=True)
+            elif k == 51:
+                huge = np.full((sc.n, 2), 1.5e308)
+                huge[::2] *= 0.9
+                data = poses(sc, k, q=huge)  # finite, but their sum is not: the alignment's SVD fails
+            else:
+                data = poses(sc, k)
+            node._on_poses(data)
+            for a in (1, 2, 3, 4):
+                node._on_edges(a, _view(sc, k, a))
+
+    drawn, node = _hand_fed_markers(feed)
+    stamps = [convert.stamp_to_ns(m.markers[0].header.stamp) // 1_000_000 for m in drawn]
+    assert stamps == [1, 52], stamps
+    assert dict(node.dropped_by_topic) == {("/world/poses", "malformed"): 1, ("/world/poses", "non_finite"): 1}

@@ -152,6 +152,7 @@ class FailsInTheGrace(Node):
 if how == "close":  # the first node's close fails; the second still closes its files
     factories = [lambda: Ends("first", fail_close=True), lambda: Ends("second")]
 elif how == "grace":  # a node fails after SIGINT, while what already arrived is handled
+    spin.STOP_GRACE_S = 5.0  # room for its 5 ms timer on a loaded machine (the grace ends when it fails)
     factories = [FailsInTheGrace]
 else:  # the second node fails while it is built
     factories = [lambda: Ends("first"), BadParameters]

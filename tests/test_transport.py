@@ -145,8 +145,9 @@ def test_a_writer_on_one_machine_learns_within_a_heartbeat_period_that_its_reade
         try:
             writer = subprocess.run([sys.executable, str(script), "writer"], env=env, capture_output=True, text=True,
                                     timeout=120)
+            reader.wait(timeout=30)  # it ends once the writer has left
         finally:
-            reader.wait(timeout=30)
+            reader.kill()
     assert writer.returncode == 0, writer.stderr
     waits = [float(w) for w in writer.stdout.split("waits", 1)[1].split()]
     assert len(waits) == 5 and max(waits) < LOOPBACK_HEARTBEAT_PERIOD_NS / 1e9 + 0.5, waits

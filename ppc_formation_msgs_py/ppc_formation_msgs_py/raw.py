@@ -294,12 +294,28 @@ class PosesCodec:
             ns, v = convert.stamp_to_ns(msg.header.stamp), (p.x, p.y, p.z, o.x, o.y, o.z, o.w)
         if not all(map(math.isfinite, v)):
             raise Invalid("non_finite")
+        _check_unit(v[3:])
         return ns, v[:3], v[3:]
+
+
+#: how far from 1 an orientation quaternion's squared norm may be (the world's are unit to 1e-16)
+UNIT_TOLERANCE = 1e-6
+
+
+def _check_unit(quaternion) -> None:
+    """Invalid (malformed) unless a unit quaternion: a zero one has no rotation (scipy raises)."""
+    if not abs(sum(x * x for x in quaternion) - 1.0) <= UNIT_TOLERANCE:
+        raise Invalid("malformed", f"orientation {tuple(quaternion)} is not a unit quaternion")
 
 
 def decode_poses(data: bytes, n: int, m: int, frame: str):
     """(stamp ns, q (n, m), rotations (n, m, m)) of a /world/poses message, validated."""
     msg = _pose_array(data, n, frame)
+    for pose in msg.poses:
+        o = pose.orientation
+        if not all(map(math.isfinite, (o.x, o.y, o.z, o.w))):
+            raise Invalid("non_finite")
+        _check_unit((o.x, o.y, o.z, o.w))
     q, r = convert.msg_to_poses(msg, m)
     if not (np.all(np.isfinite(q)) and np.all(np.isfinite(r))):
         raise Invalid("non_finite")

@@ -46,6 +46,13 @@ def run_description(sc: Scenario, mode: str) -> dict:
                 channel_seed=sc.channel.seed, delay_bound_s=sc.delay_bound_s)
 
 
+#: the recorder's `stopped_writer_lag`: s of sim time, or steps if more, that a final_stamps topic
+#: may lag its last step and still come from a live writer (more: an agent killed under
+#: --on-agent-exit stop, whose last message is not waited for)
+STOPPED_WRITER_LAG_S = 1.0
+STOPPED_WRITER_LAG_STEPS = 5
+
+
 def recorder_parameters(sc: Scenario, mode: str, bag_dir: Path, markers: bool = False) -> dict:
     expect = [topics.cmd_vel(i) for i in range(1, sc.n + 1)] + [topics.edges(i) for i in range(1, sc.n + 1)]
     expect += recorded_viewer_topics(markers)
@@ -56,8 +63,10 @@ def recorder_parameters(sc: Scenario, mode: str, bag_dir: Path, markers: bool = 
     end, last = time_to_ns(sc.steps / sc.rate_hz), time_to_ns((sc.steps - 1) / sc.rate_hz)
     finals = [f"{t}={end}" for t in (topics.CLOCK, topics.WORLD_POSES)]
     finals += [f"{t}={last}" for i in range(1, sc.n + 1) for t in (topics.neighbors(i), topics.cmd_vel(i), topics.edges(i))]
+    # a live writer's newest message is a few steps and the modelled channel's delays behind at most
+    lag = max(STOPPED_WRITER_LAG_S, STOPPED_WRITER_LAG_STEPS * sc.dt) + 2.0 * (sc.channel.delay_s + sc.channel.jitter_s)
     return {"output": str(bag_dir), "expect_topics": expect, "world_topics": world, "final_stamps": finals,
-            "end_stamp_ns": end, "scenario": str(Path(sc.source).resolve()),
+            "end_stamp_ns": end, "stopped_writer_lag": float(lag), "scenario": str(Path(sc.source).resolve()),
             "run": json.dumps(run_description(sc, mode))}
 
 

@@ -19,7 +19,8 @@ def viewer_parameters(sc: Scenario, markers: bool, foxglove_port: int | None, st
     params = {}
     if markers:
         params["/markers"] = {"ros__parameters": {"scenario": str(Path(sc.source).resolve()),
-                                                  "rate_hz": MARKERS_RATE_HZ,
+                                                  "rate_hz": MARKERS_RATE_HZ, "control_rate_hz": float(sc.rate_hz),
+                                                  "use_sim_time": True,
                                                   "stats_file": str(stats / "markers.json")}}
     if foxglove_port is not None:
         params["/foxglove_bridge"] = {"ros__parameters": {"port": int(foxglove_port), "name": sc.name}}

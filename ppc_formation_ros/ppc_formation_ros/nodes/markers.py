@@ -53,9 +53,13 @@ class MarkersNode(PPCNode):
         path = declare(self, "scenario", "", "scenario YAML file (the edges, the target shape and the radii)")
         rate = declare(self, "rate_hz", 20.0, "at most this many MarkerArrays per second of sim time",
                        min_value=0.001)
+        control_rate = declare(self, "control_rate_hz", 0.0, "the run's control rate, the grid of the stamps "
+                               "(0: the scenario file's)", min_value=0.0)
         reject_changes(self)
         try:
             sc = load_scenario(path)
+            if control_rate > 0:  # the run's --rate, not the file's
+                sc = sc.with_overrides(rate_hz=control_rate)
         except ScenarioError as err:
             raise NodeFailed(str(err), code=2) from None
         self.sc = sc
@@ -101,7 +105,10 @@ class MarkersNode(PPCNode):
 
     def _drain(self) -> None:
         for taken in self.tap.drain():  # in the order of receipt
-            self.handlers[taken.topic](taken.data)
+            try:
+                self.handlers[taken.topic](taken.data)
+            except Exception as err:  # a bad message we did not foresee: dropped all the same
+                self.drop(taken.topic, raw.Invalid("malformed", f"{type(err).__name__}: {err}"[:200]))
 
     def _stamp(self, topic: str, data: bytes) -> int | None:
         """The stamp of a pose or view as it arrives, or None once it is dropped."""
@@ -152,7 +159,13 @@ class MarkersNode(PPCNode):
                 self.drop(topics.edges(a), err)
         # edge (i, j), i < j, is drawn from agent i's view of it
         unknown = [k for k, e in enumerate(self.edges) if e not in margins]
-        ghost = align_target(self.sc.formation.q_star, q)
+        try:
+            with np.errstate(all="ignore"):
+                ghost = align_target(self.sc.formation.q_star, q)
+            if not np.all(np.isfinite(ghost)):
+                raise ValueError("the aligned target is not finite")
+        except (ValueError, np.linalg.LinAlgError) as err:  # finite but absurd positions (1e308)
+            return self.drop(topics.WORLD_POSES, raw.Invalid("non_finite", str(err)))
         self.pub.publish(convert.markers_to_msg(convert.ns_to_stamp(ns), frames.WORLD, q, self.sc.r_s, self.edges,
                                                 [margins.get(e, float("nan")) for e in self.edges], ghost,
                                                 self.edges, unknown=unknown))

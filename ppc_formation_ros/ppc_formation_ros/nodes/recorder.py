@@ -26,8 +26,8 @@ matched to the world's topics (/clock, /world/poses, /agent_<i>/neighbors); the 
 that, so the first step is recorded. It stops by itself once it has seen `end_topic` (default
 /world/poses) stamped `end_stamp_ns` and no message for `quiet_period`, and each of `final_stamps`
 delivered its last step (at most `drain_timeout`; a topic whose writers all left, or whose newest
-message is more than STOPPED_WRITER_LAG_NS of sim time older than the end, is not waited for),
-or on SIGINT/SIGTERM; either way it closes the bag and writes metadata.yaml.
+message is older than that last step by more than `stopped_writer_lag` of sim time, is not waited
+for), or on SIGINT/SIGTERM; either way it closes the bag and writes metadata.yaml.
 """
 from __future__ import annotations
 
@@ -56,10 +56,6 @@ from .tap import Tap
 #: how many subscriptions one drain may visit per `drain_period`: an empty take costs a few
 #: microseconds, so with hundreds of topics the drains are spaced out (each costs as much)
 SUBS_PER_DRAIN_PERIOD = 25
-#: a topic whose newest message is stamped this much sim time before the run's end had a writer
-#: that stopped during the run (an agent killed under --on-agent-exit stop): its last message
-#: is not waited for. A live writer is at most a few steps behind the world at the end.
-STOPPED_WRITER_LAG_NS = 1_000_000_000
 
 
 class RecorderNode(Node):
@@ -80,6 +76,10 @@ class RecorderNode(Node):
                          "on the way arrive only with the writer's next heartbeat")
         self.pending = {t: int(ns) for t, _, ns in (f.partition("=") for f in finals if f)}
         self.drain_timeout = declare(self, "drain_timeout", 30.0, "s after the end at most, waiting for final_stamps")
+        lag = declare(self, "stopped_writer_lag", 1.0, "s of sim time: a final_stamps topic whose newest message is "
+                      "older than its final stamp by more had a writer that stopped during the run (an agent killed "
+                      "under --on-agent-exit stop): it is not waited for", min_value=0.0)
+        self.stopped_lag_ns = int(round(lag * 1e9))
         flush = declare(self, "flush_period", 1.0, "s between chunk flushes", min_value=0.01)
         lead = declare(self, "stamp_lead", 0.05, "s of sim time a message's stamp may be ahead of the newest "
                        "/clock and still be its log_time (a rogue stamp cannot move the bag's end)", min_value=0.0)
@@ -208,9 +208,10 @@ class RecorderNode(Node):
         self.done.set_result(1 if lost else 0)
 
     def _stopped(self, topic: str) -> bool:
-        """Its writers left, or its newest message is from long before the run's end."""
+        """Its writers left, or its newest message is older than its last step by more than a
+        live writer can lag (`stopped_writer_lag`)."""
         return (self._writers(topic) == 0
-                or self.newest_stamp.get(topic, -1) < self.end_ns - STOPPED_WRITER_LAG_NS)
+                or self.newest_stamp.get(topic, -1) < self.pending[topic] - self.stopped_lag_ns)
 
     def _writers(self, topic: str) -> int:
         sub = self.subs.get(topic)

@@ -61,8 +61,8 @@ MODES = ("lockstep", "realtime")
 REJOIN_CHECK_S = 0.25  # lockstep: a step waited for this long is checked for a restarted agent
 LOSS_POLICIES = ("wait", "zero")
 DELIVERY_POLL_S = 0.0005  # real time with a modelled delay: how often held messages are checked
-#: s the final wait for acknowledgements gives the measurements of an agent that stopped answering:
-#: two heartbeat periods on one machine (launcher/discovery.LOOPBACK_HEARTBEAT_PERIOD_NS)
+#: s the final wait for acknowledgements gives, in all, the measurements of agents whose process
+#: died: two heartbeat periods on one machine (launcher/discovery.LOOPBACK_HEARTBEAT_PERIOD_NS)
 SILENT_ACK_WAIT_S = 2.0
 
 
@@ -162,14 +162,14 @@ class WorldNode(PPCNode):
         self.cmd_timeout_steps = (3 if cmd_timeout < 0 else cmd_timeout * sc.rate_hz)
         self._released_at = None  # real time: when the last measurement went out (_end_of_run)
         self.stale = np.zeros(n, dtype=bool)
-        # agents that stopped answering at some time (stale, taken as stopped, or replaced by a
-        # restarted process): a reader of theirs may be a dead one (_drain)
-        self.went_silent = np.zeros(n, dtype=bool)
+        # lockstep: agents replaced by a restarted process (a reader of theirs is a dead one: _drain)
+        self.replaced = np.zeros(n, dtype=bool)
         self.stale_steps = np.zeros(n, dtype=np.int64)
         # real time: zero commands repeating the step held, an agent's "no fresh measurement" (its
         # stale-measurement rule stamps them with the newest measurement it has): not invalid
         self.repeated_zeros = [0] * n
-        self._links = None  # lockstep: each agent's endpoint GIDs at start, to notice a restarted one
+        self._links = None  # lockstep: each agent's endpoint GIDs now, to notice a restarted one
+        self._start_links = None  # each agent's endpoint GIDs at the start
         self.sent_wall = np.full(self.n_steps + 1, np.nan)
         self.latency = np.full((self.n_steps + 1, n), np.nan)
         self.started = False
@@ -273,8 +273,10 @@ class WorldNode(PPCNode):
         if not missing:
             self._start_timer.cancel()
             self.get_logger().info(f"all endpoints matched after {time.monotonic() - self._t_created:.2f} s; starting")
-            if self.mode == "lockstep":  # who is who, to notice a restarted agent (_check_waiting)
-                self._links = [self._link_ids(a) for a in range(self.sc.n)]
+            # who is who: to notice a restarted agent (lockstep: _check_waiting; real time: _drain)
+            self._start_links = [self._link_ids(a) for a in range(self.sc.n)]
+            if self.mode == "lockstep":
+                self._links = list(self._start_links)
             self.started = True
             # step 0's wait counts from now, not from this node's start: discovery at n = 100
             # took 35-51 s, and a clock started at construction failed the run "after 20 s
@@ -395,7 +397,6 @@ class WorldNode(PPCNode):
             else:
                 self.get_logger().info(line)
         self.stale = stale
-        self.went_silent |= stale
 
     def _on_cmd(self, agent: int, data: bytes) -> None:
         a = agent - 1
@@ -469,9 +470,9 @@ class WorldNode(PPCNode):
                        else self._measurements(self.q[self.k]))[self._slices[a]:self._slices[a + 1]]
                 self.meas_pubs[a].publish(self.meas_codecs[a].encode(self.ns[self.k], rel))
                 self._links[a] = now_ids
-                self.went_silent[a] = True
+                self.replaced[a] = True
             if self.on_loss == "zero" and waited > loss_after and not self.gone[a]:
-                self.gone[a] = self.went_silent[a] = True
+                self.gone[a] = True
                 self.n_gone += 1
                 self.publish_status(DiagnosticStatus.WARN, f"world/command/agent_{a + 1}",
                                     "agent stopped answering: velocity zero", stamp=convert.ns_to_stamp(self.ns[self.k]))
@@ -543,22 +544,28 @@ class WorldNode(PPCNode):
     def _drain(self, timeout_s: float = 30.0) -> None:
         """Before exiting, wait until every subscriber (a recorder that is behind, above all)
         acknowledged everything we published: unacknowledged samples die with our writers. The
-        measurements of an agent that stopped answering at some time (taken as stopped or
-        restarted in lockstep, stale in real time) are waited for at most SILENT_ACK_WAIT_S:
-        the reader of its process that died never acknowledges, and DDS drops it only at its
-        lease, 20 s after the death (the world waited that long after every such run)."""
-        deadline = time.monotonic() + timeout_s
-        silent = self.went_silent
+        measurements of an agent whose process died are waited for SILENT_ACK_WAIT_S in all:
+        that reader never acknowledges, and DDS drops it only at its lease, 20 s after the
+        death (the world waited that long after every such run). Those are the agents taken as
+        stopped (lockstep), stale at the end (real time), or replaced by a restarted process
+        (lockstep: new endpoints; real time: endpoints other than those at the start)."""
+        now = time.monotonic()
+        deadline, silent_deadline = now + timeout_s, now + SILENT_ACK_WAIT_S
+        silent = self.gone | self.stale | self.replaced
+        if self.mode == "realtime" and self._start_links is not None:
+            silent = silent | np.array([self._link_ids(a)[0] != self._start_links[a][0] for a in range(self.sc.n)])
         for a, pub in ((None, self.clock_pub), (None, self.poses_pub), *enumerate(self.meas_pubs)):
-            left = deadline - time.monotonic()
             quiet = a is not None and bool(silent[a])
-            limit = min(left, SILENT_ACK_WAIT_S) if quiet else left
-            if limit <= 0 or not pub.wait_for_all_acked(Duration(nanoseconds=int(limit * 1e9))):
-                if quiet and left > 0:
-                    continue  # a live recorder had two heartbeats' time to acknowledge
-                self.get_logger().warning(f"{pub.topic_name}: not every sample was acknowledged within "
-                                          f"{timeout_s:g} s; a slow subscriber may miss the last ones")
-                return
+            left = (silent_deadline if quiet else deadline) - time.monotonic()
+            if left > 0 and pub.wait_for_all_acked(Duration(nanoseconds=int(left * 1e9))):
+                continue
+            if quiet:  # a live recorder had two heartbeats' time
+                self.get_logger().info(f"{pub.topic_name}: agent {a + 1}'s process stopped; not waiting longer "
+                                       f"for its acknowledgements")
+                continue
+            self.get_logger().warning(f"{pub.topic_name}: not every sample was acknowledged within "
+                                      f"{timeout_s:g} s; a slow subscriber may miss the last ones")
+            return
 
     def _write_output(self) -> None:
         """t, q and the figures of the steps done (all of them, unless stopped early: partial)."""
