@@ -109,9 +109,9 @@ def test_recorded_markers_follow_the_truth_and_the_margins(naive_run):
     assert seen_inside > 50 and seen_outside > 50, (seen_inside, seen_outside)
 
 
-def _hand_fed_markers(feed) -> tuple[list, object]:
-    """A pentagon markers node fed by hand (no executor): `feed(node, sc)` calls its handlers.
-    Returns the MarkerArrays it drew and the node (destroyed)."""
+def _hand_fed_markers(feed, config: str = "pentagon.yaml", **params) -> tuple[list, object]:
+    """A markers node (the pentagon's, unless `config`) fed by hand (no executor): `feed(node,
+    sc)` calls its handlers. Returns the MarkerArrays it drew and the node (destroyed)."""
     import rclpy
     from rclpy.context import Context
 
@@ -119,13 +119,14 @@ def _hand_fed_markers(feed) -> tuple[list, object]:
     from ppc_formation_ros.launcher.environment import isolated_process_env
     from ppc_formation_ros.nodes.markers import MarkersNode
 
-    sc = load_scenario(CONFIG / "pentagon.yaml")
+    sc = load_scenario(CONFIG / config)
     with isolated_process_env():
         ctx = Context()
         try:
             rclpy.init(context=ctx)
             node = MarkersNode(context=ctx, parameter_overrides=[
-                rclpy.parameter.Parameter("scenario", value=str(CONFIG / "pentagon.yaml"))])
+                rclpy.parameter.Parameter("scenario", value=str(CONFIG / config)),
+                *(rclpy.parameter.Parameter(k, value=v) for k, v in params.items())])
             drawn = []
             node.pub.publish = drawn.append
             feed(node, sc)
@@ -276,3 +277,19 @@ def test_poses_that_decode_but_cannot_be_drawn_are_dropped():
     stamps = [convert.stamp_to_ns(m.markers[0].header.stamp) // 1_000_000 for m in drawn]
     assert stamps == [1, 52], stamps
     assert dict(node.dropped_by_topic) == {("/world/poses", "malformed"): 1, ("/world/poses", "non_finite"): 1}
+
+
+def test_the_stamps_are_checked_on_the_runs_rate_not_the_files():
+    """A 100 Hz scenario file run at --rate 1000: the launcher gives the markers the run's rate
+    (control_rate_hz); on the file's grid, 9 of 10 poses and views were dropped as stamp_grid."""
+    from ppc_formation_msgs_py import convert
+
+    def feed(node, sc):
+        for k in range(300):  # 0.3 s at 1 kHz
+            node._on_poses(_poses(sc, k))
+            for a in (1, 2, 3, 4):
+                node._on_edges(a, _view(sc, k, a))
+
+    drawn, node = _hand_fed_markers(feed, "pentagon_realtime.yaml", control_rate_hz=1000.0)
+    assert not node.dropped_by_topic, dict(node.dropped_by_topic)
+    assert [convert.stamp_to_ns(m.markers[0].header.stamp) // 1_000_000 for m in drawn] == [0, 50, 100, 150, 200, 250]
