@@ -98,10 +98,16 @@ def bags(tmp_path_factory):
         "garbled metadata.yaml": variant("garbled", data, "rosbag2_bagfile_information: {version: [9\n"),
         "metadata.yaml not rosbag2": variant("not_rosbag2", data, "hello: world\n"),
         "metadata.yaml lists a missing file": variant("lost_file", None, meta.read_text()),
+        "sqlite3 bag": variant("sqlite3", None, None),
+        "sqlite3 storage": variant("sqlite3_meta", data, meta.read_text().replace("storage_identifier: mcap",
+                                                                                 "storage_identifier: sqlite3")),
+        "damaged summary": variant("damaged_summary", _damaged(data, len(data) - 300), meta.read_text()),
+        "damaged chunk": variant("damaged_chunk", _damaged(data, _second_chunk(mcap)), meta.read_text()),
         "empty": root / "empty",
         "foreign": root / "foreign",
         "good": root / "good",
     }
+    (paths["sqlite3 bag"] / "good_0.db3").write_bytes(b"SQLite format 3\0")
     (paths["no .mcap"] / "README.txt").write_text("not a bag\n")
     return root, paths
 
@@ -117,6 +123,9 @@ BROKEN = {
     "garbled metadata.yaml": "invalid YAML",
     "metadata.yaml not rosbag2": "not rosbag2 metadata",
     "metadata.yaml lists a missing file": "lists good_0.mcap",
+    "sqlite3 bag": "a sqlite3 bag; convert it with `ros2 bag convert`",
+    "sqlite3 storage": "storage 'sqlite3': only MCAP bags are read here",
+    "damaged summary": "damaged MCAP",
 }
 #: what each tool needs beyond a readable bag
 NEEDS = {
@@ -127,6 +136,20 @@ NEEDS = {
 #: the damage recovery is for, and what it cannot start from
 RECOVER_OK = ("truncated", "no metadata.yaml", "garbled metadata.yaml", "metadata.yaml not rosbag2", "good", "foreign")
 RECOVER_BAD = ("missing", "no .mcap", "not MCAP", "not MCAP (bare file)")
+
+
+def _second_chunk(mcap: Path) -> int:
+    """Where the file's second chunk's records start (its header is 40 bytes and a compression name)."""
+    from mcap.reader import make_reader
+
+    with open(mcap, "rb") as fh:
+        chunks = sorted(make_reader(fh).get_summary().chunk_indexes, key=lambda c: c.chunk_start_offset)
+    return chunks[1].chunk_start_offset + 60
+
+
+def _damaged(data: bytes, at: int) -> bytes:
+    """The bytes with 100 of them overwritten at `at`: the magic at both ends intact."""
+    return data[:at] + b"\xff" * 100 + data[at + 100:]
 
 
 def _args(script, bag, out):
@@ -378,3 +401,20 @@ def test_replay_takes_any_bags_qos_profiles_jazzy_humble_or_partial():
     bare = rclpy_profile({"depth": "x", "reliability": 99, "deadline": "never"})
     assert (bare.reliability, bare.durability, bare.depth) == (
         ReliabilityPolicy.RELIABLE, DurabilityPolicy.VOLATILE, REPLAY_DEPTH)
+
+
+def test_a_damaged_chunk_is_one_line_to_replay_and_recovered_up_to_it(bags, tmp_path):
+    """A chunk in the middle whose record lengths are garbage, the file's ends intact: the
+    mcap package raised OverflowError, which escaped replay_bag.py and recover_bag.py as a
+    traceback. Now replay refuses it in one line, and recovery keeps every message before it."""
+    from rosbags.highlevel import AnyReader
+
+    _, paths = bags
+    code, stdout, err = tool("replay_bag.py", paths["damaged chunk"])
+    assert_refused(code, err, cli.EXIT_BAD_INPUT, paths["damaged chunk"] / "good_0.mcap", "damaged MCAP")
+    out = tmp_path / "recovered"
+    code, stdout, err = tool("recover_bag.py", paths["damaged chunk"], out)
+    assert code == 0 and err == "", err
+    with AnyReader([out]) as r:
+        got = [r.deserialize(raw, c.msgtype).data for c, _, raw in r.messages()]
+    assert 0 < len(got) < N_GOOD and got == [f"hello {k}" for k in range(len(got))], got

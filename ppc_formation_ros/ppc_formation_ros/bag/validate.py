@@ -26,8 +26,11 @@ from .writer import RUN_METADATA
 
 MAGIC = b"\x89MCAP0\r\n"
 RECOVER = "scripts/recover_bag.py"
-#: what the mcap package raises on bytes that are not what the format says
-READ_ERRORS = (McapError, struct.error, EOFError, ValueError, KeyError, IndexError, OSError)
+#: what the mcap package raises on bytes that are not what the format says (a damaged record
+#: length: OverflowError beyond 2**63, MemoryError where it asks for more than there is; a damaged
+#: chunk raised OverflowError out of replay_bag.py and recover_bag.py as a traceback)
+READ_ERRORS = (McapError, struct.error, EOFError, ValueError, KeyError, IndexError, OSError, OverflowError,
+               MemoryError)
 
 
 class BagError(ValueError):
