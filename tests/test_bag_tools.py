@@ -418,3 +418,32 @@ def test_a_damaged_chunk_is_one_line_to_replay_and_recovered_up_to_it(bags, tmp_
     with AnyReader([out]) as r:
         got = [r.deserialize(raw, c.msgtype).data for c, _, raw in r.messages()]
     assert 0 < len(got) < N_GOOD and got == [f"hello {k}" for k in range(len(got))], got
+
+
+@pytest.mark.parametrize("steps, says", [([0, 1, 1, 2], "/world/poses has repeated stamps"),
+                                         ([0, 1, 3, 4], "stamps are not the steps t_k = k / 1000 Hz (lost messages?)")])
+def test_plot_run_refuses_poses_that_are_not_every_step_once(tmp_path, steps, says):
+    """Figures computed from a bag are the run's only if /world/poses holds each step once: a
+    bag with a repeated or a missing step is refused in one line, and nothing is plotted."""
+    import numpy as np
+    from rclpy.serialization import serialize_message
+
+    from ppc_formation_msgs_py import convert, frames
+    from ppc_formation_ros.bag.writer import BagWriter
+    from ppc_formation_ros.core.scenario import load_scenario
+
+    sc = load_scenario(CONFIG / "pentagon.yaml")
+    run = dict(scenario="pentagon", law="ppc", mode="lockstep", rate_hz=1000.0, duration=1.0,
+               disturbance_scale=1.0, frame_seed=0, n_agents=5, dimension=2)
+    bag = BagWriter(tmp_path / "bag")
+    bag.add_topic("/world/poses", "geometry_msgs/msg/PoseArray", [_profile()])
+    bag.add_run_metadata((CONFIG / "pentagon.yaml").read_text(), run)
+    for k in steps:
+        msg = convert.poses_to_msg(convert.ns_to_stamp(k * 1_000_000), frames.WORLD, sc.formation.q_star,
+                                   [np.eye(2)] * sc.n)
+        bag.write("/world/poses", serialize_message(msg), k * 1_000_000, k)
+    bag.close()
+    out = tmp_path / "plots"
+    code, stdout, err = tool("plot_run.py", tmp_path / "bag", "--out", out)
+    assert_refused(code, err, cli.EXIT_BAD_INPUT, tmp_path / "bag", says)
+    assert not out.exists()
