@@ -162,8 +162,6 @@ class WorldNode(PPCNode):
         self.cmd_timeout_steps = (3 if cmd_timeout < 0 else cmd_timeout * sc.rate_hz)
         self._released_at = None  # real time: when the last measurement went out (_end_of_run)
         self.stale = np.zeros(n, dtype=bool)
-        # lockstep: agents replaced by a restarted process (a reader of theirs is a dead one: _drain)
-        self.replaced = np.zeros(n, dtype=bool)
         self.stale_steps = np.zeros(n, dtype=np.int64)
         # real time: zero commands repeating the step held, an agent's "no fresh measurement" (its
         # stale-measurement rule stamps them with the newest measurement it has): not invalid
@@ -273,7 +271,7 @@ class WorldNode(PPCNode):
         if not missing:
             self._start_timer.cancel()
             self.get_logger().info(f"all endpoints matched after {time.monotonic() - self._t_created:.2f} s; starting")
-            # who is who: to notice a restarted agent (lockstep: _check_waiting; real time: _drain)
+            # who is who: to notice a restarted agent (lockstep: _check_waiting; at the end: _drain)
             self._start_links = [self._link_ids(a) for a in range(self.sc.n)]
             if self.mode == "lockstep":
                 self._links = list(self._start_links)
@@ -470,7 +468,6 @@ class WorldNode(PPCNode):
                        else self._measurements(self.q[self.k]))[self._slices[a]:self._slices[a + 1]]
                 self.meas_pubs[a].publish(self.meas_codecs[a].encode(self.ns[self.k], rel))
                 self._links[a] = now_ids
-                self.replaced[a] = True
             if self.on_loss == "zero" and waited > loss_after and not self.gone[a]:
                 self.gone[a] = True
                 self.n_gone += 1
@@ -548,11 +545,11 @@ class WorldNode(PPCNode):
         that reader never acknowledges, and DDS drops it only at its lease, 20 s after the
         death (the world waited that long after every such run). Those are the agents taken as
         stopped (lockstep), stale at the end (real time), or replaced by a restarted process
-        (lockstep: new endpoints; real time: endpoints other than those at the start)."""
+        (readers of their measurements other than those at the start)."""
         now = time.monotonic()
         deadline, silent_deadline = now + timeout_s, now + SILENT_ACK_WAIT_S
-        silent = self.gone | self.stale | self.replaced
-        if self.mode == "realtime" and self._start_links is not None:
+        silent = self.gone | self.stale
+        if self._start_links is not None:
             silent = silent | np.array([self._link_ids(a)[0] != self._start_links[a][0] for a in range(self.sc.n)])
         for a, pub in ((None, self.clock_pub), (None, self.poses_pub), *enumerate(self.meas_pubs)):
             quiet = a is not None and bool(silent[a])
