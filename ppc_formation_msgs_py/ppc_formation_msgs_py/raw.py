@@ -179,6 +179,13 @@ class CloudCodec:
         return convert.stamp_to_ns(msg.header.stamp), rec  # a valid layout we did not build (never seen)
 
 
+def check_neighbor_ids(ids, expected) -> None:
+    """Invalid (neighbor_ids) unless `ids` are exactly the `expected` neighbours, each once, in
+    any order (a measurement's points, an agent's edge view)."""
+    if sorted(ids) != sorted(expected):
+        raise Invalid("neighbor_ids", f"ids {list(ids)}, expected {list(expected)}")
+
+
 class NeighborsCodec:
     """/agent_<i>/neighbors: one point per neighbour j with x, y, z = R_i^T (q_j - q_i), id = j."""
 
@@ -213,8 +220,7 @@ class NeighborsCodec:
             ids = tuple(int(x) for x in rec["id"])
             rows = [[float(rec[name][k]) for name in "xyz"[: self.m]] for k in range(len(ids))]
         if ids != self.ids:
-            if sorted(ids) != sorted(self.ids):
-                raise Invalid("neighbor_ids", f"ids {list(ids)}, expected {list(self.ids)}")
+            check_neighbor_ids(ids, self.ids)
             ordered = [None] * len(ids)
             for j, row in zip(ids, rows):
                 ordered[self._order[j]] = row

@@ -178,8 +178,7 @@ class MarkersNode(PPCNode):
         """{(agent, j): margin} of agent's view for its edges to larger ids, validated."""
         _, rec = self.view_codecs[agent].decode(data)
         ids = [int(j) for j in rec["id"]]
-        if sorted(ids) != sorted(self.sc.formation.neighbors(agent)):
-            raise raw.Invalid("neighbor_ids", f"ids {ids}, expected {self.sc.formation.neighbors(agent)}")
+        raw.check_neighbor_ids(ids, self.sc.formation.neighbors(agent))
         if not np.all(np.isfinite(rec["margin"])):
             raise raw.Invalid("non_finite")
         return {(agent, j): float(m) for j, m in zip(ids, rec["margin"]) if j > agent}
