@@ -56,7 +56,7 @@ def ros_run_again(tmp_root: Path, config: str, mode: str = "lockstep", **overrid
     retried after a real-time scheduling stall, which must not get the stalled run back, nor
     read its logs: the nodes append to theirs)."""
     base = ros_run_dir(tmp_root, config, mode, 1, False, **overrides)
-    out = next(base.with_name(f"{base.name}_{k}") for k in itertools.count() if not base.with_name(f"{base.name}_{k}").exists())
+    out = next(d for k in itertools.count() if not (d := base.with_name(f"{base.name}_{k}")).exists())
     return _run(config, mode, tuple(sorted(overrides.items())), str(out))
 
 
