@@ -214,6 +214,28 @@ def test_stop_policy_leaves_the_robot_standing_and_the_others_finish(tmp_path):
     assert not still[:100].all()  # it did move before
 
 
+def test_realtime_agent_killed_within_the_last_command_timeout_does_not_hold_the_end(tmp_path):
+    """In real time, an agent killed less than command_timeout before the end is not stale yet
+    when the run ends; it is taken as gone because it never answered the last measurement, so
+    the world waits SILENT_ACK_WAIT_S for its dead reader, not until DDS's 20 s lease drops it.
+    A 3 s command timeout (300 periods) makes the window wide enough to hit."""
+    sc = load_scenario(CONFIG / "pentagon_realtime.yaml").with_overrides(duration=3.0)
+    out = tmp_path / "run"
+    t, box = run_in_thread(sc=sc, mode="realtime", out=out, plots=False, on_agent_exit="stop",
+                           record=False, stale_periods=300.0)
+    _kill_agent_after(out, 3, 1.5)
+    t.join(timeout=180)
+    ended = time.time() - started_at(out)
+    res = box["r"]
+    assert res.exit_code == 0, res.messages
+    assert res.summary["complete"] and max(res.summary["stale_command_steps"]) == 0  # never stale
+    said = (out / "logs" / "world.log").read_text()
+    assert "agent 3's process stopped; not waiting longer" in said, said
+    assert "not every sample was acknowledged" not in said, said
+    # the lease would have ended it 20 s after the kill, 18.5 s after the run's time was over
+    assert ended < 12.0, ended
+
+
 def test_lockstep_stop_policy_takes_a_silent_agent_as_stopped_and_the_others_finish(tmp_path):
     """In lockstep, the world waits agent_loss_timeout (2 s) for a killed agent, then takes it as
     stopped (zero velocity) and steps on without it: the others finish, and from the step it

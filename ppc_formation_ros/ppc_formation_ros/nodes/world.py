@@ -544,11 +544,16 @@ class WorldNode(PPCNode):
         measurements of an agent whose process died are waited for SILENT_ACK_WAIT_S in all:
         that reader never acknowledges, and DDS drops it only at its lease, 20 s after the
         death (the world waited that long after every such run). Those are the agents taken as
-        stopped (lockstep), stale at the end (real time), or replaced by a restarted process
-        (readers of their measurements other than those at the start)."""
+        stopped (lockstep), stale at the end or silent to the last measurement (real time: it
+        was waited for command_timeout, _try_finish; an agent killed within the run's last
+        command_timeout is not stale yet), or replaced by a restarted process (readers of their
+        measurements other than those at the start). A live reader taken so still has two
+        heartbeats' time to acknowledge."""
         now = time.monotonic()
         deadline, silent_deadline = now + timeout_s, now + SILENT_ACK_WAIT_S
         silent = self.gone | self.stale
+        if self.mode == "realtime":
+            silent = silent | np.isnan(self.latency[self.n_steps - 1])
         if self._start_links is not None:
             silent = silent | np.array([self._link_ids(a)[0] != self._start_links[a][0] for a in range(self.sc.n)])
         for a, pub in ((None, self.clock_pub), (None, self.poses_pub), *enumerate(self.meas_pubs)):
