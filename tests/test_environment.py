@@ -23,3 +23,24 @@ def test_a_run_is_always_on_fast_dds_whatever_the_user_exported(monkeypatch):
     assert env["RMW_IMPLEMENTATION"] == "rmw_fastrtps_cpp" and env["ROS_DOMAIN_ID"] == "7"
     assert "ROS_DISCOVERY_SERVER" not in env and env["ROS_AUTOMATIC_DISCOVERY_RANGE"] == "LOCALHOST"
     assert os.environ["RMW_IMPLEMENTATION"] == "rmw_cyclonedds_cpp"  # the launcher's own is untouched
+
+
+def test_every_profile_a_run_writes_is_well_formed_with_every_nanosec_below_a_second():
+    """Fast DDS refuses a duration whose nanosec reaches 1e9, and a node given such a profile hung
+    in its start-up, deaf to SIGTERM: every duration goes through discovery._duration_xml."""
+    import xml.etree.ElementTree as ET
+
+    from ppc_formation_ros.launcher import discovery
+
+    assert discovery._duration_xml(1_500_000_000) == "<sec>1</sec><nanosec>500000000</nanosec>"
+    profiles = [discovery.PROFILES_XML, discovery.LOOPBACK_PROFILES_XML,
+                discovery.SERVER_CLIENT_PROFILES_XML, discovery.server_profiles_xml(40_000)]
+    for text in profiles:
+        root = ET.fromstring(text.encode())
+        for e in root.iter():  # the profiles' own namespace taken off, to find them by name
+            e.tag = e.tag.rpartition("}")[2]
+        durations = [d for d in root.iter() if d.find("nanosec") is not None]
+        assert durations, "a profile without durations: this test no longer looks at them"
+        for d in durations:
+            assert 0 <= int(d.find("nanosec").text) < 1_000_000_000, (d.tag, d.find("nanosec").text)
+            assert int(d.find("sec").text) >= 0, d.tag

@@ -49,6 +49,12 @@ def max_processes(how: str) -> int:
     loopback profiles raise `mutation_tries`, a network run keeps Fast DDS's default."""
     return MAX_PROCESSES_PER_DOMAIN if how in ("localhost", "server") else FAST_DDS_MUTATION_TRIES + 1
 
+def _duration_xml(ns: int) -> str:
+    """A Fast DDS XML duration (nanosec must be below 1e9: a profile with more is refused, and
+    a node given it hung in its start-up, deaf to SIGTERM)."""
+    return f"<sec>{ns // 1_000_000_000}</sec><nanosec>{ns % 1_000_000_000}</nanosec>"
+
+
 #: Fast DDS reliability timing for runs over a network (docs/multi_host.md): a lost packet
 #: is resent after the writer's next heartbeat, 3 s by default, which stalls a lockstep run
 #: for seconds per loss. Loaded as the default profiles (FASTRTPS_DEFAULT_PROFILES_FILE);
@@ -61,7 +67,7 @@ PROFILES_XML = f"""<?xml version="1.0" encoding="UTF-8" ?>
     <data_writer profile_name="ppc_formation_writer" is_default_profile="true">
       <times>
         <initialHeartbeatDelay><sec>0</sec><nanosec>1000000</nanosec></initialHeartbeatDelay>
-        <heartbeatPeriod><sec>0</sec><nanosec>{HEARTBEAT_PERIOD_NS}</nanosec></heartbeatPeriod>
+        <heartbeatPeriod>{_duration_xml(HEARTBEAT_PERIOD_NS)}</heartbeatPeriod>
         <nackResponseDelay><sec>0</sec><nanosec>0</nanosec></nackResponseDelay>
       </times>
     </data_writer>
@@ -122,12 +128,6 @@ NACK_SUPPRESSION_NS = 50_000_000
 #: 9.4-9.6 (four pairs), at the same steps/s; a loss on one machine is repaired within 1 s too.
 #: At 200 ms the ends were as short, but n = 50 stepped about 9 % slower (five pairs).
 LOOPBACK_HEARTBEAT_PERIOD_NS = 1_000_000_000
-
-
-def _duration_xml(ns: int) -> str:
-    """A Fast DDS XML duration (nanosec must be below 1e9: a profile with more is refused, and
-    a node given it hung in its start-up, deaf to SIGTERM)."""
-    return f"<sec>{ns // 1_000_000_000}</sec><nanosec>{ns % 1_000_000_000}</nanosec>"
 
 
 def _loopback_profiles(name: str, builtin: str, rtps: str = "") -> str:
