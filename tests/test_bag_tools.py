@@ -103,6 +103,7 @@ def bags(tmp_path_factory):
                                                                                  "storage_identifier: sqlite3")),
         "damaged summary": variant("damaged_summary", _damaged(data, len(data) - 300), meta.read_text()),
         "damaged chunk": variant("damaged_chunk", _damaged(data, _second_chunk(mcap)), meta.read_text()),
+        "changed byte": variant("changed_byte", data.replace(b"hello 7", b"HELLO 7"), meta.read_text()),
         "empty": root / "empty",
         "foreign": root / "foreign",
         "good": root / "good",
@@ -270,6 +271,62 @@ def test_bag_info_lists_a_foreign_bag_and_an_empty_one(bags):
     assert code == 0 and "by ppc-formation: scenario pentagon" in stdout and f"messages:  {N_GOOD}" in stdout
     code, stdout, err = tool("bag_info.py", paths["empty"])
     assert code == 0 and "messages:  0" in stdout and "no messages" in stdout
+
+
+def test_bag_info_check_reads_every_message_of_a_sound_bag(bags):
+    """--check reads every message (ours, another tool's, an empty bag) and says how many."""
+    _, paths = bags
+    for case, n in (("good", N_GOOD), ("foreign", 7), ("empty", 0)):
+        code, stdout, err = tool("bag_info.py", paths[case], "--check")
+        assert code == 0 and err == "", (case, err)
+        assert stdout.splitlines()[-1].startswith(f"check:     {n} messages read"), (case, stdout)
+    from ppc_formation_ros.bag.validate import check_messages, open_bag
+
+    said = []  # a progress line at every chance (every_s=0): the count so far and where in which file
+    assert check_messages(open_bag(paths["good"]), progress=said.append, every_s=0.0) == N_GOOD
+    assert said == [f"check:     {k} messages read (in good_0.mcap, 1 file)" for k in range(1, N_GOOD + 1)], said
+
+
+def test_a_byte_changed_inside_a_message_is_refused_not_read_as_data(bags, tmp_path):
+    """One message's payload changed in a copy, every record length intact: the mcap package
+    checks no CRC by default, and the bag tools read "HELLO 7" back as the recorded data. Now
+    every read checks each chunk's CRC: the messages are refused in one line, bag_info (the
+    summary only, as `ros2 bag info`) lists the bag but --check refuses it, and recovery keeps
+    the chunks before the changed one, each message as recorded."""
+    from rclpy.serialization import deserialize_message
+    from std_msgs.msg import String
+
+    from ppc_formation_ros.bag import reader
+    from ppc_formation_ros.bag.validate import BagError, open_bag
+
+    _, paths = bags
+    bag = paths["changed byte"]
+    assert b"HELLO 7" in (bag / "good_0.mcap").read_bytes()  # the case under test
+    with pytest.raises(BagError, match="damaged MCAP .*crc validation failed in Chunk"):
+        list(reader.messages(open_bag(bag)))
+    code, stdout, err = tool("bag_info.py", bag)
+    assert code == 0 and f"messages:  {N_GOOD}" in stdout, err
+    code, stdout, err = tool("bag_info.py", bag, "--check")
+    assert_refused(code, err, cli.EXIT_BAD_INPUT, bag / "good_0.mcap", "crc validation failed")
+    out = tmp_path / "recovered"
+    code, stdout, err = tool("recover_bag.py", bag, out)
+    assert code == 0 and "CRCValidationError" in stdout, stdout + err
+    got = [deserialize_message(d, String).data for _, _, d, _, _ in reader.messages(open_bag(out))]
+    assert got == [f"hello {k}" for k in range(FLUSH_EVERY)], got  # the first chunk; "hello 7" is in the second
+
+
+def test_check_messages_names_a_topic_whose_count_differs_from_the_statistics(bags):
+    """A file whose Statistics record says one more message than it holds (its summary
+    rewritten, say) is refused by --check, naming the topic and both counts."""
+    from ppc_formation_ros.bag.validate import BagError, check_messages, open_bag
+
+    _, paths = bags
+    bag = open_bag(paths["good"])
+    stats = bag.summaries[0].statistics
+    cid = next(iter(stats.channel_message_counts))
+    stats.channel_message_counts[cid] += 1
+    with pytest.raises(BagError, match=rf"/chatter {N_GOOD} \(says {N_GOOD + 1}\)"):
+        check_messages(bag)
 
 
 def test_replay_names_topics_it_does_not_have(bags):

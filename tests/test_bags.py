@@ -53,6 +53,24 @@ def test_rosbags_reads_every_message_with_the_bags_own_schemas(recorded):
     assert meta["storage_identifier"] == "mcap" and meta["ros_distro"] == "jazzy"
 
 
+def test_every_chunk_of_a_recorded_bag_carries_a_crc_that_holds(recorded):
+    """The bag tools refuse a chunk whose CRC fails (bag/validate.mcap_reader), and a CRC of 0
+    means "none": every chunk the recorder wrote has one, and bag_info --check reads the whole
+    bag with them, its counts the summary's."""
+    from mcap.records import Chunk
+    from mcap.stream_reader import StreamReader
+
+    from ppc_formation_ros.bag.validate import check_messages, open_bag
+
+    _, out, _ = recorded
+    bag = open_bag(out)
+    chunks = [c for s in bag.summaries for c in s.chunk_indexes]
+    with open(bag.files[0], "rb") as fh:
+        crcs = [r.uncompressed_crc for r in StreamReader(fh, emit_chunks=True).records if isinstance(r, Chunk)]
+    assert len(chunks) > 1 and len(crcs) == len(chunks) and all(crcs), (len(chunks), crcs[:10])
+    assert check_messages(bag) == sum(bag_counts(out / "bag").values())  # rosbags' count, independent
+
+
 def test_log_time_is_each_steps_sim_time_and_publish_time_the_source_timestamp(recorded):
     """docs/bags.md "Times": a message of lockstep step k is logged at t_k, or at the /clock
     tick it was received after (the recorder's own sim clock: /clock at 100 Hz and the stamps),

@@ -8,10 +8,9 @@ from dataclasses import dataclass
 from pathlib import Path
 
 import yaml
-from mcap.reader import make_reader
 from mcap.stream_reader import StreamReader
 
-from .validate import READ_ERRORS, Bag, BagError, check_file, damaged, locate
+from .validate import READ_ERRORS, Bag, BagError, check_file, damaged, locate, mcap_reader
 from .writer import RUN_METADATA, write_metadata
 
 
@@ -49,7 +48,7 @@ def topics(bag) -> dict[str, TopicInfo]:
 def _file_messages(f: Path, topic_names):
     try:
         with open(f, "rb") as fh:
-            for schema, channel, msg in make_reader(fh).iter_messages(topics=topic_names, log_time_order=True):
+            for schema, channel, msg in mcap_reader(fh).iter_messages(topics=topic_names, log_time_order=True):
                 yield msg.log_time, channel.topic, schema.name if schema is not None else "", msg.data, msg.publish_time
     except READ_ERRORS as exc:
         raise damaged(f, exc) from None
@@ -70,7 +69,7 @@ def run_metadata(bag) -> tuple[str, dict]:
     for f in bag.files:
         try:
             with open(f, "rb") as fh:
-                records = [rec for rec in make_reader(fh).iter_metadata() if rec.name == RUN_METADATA]
+                records = [rec for rec in mcap_reader(fh).iter_metadata() if rec.name == RUN_METADATA]
         except READ_ERRORS as exc:
             raise damaged(f, exc) from None
         for rec in records:
@@ -93,9 +92,9 @@ class Recovered:
 
 
 def _records(fh, cut: list):
-    """The file's records up to the first one that is cut short or damaged (its reason is
-    appended to `cut`)."""
-    records = iter(StreamReader(fh, skip_magic=False).records)
+    """The file's records up to the first one that is cut short or damaged, a chunk whose CRC
+    fails included (its reason is appended to `cut`)."""
+    records = iter(StreamReader(fh, skip_magic=False, validate_crcs=True).records)
     while True:
         try:
             rec = next(records)

@@ -9,6 +9,8 @@ it into exit 2 (cli.run_main). What is checked, in order:
   file it lists present;
 - each .mcap: the MCAP magic at its start (else it is not MCAP) and at its end (else it was
   cut short: scripts/recover_bag.py), then a readable summary section;
+- every chunk a tool reads: its CRC (`mcap_reader`), so that a byte changed in a copy is
+  refused, never plotted or replayed; `check_messages` (bag_info.py --check) reads them all;
 - what the tool needs: topics that exist, messages on them, installed message types, or our
   own `ppc_formation` run record (foreign bags have none).
 """
@@ -45,6 +47,13 @@ class BagError(ValueError):
 def damaged(f, exc: Exception) -> BagError:
     """The error for a file whose bytes stop making sense part-way (mcap raised exc)."""
     return BagError(f, f"damaged MCAP ({exc}); recover what it holds with {RECOVER}")
+
+
+def mcap_reader(fh):
+    """The reader every bag tool reads an .mcap with: each chunk's CRC checked as it is read
+    (the mcap package checks none by default, and a byte changed inside a message was read back
+    as data). A chunk that fails raises CRCValidationError, one of READ_ERRORS."""
+    return make_reader(fh, validate_crcs=True)
 
 
 @dataclass(frozen=True)
@@ -131,7 +140,7 @@ def check_file(f: Path):
                           f"recover what it holds with {RECOVER}")
     try:
         with open(f, "rb") as fh:
-            summary = make_reader(fh).get_summary()
+            summary = mcap_reader(fh).get_summary()
     except READ_ERRORS as exc:
         raise damaged(f, exc) from None
     if summary is None:
@@ -199,12 +208,44 @@ def statistics(bag: Bag) -> Stats:
             continue
         try:
             with open(f, "rb") as fh:
-                for _, ch, msg in make_reader(fh).iter_messages(log_time_order=False):
+                for _, ch, msg in mcap_reader(fh).iter_messages(log_time_order=False):
                     counts[ch.topic] += 1
                     times.append(msg.log_time)
         except READ_ERRORS as exc:
             raise damaged(f, exc) from None
     return Stats(counts, min(times) if times else None, max(times) if times else None)
+
+
+def check_messages(bag: Bag, progress=None, every_s: float = 2.0) -> int:
+    """Read every message of a checked bag, each chunk's CRC checked, and compare the count per
+    topic with the files' Statistics records: the number read, or BagError for a damaged chunk
+    or a count that differs (scripts/bag_info.py --check). `progress(line)` is called every
+    `every_s` seconds of reading."""
+    import time
+
+    total, last = 0, time.monotonic()
+    for f, s in zip(bag.files, bag.summaries):
+        counts = dict.fromkeys(s.channels, 0)
+        try:
+            with open(f, "rb") as fh:
+                for _, ch, _ in mcap_reader(fh).iter_messages(log_time_order=False):
+                    counts[ch.id] = counts.get(ch.id, 0) + 1
+                    if progress is not None and time.monotonic() - last >= every_s:
+                        last = time.monotonic()
+                        progress(f"check:     {total + sum(counts.values())} messages read "
+                                 f"(in {f.name}, {len(bag.files)} file{'s' if len(bag.files) > 1 else ''})")
+        except READ_ERRORS as exc:
+            raise damaged(f, exc) from None
+        total += sum(counts.values())
+        if s.statistics is None:
+            continue
+        said = s.statistics.channel_message_counts
+        wrong = [f"{s.channels[c].topic if c in s.channels else f'channel {c}'} {counts.get(c, 0)} (says {said.get(c, 0)})"
+                 for c in sorted(set(counts) | set(said)) if counts.get(c, 0) != said.get(c, 0)]
+        if wrong:
+            raise BagError(f, f"its messages do not match its statistics: {', '.join(wrong[:4])}"
+                              f"{', ...' if len(wrong) > 4 else ''}; recover what it holds with {RECOVER}")
+    return total
 
 
 def has_run_record(bag: Bag) -> bool:
