@@ -50,8 +50,9 @@ STOP_ACK_S = 1.0
 # Each of the two rclpy teardown phases may take TEARDOWN_LIMIT_S plus TEARDOWN_PER_ENTITY_S per
 # entity of the process's nodes (then the stacks, and the end): at n = 100 with a Discovery
 # Server, the world's ~215 took more than 10 s to destroy, and cutting that short left its
-# readers for the agents to wait out (30 s).
-TEARDOWN_LIMIT_S = 10.0
+# readers for the agents to wait out (30 s). A pentagon's process destroys its nodes in under
+# 0.1 s; with 10 s here, one hung agent ended a 3 s run 13.6 s late (docs/reliability.md).
+TEARDOWN_LIMIT_S = 3.0
 TEARDOWN_PER_ENTITY_S = 0.2
 
 
