@@ -100,7 +100,8 @@ def write_parameters(sc: Scenario, mode: str, out: Path, world_output: Path, ext
             "duration": float(sc.duration), "disturbance_scale": float(sc.disturbance_scale),
             "frame_seed": -1 if sc.frame_seed is None else int(sc.frame_seed), "output": str(world_output),
             "extra_subscribers": int(extra_subscribers) + int(record_to is not None) + int(foxglove_port is not None),
-            "pose_subscribers": int(markers), "law": sc.law, "feasibility_report": False,  # printed by the launcher
+            # a recorded run's markers draw from what the recorder takes (nodes/recorder.with_markers)
+            "pose_subscribers": int(markers and record_to is None), "law": sc.law, "feasibility_report": False,  # printed by the launcher
             "ready_publishers": int(record_to is not None),
             "clock_rate_hz": clock_rate, "command_timeout": stale_periods * sc.dt + 2.0 * worst_delay,
             "start_timeout": start_timeout(processes or sc.n + 2),

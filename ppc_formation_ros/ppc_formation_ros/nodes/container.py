@@ -55,18 +55,23 @@ def main(args=None):
 
     deciding = [WorldNode]
     companions = agent_factories(asked["agents"])
-    if asked["recorder"]:
-        from .recorder import RecorderNode
+    recorder = markers = None
+    if asked["recorder"] and asked["markers"]:
+        from .recorder import with_markers
 
-        deciding.append(RecorderNode)
+        recorder, markers = with_markers()  # the markers drawn from what the recorder takes
+    elif asked["recorder"]:
+        from .recorder import RecorderNode as recorder
+    elif asked["markers"]:
+        from .markers import MarkersNode as markers
+    if recorder is not None:
+        deciding.append(recorder)
     if asked["leader"]:
         from .leader import LeaderNode
 
         companions.append(LeaderNode)
-    if asked["markers"]:
-        from .markers import MarkersNode
-
-        companions.append(MarkersNode)
+    if markers is not None:
+        companions.append(markers)
     sys.exit(run_nodes(deciding, argv, companions=companions))
 
 

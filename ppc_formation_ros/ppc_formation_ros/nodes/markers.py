@@ -48,7 +48,9 @@ STAMP_LEAD_S = 1.0  # sim s a message's stamp may be ahead of the node's clock (
 
 
 class MarkersNode(PPCNode):
-    def __init__(self, **kwargs):
+    def __init__(self, listen: bool = True, **kwargs):
+        """listen=False: no subscriptions of its own; what it draws from is handed to `take` by
+        a recorder in the same process, which hears those topics anyway (nodes/recorder.py)."""
         super().__init__("markers", **kwargs)
         path = declare(self, "scenario", "", "scenario YAML file (the edges, the target shape and the radii)")
         rate = declare(self, "rate_hz", 20.0, "at most this many MarkerArrays per second of sim time",
@@ -79,12 +81,13 @@ class MarkersNode(PPCNode):
         self.pub = self.create_publisher(MarkerArray, topics.FORMATION_MARKERS, qos.MARKERS)
         # taken in batches (nodes/tap.py): woken for each of them, the node cost a sixth of the
         # machine in a 1 kHz lockstep run, to draw 20 steps a second
-        self.tap = Tap(self, "markers_tap")
         self.handlers = {topics.edges(i): (lambda data, a=i: self._on_edges(a, data)) for i in self.agents}
         self.handlers[topics.WORLD_POSES] = self._on_poses
-        for topic in self.handlers:
-            self.tap.subscribe(PoseArray if topic == topics.WORLD_POSES else PointCloud2, topic, qos.STATE)
-        self.create_timer(DRAIN_PERIOD_S, self._drain, clock=Clock(clock_type=ClockType.STEADY_TIME))
+        self.tap = Tap(self, "markers_tap") if listen else None
+        if listen:
+            for topic in self.handlers:
+                self.tap.subscribe(PoseArray if topic == topics.WORLD_POSES else PointCloud2, topic, qos.STATE)
+            self.create_timer(DRAIN_PERIOD_S, self._drain, clock=Clock(clock_type=ClockType.STEADY_TIME))
         self.get_logger().info(f"markers: {sc.n} agents, {len(self.edges)} edges, at most {rate:g} Hz of sim time")
 
     def _warm_up(self) -> None:
@@ -104,11 +107,26 @@ class MarkersNode(PPCNode):
                                align_target(self.sc.formation.q_star, q), self.edges)
 
     def _drain(self) -> None:
-        for taken in self.tap.drain():  # in the order of receipt
-            try:
-                self.handlers[taken.topic](taken.data)
-            except Exception as err:  # a bad message we did not foresee: dropped all the same
-                self.drop(taken.topic, raw.Invalid("malformed", f"{type(err).__name__}: {err}"[:200]))
+        self.take(self.tap.drain())
+
+    def take(self, taken) -> None:
+        """Handle messages taken from a Tap (nodes/tap.py), in the order of receipt: ours, or a
+        recorder's, of which those on topics we do not draw from are passed over."""
+        handlers = self.handlers
+        self._batch_now_ns = self.get_clock().now().nanoseconds  # once a batch: per message, 5 % of a recorder
+        try:
+            for t in taken:
+                handler = handlers.get(t.topic)
+                if handler is None:
+                    continue
+                try:
+                    handler(t.data)
+                except Exception as err:  # a bad message we did not foresee: dropped all the same
+                    self.drop(t.topic, raw.Invalid("malformed", f"{type(err).__name__}: {err}"[:200]))
+        finally:
+            self._batch_now_ns = None
+
+    _batch_now_ns = None  # the sim clock for the batch being taken
 
     def _stamp(self, topic: str, data: bytes) -> int | None:
         """The stamp of a pose or view as it arrives, or None once it is dropped."""
@@ -117,7 +135,8 @@ class MarkersNode(PPCNode):
                 ns = convert.stamp_ns_from_cdr(data)
             except ValueError as err:
                 raise raw.Invalid("malformed", str(err)) from None
-            raw.check_stamp(ns, self.sc.rate_hz, -1, self.get_clock().now().nanoseconds, self.lead_ns)
+            now = self._batch_now_ns if self._batch_now_ns is not None else self.get_clock().now().nanoseconds
+            raw.check_stamp(ns, self.sc.rate_hz, -1, now, self.lead_ns)
         except raw.Invalid as err:
             self.drop(topic, err)
             return None
@@ -185,7 +204,8 @@ class MarkersNode(PPCNode):
 
     def on_shutdown(self) -> None:
         super().on_shutdown()
-        self.tap.destroy()
+        if self.tap is not None:
+            self.tap.destroy()
         print(f"[markers] published {self.published} MarkerArrays", flush=True)
 
 

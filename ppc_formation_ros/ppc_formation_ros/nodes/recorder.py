@@ -96,6 +96,7 @@ class RecorderNode(Node):
             self.writer.add_run_metadata(Path(scenario_file).read_text(), json.loads(run_json))
         self.tap = Tap(self, "recorder_tap")
         self.subs = self.tap.subs
+        self.forward = None  # called with each drain's messages once written (with_markers)
         self.stamped = {}  # topic -> whether its type leads with a std_msgs/Header
         self.sim_ns = 0  # the newest /clock received (the recorder's sim clock)
         self.received = 0
@@ -183,6 +184,8 @@ class RecorderNode(Node):
                 self._seen_end = stamp >= self.end_ns
         self.received += len(taken)
         self._last_rx = time.monotonic()
+        if self.forward is not None:
+            self.forward(taken)
 
     def _maybe_finish(self) -> None:
         if not self._seen_end or self.done.done() or time.monotonic() - self._last_rx <= self.quiet:
@@ -254,18 +257,37 @@ def _leads_with_header(msg_type) -> bool:
     return getattr(first, "namespaces", None) == ["std_msgs", "msg"] and getattr(first, "name", None) == "Header"
 
 
+def with_markers():
+    """(recorder factory, markers factory) for one process: the markers node draws from the
+    poses and edge views the recorder takes, with no readers of its own. As a process of its
+    own it cost a recorded lockstep pentagon about 15 % of its steps per second; beside the
+    recorder with readers of its own, 4-14 % more (docs/performance.md): each reader of a
+    reliable writer is one more to deliver to, acknowledge and wait for."""
+    from .markers import MarkersNode
+
+    built = []
+
+    def recorder():
+        built.append(RecorderNode())
+        return built[-1]
+
+    def markers():
+        node = MarkersNode(listen=False)
+        built[-1].forward = node.take
+        return node
+
+    return recorder, markers
+
+
 def main(args=None):
     """`--markers`: the markers node rides in this process (the launcher's way for a recorded
-    run). It hears the same poses and edges as the recorder, and in one DDS participant each of
-    those messages arrives once for both: as a process of its own it cost a recorded lockstep
-    pentagon about 15 % of its steps per second (docs/performance.md)."""
+    run), fed by the recorder (with_markers)."""
     from rclpy.utilities import remove_ros_args
 
     argv = sys.argv if args is None else args
     if "--markers" in remove_ros_args(argv):
-        from .markers import MarkersNode
-
-        sys.exit(run_nodes([RecorderNode], argv, companions=[MarkersNode]))
+        recorder, markers = with_markers()
+        sys.exit(run_nodes([recorder], argv, companions=[markers]))
     sys.exit(run_node(RecorderNode, args))
 
 
