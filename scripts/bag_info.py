@@ -22,8 +22,7 @@ def main(argv=None) -> int:
     bag = open_bag(args.bag)
     print("\n".join(info_lines(bag)), flush=True)
     if args.check:
-        n = check_messages(bag, progress=lambda line: print(line, flush=True))
-        print(f"check:     {n} messages read, every chunk's CRC holds and the counts are the summary's")
+        print(check_messages(bag, progress=lambda line: print(line, flush=True)).line())
     return cli.EXIT_OK
 
 

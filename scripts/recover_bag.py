@@ -2,6 +2,8 @@
 """Recover a bag whose recorder was killed hard: copy every complete record (everything up to
 the recorder's last flush) of its .mcap into a new, complete bag directory.
 
+A chunk whose CRC fails (a byte changed in a copy) is left out, and the chunks after it kept.
+
 Exit 0: recovered (NEW_BAG is a complete bag); 1: nothing to recover (no complete message;
 nothing is written); 2: bad input (not MCAP, no .mcap, NEW_BAG exists)."""
 import argparse
@@ -32,6 +34,9 @@ def main(argv=None) -> int:
         print(f"error: {src}: nothing to recover: {why}; nothing written", file=sys.stderr)
         return cli.EXIT_FAILED
     how = "the file was complete" if complete and r.cut is None else f"the rest is cut: {r.cut or 'no footer'}"
+    if r.skipped:  # their CRC failed: the messages in them are not trusted, those around them are
+        at = ", ".join(map(str, r.skipped[:4])) + (", ..." if len(r.skipped) > 4 else "")
+        how += f"; left out {len(r.skipped)} chunk{'s' if len(r.skipped) > 1 else ''} whose CRC failed (at byte {at})"
     print(f"recovered {r.messages} messages on {r.topics} topic{'s' if r.topics != 1 else ''} from {src} "
           f"into {out} ({how})")
     return cli.EXIT_OK

@@ -273,17 +273,26 @@ def test_bag_info_lists_a_foreign_bag_and_an_empty_one(bags):
     assert code == 0 and "messages:  0" in stdout and "no messages" in stdout
 
 
-def test_bag_info_check_reads_every_message_of_a_sound_bag(bags):
-    """--check reads every message (ours, another tool's, an empty bag) and says how many."""
-    _, paths = bags
-    for case, n in (("good", N_GOOD), ("foreign", 7), ("empty", 0)):
-        code, stdout, err = tool("bag_info.py", paths[case], "--check")
-        assert code == 0 and err == "", (case, err)
-        assert stdout.splitlines()[-1].startswith(f"check:     {n} messages read"), (case, stdout)
+def test_bag_info_check_reads_every_message_of_a_sound_bag_and_says_what_it_verified(bags):
+    """--check reads every message (ours, another tool's, an empty bag) and says how many, and
+    how many chunks carried a CRC to check: our writer puts one on every chunk, rosbags' writer
+    on none (0 means "none" in MCAP), which --check must not pass off as checked."""
     from ppc_formation_ros.bag.validate import check_messages, open_bag
 
+    _, paths = bags
+    for case, n in (("good", N_GOOD), ("foreign", 7), ("empty", 0)):
+        chunks = sum(len(s.chunk_indexes) for s in open_bag(paths[case]).summaries)
+        crc = chunks if case != "foreign" else 0
+        code, stdout, err = tool("bag_info.py", paths[case], "--check")
+        assert code == 0 and err == "", (case, err)
+        assert stdout.splitlines()[-1] == (
+            f"check:     {n} messages read; "
+            + (f"{crc} of {chunks} chunks carry a CRC and it holds" if chunks else
+               "no chunks (the data section's CRC checked where it has one)")
+            + "; the counts are the summary's"), (case, stdout)
+        assert case != "good" or chunks > 1, chunks
     said = []  # a progress line at every chance (every_s=0): the count so far and where in which file
-    assert check_messages(open_bag(paths["good"]), progress=said.append, every_s=0.0) == N_GOOD
+    assert check_messages(open_bag(paths["good"]), progress=said.append, every_s=0.0).messages == N_GOOD
     assert said == [f"check:     {k} messages read (in good_0.mcap, 1 file)" for k in range(1, N_GOOD + 1)], said
 
 
@@ -292,7 +301,7 @@ def test_a_byte_changed_inside_a_message_is_refused_not_read_as_data(bags, tmp_p
     checks no CRC by default, and the bag tools read "HELLO 7" back as the recorded data. Now
     every read checks each chunk's CRC: the messages are refused in one line, bag_info (the
     summary only, as `ros2 bag info`) lists the bag but --check refuses it, and recovery keeps
-    the chunks before the changed one, each message as recorded."""
+    every chunk but the changed one, each message as recorded, and says which it left out."""
     from rclpy.serialization import deserialize_message
     from std_msgs.msg import String
 
@@ -310,9 +319,53 @@ def test_a_byte_changed_inside_a_message_is_refused_not_read_as_data(bags, tmp_p
     assert_refused(code, err, cli.EXIT_BAD_INPUT, bag / "good_0.mcap", "crc validation failed")
     out = tmp_path / "recovered"
     code, stdout, err = tool("recover_bag.py", bag, out)
-    assert code == 0 and "CRCValidationError" in stdout, stdout + err
+    second = _second_chunk(bag / "good_0.mcap") - 60  # where the chunk holding "hello 7" starts
+    assert code == 0 and f"left out 1 chunk whose CRC failed (at byte {second})" in stdout, stdout + err
     got = [deserialize_message(d, String).data for _, _, d, _, _ in reader.messages(open_bag(out))]
-    assert got == [f"hello {k}" for k in range(FLUSH_EVERY)], got  # the first chunk; "hello 7" is in the second
+    kept = [k for k in range(N_GOOD) if k // FLUSH_EVERY != 1]  # "hello 7" is in the second chunk
+    assert got == [f"hello {k}" for k in kept], got
+
+
+def test_a_byte_changed_in_an_unchunked_file_is_refused_by_the_data_section_crc(tmp_path):
+    """Without chunk indexes, mcap's seeking reader falls back to a linear one that checks no
+    CRC at all; the bag tools read such a file with the data section's CRC checked, so a
+    changed byte is refused, not read back as data (by reader.messages and by --check)."""
+    from mcap.writer import Writer
+
+    from ppc_formation_ros.bag import reader
+    from ppc_formation_ros.bag.validate import BagError, open_bag
+
+    f = tmp_path / "flat.mcap"
+    with open(f, "wb") as fh:
+        w = Writer(fh, use_chunking=False, enable_data_crcs=True)
+        w.start(profile="ros2", library="test")
+        sid = w.register_schema("std_msgs/msg/String", "ros2msg", b"string data")
+        cid = w.register_channel("/chatter", "cdr", sid)
+        for k in range(10):
+            w.add_message(cid, log_time=k, publish_time=k, data=f"hello {k}".encode())
+        w.finish()
+    assert len(list(reader.messages(open_bag(f)))) == 10 and not open_bag(f).summaries[0].chunk_indexes
+    f.write_bytes(f.read_bytes().replace(b"hello 7", b"HELLO 7"))
+    with pytest.raises(BagError, match="damaged MCAP .*crc validation failed in DataEnd"):
+        list(reader.messages(open_bag(f)))
+    code, stdout, err = tool("bag_info.py", f, "--check")
+    assert_refused(code, err, cli.EXIT_BAD_INPUT, f, "crc validation failed in DataEnd")
+
+
+def test_a_reader_that_leaves_the_pipe_ends_a_tool_quietly_with_141():
+    """`bag_info.py BAG --check | head`: the reader goes, the next write fails with EPIPE, and
+    the tool ends as SIGPIPE would end it (141), with no traceback (cli.run_main)."""
+    code = ("from ppc_formation_ros import cli\n"
+            "def main():\n"
+            "    for k in range(100000):\n"
+            "        print('a line of output', k, flush=True)\n"
+            "    return 0\n"
+            "cli.run_main(main)\n")
+    p = subprocess.Popen([sys.executable, "-c", code], stdout=subprocess.PIPE, stderr=subprocess.PIPE)
+    p.stdout.read(100)
+    p.stdout.close()  # as `head` does once it has its lines
+    err = p.stderr.read().decode()
+    assert p.wait(timeout=60) == 141 and err == "", err
 
 
 def test_check_messages_names_a_topic_whose_count_differs_from_the_statistics(bags):
@@ -460,10 +513,11 @@ def test_replay_takes_any_bags_qos_profiles_jazzy_humble_or_partial():
         ReliabilityPolicy.RELIABLE, DurabilityPolicy.VOLATILE, REPLAY_DEPTH)
 
 
-def test_a_damaged_chunk_is_one_line_to_replay_and_recovered_up_to_it(bags, tmp_path):
+def test_a_damaged_chunk_is_one_line_to_replay_and_recovered_around_it(bags, tmp_path):
     """A chunk in the middle whose record lengths are garbage, the file's ends intact: the
     mcap package raised OverflowError, which escaped replay_bag.py and recover_bag.py as a
-    traceback. Now replay refuses it in one line, and recovery keeps every message before it."""
+    traceback. Now replay refuses it in one line (its CRC fails before its records are parsed),
+    and recovery keeps every message of the other chunks."""
     from rosbags.highlevel import AnyReader
 
     _, paths = bags
@@ -474,7 +528,8 @@ def test_a_damaged_chunk_is_one_line_to_replay_and_recovered_up_to_it(bags, tmp_
     assert code == 0 and err == "", err
     with AnyReader([out]) as r:
         got = [r.deserialize(raw, c.msgtype).data for c, _, raw in r.messages()]
-    assert 0 < len(got) < N_GOOD and got == [f"hello {k}" for k in range(len(got))], got
+    assert got == [f"hello {k}" for k in range(N_GOOD) if k // FLUSH_EVERY != 1], got  # all but the second chunk
+    assert "left out 1 chunk whose CRC failed" in stdout, stdout
 
 
 @pytest.mark.parametrize("steps, says", [([0, 1, 1, 2], "/world/poses has repeated stamps"),

@@ -68,7 +68,9 @@ def test_every_chunk_of_a_recorded_bag_carries_a_crc_that_holds(recorded):
     with open(bag.files[0], "rb") as fh:
         crcs = [r.uncompressed_crc for r in StreamReader(fh, emit_chunks=True).records if isinstance(r, Chunk)]
     assert len(chunks) > 1 and len(crcs) == len(chunks) and all(crcs), (len(chunks), crcs[:10])
-    assert check_messages(bag) == sum(bag_counts(out / "bag").values())  # rosbags' count, independent
+    checked = check_messages(bag)
+    assert checked.messages == sum(bag_counts(out / "bag").values())  # rosbags' count, independent
+    assert checked.chunks == checked.chunks_with_crc == len(chunks) and checked.files_with_statistics == 1
 
 
 def test_log_time_is_each_steps_sim_time_and_publish_time_the_source_timestamp(recorded):

@@ -7,6 +7,7 @@ from __future__ import annotations
 
 import argparse
 import errno
+import os
 import signal
 import sys
 
@@ -92,12 +93,16 @@ def run_main(main) -> None:
     where a directory goes, a directory that exists, no permission) is one line too: exit 2,
     and exit 1 for a failure of the machine's (a full disk). Ctrl-C works even where the parent
     left SIGINT ignored (a shell starts a background job so, and its children inherit it): we
-    restore Python's handler."""
+    restore Python's handler. A reader that leaves our output early (`| head`) ends us quietly
+    with 141, as SIGPIPE would, not with a traceback."""
     signal.signal(signal.SIGINT, signal.default_int_handler)
     try:
         code = main()
     except (ScenarioError, BagError) as err:
         code = bad_input(err)
+    except BrokenPipeError:  # `bag_info.py BAG --check | head`: the reader left, as SIGPIPE would end us
+        os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())  # nothing more to flush at exit
+        code = 128 + signal.SIGPIPE
     except OSError as err:
         if err.filename is None:
             raise

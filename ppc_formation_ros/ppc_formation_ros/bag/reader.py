@@ -8,9 +8,8 @@ from dataclasses import dataclass
 from pathlib import Path
 
 import yaml
-from mcap.stream_reader import StreamReader
 
-from .validate import READ_ERRORS, Bag, BagError, check_file, damaged, locate, mcap_reader
+from .validate import READ_ERRORS, Bag, BagError, check_file, damaged, file_messages, file_records, locate, mcap_reader
 from .writer import RUN_METADATA, write_metadata
 
 
@@ -48,7 +47,7 @@ def topics(bag) -> dict[str, TopicInfo]:
 def _file_messages(f: Path, topic_names):
     try:
         with open(f, "rb") as fh:
-            for schema, channel, msg in mcap_reader(fh).iter_messages(topics=topic_names, log_time_order=True):
+            for schema, channel, msg in file_messages(fh, topic_names, log_time_order=True):
                 yield msg.log_time, channel.topic, schema.name if schema is not None else "", msg.data, msg.publish_time
     except READ_ERRORS as exc:
         raise damaged(f, exc) from None
@@ -89,27 +88,14 @@ class Recovered:
     messages: int
     topics: int
     cut: str | None  # why reading stopped before the end of the file (None: it was complete)
-
-
-def _records(fh, cut: list):
-    """The file's records up to the first one that is cut short or damaged, a chunk whose CRC
-    fails included (its reason is appended to `cut`)."""
-    records = iter(StreamReader(fh, skip_magic=False, validate_crcs=True).records)
-    while True:
-        try:
-            rec = next(records)
-        except StopIteration:
-            return
-        except READ_ERRORS as exc:
-            cut.append(f"{exc.__class__.__name__} at byte {fh.tell()}")
-            return
-        yield rec
+    skipped: tuple = ()  # byte offsets of the chunks left out: their CRC failed
 
 
 def recover(src_mcap, dst_dir) -> Recovered:
     """Copy every complete record of a truncated .mcap (its writer was killed) into a new,
     complete bag directory: schemas as recorded, channels with their QoS and type hash, every
-    message, our run record. When no message is complete, nothing is left at dst_dir."""
+    message, our run record. A chunk whose CRC fails is left out and the rest kept. When no
+    message is complete, nothing is left at dst_dir."""
     import shutil
 
     from mcap.records import Channel, Message, Metadata, Schema
@@ -118,10 +104,10 @@ def recover(src_mcap, dst_dir) -> Recovered:
 
     out = BagWriter(Path(dst_dir))
     schemas, channels = {}, {}
-    n, cut = 0, []
+    n, cut, skipped = 0, [], []
     try:
         with open(src_mcap, "rb") as fh:
-            for rec in _records(fh, cut):
+            for rec in file_records(Path(src_mcap), fh, skipped=skipped, cut=cut):
                 if isinstance(rec, Schema):
                     schemas[rec.id] = rec
                 elif isinstance(rec, Channel) and rec.schema_id in schemas:
@@ -147,7 +133,7 @@ def recover(src_mcap, dst_dir) -> Recovered:
         raise
     if n == 0:
         shutil.rmtree(out.directory)
-    return Recovered(n, len(channels), cut[0] if cut else None)
+    return Recovered(n, len(channels), cut[0] if cut else None, tuple(skipped))
 
 
 __all__ = ["TopicInfo", "Recovered", "topics", "messages", "run_metadata", "recover", "write_metadata"]

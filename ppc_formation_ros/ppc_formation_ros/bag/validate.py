@@ -9,8 +9,9 @@ it into exit 2 (cli.run_main). What is checked, in order:
   file it lists present;
 - each .mcap: the MCAP magic at its start (else it is not MCAP) and at its end (else it was
   cut short: scripts/recover_bag.py), then a readable summary section;
-- every chunk a tool reads: its CRC (`mcap_reader`), so that a byte changed in a copy is
-  refused, never plotted or replayed; `check_messages` (bag_info.py --check) reads them all;
+- every chunk a tool reads: its CRC (`mcap_reader`, `file_messages`), so that a byte changed
+  in a copy is refused, never plotted or replayed; `check_messages` (bag_info.py --check)
+  reads them all;
 - what the tool needs: topics that exist, messages on them, installed message types, or our
   own `ppc_formation` run record (foreign bags have none).
 """
@@ -22,7 +23,9 @@ from pathlib import Path
 
 import yaml
 from mcap.exceptions import McapError
-from mcap.reader import make_reader
+from mcap.reader import NonSeekingReader, make_reader
+from mcap.records import Chunk, Message
+from mcap.stream_reader import CRCValidationError, StreamReader, breakup_chunk
 
 from .writer import RUN_METADATA
 
@@ -54,6 +57,56 @@ def mcap_reader(fh):
     (the mcap package checks none by default, and a byte changed inside a message was read back
     as data). A chunk that fails raises CRCValidationError, one of READ_ERRORS."""
     return make_reader(fh, validate_crcs=True)
+
+
+def file_messages(fh, topics=None, log_time_order: bool = True):
+    """(schema, channel, message) of an open .mcap, every CRC it carries checked: each chunk's,
+    or in a file without chunk indexes the data section's (there mcap's seeking reader falls
+    back to a linear reader that checks nothing; this one raises at the data section's end)."""
+    reader = mcap_reader(fh)
+    summary = reader.get_summary()
+    if summary is None or not summary.chunk_indexes:
+        fh.seek(0)
+        reader = NonSeekingReader(fh, validate_crcs=True)
+    return reader.iter_messages(topics=topics, log_time_order=log_time_order)
+
+
+def file_records(f: Path, fh, skipped: list | None = None, cut: list | None = None):
+    """Every record of an open .mcap in file order, each chunk followed by the records it holds,
+    with every CRC checked (each chunk's and the data section's). Damage raises BagError, but:
+    - with `skipped`, a chunk whose CRC fails is left out, its byte offset appended, and
+      reading goes on: its framing is intact, so the chunks after it are not lost;
+    - with `cut`, a record that cannot be read (cut short, garbage lengths) ends the reading,
+      its reason appended."""
+    records = iter(StreamReader(fh, skip_magic=False, validate_crcs=True, emit_chunks=True).records)
+    while True:
+        at = fh.tell()  # where the next record starts (the stream reads no further ahead)
+        try:
+            rec = next(records)
+        except StopIteration:
+            return
+        except READ_ERRORS as exc:
+            if cut is None:
+                raise damaged(f, exc) from None
+            cut.append(f"{exc.__class__.__name__} at byte {fh.tell()}")
+            return
+        if not isinstance(rec, Chunk):
+            yield rec
+            continue
+        try:
+            inner = breakup_chunk(rec, validate_crc=True)
+        except CRCValidationError as exc:
+            if skipped is None:
+                raise damaged(f, exc) from None
+            skipped.append(at)
+            continue
+        except READ_ERRORS as exc:
+            if cut is None:
+                raise damaged(f, exc) from None
+            cut.append(f"{exc.__class__.__name__} in the chunk at byte {at}")
+            return
+        yield rec
+        yield from inner
 
 
 @dataclass(frozen=True)
@@ -208,7 +261,7 @@ def statistics(bag: Bag) -> Stats:
             continue
         try:
             with open(f, "rb") as fh:
-                for _, ch, msg in mcap_reader(fh).iter_messages(log_time_order=False):
+                for _, ch, msg in file_messages(fh, log_time_order=False):
                     counts[ch.topic] += 1
                     times.append(msg.log_time)
         except READ_ERRORS as exc:
@@ -216,36 +269,57 @@ def statistics(bag: Bag) -> Stats:
     return Stats(counts, min(times) if times else None, max(times) if times else None)
 
 
-def check_messages(bag: Bag, progress=None, every_s: float = 2.0) -> int:
-    """Read every message of a checked bag, each chunk's CRC checked, and compare the count per
-    topic with the files' Statistics records: the number read, or BagError for a damaged chunk
-    or a count that differs (scripts/bag_info.py --check). `progress(line)` is called every
-    `every_s` seconds of reading."""
+@dataclass(frozen=True)
+class Checked:
+    """What check_messages read and verified."""
+    messages: int
+    chunks: int
+    chunks_with_crc: int  # a chunk CRC of 0 means "none" (rosbags' writer writes 0)
+    files: int
+    files_with_statistics: int  # the files whose counts were compared
+
+    def line(self) -> str:
+        crc = (f"{self.chunks_with_crc} of {self.chunks} chunks carry a CRC and it holds" if self.chunks
+               else "no chunks (the data section's CRC checked where it has one)")
+        stats = ("the counts are the summary's" if self.files_with_statistics == self.files
+                 else f"the counts compared in {self.files_with_statistics} of {self.files} files "
+                      "(the others have no Statistics record)")
+        return f"check:     {self.messages} messages read; {crc}; {stats}"
+
+
+def check_messages(bag: Bag, progress=None, every_s: float = 2.0) -> Checked:
+    """Read every record of a checked bag in file order, every CRC checked, and compare the
+    messages per channel with each file's Statistics record: what was verified, or BagError for
+    damage or a count that differs (scripts/bag_info.py --check). `progress(line)` is called
+    every `every_s` seconds of reading."""
     import time
 
-    total, last = 0, time.monotonic()
+    total = chunks = with_crc = with_stats = 0
+    last = time.monotonic()
     for f, s in zip(bag.files, bag.summaries):
         counts = dict.fromkeys(s.channels, 0)
-        try:
-            with open(f, "rb") as fh:
-                for _, ch, _ in mcap_reader(fh).iter_messages(log_time_order=False):
-                    counts[ch.id] = counts.get(ch.id, 0) + 1
+        with open(f, "rb") as fh:
+            for rec in file_records(f, fh):
+                if isinstance(rec, Chunk):
+                    chunks += 1
+                    with_crc += rec.uncompressed_crc != 0
+                elif isinstance(rec, Message):
+                    counts[rec.channel_id] = counts.get(rec.channel_id, 0) + 1
                     if progress is not None and time.monotonic() - last >= every_s:
                         last = time.monotonic()
                         progress(f"check:     {total + sum(counts.values())} messages read "
                                  f"(in {f.name}, {len(bag.files)} file{'s' if len(bag.files) > 1 else ''})")
-        except READ_ERRORS as exc:
-            raise damaged(f, exc) from None
         total += sum(counts.values())
         if s.statistics is None:
             continue
+        with_stats += 1
         said = s.statistics.channel_message_counts
         wrong = [f"{s.channels[c].topic if c in s.channels else f'channel {c}'} {counts.get(c, 0)} (says {said.get(c, 0)})"
                  for c in sorted(set(counts) | set(said)) if counts.get(c, 0) != said.get(c, 0)]
         if wrong:
             raise BagError(f, f"its messages do not match its statistics: {', '.join(wrong[:4])}"
                               f"{', ...' if len(wrong) > 4 else ''}; recover what it holds with {RECOVER}")
-    return total
+    return Checked(total, chunks, with_crc, len(bag.files), with_stats)
 
 
 def has_run_record(bag: Bag) -> bool:

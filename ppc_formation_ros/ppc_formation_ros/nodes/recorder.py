@@ -228,6 +228,7 @@ class RecorderNode(Node):
         """Close the bag: the end of the MCAP file and metadata.yaml (also after SIGINT/SIGTERM),
         with everything received until then."""
         self._drain_ticks = -1  # the next drain runs whatever the tick
+        self.forward = None  # what the markers would draw now could not be recorded any more
         self._drain()
         self.writer.close()
         lost = self.lost_messages()
@@ -259,7 +260,7 @@ def _leads_with_header(msg_type) -> bool:
 
 def with_markers():
     """(recorder factory, markers factory) for one process: the markers node draws from the
-    poses and edge views the recorder takes, with no readers of its own. As a process of its
+    poses and edge views the recorder takes, with no readers of them of its own. As a process of its
     own it cost a recorded lockstep pentagon about 15 % of its steps per second; beside the
     recorder with readers of its own, 4-14 % more (docs/performance.md): each reader of a
     reliable writer is one more to deliver to, acknowledge and wait for."""
