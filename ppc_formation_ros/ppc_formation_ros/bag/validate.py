@@ -78,6 +78,11 @@ def file_records(f: Path, fh, skipped: list | None = None, cut: list | None = No
       reading goes on: its framing is intact, so the chunks after it are not lost;
     - with `cut`, a record that cannot be read (cut short, garbage lengths) ends the reading,
       its reason appended."""
+    def unreadable(exc: Exception, where: str) -> None:
+        if cut is None:
+            raise damaged(f, exc) from None
+        cut.append(f"{exc.__class__.__name__} {where}")
+
     records = iter(StreamReader(fh, skip_magic=False, validate_crcs=True, emit_chunks=True).records)
     while True:
         at = fh.tell()  # where the next record starts (the stream reads no further ahead)
@@ -86,10 +91,7 @@ def file_records(f: Path, fh, skipped: list | None = None, cut: list | None = No
         except StopIteration:
             return
         except READ_ERRORS as exc:
-            if cut is None:
-                raise damaged(f, exc) from None
-            cut.append(f"{exc.__class__.__name__} at byte {fh.tell()}")
-            return
+            return unreadable(exc, f"at byte {fh.tell()}")
         if not isinstance(rec, Chunk):
             yield rec
             continue
@@ -101,10 +103,7 @@ def file_records(f: Path, fh, skipped: list | None = None, cut: list | None = No
             skipped.append(at)
             continue
         except READ_ERRORS as exc:
-            if cut is None:
-                raise damaged(f, exc) from None
-            cut.append(f"{exc.__class__.__name__} in the chunk at byte {at}")
-            return
+            return unreadable(exc, f"in the chunk at byte {at}")
         yield rec
         yield from inner
 
