@@ -288,7 +288,7 @@ def test_bag_info_check_reads_every_message_of_a_sound_bag_and_says_what_it_veri
         assert stdout.splitlines()[-1] == (
             f"check:     {n} messages read; "
             + (f"{crc} of {chunks} chunks carry a CRC and it holds" if chunks else
-               "no chunks (the data section's CRC checked where it has one)")
+               "no chunks")
             + "; the counts are the summary's"), (case, stdout)
         assert case != "good" or chunks > 1, chunks
     said = []  # a progress line at every chance (every_s=0): the count so far and where in which file
@@ -350,6 +350,101 @@ def test_a_byte_changed_in_an_unchunked_file_is_refused_by_the_data_section_crc(
         list(reader.messages(open_bag(f)))
     code, stdout, err = tool("bag_info.py", f, "--check")
     assert_refused(code, err, cli.EXIT_BAD_INPUT, f, "crc validation failed in DataEnd")
+    code, stdout, err = tool("recover_bag.py", f, tmp_path / "recovered")  # its messages are all unverified
+    assert code == cli.EXIT_FAILED and "left out 10 messages outside chunks, as the data section's CRC failed" in err, err
+    assert not (tmp_path / "recovered").exists()
+
+
+def _chunk_starts(mcap: Path) -> list:
+    from mcap.reader import make_reader
+
+    with open(mcap, "rb") as fh:
+        return sorted(c.chunk_start_offset for c in make_reader(fh).get_summary().chunk_indexes)
+
+
+def test_recovery_keeps_every_chunk_whose_crc_holds_whatever_else_is_damaged(bags, tmp_path):
+    """Three kinds of damage recovery must see through, none of them read back as data:
+    - the first chunk changed: the schema and channel records are in it (mcap's writer puts
+      them in the chunk open when they were registered), and every later message was left out
+      as of no channel: the complete file's summary names the channels;
+    - a chunk header whose data length was damaged: reading that chunk ran into the next one,
+      whose records were then read as loose ones with no CRC check ("HELLO 12" was recovered):
+      reading goes on where the chunk's record length says it ends;
+    - a changed byte in a later chunk on top of that: left out too."""
+    from rclpy.serialization import deserialize_message
+    from std_msgs.msg import String
+
+    from ppc_formation_ros.bag import reader
+    from ppc_formation_ros.bag.validate import open_bag
+
+    root, paths = bags
+    good = paths["good"] / "good_0.mcap"
+    starts = _chunk_starts(good)
+    assert len(starts) == N_GOOD // FLUSH_EVERY, starts
+
+    def recovered(name, data):
+        d = tmp_path / name
+        d.mkdir()
+        (d / "good_0.mcap").write_bytes(data)
+        out = tmp_path / f"{name}_out"
+        code, stdout, err = tool("recover_bag.py", d, out)
+        assert code == 0 and err == "", err
+        got = [deserialize_message(m, String).data for _, _, m, _, _ in reader.messages(open_bag(out))]
+        return got, stdout
+
+    data = good.read_bytes()
+    got, said = recovered("first", data.replace(b"hello 1", b"HELLO 1", 1))
+    assert got == [f"hello {k}" for k in range(FLUSH_EVERY, N_GOOD)], got
+    assert f"left out 1 chunk whose CRC failed (at byte {starts[0]})" in said, said
+    length_at = starts[1] + 1 + 8 + 8 + 8 + 8 + 4 + 4  # opcode, length, times, size, CRC, compression "": records_length
+    wrong = bytearray(data)
+    wrong[length_at:length_at + 8] = (int.from_bytes(data[length_at:length_at + 8], "little") + 50).to_bytes(8, "little")
+    got, said = recovered("length", bytes(wrong).replace(b"hello 12", b"HELLO 12"))
+    assert got == [f"hello {k}" for k in range(N_GOOD) if k // FLUSH_EVERY in (0, 3)], got
+    assert f"left out 2 chunks whose CRC failed (at byte {starts[1]}, {starts[2]})" in said, said
+
+
+def test_a_changed_summary_is_refused_by_its_crc(bags):
+    """mcap's readers never check the footer's summary CRC: a topic renamed in the summary was
+    listed by bag_info, passed --check, and replay would have published on it."""
+    _, paths = bags
+    data = (paths["good"] / "good_0.mcap").read_bytes()
+    at = data.rindex(b"/chatter")  # the summary's channel record
+    d = paths["good"].parent / "renamed_in_summary"
+    d.mkdir()
+    (d / "good_0.mcap").write_bytes(data[:at] + b"/chatteR" + data[at + 8:])
+    (d / "metadata.yaml").write_text((paths["good"] / "metadata.yaml").read_text())
+    for script in ("bag_info.py", "replay_bag.py"):
+        code, _, err = tool(script, d)
+        assert_refused(code, err, cli.EXIT_BAD_INPUT, d / "good_0.mcap", "summary section's CRC fails")
+
+
+def test_a_damaged_compressed_chunk_is_one_line_and_recovered_around(tmp_path):
+    """zstd is mcap's default compression: damaged compressed bytes raised ZstdError, a
+    traceback from every bag tool. Now it is one line, and recovery leaves that chunk out."""
+    from mcap.writer import CompressionType, Writer
+
+    from ppc_formation_ros.bag import reader
+    from ppc_formation_ros.bag.validate import BagError, open_bag
+
+    f = tmp_path / "zstd.mcap"
+    with open(f, "wb") as fh:
+        w = Writer(fh, chunk_size=200, compression=CompressionType.ZSTD)
+        w.start(profile="ros2", library="test")
+        cid = w.register_channel("/chatter", "cdr", w.register_schema("std_msgs/msg/String", "ros2msg", b"string data"))
+        for k in range(40):
+            w.add_message(cid, log_time=k, publish_time=k, data=f"hello {k} ".encode() * 20)
+        w.finish()
+    starts = _chunk_starts(f)
+    data = bytearray(f.read_bytes())
+    data[starts[1] + 80:starts[1] + 90] = b"\xff" * 10  # inside its compressed records
+    f.write_bytes(bytes(data))
+    with pytest.raises(BagError, match="damaged MCAP"):
+        list(reader.messages(open_bag(f)))
+    out = tmp_path / "recovered"
+    code, stdout, err = tool("recover_bag.py", f, out)
+    assert code == 0 and err == "" and f"left out 1 chunk whose CRC failed (at byte {starts[1]})" in stdout, stdout + err
+    assert 0 < len(list(reader.messages(open_bag(out)))) < 40
 
 
 def test_a_reader_that_leaves_the_pipe_ends_a_tool_quietly_with_141():
@@ -364,6 +459,23 @@ def test_a_reader_that_leaves_the_pipe_ends_a_tool_quietly_with_141():
     p = subprocess.Popen([sys.executable, "-c", code], stdout=subprocess.PIPE, stderr=subprocess.PIPE)
     p.stdout.read(100)
     p.stdout.close()  # as `head` does once it has its lines
+    err = p.stderr.read().decode()
+    assert p.wait(timeout=60) == 141 and err == "", err
+    # output still buffered when main() returns (a shell's stdout, PYTHONUNBUFFERED unset): its
+    # flush at the interpreter's exit said "Exception ignored ... BrokenPipeError", exit 120
+    code = ("import sys\n"
+            "from ppc_formation_ros import cli\n"
+            "def main():\n"
+            "    print('check:     the last line')\n"
+            "    sys.stdin.readline()  # until the reader has gone\n"
+            "    return 0\n"
+            "cli.run_main(main)\n")
+    env = {k: v for k, v in os.environ.items() if k != "PYTHONUNBUFFERED"}
+    p = subprocess.Popen([sys.executable, "-c", code], stdin=subprocess.PIPE, stdout=subprocess.PIPE,
+                         stderr=subprocess.PIPE, env=env)
+    p.stdout.close()
+    p.stdin.write(b"go\n")
+    p.stdin.close()
     err = p.stderr.read().decode()
     assert p.wait(timeout=60) == 141 and err == "", err
 

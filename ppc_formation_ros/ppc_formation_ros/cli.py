@@ -98,10 +98,14 @@ def run_main(main) -> None:
     signal.signal(signal.SIGINT, signal.default_int_handler)
     try:
         code = main()
+        sys.stdout.flush()  # here, not at the interpreter's exit: a reader gone (`| head`) is caught below
     except (ScenarioError, BagError) as err:
         code = bad_input(err)
     except BrokenPipeError:  # `bag_info.py BAG --check | head`: the reader left, as SIGPIPE would end us
-        os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())  # nothing more to flush at exit
+        try:
+            os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())  # nothing more to flush at exit
+        except (OSError, ValueError, AttributeError):  # stdout is no file descriptor (a test's StringIO)
+            pass
         code = 128 + signal.SIGPIPE
     except OSError as err:
         if err.filename is None:

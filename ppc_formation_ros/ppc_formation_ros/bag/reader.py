@@ -9,7 +9,8 @@ from pathlib import Path
 
 import yaml
 
-from .validate import READ_ERRORS, Bag, BagError, check_file, damaged, file_messages, file_records, locate, mcap_reader
+from .validate import (DATA_CRC_FAILED, READ_ERRORS, Bag, BagError, check_file, check_magic, damaged, file_messages,
+                       file_records, locate, mcap_reader, summary_crc_holds)
 from .writer import RUN_METADATA, write_metadata
 
 
@@ -89,13 +90,29 @@ class Recovered:
     topics: int
     cut: str | None  # why reading stopped before the end of the file (None: it was complete)
     skipped: tuple = ()  # byte offsets of the chunks left out: their CRC failed
+    orphans: int = 0  # messages left out: the record of their channel was in a chunk left out
+    unverified: int = 0  # messages outside chunks left out: the data section's CRC failed
+
+
+def _summary_of(src) -> object | None:
+    """The summary of a complete .mcap whose summary CRC holds, else None: it names every
+    channel, also those whose records were in a chunk that recovery leaves out."""
+    try:
+        if not check_magic(src):
+            return None
+        with open(src, "rb") as fh:
+            summary = mcap_reader(fh).get_summary()
+            return summary if summary_crc_holds(fh) is not False else None
+    except (*READ_ERRORS, BagError):
+        return None
 
 
 def recover(src_mcap, dst_dir) -> Recovered:
     """Copy every complete record of a truncated .mcap (its writer was killed) into a new,
     complete bag directory: schemas as recorded, channels with their QoS and type hash, every
-    message, our run record. A chunk whose CRC fails is left out and the rest kept. When no
-    message is complete, nothing is left at dst_dir."""
+    message, our run record. A chunk whose CRC fails is left out and the rest kept (a complete
+    file's summary still names the channels whose records were in it). When no message is
+    complete, nothing is left at dst_dir."""
     import shutil
 
     from mcap.records import Channel, Message, Metadata, Schema
@@ -104,22 +121,37 @@ def recover(src_mcap, dst_dir) -> Recovered:
 
     out = BagWriter(Path(dst_dir))
     schemas, channels = {}, {}
-    n, cut, skipped = 0, [], []
+
+    def add_channel(rec) -> None:
+        if rec.id in channels or rec.schema_id not in schemas:
+            return
+        try:
+            profiles = yaml.safe_load(rec.metadata.get("offered_qos_profiles", "[]")) or []
+        except yaml.YAMLError:
+            profiles = []
+        sch = schemas[rec.schema_id]
+        out.add_topic(rec.topic, sch.name, profiles, rec.metadata.get("topic_type_hash", ""),
+                      schema=(sch.encoding, sch.data))
+        channels[rec.id] = rec
+
+    n, orphans, cut, skipped, loose = 0, 0, [], [], []
     try:
+        summary = _summary_of(src_mcap)
+        if summary is not None:
+            schemas.update(summary.schemas)
+            for ch in summary.channels.values():
+                add_channel(ch)
         with open(src_mcap, "rb") as fh:
-            for rec in file_records(Path(src_mcap), fh, skipped=skipped, cut=cut):
+            for rec, in_chunk in file_records(Path(src_mcap), fh, skipped=skipped, cut=cut):
                 if isinstance(rec, Schema):
-                    schemas[rec.id] = rec
-                elif isinstance(rec, Channel) and rec.schema_id in schemas:
-                    try:
-                        profiles = yaml.safe_load(rec.metadata.get("offered_qos_profiles", "[]")) or []
-                    except yaml.YAMLError:
-                        profiles = []
-                    s = schemas[rec.schema_id]
-                    out.add_topic(rec.topic, s.name, profiles, rec.metadata.get("topic_type_hash", ""),
-                                  schema=(s.encoding, s.data))
-                    channels[rec.id] = rec
-                elif isinstance(rec, Message) and rec.channel_id in channels:
+                    schemas.setdefault(rec.id, rec)
+                elif isinstance(rec, Channel):
+                    add_channel(rec)
+                elif isinstance(rec, Message) and rec.channel_id not in channels:
+                    orphans += 1
+                elif isinstance(rec, Message) and not in_chunk:
+                    loose.append(rec)  # no chunk CRC: written once the data section's CRC is known
+                elif isinstance(rec, Message):
                     out.write(channels[rec.channel_id].topic, rec.data, rec.log_time, rec.publish_time)
                     n += 1
                 elif isinstance(rec, Metadata) and rec.name == RUN_METADATA:
@@ -127,13 +159,17 @@ def recover(src_mcap, dst_dir) -> Recovered:
                         out.add_run_metadata(rec.metadata["scenario_yaml"], json.loads(rec.metadata["run"]))
                     except (KeyError, ValueError):
                         pass  # a damaged run record: the messages are still worth having
+        unverified = len(loose) if cut and cut[0] == DATA_CRC_FAILED else 0
+        for rec in loose[:len(loose) - unverified]:  # a truncated file's: no CRC to check, kept as before
+            out.write(channels[rec.channel_id].topic, rec.data, rec.log_time, rec.publish_time)
+            n += 1
         out.close()
     except BaseException:
         shutil.rmtree(out.directory, ignore_errors=True)
         raise
     if n == 0:
         shutil.rmtree(out.directory)
-    return Recovered(n, len(channels), cut[0] if cut else None, tuple(skipped))
+    return Recovered(n, len(channels), cut[0] if cut else None, tuple(skipped), orphans, unverified)
 
 
 __all__ = ["TopicInfo", "Recovered", "topics", "messages", "run_metadata", "recover", "write_metadata"]

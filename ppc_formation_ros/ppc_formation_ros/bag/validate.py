@@ -8,34 +8,45 @@ it into exit 2 (cli.run_main). What is checked, in order:
 - a bag directory's metadata.yaml: present, YAML, a rosbag2 record, storage mcap, and every
   file it lists present;
 - each .mcap: the MCAP magic at its start (else it is not MCAP) and at its end (else it was
-  cut short: scripts/recover_bag.py), then a readable summary section;
-- every chunk a tool reads: its CRC (`mcap_reader`, `file_messages`), so that a byte changed
-  in a copy is refused, never plotted or replayed; `check_messages` (bag_info.py --check)
-  reads them all;
+  cut short: scripts/recover_bag.py), then a readable summary section whose CRC holds;
+- every chunk a tool reads: its CRC (`mcap_reader`, `file_messages`; the data section's in a
+  file without chunk indexes), so that a byte changed in a copy is refused, never plotted or
+  replayed; `check_messages` (bag_info.py --check) reads them all, and `file_records` is
+  what recovery reads with;
 - what the tool needs: topics that exist, messages on them, installed message types, or our
   own `ppc_formation` run record (foreign bags have none).
 """
 from __future__ import annotations
 
 import struct
+import zlib
 from dataclasses import dataclass
 from pathlib import Path
 
 import yaml
 from mcap.exceptions import McapError
 from mcap.reader import NonSeekingReader, make_reader
-from mcap.records import Chunk, Message
+from mcap.records import Chunk, DataEnd, Message
 from mcap.stream_reader import CRCValidationError, StreamReader, breakup_chunk
 
 from .writer import RUN_METADATA
 
 MAGIC = b"\x89MCAP0\r\n"
+DATA_CRC_FAILED = "the data section's CRC failed"
 RECOVER = "scripts/recover_bag.py"
 #: what the mcap package raises on bytes that are not what the format says (a damaged record
 #: length: OverflowError beyond 2**63, MemoryError where it asks for more than there is; a damaged
 #: chunk raised OverflowError out of replay_bag.py and recover_bag.py as a traceback)
+#: A chunk whose compressed bytes are damaged: zstandard raises ZstdError, lz4 RuntimeError
+try:
+    from zstandard import ZstdError
+except ImportError:  # no zstd chunk can then be read at all (mcap says so)
+    ZstdError = McapError
+DECOMPRESS_ERRORS = (ZstdError, RuntimeError)
 READ_ERRORS = (McapError, struct.error, EOFError, ValueError, KeyError, IndexError, OSError, OverflowError,
-               MemoryError)
+               MemoryError) + DECOMPRESS_ERRORS
+#: a Footer record (opcode, length, summary_start, summary_offset_start, summary_crc), then the magic
+_FOOTER = struct.Struct("<BQQQI")
 
 
 class BagError(ValueError):
@@ -72,16 +83,20 @@ def file_messages(fh, topics=None, log_time_order: bool = True):
 
 
 def file_records(f: Path, fh, skipped: list | None = None, cut: list | None = None):
-    """Every record of an open .mcap in file order, each chunk followed by the records it holds,
-    with every CRC checked (each chunk's and the data section's). Damage raises BagError, but:
-    - with `skipped`, a chunk whose CRC fails is left out, its byte offset appended, and
-      reading goes on: its framing is intact, so the chunks after it are not lost;
+    """(record, in_chunk) for every record of an open .mcap in file order, each chunk followed
+    by the records it holds, with every CRC checked (each chunk's and the data section's).
+    Damage raises BagError, but:
+    - with `skipped`, a chunk whose CRC fails or whose bytes do not decompress is left out, its
+      byte offset appended, and reading goes on after it (at the end its record length gives:
+      a chunk header whose data length was damaged read past it), so the chunks after it are
+      not lost;
     - with `cut`, a record that cannot be read (cut short, garbage lengths) ends the reading,
-      its reason appended."""
+      its reason appended (DATA_CRC_FAILED when it is the data section's CRC that fails)."""
     def unreadable(exc: Exception, where: str) -> None:
         if cut is None:
             raise damaged(f, exc) from None
-        cut.append(f"{exc.__class__.__name__} {where}")
+        data_end = isinstance(exc, CRCValidationError) and isinstance(exc.record, DataEnd)
+        cut.append(DATA_CRC_FAILED if data_end else f"{exc.__class__.__name__} {where}")
 
     records = iter(StreamReader(fh, skip_magic=False, validate_crcs=True, emit_chunks=True).records)
     while True:
@@ -93,19 +108,25 @@ def file_records(f: Path, fh, skipped: list | None = None, cut: list | None = No
         except READ_ERRORS as exc:
             return unreadable(exc, f"at byte {fh.tell()}")
         if not isinstance(rec, Chunk):
-            yield rec
+            yield rec, False
             continue
         try:
             inner = breakup_chunk(rec, validate_crc=True)
-        except CRCValidationError as exc:
+        except (CRCValidationError, *DECOMPRESS_ERRORS) as exc:
             if skipped is None:
                 raise damaged(f, exc) from None
             skipped.append(at)
+            fh.seek(at + 1)
+            (length,) = struct.unpack("<Q", fh.read(8))
+            if at + 9 + length > f.stat().st_size:  # its length is damaged too: nothing after it can be found
+                return unreadable(exc, f"in the chunk at byte {at}, whose length runs past the file's end")
+            fh.seek(at + 9 + length)
             continue
         except READ_ERRORS as exc:
             return unreadable(exc, f"in the chunk at byte {at}")
-        yield rec
-        yield from inner
+        yield rec, False
+        for r in inner:
+            yield r, True
 
 
 @dataclass(frozen=True)
@@ -193,11 +214,30 @@ def check_file(f: Path):
     try:
         with open(f, "rb") as fh:
             summary = mcap_reader(fh).get_summary()
+            crc_holds = summary_crc_holds(fh)
     except READ_ERRORS as exc:
         raise damaged(f, exc) from None
     if summary is None:
         raise BagError(f, f"MCAP without a summary section; rewrite it with {RECOVER}")
+    if crc_holds is False:
+        raise BagError(f, f"damaged MCAP (its summary section's CRC fails: the topics and counts it lists "
+                          f"are not the recorded ones); recover what it holds with {RECOVER}")
     return summary
+
+
+def summary_crc_holds(fh) -> bool | None:
+    """Whether the summary section of a complete .mcap matches its footer's CRC (None: it has
+    no summary or no CRC). mcap's readers never check it, and a changed topic name there was
+    listed, and replayed, as the recorded one."""
+    size = fh.seek(0, 2)
+    if size < 2 * len(MAGIC) + _FOOTER.size:
+        return None
+    fh.seek(size - len(MAGIC) - _FOOTER.size)
+    _, _, start, _, crc = _FOOTER.unpack(fh.read(_FOOTER.size))
+    if crc == 0 or start == 0 or start >= size:
+        return None
+    fh.seek(start)
+    return zlib.crc32(fh.read(size - len(MAGIC) - 4 - start)) == crc
 
 
 def open_bag(path, topics=None, messages: bool = False, types: bool = False, run: bool = False) -> Bag:
@@ -276,10 +316,13 @@ class Checked:
     chunks_with_crc: int  # a chunk CRC of 0 means "none" (rosbags' writer writes 0)
     files: int
     files_with_statistics: int  # the files whose counts were compared
+    unchecked_loose: int = 0  # messages outside chunks in files whose data section has no CRC
 
     def line(self) -> str:
         crc = (f"{self.chunks_with_crc} of {self.chunks} chunks carry a CRC and it holds" if self.chunks
-               else "no chunks (the data section's CRC checked where it has one)")
+               else "no chunks")
+        if self.unchecked_loose:
+            crc += f", {self.unchecked_loose} messages outside chunks carry none"
         stats = ("the counts are the summary's" if self.files_with_statistics == self.files
                  else f"the counts compared in {self.files_with_statistics} of {self.files} files "
                       "(the others have no Statistics record)")
@@ -287,28 +330,33 @@ class Checked:
 
 
 def check_messages(bag: Bag, progress=None, every_s: float = 2.0) -> Checked:
-    """Read every record of a checked bag in file order, every CRC checked, and compare the
-    messages per channel with each file's Statistics record: what was verified, or BagError for
-    damage or a count that differs (scripts/bag_info.py --check). `progress(line)` is called
-    every `every_s` seconds of reading."""
+    """Read every record of a checked bag in file order, every CRC checked (the summary's by
+    open_bag), and compare the messages per channel with each file's Statistics record: what
+    was verified, or BagError for damage or a count that differs (scripts/bag_info.py --check).
+    `progress(line)` is called every `every_s` seconds of reading."""
     import time
 
-    total = chunks = with_crc = with_stats = 0
+    total = chunks = with_crc = with_stats = unchecked = 0
     last = time.monotonic()
     for f, s in zip(bag.files, bag.summaries):
         counts = dict.fromkeys(s.channels, 0)
+        loose, data_crc = 0, False
         with open(f, "rb") as fh:
-            for rec in file_records(f, fh):
+            for rec, in_chunk in file_records(f, fh):
                 if isinstance(rec, Chunk):
                     chunks += 1
                     with_crc += rec.uncompressed_crc != 0
+                elif isinstance(rec, DataEnd):
+                    data_crc = rec.data_section_crc != 0
                 elif isinstance(rec, Message):
                     counts[rec.channel_id] = counts.get(rec.channel_id, 0) + 1
+                    loose += not in_chunk
                     if progress is not None and time.monotonic() - last >= every_s:
                         last = time.monotonic()
                         progress(f"check:     {total + sum(counts.values())} messages read "
                                  f"(in {f.name}, {len(bag.files)} file{'s' if len(bag.files) > 1 else ''})")
         total += sum(counts.values())
+        unchecked += 0 if data_crc else loose
         if s.statistics is None:
             continue
         with_stats += 1
@@ -318,7 +366,7 @@ def check_messages(bag: Bag, progress=None, every_s: float = 2.0) -> Checked:
         if wrong:
             raise BagError(f, f"its messages do not match its statistics: {', '.join(wrong[:4])}"
                               f"{', ...' if len(wrong) > 4 else ''}; recover what it holds with {RECOVER}")
-    return Checked(total, chunks, with_crc, len(bag.files), with_stats)
+    return Checked(total, chunks, with_crc, len(bag.files), with_stats, unchecked)
 
 
 def has_run_record(bag: Bag) -> bool:
