@@ -58,8 +58,11 @@ class Rogue(Node):
             return
         if self.now_ns >= self.until * 1e9:
             if not self.done.done():
+                # who reads the viewers' inputs, named by node: the writers wait for each reader
+                readers = {pub.topic_name: sorted(i.node_name for i in self.get_subscriptions_info_by_topic(
+                    pub.topic_name)) for pub in (self.poses, self.edges)}
                 with open(self.out, "w") as fh:
-                    json.dump({"sent": self.sent, "reported": sorted(self.reported)}, fh)
+                    json.dump({"sent": self.sent, "reported": sorted(self.reported), "readers": readers}, fh)
                 self.done.set_result(0)
             return
         if self._round >= 5:  # five of each, then listen

@@ -104,7 +104,9 @@ def test_garbage_for_the_viewers_is_dropped_and_the_recorded_run_ends_well(tmp_p
     """A rogue node sends garbage on /world/poses and /agent_1/edges during a recorded lockstep
     run. Only the markers node, in the recorder's process, decodes those: it used to raise, and
     took the recorder down with it. Now the run exits 0, the markers go on to the end, and their
-    drops are counted in summary.json."""
+    drops are counted in summary.json. The recorder's tap is the only reader of those topics (besides
+    the rogue's own): the markers draw what it takes (nodes/recorder.with_markers), so the
+    world's and the agents' writers have no reader more to deliver to and wait for."""
     sc = load_scenario(CONFIG / "pentagon.yaml").with_overrides(method="sampled", duration=2.5)
     rogue_out = tmp_path / "rogue.json"
 
@@ -116,8 +118,10 @@ def test_garbage_for_the_viewers_is_dropped_and_the_recorded_run_ends_well(tmp_p
     out = tmp_path / "run"
     res = run_formation(sc, "lockstep", out, plots=False, record=True, side_processes=[rogue], report=lambda m: None)
     assert res.exit_code == 0, res.messages
-    sent = json.loads(rogue_out.read_text())["sent"]
+    said = json.loads(rogue_out.read_text())
+    sent = said["sent"]
     assert set(sent) == {"/world/poses:malformed", "/agent_1/edges:malformed"} and min(sent.values()) >= 2, sent
+    assert said["readers"] == {"/world/poses": ["recorder_tap"], "/agent_1/edges": ["recorder_tap"]}, said["readers"]
     markers = json.loads((out / "logs" / "stats" / "markers.json").read_text())["dropped_messages"]
     assert markers.get("malformed", 0) >= sum(sent.values()) // 2, markers  # at least those without a stamp
     assert res.summary["dropped_messages"]["malformed"] >= markers["malformed"]
