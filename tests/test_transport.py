@@ -1,7 +1,9 @@
 """A run on one machine talks UDP on 127.0.0.1 only, never Fast DDS's shared memory (in which
 one killed reader stalls the others: docs/reliability.md), its writers do not wake Fast DDS's
-event thread per sample (discovery.NACK_SUPPRESSION_NS), and they learn within a second that
-their readers hold everything (discovery.LOOPBACK_HEARTBEAT_PERIOD_NS). Checked on live processes."""
+event thread per sample (discovery.NACK_SUPPRESSION_NS), they learn within a second that
+their readers hold everything (discovery.LOOPBACK_HEARTBEAT_PERIOD_NS), and an agent waiting at
+its end for its readers to leave is woken by their leaving, not a fast poll (agent.END_POLL_S).
+Checked on live processes."""
 import re
 import subprocess
 import time
@@ -151,3 +153,69 @@ def test_a_writer_on_one_machine_learns_within_a_heartbeat_period_that_its_reade
     assert writer.returncode == 0, writer.stderr
     waits = [float(w) for w in writer.stdout.split("waits", 1)[1].split()]
     assert len(waits) == 5 and max(waits) < LOOPBACK_HEARTBEAT_PERIOD_NS / 1e9 + 0.5, waits
+
+
+# a reader of /agent_1/cmd_vel that stays after the world has gone, until the file argv[1]
+# exists; also a reader of what the world waits for from an extra process (tests/probe_node.py)
+LINGERING_READER = """
+import sys
+from pathlib import Path
+import rclpy
+from geometry_msgs.msg import PoseArray, TwistStamped
+from rosgraph_msgs.msg import Clock
+from sensor_msgs.msg import PointCloud2
+from ppc_formation_msgs_py import qos, topics
+
+rclpy.init(args=sys.argv)
+node = rclpy.create_node("lingering_reader")
+node.create_subscription(TwistStamped, topics.cmd_vel(1), lambda m: None, qos.CONTROL)
+for i in range(1, int(sys.argv[2]) + 1):
+    node.create_subscription(PointCloud2, topics.neighbors(i), lambda m: None, qos.CONTROL)
+node.create_subscription(PoseArray, topics.WORLD_POSES, lambda m: None, qos.STATE)
+node.create_subscription(Clock, topics.CLOCK, lambda m: None, qos.CLOCK)
+release = Path(sys.argv[1])
+while not release.exists():
+    rclpy.spin_once(node, timeout_sec=0.05)
+node.destroy_node()
+rclpy.try_shutdown()
+"""
+
+
+def test_an_agent_waiting_at_its_end_for_a_reader_to_leave_is_woken_by_its_leaving_not_a_fast_poll(tmp_path):
+    """agent.END_POLL_S: an agent that has answered the last step waits until its writers'
+    readers have left. It learns of that on their matched events; polling every 20 ms, 100
+    agents waiting for the world's teardown took about one of this machine's two cores from
+    it. Here a reader of agent 1's commands stays after the world has gone: while it stays,
+    agent 1's threads are woken less often than a 20 ms poll alone would wake them, and once
+    it leaves the agent ends by itself (exit 0)."""
+    from ppc_formation_ros.launcher.processes import start_process
+
+    sc = load_scenario(CONFIG / "pentagon.yaml").with_overrides(method="sampled", duration=0.3)
+    out, release = tmp_path / "run", tmp_path / "release"
+    script = tmp_path / "lingering_reader.py"
+    script.write_text(LINGERING_READER)
+
+    def reader(env, logs):
+        return start_process("lingering_reader", None, [], env, logs, script=script,
+                             extra_args=[str(release), str(sc.n)])
+
+    t, box = run_in_thread(sc=sc, mode="lockstep", out=out, plots=False, extra_processes=[reader])
+    world_log, agent_log = out / "logs" / "world.log", out / "logs" / "agent_1.log"
+    try:
+        wait_for(lambda: world_log.exists() and "]: done:" in world_log.read_text() or not t.is_alive(), 120,
+                 "the world's end")
+        agent = [p for p, cmd in run_processes(out).items() if b"__ns:=/agent_1" in cmd]
+        assert t.is_alive() and len(agent) == 1, "agent 1 ended with its command reader still there"
+        time.sleep(0.5)  # the world's teardown
+        before, t0 = _wake_ups(agent[0]), time.monotonic()
+        time.sleep(2.0)
+        after, dt = _wake_ups(agent[0]), time.monotonic() - t0
+        woke = {name: (after[name] - before.get(name, 0)) / dt for name in after}
+        assert "]: done:" not in agent_log.read_text(), "agent 1 did not wait for its command reader"
+    finally:
+        release.touch()
+        t.join(timeout=120)
+    assert box["r"].exit_code == 0, box["r"].messages
+    assert "done: answered the last step" in agent_log.read_text()
+    # here 60 a second, against 289 with the 20 ms poll (rclpy's "python" threads: the executor's, its timers')
+    assert woke["python"] < 120, f"agent 1's threads were woken so often a second while it waited: {woke}"

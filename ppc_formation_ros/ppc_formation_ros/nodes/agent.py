@@ -45,6 +45,11 @@ EDGES_WATCH_S = 0.25  # how often the agent asks whether /agent_<i>/edges has a 
 #: safety net. Polling alone (every 10 and 5 ms) cost an idle agent 2.9 % of a core: 50 agents
 #: waiting for discovery took 1.4 of this machine's 2 cores from the Discovery Server and the world.
 LINK_POLL_S = 0.25
+#: At the run's end, the agent waits for its writers' readers to leave (_end): on their matched
+#: events, and by this slow poll for the acknowledgements. Polling every 20 ms, 100 agents
+#: waiting for the world's teardown took about 1 of the 2 cores, and the world, runnable, got
+#: 0.03 of one: its 215 entities took 16-23 s to go (docs/performance.md, session 19).
+END_POLL_S = 0.25
 
 
 class AgentNode(PPCNode):
@@ -86,7 +91,7 @@ class AgentNode(PPCNode):
         self.edges_codec = raw.CloudCodec(self.frame, convert.EDGE_FIELDS, len(self.spec.neighbors))
         self.ff_codec = raw.TwistCodec(self.frame, self.spec.m)
         self.cmd_pub = None  # created once our readers know their writers (_link_up)
-        self._writer_matched = PublisherEventCallbacks(matched=self._release_held)  # edges and cmd_vel
+        self._writer_matched = PublisherEventCallbacks(matched=self._on_writer_matched)  # edges and cmd_vel
         self.edges_pub = self.create_publisher(PointCloud2, topics.EDGES, qos.STATE,
                                                event_callbacks=self._writer_matched)
         self.meas_topic = self.resolve_topic_name(topics.NEIGHBORS)
@@ -269,6 +274,13 @@ class AgentNode(PPCNode):
         before the first command (`_heard`), so a bag has every step's edges."""
         self._edges_listened = self.edges_pub.get_subscription_count() > 0
 
+    def _on_writer_matched(self, _status=None) -> None:
+        """A reader of our edges or commands came or went: a held command may go out, and at the
+        end, the last reader's leaving is what the agent waits for (_end)."""
+        self._release_held()
+        if self._ending is not None:
+            self._poll_acks()
+
     def _release_held(self, _status=None) -> None:
         """On our writers' matched events (and the slow poll, until the first command could go
         out; then it is not needed again: a restarted agent is a new process): send the command
@@ -389,13 +401,14 @@ class AgentNode(PPCNode):
         """Exit 0 once every reader has what we published: on a machine of its own an agent
         has no launcher-side world to wait for (docs/multi_host.md). The acknowledgements are
         polled, never waited for in a callback: grouped agents share one executor, and a
-        reliable writer may learn of an ack only at its next heartbeat."""
+        reliable writer may learn of an ack only at its next heartbeat. The readers' leaving
+        comes as our writers' matched events (_on_writer_matched); END_POLL_S is the safety net."""
         if self.done.done() or self._ending is not None:
             return
         self._ending = (why, time.monotonic() + END_ACK_TIMEOUT_S)
         self._poll_acks()
         if not self.done.done():
-            self.create_timer(0.02, self._poll_acks, clock=Clock(clock_type=ClockType.STEADY_TIME))
+            self.create_timer(END_POLL_S, self._poll_acks, clock=Clock(clock_type=ClockType.STEADY_TIME))
 
     def _poll_acks(self) -> None:
         if self.done.done():
