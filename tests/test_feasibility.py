@@ -147,3 +147,37 @@ def test_the_report_of_a_formation_past_a_hundred_agents_aligns_its_edge_rows():
     ends = [tuple(map(int, r.strip()[1:r.strip().index(")")].split(","))) for r in rows]
     assert any(min(e) > 100 for e in ends)  # both ends past 100
     assert len({r.index(" m/s") for r in rows}) == 1  # one column, whatever the label's width
+
+
+def test_a_bounded_table_keeps_every_edge_that_is_not_feasible_and_the_least_margins(pentagon):
+    """lines(max_edges): what the launcher prints before a run (launcher/run.REPORT_EDGES; the
+    whole report goes to DIR/feasibility.txt). Every edge that is not feasible is shown even past
+    the bound; then the feasible edges of least width/drift, in edge order; one line counts the
+    rest, with the least margin among them."""
+    import re
+
+    from ppc_formation_ros.core.generate import GeneratorOptions, generate
+    from ppc_formation_ros.core.scenario import scenario_from_text
+
+    def rows(lines):
+        return [line for line in lines if line.startswith("  (")]
+
+    text, _, _ = generate(40, 3, seed=2, opt=GeneratorOptions(duration=0.5))
+    rep = analyze(scenario_from_text(text))
+    assert len(rows(rep.lines())) == len(rep.edges) == 3 * 40 - 6 and rep.verdict == "feasible"
+    short = rep.lines(max_edges=12)
+    assert short[:3] == rep.lines()[:3] and rows(short) == [r for r in rows(rep.lines()) if r in short]
+    shown = [e for e in rep.edges if any(line.startswith(f"  ({e.edge[0]},{e.edge[1]}) ") for line in rows(short))]
+    left = [e for e in rep.edges if e not in shown]
+    assert len(shown) == 12 and max(e.ratio for e in shown) <= min(e.ratio for e in left)
+    least = float(re.search(r"width/drift >= ([0-9.e+]+)\)", short[-1])[1])
+    assert short[-1].startswith(f"  ... and {len(rep.edges) - 12} more edges, all feasible")
+    assert least == pytest.approx(min(e.ratio for e in left), rel=1e-2)
+    assert rep.lines(max_edges=len(rep.edges)) == rep.lines()
+
+    bad = analyze(pentagon.with_overrides(method="sampled", disturbance_scale=8.0))  # 1 infeasible, 3 marginal
+    flagged = [e for e in bad.edges if e.verdict != "feasible"]
+    assert len(flagged) >= 2 and any(e.verdict == "infeasible" for e in flagged)
+    one = bad.lines(max_edges=1)
+    assert len(rows(one)) == len(flagged) and all(e.verdict in " ".join(rows(one)) for e in flagged)
+    assert one[-1].startswith(f"  ... and {len(bad.edges) - len(flagged)} more edges, all feasible")

@@ -10,6 +10,7 @@ from ppc_formation_ros.core.scenario import load_scenario
 from ppc_formation_ros.core.simulate import simulate
 from ppc_formation_ros.launcher import run_formation
 from ppc_formation_ros.launcher.parameters import clock_steps
+from ppc_formation_ros.launcher.run import REPORT_EDGES
 from ros_helpers import bag_metadata
 
 pytestmark = [pytest.mark.ros, pytest.mark.slow]
@@ -36,6 +37,13 @@ def test_fifty_agents_one_process_each_equal_the_offline_oracle(fifty):
     sc, tmp, said = fifty
     assert any("Discovery Server" in m for m in said), "51 processes must not rely on LOCALHOST discovery"
     assert (tmp / "one" / "logs" / "discovery_server.log").exists()
+    # the printed feasibility table stops at REPORT_EDGES rows; DIR/feasibility.txt has all 144
+    whole = (tmp / "one" / "feasibility.txt").read_text().splitlines()
+    assert len([line for line in whole if line.startswith("  (")]) == len(sc.formation.edges) == 144
+    printed = [m for m in said if m.startswith("  (")]
+    assert len(printed) == REPORT_EDGES and all(m in whole for m in printed)
+    assert any(m.startswith(f"  ... and {144 - REPORT_EDGES} more edges") and str(tmp / "one" / "feasibility.txt") in m
+               for m in said)
     q = np.load(tmp / "one" / "trajectory.npz")["q"]
     assert q.shape == (sc.steps + 1, 50, 3)
     assert np.max(np.abs(q - simulate(sc).q)) < 1e-9

@@ -207,7 +207,11 @@ class Feasibility:
         """The verdict is feasible or marginal (check.py exits 0)."""
         return self.verdict in ("feasible", "marginal")
 
-    def lines(self) -> list[str]:
+    def lines(self, max_edges: int | None = None) -> list[str]:
+        """The report, one edge a row. With `max_edges`, a larger formation's table keeps every
+        edge that is not feasible and, up to `max_edges` rows in all, the feasible edges with the
+        least margin (smallest width/drift), in edge order; one last line says how many
+        feasible edges were left out and the least margin among them."""
         out = [f"feasibility of {self.scenario} with {self.law} at {self.rate_hz:g} Hz "
                f"(disturbance bound from {self.disturbance_source}): {self.verdict.upper()}"]
         d, lim = self.delay.steps, self.kappa_limit
@@ -239,14 +243,30 @@ class Feasibility:
         labels = [f"({e.edge[0]},{e.edge[1]})" for e in self.edges]
         w = max([8] + [len(x) + 1 for x in labels])  # (100,101) and longer at n > 100
         out.append(f"  {'edge':<{w + 2}}disturbance   {drift_head}  funnel width(inf)  width/drift  verdict")
+        shown = self._shown_edges(max_edges)
         for e, label in zip(self.edges, labels):
+            if id(e) not in shown:
+                continue
             tail = ""
             if e.infeasible_from is not None:
                 tail = f"  from t = {e.infeasible_from:.3g} s; {e.fixes()}"
             ratio = "no drift" if e.drift == 0 else f"{e.ratio:.3g}"
             out.append(f"  {label:<{w}}{e.disturbance:10.4g} m/s {e.drift * 1e3:9.4g} mm {e.width_inf * 1e3:13.4g} mm"
                        f"{ratio:>13}  {e.verdict}{tail}")
+        if left := [e for e in self.edges if id(e) not in shown]:
+            least = min(e.ratio for e in left)
+            out.append(f"  ... and {len(left)} more edges, all feasible"
+                       + (f" (width/drift >= {least:.3g})" if np.isfinite(least) else " (no drift)"))
         return out
+
+    def _shown_edges(self, max_edges: int | None) -> set[int]:
+        """ids of the edges a table of at most `max_edges` rows shows (lines): every edge that
+        is not feasible, then the feasible ones by width/drift, smallest first."""
+        if max_edges is None or len(self.edges) <= max_edges:
+            return {id(e) for e in self.edges}
+        flagged = [e for e in self.edges if e.verdict != "feasible"]
+        rest = sorted((e for e in self.edges if e.verdict == "feasible"), key=lambda e: e.ratio)
+        return {id(e) for e in flagged + rest[:max(0, max_edges - len(flagged))]}
 
 
 def edge_disturbance_bound(sc: Scenario, declared: float | None = None) -> tuple[np.ndarray, str]:

@@ -4,8 +4,9 @@
 Runs the decentralized ROS 2 system: a world simulator, a leader and one process per agent.
 Writes DIR/summary.json and DIR/trajectory.npz (the offline `sampled` layout) from the world's
 ground truth, DIR/bag/ (every topic, a rosbag2 MCAP bag; --no-record skips it), DIR/plots/,
-DIR/params.yaml, DIR/fastdds_profiles.xml (the transport), DIR/logs/ and DIR/state/ (each agent's
-Algorithm 1 funnel, for restarts).
+DIR/params.yaml, DIR/feasibility.txt (the whole feasibility report: the one printed shows at
+most 12 edges, every edge that is not feasible among them), DIR/fastdds_profiles.xml (the
+transport), DIR/logs/ and DIR/state/ (each agent's Algorithm 1 funnel, for restarts).
 --foxglove [PORT] streams every topic live to the Foxglove app.
 Exit codes: 0 success, 1 the run failed (its summary and trajectory are still written for the
 steps done), 2 bad input, 130 interrupted.

@@ -22,6 +22,7 @@ from ..core.feasibility import analyze
 from .environment import isolated_env, unique_domain
 from .hosts import Hosts, HostsUnavailable, missing_requirements
 from .processes import Proc, start_command, stop_all, tail
+from .run import REPORT_EDGES
 from .selection import split_over_hosts
 
 POLL_S = 0.05
@@ -81,7 +82,7 @@ def run_on_hosts(sc, mode: str, out: Path, hosts: int, loss_pct: float, *, plots
         report(msg)
 
     if loss_pct > 0:  # each host's launcher reports the lossless analysis; this one counts the loss
-        for line in analyze(sc, mode=mode, loss_pct=loss_pct).lines():
+        for line in analyze(sc, mode=mode, loss_pct=loss_pct).lines(max_edges=REPORT_EDGES):
             say(f"with {loss_pct:g} % loss: {line}")
     dirs = [out] + [out / "hosts" / f"h{h}" for h in range(1, hosts)]
     procs: list[Proc] = []

@@ -53,6 +53,9 @@ EXIT_POLICIES = ("fail", "stop", "restart")
 POLL_S = 0.05
 AGENTS_END_S = 35.0  # after a complete run: how long the agents may take to end by themselves
 STUCK_SHOWN = 3  # a world that timed out waiting for agents: the log tails of at most this many
+#: the feasibility report printed before a run shows at most this many edges (every edge that is
+#: not feasible always): at n = 100 the whole table was 294 rows. DIR/feasibility.txt has them all
+REPORT_EDGES = 12
 
 
 @dataclass
@@ -65,6 +68,18 @@ class RunResult:
 def agent_groups(n: int, per_process: int) -> list[list[int]]:
     """Agent ids 1..n in consecutive groups of `per_process`."""
     return [list(range(a, min(a + per_process, n + 1))) for a in range(1, n + 1, per_process)]
+
+
+def feasibility_report(sc: Scenario, mode: str, out: Path, loss_pct: float = 0.0) -> list[str]:
+    """The lines printed before a run: the feasibility report, its table cut to REPORT_EDGES
+    rows (never an edge that is not feasible). The whole report goes to DIR/feasibility.txt."""
+    report = analyze(sc, mode=mode, loss_pct=loss_pct)
+    whole, lines = report.lines(), report.lines(max_edges=REPORT_EDGES)
+    path = out / "feasibility.txt"
+    path.write_text("\n".join(whole) + "\n")
+    if len(lines) < len(whole):
+        lines[-1] += f": every edge in {path}"
+    return lines
 
 
 def run_formation(sc: Scenario, mode: str, out: Path, plots: bool = True, extra_processes=(),
@@ -166,7 +181,7 @@ def run_formation(sc: Scenario, mode: str, out: Path, plots: bool = True, extra_
         shutil.rmtree(stale, ignore_errors=True)
     world_out = out / "world.npz"
     world_out.unlink(missing_ok=True)
-    for line in [*analyze(sc, mode=mode).lines(), *([scheduling_note] if scheduling_note else [])]:
+    for line in [*feasibility_report(sc, mode, out), *([scheduling_note] if scheduling_note else [])]:
         say(line)
     restarts = np.zeros(sc.n, dtype=int)
     interrupted = False
