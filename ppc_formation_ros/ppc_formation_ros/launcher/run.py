@@ -70,10 +70,10 @@ def agent_groups(n: int, per_process: int) -> list[list[int]]:
     return [list(range(a, min(a + per_process, n + 1))) for a in range(1, n + 1, per_process)]
 
 
-def feasibility_report(sc: Scenario, mode: str, out: Path, loss_pct: float = 0.0) -> list[str]:
+def feasibility_report(sc: Scenario, mode: str, out: Path) -> list[str]:
     """The lines printed before a run: the feasibility report, its table cut to REPORT_EDGES
     rows (never an edge that is not feasible). The whole report goes to DIR/feasibility.txt."""
-    report = analyze(sc, mode=mode, loss_pct=loss_pct)
+    report = analyze(sc, mode=mode)
     whole, lines = report.lines(), report.lines(max_edges=REPORT_EDGES)
     path = out / "feasibility.txt"
     path.write_text("\n".join(whole) + "\n")
