@@ -41,9 +41,13 @@ def test_every_process_of_a_run_uses_loopback_udp_and_no_shared_memory(tmp_path,
     assert (discovery == "server") == any("Discovery Server on 127.0.0.1" in m for m in box["r"].messages)
     assert len(pids) >= 6, pids  # the world and five agents
     assert len(loop) == 2, processes
-    for p in loop:  # discovery.NACK_SUPPRESSION_NS: Fast DDS's event thread is not woken per sample
+    # discovery.NACK_SUPPRESSION_NS: Fast DDS's event thread is not woken per sample. Per sample,
+    # it woke 2.9-3.5 times as often as the executor's thread; with the suppression, 0.15-0.25
+    # times (its wake-ups are about constant, the executor's follow the step rate: a bound of a
+    # quarter failed once, at 0.252, in a fresh clone's suite on a loaded machine)
+    for p in loop:
         woke = {name: after[p][name] - before[p][name] for name in ("dds.ev.0", "python")}
-        assert woke["python"] > 100 and woke["dds.ev.0"] < 0.25 * woke["python"], (processes[p], woke)
+        assert woke["python"] > 100 and woke["dds.ev.0"] < woke["python"], (processes[p], woke)
     assert not [p for p, m in maps.items() if "/dev/shm/fastrtps_" in m], "a process mapped Fast DDS shared memory"
     bound = set()
     for line in sockets.splitlines():
