@@ -9,8 +9,8 @@ from pathlib import Path
 
 import yaml
 
-from .validate import (DATA_CRC_FAILED, READ_ERRORS, Bag, BagError, check_file, check_magic, damaged, file_messages,
-                       file_records, locate, mcap_reader, summary_crc_holds)
+from .validate import (DATA_CRC_FAILED, READ_ERRORS, Bag, BagError, check_file, damaged, file_messages, file_records,
+                       locate, mcap_reader)
 from .writer import RUN_METADATA, write_metadata
 
 
@@ -95,15 +95,11 @@ class Recovered:
 
 
 def _summary_of(src) -> object | None:
-    """The summary of a complete .mcap whose summary CRC holds, else None: it names every
-    channel, also those whose records were in a chunk that recovery leaves out."""
+    """The summary of a complete .mcap whose summary CRC holds (check_file), else None: it
+    names every channel, also those whose records were in a chunk that recovery leaves out."""
     try:
-        if not check_magic(src):
-            return None
-        with open(src, "rb") as fh:
-            summary = mcap_reader(fh).get_summary()
-            return summary if summary_crc_holds(fh) is not False else None
-    except (*READ_ERRORS, BagError):
+        return check_file(Path(src))
+    except BagError:
         return None
 
 
