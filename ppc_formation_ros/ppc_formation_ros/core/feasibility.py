@@ -244,29 +244,29 @@ class Feasibility:
         w = max([8] + [len(x) + 1 for x in labels])  # (100,101) and longer at n > 100
         out.append(f"  {'edge':<{w + 2}}disturbance   {drift_head}  funnel width(inf)  width/drift  verdict")
         shown = self._shown_edges(max_edges)
-        for e, label in zip(self.edges, labels):
-            if id(e) not in shown:
-                continue
+        for k in sorted(shown):
+            e, label = self.edges[k], labels[k]
             tail = ""
             if e.infeasible_from is not None:
                 tail = f"  from t = {e.infeasible_from:.3g} s; {e.fixes()}"
             ratio = "no drift" if e.drift == 0 else f"{e.ratio:.3g}"
             out.append(f"  {label:<{w}}{e.disturbance:10.4g} m/s {e.drift * 1e3:9.4g} mm {e.width_inf * 1e3:13.4g} mm"
                        f"{ratio:>13}  {e.verdict}{tail}")
-        if left := [e for e in self.edges if id(e) not in shown]:
+        if left := [e for k, e in enumerate(self.edges) if k not in shown]:
             least = min(e.ratio for e in left)
             out.append(f"  ... and {len(left)} more edges, all feasible"
                        + (f" (width/drift >= {least:.3g})" if np.isfinite(least) else " (no drift)"))
         return out
 
     def _shown_edges(self, max_edges: int | None) -> set[int]:
-        """ids of the edges a table of at most `max_edges` rows shows (lines): every edge that
-        is not feasible, then the feasible ones by width/drift, smallest first."""
+        """Indexes of the edges a table of at most `max_edges` rows shows (lines): every edge
+        that is not feasible, then the feasible ones by width/drift, smallest first."""
+        every = range(len(self.edges))
         if max_edges is None or len(self.edges) <= max_edges:
-            return {id(e) for e in self.edges}
-        flagged = [e for e in self.edges if e.verdict != "feasible"]
-        rest = sorted((e for e in self.edges if e.verdict == "feasible"), key=lambda e: e.ratio)
-        return {id(e) for e in flagged + rest[:max(0, max_edges - len(flagged))]}
+            return set(every)
+        flagged = [k for k in every if self.edges[k].verdict != "feasible"]
+        rest = sorted((k for k in every if self.edges[k].verdict == "feasible"), key=lambda k: self.edges[k].ratio)
+        return set(flagged + rest[:max(0, max_edges - len(flagged))])
 
 
 def edge_disturbance_bound(sc: Scenario, declared: float | None = None) -> tuple[np.ndarray, str]:
