@@ -87,3 +87,52 @@ def test_a_realtime_delay_longer_than_a_period_still_delivers_and_records_the_la
     # a real-time tick missed on this shared 2-core machine is lost time too
     assert res.summary["real_time_factor"] > 0.5
     assert took < 25, took
+
+
+def test_a_last_step_answered_after_the_clocks_end_is_reported_as_answered(tmp_path, capfd):
+    """The race of the test above (a CI run lost it once): the agent's clock check may see the
+    run's end before the delayed last measurement comes. The agent then already waits for its
+    readers; once it answers the last step, its closing line says so, not that it missed it."""
+    import rclpy
+    from rclpy.context import Context
+    from rclpy.executors import SingleThreadedExecutor
+    from rclpy.parameter import Parameter
+    from sensor_msgs.msg import PointCloud2
+
+    from ppc_formation_msgs_py import qos, topics
+    from ppc_formation_ros.launcher.environment import isolated_process_env
+    from ppc_formation_ros.launcher.parameters import agent_parameters
+    from ppc_formation_ros.nodes.agent import AgentNode
+
+    sc = load_scenario(CONFIG / "pentagon.yaml")
+    params = agent_parameters(sc, 1, sc.law, sc.dt, wait_for_feedforward=True)
+    with isolated_process_env():
+        ctx = Context()
+        try:
+            rclpy.init(context=ctx)
+            agent = AgentNode(context=ctx, namespace="/agent_1",
+                              parameter_overrides=[Parameter(k, value=v) for k, v in params.items()])
+            reader = rclpy.create_node("edges_reader", namespace="/agent_1", context=ctx)
+            reader.create_subscription(PointCloud2, topics.EDGES, lambda _m: None, qos.STATE)
+            executor = SingleThreadedExecutor(context=ctx)
+            executor.add_node(agent)
+            executor.add_node(reader)
+            deadline = time.monotonic() + 10.0
+            while agent.edges_pub.get_subscription_count() == 0 and time.monotonic() < deadline:
+                executor.spin_once(timeout_sec=0.05)
+            assert agent.edges_pub.get_subscription_count() == 1
+            agent._end("the run's clock reached its end")  # the clock check came first
+            assert not agent.done.done()  # it waits for its reader
+            agent._answered_last_step(sc.steps * sc.dt - sc.dt)  # then the delayed last measurement
+            executor.remove_node(reader)
+            reader.destroy_node()
+            deadline = time.monotonic() + 10.0
+            while not agent.done.done() and time.monotonic() < deadline:
+                executor.spin_once(timeout_sec=0.05)
+            assert agent.done.done() and agent.done.result() == 0
+            executor.shutdown()
+            agent.destroy_node()
+        finally:
+            ctx.try_shutdown()
+    err = capfd.readouterr().err
+    assert "done: answered the last step" in err and "after its clock had reached the run's end" in err, err

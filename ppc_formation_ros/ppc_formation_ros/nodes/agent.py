@@ -390,7 +390,16 @@ class AgentNode(PPCNode):
             self._report(convert.ns_to_stamp(ns), t, view)
             self._outside = outside
         if ns == self.final_ns:
-            self._end(f"answered the last step (t = {t:g} s)")
+            self._answered_last_step(t)
+
+    def _answered_last_step(self, t: float) -> None:
+        """A delayed last measurement may come after the clock's end (_check_end): the agent is
+        then already waiting for its readers, and its log says what happened."""
+        why = f"answered the last step (t = {t:g} s)"
+        if self._ending is None:
+            self._end(why)
+        elif not self.done.done():
+            self._ending = (f"{why}, after its clock had reached the run's end", self._ending[1])
 
     # ---------------------------------------------------------------------- the run's end
     def _check_end(self) -> None:
