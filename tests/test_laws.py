@@ -81,6 +81,31 @@ def test_per_agent_form_stacked_equals_the_stacked_form(seed, m, law, t):
     np.testing.assert_allclose(stacked, literal, atol=1e-12 * max(1.0, np.abs(literal).max()))
 
 
+@settings(max_examples=20, deadline=None)
+@given(seed=st.integers(0, 10_000), n=st.sampled_from([4, 9, 40, 60]), m=st.sampled_from([2, 3]),
+       law=st.sampled_from(["ppc", "robust_conventional"]))
+def test_the_offline_loops_velocity_is_the_commands_and_dense_or_sparse_edge_sums_are_r_transposed(seed, n, m, law):
+    """`velocity` (what the offline loop calls) is `command` without its edge view, and the edge
+    sum operator, dense up to DENSE_EDGE_SUM_MAX entries and sparse past it (both sizes drawn
+    here), applies R(q)^T as the literal rigidity matrix does."""
+    sc = random_scenario(n, m, seed, law)
+    c = FormationController(sc, law, 1e-3)
+    rng = np.random.default_rng(seed)
+    q, d_hat = sc.q0 + 0.01 * rng.standard_normal(sc.q0.shape), rng.uniform(0.0, 1.0, sc.q0.shape)
+    u, view, s = c.command(0.01, q, d_hat)
+    u2, s2 = c.velocity(0.01, q, d_hat)
+    np.testing.assert_array_equal(u, u2)
+    assert (s is None and s2 is None) or np.array_equal(s, s2)
+    assert view.e.shape == (len(sc.formation.edges),)
+    op = laws.edge_sum_operator(sc.formation.edge_index, n)
+    assert isinstance(op, np.ndarray) == (n * len(sc.formation.edges) <= laws.DENSE_EDGE_SUM_MAX)
+    v = rng.standard_normal(len(sc.formation.edges))
+    i, j = sc.formation.edge_index
+    literal = (rigidity_matrix(q, sc.formation.edges).T @ v).reshape(n, m)
+    np.testing.assert_allclose(laws.agent_edge_sum(v, q[i] - q[j], sc.formation.edge_index, n, op), literal,
+                               rtol=0, atol=1e-12 * max(1.0, np.abs(literal).max()))
+
+
 @pytest.mark.parametrize("name,law", [("pentagon", "ppc"), ("pentagon", "ppc_exact"), ("tetrahedron", "ppc"),
                                       ("maneuver", "ppc"), ("pentagon", "conventional"),
                                       ("pentagon", "robust_conventional")])

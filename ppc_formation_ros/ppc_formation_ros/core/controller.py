@@ -214,18 +214,26 @@ class FormationController:
         """World-frame commands (n, m) without the leader term, and the edge view.
 
         For robust_conventional, also returns s = R^T eta (n, m) for the D_hat update."""
+        u, s, sq, rho = self._velocity(t, q, d_hat)
+        return u, edge_view(t, np.sqrt(sq), self.funnel, rho), s
+
+    def velocity(self, t, q, d_hat=None):
+        """`command`'s (u, s) without the edge view, which the offline loop does not need (it
+        was a sixth of a step): its Trajectory takes the errors and bounds from q afterwards."""
+        return self._velocity(t, q, d_hat)[:2]
+
+    def _velocity(self, t, q, d_hat):
         i, j = self.edge_index
         qtilde = q[i] - q[j]
         sq = np.einsum("ek,ek->e", qtilde, qtilde)
         eta = sq - self.d * self.d
         rho = self.rho(t)
-        g = laws.edge_gain(self.law, eta, t, self.funnel, qtilde_sq=sq, k=self.k, dt=self.dt,
-                           cap_weight=self.cap_weight, rho=rho)
-        view = edge_view(t, np.sqrt(sq), self.funnel, rho)
         if self.law == "robust_conventional":
             s = laws.agent_edge_sum(eta, qtilde, self.edge_index, q.shape[0], self.edge_sum)
-            return laws.robust_command(s, d_hat, self.scenario.robust), view, s
-        return laws.stacked_command(qtilde, self.edge_index, q.shape[0], self.k, g, self.edge_sum), view, None
+            return laws.robust_command(s, d_hat, self.scenario.robust), s, sq, rho
+        g = laws.edge_gain(self.law, eta, t, self.funnel, qtilde_sq=sq, k=self.k, dt=self.dt,
+                           cap_weight=self.cap_weight, rho=rho)
+        return laws.stacked_command(qtilde, self.edge_index, q.shape[0], self.k, g, self.edge_sum), None, sq, rho
 
 
 def _rho_function(f: fn.Funnel):

@@ -221,10 +221,17 @@ def stacked_command(qtilde, edge_index, n, k, g, operator=None):
     return -agent_edge_sum(np.asarray(k) * g, qtilde, edge_index, n, operator)
 
 
+#: up to this many entries (n l), edge_sum_operator is a dense array: applying a sparse matrix
+#: costs about 4 us whatever its size, a dense one 1.4 us at the pentagon's 5 x 7 and as much as
+#: the sparse one near 4 000 entries (docs/performance.md "Offline sampled method at scale")
+DENSE_EDGE_SUM_MAX = 2000
+
+
 def edge_sum_operator(edge_index, n):
-    """The sparse (n x l) signed incidence S with S[i, e] = +1 and S[j, e] = -1 for e = (i, j), so
-    that S @ (v q~) sums v_e q~_ij over each agent's edges (q~_ji = -q~_ij at j). Build it once
-    per formation: applying it costs O(l), like R(q)^T, without forming R(q)."""
+    """The (n x l) signed incidence S with S[i, e] = +1 and S[j, e] = -1 for e = (i, j), so that
+    S @ (v q~) sums v_e q~_ij over each agent's edges (q~_ji = -q~_ij at j). Build it once per
+    formation: sparse, applying it costs O(l), like R(q)^T, without forming R(q); dense up to
+    DENSE_EDGE_SUM_MAX entries, where numpy's product is faster than scipy's call."""
     from scipy.sparse import csr_matrix
 
     i, j = edge_index
@@ -232,7 +239,8 @@ def edge_sum_operator(edge_index, n):
     rows = np.concatenate([i, j])
     cols = np.concatenate([np.arange(l), np.arange(l)])
     vals = np.concatenate([np.ones(l), -np.ones(l)])
-    return csr_matrix((vals, (rows, cols)), shape=(n, l))
+    op = csr_matrix((vals, (rows, cols)), shape=(n, l))
+    return op.toarray() if n * l <= DENSE_EDGE_SUM_MAX else op
 
 
 def agent_edge_sum(values_e, qtilde, edge_index, n, operator=None):

@@ -164,14 +164,17 @@ def _sampled(sc: Scenario) -> Trajectory:
     d_hat = np.zeros((sc.n, sc.m))
     delta = PeriodIntegrals(dist, t)
     t_start = time.perf_counter()
+    robust, lead = sc.law == "robust_conventional", sc.leader is not None
     for k in range(n_steps):
-        u, view, s = ctrl.command(t[k], q[k], d_hat)
-        if sc.law == "robust_conventional":
+        u, s = ctrl.velocity(t[k], q[k], d_hat)
+        if robust:
             d_hat = laws.robust_dhat_step(s, d_hat, sc.robust, t[k + 1] - t[k])
-        u = u + leader_term(sc, t[k])
-        if not np.all(np.isfinite(u)):
+        if lead:
+            u = u + leader_term(sc, t[k])
+        if not np.isfinite(u).all():  # the edge view only for the message
+            margin = np.nanmin(ctrl.command(t[k], q[k], d_hat)[1].margin)
             raise FunnelExit(f"the {sc.law} law gave a non-finite command at t = {t[k]:.6g} s: the run "
-                             f"diverged (min funnel margin {np.nanmin(view.margin):.3g})")
+                             f"diverged (min funnel margin {margin:.3g})")
         q[k + 1] = plant_step(q[k], t[k], t[k + 1], u, dist, delta[k])
     wall = time.perf_counter() - t_start
     return make_trajectory(sc, t, q, _meta(sc, n_steps, wall))
