@@ -33,8 +33,9 @@ def test_every_profile_a_run_writes_is_well_formed_with_every_nanosec_below_a_se
     from ppc_formation_ros.launcher import discovery
 
     assert discovery._duration_xml(1_500_000_000) == "<sec>1</sec><nanosec>500000000</nanosec>"
-    profiles = [discovery.PROFILES_XML, discovery.LOOPBACK_PROFILES_XML,
-                discovery.SERVER_CLIENT_PROFILES_XML, discovery.server_profiles_xml(40_000)]
+    profiles = [discovery.PROFILES_XML, discovery.server_profiles_xml(40_000)]
+    profiles += [f(n) for f in (discovery.loopback_profiles_xml, discovery.server_client_profiles_xml)
+                 for n in (0, 5, 23, 99, 100, 250)]  # every heartbeat period, 100 ms to 1 s
     for text in profiles:
         root = ET.fromstring(text.encode())
         for e in root.iter():  # the profiles' own namespace taken off, to find them by name
@@ -44,3 +45,17 @@ def test_every_profile_a_run_writes_is_well_formed_with_every_nanosec_below_a_se
         for d in durations:
             assert 0 <= int(d.find("nanosec").text) < 1_000_000_000, (d.tag, d.find("nanosec").text)
             assert int(d.find("sec").text) >= 0, d.tag
+
+
+def test_a_runs_heartbeat_period_grows_with_its_agents_from_100_ms_to_1_s():
+    """discovery.loopback_heartbeat_ns: short for few agents (the wait for acknowledgements at
+    a run's end lasts until the next heartbeat), long where the heartbeats of many agents' writers
+    would cost steps (the measured trade-off is in its comment)."""
+    from ppc_formation_ros.launcher import discovery
+
+    periods = [discovery.loopback_heartbeat_ns(n) for n in (0, 5, 10, 20, 50, 100, 101, 400)]
+    assert periods == sorted(periods) and periods[0] == discovery.LOOPBACK_HEARTBEAT_MIN_NS
+    assert periods[1] == periods[0] and periods[-1] == periods[-3] == discovery.LOOPBACK_HEARTBEAT_PERIOD_NS
+    assert periods[1] < periods[3] < periods[4] < periods[5]
+    assert f"<heartbeatPeriod>{discovery._duration_xml(periods[4])}</heartbeatPeriod>" in \
+        discovery.loopback_profiles_xml(50) and periods[4] != periods[0]

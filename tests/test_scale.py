@@ -119,7 +119,7 @@ def test_a_process_finds_its_discovery_port_past_a_hundred_taken_ones(tmp_path, 
 
     taken = 101
     with unique_domain() as domain:
-        env = discovery.loopback_env(isolated_env(domain), tmp_path / "profiles.xml", server=True)
+        env = discovery.loopback_env(isolated_env(domain), tmp_path / "profiles.xml", agents=taken - 1, server=True)
         if profile != "the run's":
             xml = tmp_path / "profiles.xml"
             xml.write_text(xml.read_text().replace(f"<mutation_tries>{discovery.MUTATION_TRIES}</mutation_tries>", ""))

@@ -71,7 +71,7 @@ def _run_node_script(tmp_path, *args, timeout: float) -> subprocess.CompletedPro
     from ppc_formation_ros.launcher.environment import isolated_env, unique_domain
 
     with unique_domain() as domain:
-        env = loopback_env(isolated_env(domain), tmp_path / "profiles.xml")
+        env = loopback_env(isolated_env(domain), tmp_path / "profiles.xml", agents=0)
         return subprocess.run([sys.executable, *map(str, args)], env=env, capture_output=True, text=True,
                               timeout=timeout)
 

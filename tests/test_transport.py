@@ -1,7 +1,7 @@
 """A run on one machine talks UDP on 127.0.0.1 only, never Fast DDS's shared memory (in which
 one killed reader stalls the others: docs/reliability.md), its writers do not wake Fast DDS's
 event thread per sample (discovery.NACK_SUPPRESSION_NS), they learn within a second that
-their readers hold everything (discovery.LOOPBACK_HEARTBEAT_PERIOD_NS), and an agent waiting at
+their readers hold everything (discovery.loopback_heartbeat_ns), and an agent waiting at
 its end for its readers to leave is woken by their leaving, not a fast poll (agent.END_POLL_S).
 Checked on live processes."""
 import re
@@ -135,18 +135,19 @@ rclpy.try_shutdown()
 
 
 def test_a_writer_on_one_machine_learns_within_a_heartbeat_period_that_its_reader_has_everything(tmp_path):
-    """discovery.LOOPBACK_HEARTBEAT_PERIOD_NS: every wait for acknowledgements at a run's end
-    lasts until the writer's next periodic heartbeat. Fast DDS's default period is 3 s, where
-    five waits all under 1.5 s would have a chance of 1 in 32."""
+    """discovery.loopback_heartbeat_ns: every wait for acknowledgements at a run's end lasts
+    until the writer's next periodic heartbeat (our Fast DDS, 2.14.5, sends none when asked to
+    wait). A run of few agents has the shortest period, 100 ms; with the 1 s of session 16
+    these waits were 0.67-0.69 s, with Fast DDS's default 3 s 2.69 s."""
     import sys
 
-    from ppc_formation_ros.launcher.discovery import LOOPBACK_HEARTBEAT_PERIOD_NS, loopback_env
+    from ppc_formation_ros.launcher.discovery import loopback_env, loopback_heartbeat_ns
     from ppc_formation_ros.launcher.environment import isolated_env, unique_domain
 
     script = tmp_path / "ack_probe.py"
     script.write_text(ACK_PROBE)
     with unique_domain() as domain:
-        env = loopback_env(isolated_env(domain), tmp_path / "profiles.xml")
+        env = loopback_env(isolated_env(domain), tmp_path / "profiles.xml", agents=0)
         reader = subprocess.Popen([sys.executable, str(script), "reader"], env=env)
         try:
             writer = subprocess.run([sys.executable, str(script), "writer"], env=env, capture_output=True, text=True,
@@ -156,7 +157,7 @@ def test_a_writer_on_one_machine_learns_within_a_heartbeat_period_that_its_reade
             reader.kill()
     assert writer.returncode == 0, writer.stderr
     waits = [float(w) for w in writer.stdout.split("waits", 1)[1].split()]
-    assert len(waits) == 5 and max(waits) < LOOPBACK_HEARTBEAT_PERIOD_NS / 1e9 + 0.5, waits
+    assert len(waits) == 5 and max(waits) < loopback_heartbeat_ns(0) / 1e9 + 0.25, waits
 
 
 # a reader of /agent_1/cmd_vel that stays after the world has gone, until the file argv[1]

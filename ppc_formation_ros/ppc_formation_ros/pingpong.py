@@ -40,7 +40,7 @@ def round_trips(n: int = 2000) -> dict:
     with unique_domain() as domain, tempfile.TemporaryDirectory(prefix="ppc_pingpong_") as tmp:
         # the transports of a run on this machine (UDP on 127.0.0.1), so that the ratio of a
         # lockstep step to this round trip compares like with like
-        env = loopback_env(isolated_env(domain), Path(tmp) / "fastdds_profiles.xml")
+        env = loopback_env(isolated_env(domain), Path(tmp) / "fastdds_profiles.xml", agents=0)
         pong = subprocess.Popen([sys.executable, "-m", "ppc_formation_ros.pingpong", "pong"], env=env,
                                 stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
         import os

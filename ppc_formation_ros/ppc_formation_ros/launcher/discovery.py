@@ -115,24 +115,40 @@ _LOOPBACK_TRANSPORT = f"""    <transport_descriptors>
 #: 8 879). What it costs: a NACK that comes within 50 ms of the sample's send is ignored, and the
 #: sample is resent after the next heartbeat instead. On one machine a sample is lost only to a
 #: full socket buffer, and a reader asks for it again only when a heartbeat comes (every
-#: LOOPBACK_HEARTBEAT_PERIOD_NS). A run over a network (PROFILES_XML) keeps Fast DDS's 0: there,
+#: loopback_heartbeat_ns). A run over a network (PROFILES_XML) keeps Fast DDS's 0: there,
 #: repairs within its 5 ms heartbeat matter more (docs/performance.md "Session 14").
 NACK_SUPPRESSION_NS = 50_000_000
 #: How often a reliable writer of a run on one machine sends its readers a heartbeat while they
-#: have not acknowledged everything (Fast DDS's default is 3 s). Only a heartbeat's answer tells
-#: a writer what its readers hold, and piggybacked heartbeats come only every few MiB sent (the
-#: 4 MiB socket buffers). So every wait for acknowledgements at a run's end (the world's before
-#: it exits, the agents', a stopped node's) waited for the next periodic one: up to 3 s each, in
-#: a chain. With 1 s, a 3 s lockstep pentagon's whole run took 6.4-6.9 s recorded instead of
-#: 8.3-8.5 (three alternating pairs), and n = 50 with 10 agents per process 7.2-7.5 s instead of
-#: 9.4-9.6 (four pairs), at the same steps/s; a loss on one machine is repaired within 1 s too.
-#: At 200 ms the ends were as short, but n = 50 stepped about 9 % slower (five pairs).
+#: have not acknowledged everything (Fast DDS's default is 3 s): at most this (1 s), for the
+#: largest runs. Only a heartbeat's answer tells a writer what its readers hold, and
+#: piggybacked heartbeats come only every few MiB sent (the 4 MiB socket buffers). The Fast DDS
+#: of our wheels (2.14.5) sends none when asked to wait for acknowledgements (2.14.6 does:
+#: eProsima/Fast-DDS#6098), so every such wait at a run's end (the world's before it exits, a
+#: stopped node's) lasts until the next periodic one. Session 16 took 3 s to 1 s: a 3 s lockstep
+#: pentagon's whole run took 6.4-6.9 s recorded instead of 8.3-8.5, n = 50 with 10 agents per
+#: process 7.2-7.5 s instead of 9.4-9.6, at the same steps/s.
 LOOPBACK_HEARTBEAT_PERIOD_NS = 1_000_000_000
+#: ... and at least this (100 ms), for a run of few agents; in between, this much per agent
+#: (loopback_heartbeat_ns). Each period costs every writer with unacknowledged samples (about
+#: two per agent: its measurements, its commands; three recorded) a heartbeat to each reader
+#: and the readers' answers. At n = 50 (3D, lockstep), 100 ms against 1 s stepped 100 / 80 / 92 /
+#: 100 against 101 / 105 / 109 / 97 steps/s with one process per agent (alternating), and 185 /
+#: 199 against 203 / 208 with 10 agents per process; at the pentagon's 5 the whole 0.2 s run took
+#: 2.5-2.7 s instead of 3.3-3.6 (three alternating pairs; docs/performance.md, session 20).
+LOOPBACK_HEARTBEAT_MIN_NS = 100_000_000
+LOOPBACK_HEARTBEAT_PER_AGENT_NS = 10_000_000
 
 
-def _loopback_profiles(name: str, builtin: str, rtps: str = "") -> str:
+def loopback_heartbeat_ns(agents: int) -> int:
+    """The heartbeat period of a run of `agents` agents on this machine."""
+    return min(LOOPBACK_HEARTBEAT_PERIOD_NS,
+               max(LOOPBACK_HEARTBEAT_MIN_NS, LOOPBACK_HEARTBEAT_PER_AGENT_NS * int(agents)))
+
+
+def _loopback_profiles(name: str, builtin: str, rtps: str = "",
+                       heartbeat_ns: int = LOOPBACK_HEARTBEAT_PERIOD_NS) -> str:
     """A profiles file whose default participant (`name`) is on the loopback transport alone;
-    `builtin` goes inside its <builtin>, `rtps` before it."""
+    `builtin` goes inside its <builtin>, `rtps` before it; its writers' heartbeat period."""
     return f"""<?xml version="1.0" encoding="UTF-8" ?>
 <dds xmlns="http://www.eprosima.com/XMLSchemas/fastRTPS_Profiles">
   <profiles>
@@ -147,7 +163,7 @@ def _loopback_profiles(name: str, builtin: str, rtps: str = "") -> str:
     </participant>
     <data_writer profile_name="ppc_formation_loopback_writer" is_default_profile="true">
       <times>
-        <heartbeatPeriod>{_duration_xml(LOOPBACK_HEARTBEAT_PERIOD_NS)}</heartbeatPeriod>
+        <heartbeatPeriod>{_duration_xml(heartbeat_ns)}</heartbeatPeriod>
         <nackSupressionDuration>{_duration_xml(NACK_SUPPRESSION_NS)}</nackSupressionDuration>
       </times>
     </data_writer>
@@ -157,15 +173,24 @@ def _loopback_profiles(name: str, builtin: str, rtps: str = "") -> str:
 
 
 _NO_MULTICAST = "          <avoid_builtin_multicast>true</avoid_builtin_multicast>\n"
-LOOPBACK_PROFILES_XML = _loopback_profiles("ppc_formation_loopback", _NO_MULTICAST + """\
+_LOCALHOST_PEERS = """\
           <initialPeersList>
             <locator><udpv4><address>127.0.0.1</address></udpv4></locator>
           </initialPeersList>
-""")
-#: A run past LOCALHOST_MAX_PROCESSES, with a Discovery Server of its own: the same loopback UDP
-#: transport and no initial peers; ROS_DISCOVERY_SERVER makes each participant (SIMPLE in the
-#: profile) a client of the server, which Fast DDS does for a SIMPLE participant itself.
-SERVER_CLIENT_PROFILES_XML = _loopback_profiles("ppc_formation_loopback", _NO_MULTICAST)
+"""
+
+
+def loopback_profiles_xml(agents: int) -> str:
+    """The profiles of a run of `agents` agents with LOCALHOST's unicast discovery."""
+    return _loopback_profiles("ppc_formation_loopback", _NO_MULTICAST + _LOCALHOST_PEERS,
+                              heartbeat_ns=loopback_heartbeat_ns(agents))
+
+
+def server_client_profiles_xml(agents: int) -> str:
+    """A run past LOCALHOST_MAX_PROCESSES, with a Discovery Server of its own: the same loopback
+    UDP transport and no initial peers; ROS_DISCOVERY_SERVER makes each participant (SIMPLE in
+    the profile) a client of the server, which Fast DDS does for a SIMPLE participant itself."""
+    return _loopback_profiles("ppc_formation_loopback", _NO_MULTICAST, heartbeat_ns=loopback_heartbeat_ns(agents))
 
 
 #: The GUID prefix of server id 0, the one a client expects at the first (here the only)
@@ -185,13 +210,13 @@ def server_profiles_xml(port: int) -> str:
 """, rtps=f"        <prefix>{SERVER_GUID_PREFIX}</prefix>\n")
 
 
-def loopback_env(env: dict, profiles: Path, server: bool = False) -> dict:
-    """The environment of a run on this machine alone: UDP on 127.0.0.1 only, with LOCALHOST's
-    unicast discovery (LOOPBACK_PROFILES_XML) or, with `server`, for the clients of a Discovery
-    Server of the run's own (SERVER_CLIENT_PROFILES_XML; the server's address is added by
-    DiscoveryServer.client_env). Written to `profiles`."""
+def loopback_env(env: dict, profiles: Path, *, agents: int, server: bool = False) -> dict:
+    """The environment of a run of `agents` agents on this machine alone: UDP on
+    127.0.0.1 only, with LOCALHOST's unicast discovery (loopback_profiles_xml) or, with `server`,
+    for the clients of a Discovery Server of the run's own (server_client_profiles_xml; the
+    server's address is added by DiscoveryServer.client_env). Written to `profiles`."""
     profiles.parent.mkdir(parents=True, exist_ok=True)
-    profiles.write_text(SERVER_CLIENT_PROFILES_XML if server else LOOPBACK_PROFILES_XML)
+    profiles.write_text(server_client_profiles_xml(agents) if server else loopback_profiles_xml(agents))
     return dict(env, FASTRTPS_DEFAULT_PROFILES_FILE=str(profiles), ROS_AUTOMATIC_DISCOVERY_RANGE="SUBNET")
 
 

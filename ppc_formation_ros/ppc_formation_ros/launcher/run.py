@@ -191,7 +191,7 @@ def run_formation(sc: Scenario, mode: str, out: Path, plots: bool = True, extra_
         if how in ("subnet", "external server"):
             env = discovery.network_env(env, out / "fastdds_profiles.xml", server=discovery_server)
         elif how in ("localhost", "server"):
-            env = discovery.loopback_env(env, out / "fastdds_profiles.xml", server=how == "server")
+            env = discovery.loopback_env(env, out / "fastdds_profiles.xml", agents=sc.n, server=how == "server")
         server = None
         bag_dir = out / "bag"
         if record and bag_dir.exists():

@@ -62,7 +62,7 @@ REJOIN_CHECK_S = 0.25  # lockstep: a step waited for this long is checked for a 
 LOSS_POLICIES = ("wait", "zero")
 DELIVERY_POLL_S = 0.0005  # real time with a modelled delay: how often held messages are checked
 #: s the final wait for acknowledgements gives, in all, the measurements of agents whose process
-#: died: two heartbeat periods on one machine (launcher/discovery.LOOPBACK_HEARTBEAT_PERIOD_NS)
+#: died: two of the longest heartbeat periods on one machine (launcher/discovery.loopback_heartbeat_ns)
 SILENT_ACK_WAIT_S = 2.0
 
 
