@@ -53,6 +53,11 @@ from .params import declare, reject_changes
 from .spin import run_node, run_nodes
 from .tap import Tap
 
+#: s without messages, once the end is seen and every final stamp delivered, before the recorder
+#: stops: the run's own topics are waited for by `final_stamps`, so this only lets in what trails
+#: them (the world's last log line came 2 ms after its last /world/poses). It was 0.5 s until
+#: session 20, half of every recorded run's end.
+QUIET_PERIOD_S = 0.1
 #: how many subscriptions one drain may visit per `drain_period`: an empty take costs a few
 #: microseconds, so with hundreds of topics the drains are spaced out (each costs as much)
 SUBS_PER_DRAIN_PERIOD = 25
@@ -70,7 +75,7 @@ class RecorderNode(Node):
         self.end_ns = declare(self, "end_stamp_ns", -1, "stop after a message on end_topic with this header "
                               "stamp (-1: never)")
         self.end_topic = declare(self, "end_topic", topics.WORLD_POSES, "the topic whose stamp ends the recording")
-        self.quiet = declare(self, "quiet_period", 0.5, "s without messages before stopping at the end")
+        self.quiet = declare(self, "quiet_period", QUIET_PERIOD_S, "s without messages before stopping at the end")
         finals = declare(self, "final_stamps", [""], "TOPIC=NS: also wait, before stopping, until each of these "
                          "topics delivered its message stamped NS (a run's last step): repairs of samples lost "
                          "on the way arrive only with the writer's next heartbeat")
