@@ -1,7 +1,9 @@
 """A node whose rclpy teardown blocks, as rclpy 7.1.6's once did (docs/reliability.md "A node's
 teardown hangs"): it ends at once (done with 0, or failing with code 2: argv[1] is ok, fail or
 clean), then its destroy_node blocks in libc's sleep() called through ctypes.PyDLL, which keeps
-the GIL, as a call blocked inside rclpy does, so that no Python thread of the process can run.
+the GIL, as a call blocked inside rclpy does, so that no Python thread of the process can run;
+again after a signal, which ends a sleep() (the launcher's SIGINT at the run's end did, once a
+run ended sooner than the guard).
 `clean` does not block. nodes/spin's guard is shortened to 1 s."""
 import ctypes
 import sys
@@ -30,7 +32,8 @@ class Stuck(Node):
     def destroy_node(self):
         print("destroying the node", file=sys.stderr, flush=True)
         if how != "clean":
-            ctypes.PyDLL(None).sleep(60)
+            while True:  # as a blocked call in rclpy would, it outlasts a signal (sleep() returns on one)
+                ctypes.PyDLL(None).sleep(60)
         super().destroy_node()
 
 
