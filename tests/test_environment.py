@@ -53,9 +53,9 @@ def test_a_runs_heartbeat_period_grows_with_its_agents_from_100_ms_to_1_s():
     would cost steps (the measured trade-off is in its comment)."""
     from ppc_formation_ros.launcher import discovery
 
-    periods = [discovery.loopback_heartbeat_ns(n) for n in (0, 5, 10, 20, 50, 100, 101, 400)]
+    periods = [discovery.loopback_heartbeat_ns(n) for n in (0, 5, 10, 20, 40, 100, 101, 400)]
     assert periods == sorted(periods) and periods[0] == discovery.LOOPBACK_HEARTBEAT_MIN_NS
     assert periods[1] == periods[0] and periods[-1] == periods[-3] == discovery.LOOPBACK_HEARTBEAT_PERIOD_NS
-    assert periods[1] < periods[3] < periods[4] < periods[5]
-    assert f"<heartbeatPeriod>{discovery._duration_xml(periods[4])}</heartbeatPeriod>" in \
-        discovery.loopback_profiles_xml(50) and periods[4] != periods[0]
+    assert periods[1] < periods[2] < periods[3] < periods[4] < periods[5]
+    assert f"<heartbeatPeriod>{discovery._duration_xml(periods[3])}</heartbeatPeriod>" in \
+        discovery.loopback_profiles_xml(20)

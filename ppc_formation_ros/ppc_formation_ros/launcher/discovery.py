@@ -129,14 +129,17 @@ NACK_SUPPRESSION_NS = 50_000_000
 #: process 7.2-7.5 s instead of 9.4-9.6, at the same steps/s.
 LOOPBACK_HEARTBEAT_PERIOD_NS = 1_000_000_000
 #: ... and at least this (100 ms), for a run of few agents; in between, this much per agent
-#: (loopback_heartbeat_ns). Each period costs every writer with unacknowledged samples (about
-#: two per agent: its measurements, its commands; three recorded) a heartbeat to each reader
-#: and the readers' answers. At n = 50 (3D, lockstep), 100 ms against 1 s stepped 100 / 80 / 92 /
-#: 100 against 101 / 105 / 109 / 97 steps/s with one process per agent (alternating), and 185 /
-#: 199 against 203 / 208 with 10 agents per process; at the pentagon's 5 the whole 0.2 s run took
-#: 2.5-2.7 s instead of 3.3-3.6 (three alternating pairs; docs/performance.md, session 20).
+#: (loopback_heartbeat_ns): 100 ms for the pentagon, 400 ms at n = 20, 1 s from n = 50. Each
+#: period costs every writer with unacknowledged samples (about two per agent: its measurements,
+#: its commands; three recorded) a heartbeat to each reader and the readers' answers. In
+#: alternating lockstep runs (3D, generated; docs/performance.md, session 20), against 1 s:
+#: - 100 ms at n = 50 stepped 100 / 80 / 92 / 100 against 101 / 105 / 109 / 97 steps/s with one
+#:   process per agent, and 185 / 199 against 203 / 208 with 10 agents per process;
+#: - 200 ms at n = 20, one process per agent: 296 / 315 against 312 / 331;
+#: - 100 ms for the pentagon: the same steps/s (1 219-1 268 against 1 184-1 258), and its whole
+#:   0.2 s run took 2.5-2.7 s instead of 3.3-3.6.
 LOOPBACK_HEARTBEAT_MIN_NS = 100_000_000
-LOOPBACK_HEARTBEAT_PER_AGENT_NS = 10_000_000
+LOOPBACK_HEARTBEAT_PER_AGENT_NS = 20_000_000
 
 
 def loopback_heartbeat_ns(agents: int) -> int:
