@@ -6,6 +6,7 @@
 - the bounded teardown: a node process whose rclpy teardown blocks in C, holding the GIL as
   rclpy 7.1.6's hang did, still ends, with its stacks in its log and an exit status that tells
   the launcher whether its work had ended well (docs/reliability.md)."""
+import os
 import signal
 import subprocess
 import sys
@@ -187,3 +188,19 @@ def test_a_node_that_fails_in_the_grace_after_sigint_fails_the_process(tmp_path)
     done = _run_two_nodes(tmp_path, "grace")
     assert done.returncode == 4, done.stderr
     assert "[/probe/grace] error: failed in the grace" in done.stderr, done.stderr
+
+
+def test_a_node_process_ends_with_its_code_and_every_stream_flushed():
+    """nodes/spin.exit_process ends a node process with os._exit, which flushes nothing: what
+    Python and C (rcutils' log lines) still buffer must reach the log all the same."""
+    script = ("import ctypes, sys\n"
+              "from ppc_formation_ros.nodes.spin import exit_process\n"
+              "sys.stdout.write('python out;')\n"
+              "sys.stderr.write('python err;')\n"
+              "libc = ctypes.CDLL(None)\n"
+              "libc.printf(b'c out;')\n"
+              "exit_process(3)\n")
+    env = {k: v for k, v in os.environ.items() if k != "PYTHONUNBUFFERED"}  # buffered, as a file is
+    done = subprocess.run([sys.executable, "-c", script], env=env, capture_output=True, text=True, timeout=60)
+    assert done.returncode == 3, done.stderr
+    assert done.stdout == "python out;c out;" and done.stderr == "python err;", (done.stdout, done.stderr)

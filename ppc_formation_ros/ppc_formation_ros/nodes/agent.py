@@ -30,7 +30,7 @@ from ..core.feasibility import cap_binds_from
 from ..core.laws import LAWS, RobustParams
 from .base import PPCNode
 from .params import declare, reject_changes
-from .spin import NodeFailed, run_nodes, take_queued
+from .spin import NodeFailed, exit_process, run_nodes, take_queued
 
 END_ACK_TIMEOUT_S = 30.0  # at the run's end: how long to wait for every reader to be done and gone
 #: A stale agent's zero commands: the first at once, then one every this many seconds while it
@@ -542,8 +542,8 @@ def main(args=None):
             print(f"error: {err}", file=sys.stderr)
             sys.exit(2)
     if not ids:
-        sys.exit(run_nodes([AgentNode], argv))
-    sys.exit(run_nodes(agent_factories(ids), argv))
+        exit_process(run_nodes([AgentNode], argv))
+    exit_process(run_nodes(agent_factories(ids), argv))
 
 
 if __name__ == "__main__":

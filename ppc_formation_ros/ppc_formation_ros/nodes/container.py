@@ -19,7 +19,7 @@ from __future__ import annotations
 
 import sys
 
-from .spin import run_nodes
+from .spin import exit_process, run_nodes
 
 USAGE = "usage: container [--agents 1,2,...] [--leader] [--recorder] [--markers] --ros-args ..."
 
@@ -72,7 +72,7 @@ def main(args=None):
         companions.append(LeaderNode)
     if markers is not None:
         companions.append(markers)
-    sys.exit(run_nodes(deciding, argv, companions=companions))
+    exit_process(run_nodes(deciding, argv, companions=companions))
 
 
 if __name__ == "__main__":

@@ -9,7 +9,6 @@ world's extra subscribers, so it streams a run from its first step.
 """
 from __future__ import annotations
 
-import sys
 import time
 
 import foxglove
@@ -20,7 +19,7 @@ from rclpy.task import Future
 
 from ..bag.schema import message_class, ros2msg_schema
 from .params import declare, reject_changes
-from .spin import NodeFailed, run_node
+from .spin import NodeFailed, exit_process, run_node
 
 
 class FoxgloveBridgeNode(Node):
@@ -71,7 +70,7 @@ class FoxgloveBridgeNode(Node):
 
 
 def main(args=None):
-    sys.exit(run_node(FoxgloveBridgeNode, args))
+    exit_process(run_node(FoxgloveBridgeNode, args))
 
 
 if __name__ == "__main__":

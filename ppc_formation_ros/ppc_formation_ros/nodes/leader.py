@@ -11,7 +11,6 @@ dropped and counted (nodes/base.py); the leader then publishes nothing for that 
 """
 from __future__ import annotations
 
-import sys
 
 from geometry_msgs.msg import PoseArray, Quaternion, TwistStamped
 from rclpy.clock import Clock, ClockType
@@ -23,7 +22,7 @@ from ..core.errors import ScenarioError
 from ..core.scenario import load_scenario
 from .base import PPCNode
 from .params import declare, reject_changes
-from .spin import NodeFailed, run_node
+from .spin import NodeFailed, exit_process, run_node
 from .teleop_input import CmdVelInput
 
 
@@ -80,7 +79,7 @@ class LeaderNode(PPCNode):
 
 
 def main(args=None):
-    sys.exit(run_node(LeaderNode, args))
+    exit_process(run_node(LeaderNode, args))
 
 
 if __name__ == "__main__":

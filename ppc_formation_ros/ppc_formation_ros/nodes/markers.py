@@ -24,7 +24,6 @@ counted per reason, reported on /diagnostics and written to `stats_file` (nodes/
 """
 from __future__ import annotations
 
-import sys
 
 import numpy as np
 from geometry_msgs.msg import PoseArray
@@ -39,7 +38,7 @@ from ..core.errors import ScenarioError
 from ..core.scenario import load_scenario
 from .base import PPCNode
 from .params import declare, reject_changes
-from .spin import NodeFailed, run_node
+from .spin import NodeFailed, exit_process, run_node
 from .tap import Tap
 
 DRAIN_PERIOD_S = 0.01  # wall s between takes of what was received
@@ -210,7 +209,7 @@ class MarkersNode(PPCNode):
 
 
 def main(args=None):
-    sys.exit(run_node(MarkersNode, args))
+    exit_process(run_node(MarkersNode, args))
 
 
 if __name__ == "__main__":

@@ -50,7 +50,7 @@ from ..bag.qos_yaml import profile_dict
 from ..bag.schema import message_class as get_message
 from ..bag.writer import BagWriter
 from .params import declare, reject_changes
-from .spin import run_node, run_nodes
+from .spin import exit_process, run_node, run_nodes
 from .tap import Tap
 
 #: s without messages, once the end is seen and every final stamp delivered, before the recorder
@@ -293,8 +293,8 @@ def main(args=None):
     argv = sys.argv if args is None else args
     if "--markers" in remove_ros_args(argv):
         recorder, markers = with_markers()
-        sys.exit(run_nodes([recorder], argv, companions=[markers]))
-    sys.exit(run_node(RecorderNode, args))
+        exit_process(run_nodes([recorder], argv, companions=[markers]))
+    exit_process(run_node(RecorderNode, args))
 
 
 if __name__ == "__main__":

@@ -24,7 +24,9 @@ after it had written its output, until the launcher killed it 154 s later.
 """
 from __future__ import annotations
 
+import ctypes
 import faulthandler
+import os
 import signal
 import sys
 import time
@@ -175,6 +177,22 @@ def run_nodes(factories, args=None, companions=()) -> int:
         if failed_close is not None:
             raise failed_close
     return code
+
+
+def exit_process(code: int):
+    """End a node process with `code` once run_nodes has returned: its files are closed, its
+    nodes destroyed and rclpy shut down, which is when the other participants were told that it
+    left (strace: the participant's goodbyes go out in rclpy.try_shutdown). The interpreter's
+    own finalization after that took 0.15 s of a core in every node process (0.01 s skipped),
+    7 processes at the end of a pentagon run and 101 at n = 100, on 2 cores. Every stream is
+    flushed first: os._exit flushes none."""
+    for stream in (sys.stdout, sys.stderr):
+        try:
+            stream.flush()
+        except (OSError, ValueError):  # closed or gone: nothing more can reach it
+            pass
+    ctypes.CDLL(None).fflush(None)  # C's streams too (rcutils' log lines)
+    os._exit(code)
 
 
 def _failed_node_name(err: NodeFailed) -> str:

@@ -34,7 +34,6 @@ from __future__ import annotations
 
 import heapq
 import os
-import sys
 import time
 
 import numpy as np
@@ -55,7 +54,7 @@ from ..core.scenario import load_scenario
 from ..core.simulate import PeriodIntegrals, plant_step, sample_time, subsample_every
 from .base import PPCNode
 from .params import declare, reject_changes
-from .spin import NodeFailed, run_node
+from .spin import NodeFailed, exit_process, run_node
 
 MODES = ("lockstep", "realtime")
 REJOIN_CHECK_S = 0.25  # lockstep: a step waited for this long is checked for a restarted agent
@@ -595,7 +594,7 @@ class WorldNode(PPCNode):
 
 
 def main(args=None):
-    sys.exit(run_node(WorldNode, args))
+    exit_process(run_node(WorldNode, args))
 
 
 if __name__ == "__main__":
