@@ -11,7 +11,6 @@ dropped and counted (nodes/base.py); the leader then publishes nothing for that 
 """
 from __future__ import annotations
 
-
 from geometry_msgs.msg import PoseArray, Quaternion, TwistStamped
 from rclpy.clock import Clock, ClockType
 import numpy as np

@@ -24,7 +24,6 @@ counted per reason, reported on /diagnostics and written to `stats_file` (nodes/
 """
 from __future__ import annotations
 
-
 import numpy as np
 from geometry_msgs.msg import PoseArray
 from rclpy.clock import Clock, ClockType

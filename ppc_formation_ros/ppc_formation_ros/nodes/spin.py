@@ -181,8 +181,9 @@ def run_nodes(factories, args=None, companions=()) -> int:
 
 def exit_process(code: int):
     """End a node process with `code` once run_nodes has returned: its files are closed, its
-    nodes destroyed and rclpy shut down, which is when the other participants were told that it
-    left (strace: the participant's goodbyes go out in rclpy.try_shutdown). The interpreter's
+    nodes destroyed and rclpy shut down. The other participants were told that it left when
+    its last node was destroyed (strace: the participant's goodbyes go out in destroy_node,
+    none in rclpy.try_shutdown). The interpreter's
     own finalization after that took 0.15 s of a core in every node process (0.01 s skipped),
     7 processes at the end of a pentagon run and 101 at n = 100, on 2 cores. Every stream is
     flushed first: os._exit flushes none."""
