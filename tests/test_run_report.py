@@ -23,3 +23,21 @@ def test_a_summary_whose_bag_lost_messages_fails_the_run_with_the_topics_named()
     assert bag_lacks(SUMMARY) is None  # an unrecorded run
     line = bag_lacks(dict(SUMMARY, bag_lost_messages={"/agent_1/cmd_vel": 3, "/world/poses": 2}))
     assert line.startswith("the bag lacks 5 messages on 2 topics (/agent_1/cmd_vel 3, /world/poses 2)"), line
+
+
+def test_a_run_with_a_leader_stopped_before_its_first_step_is_summarized(maneuver):
+    """The launcher summarizes what the world did: a maneuver run stopped at step 0 (its leader
+    killed there) has q(0) only. Its summary raised a broadcast error before, in the launcher's
+    thread, and the run ended with a traceback and no summary."""
+    import numpy as np
+
+    from ppc_formation_ros.core.metrics import summarize
+    from ppc_formation_ros.core.simulate import make_trajectory
+
+    meta = dict(scenario="maneuver", controller="ppc", method="ros", rate_hz=1000.0, duration_s=0.0,
+                n_agents=maneuver.n, dimension=maneuver.m, disturbance_scale=1.0, steps=0, wall_time_s=0.5)
+    traj = make_trajectory(maneuver, np.zeros(1), np.asarray(maneuver.q0, dtype=float)[None], meta)
+    assert traj.v_d.shape == traj.centroid_velocity.shape == (0, maneuver.m)
+    s = summarize(traj)
+    assert s["max_centroid_velocity_error"] is None and s["steps"] == 0
+    assert np.isfinite(s["final_shape_error"])

@@ -37,14 +37,15 @@ def summarize(traj, extra: dict | None = None) -> dict:
       strictly inside its bounds;
     - funnel_exit_events: the number of times an edge went from inside to outside (an edge
       outside at t = 0 counts once);
-    - max_centroid_velocity_error: max_k ||c'(t_k) - v_d(t_k)|| (None without a leader).
+    - max_centroid_velocity_error: max_k ||c'(t_k) - v_d(t_k)|| (None without a leader, or
+      before the first step: a run stopped at t = 0 has no centroid velocity).
     """
     meta = traj.meta
     q_end = traj.q[-1]
     star = pairwise_distances(np.asarray(traj.q_star))
     margins = np.nan_to_num(funnel_margins(traj), nan=-np.inf)
     cv_err = None
-    if traj.centroid_velocity is not None:
+    if traj.centroid_velocity is not None and len(traj.centroid_velocity):
         cv_err = float(np.max(np.linalg.norm(traj.centroid_velocity - traj.v_d, axis=1)))
     wall = float(meta["wall_time_s"])
     out = dict(

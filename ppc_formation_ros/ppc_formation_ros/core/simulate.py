@@ -150,7 +150,8 @@ def make_trajectory(sc: Scenario, t: np.ndarray, q: np.ndarray, meta: dict) -> T
         c = q.mean(axis=1)
         traj.cv_t = t[:-1]
         traj.centroid_velocity = np.diff(c, axis=0) / np.diff(t)[:, None]
-        traj.v_d = np.array([sc.v_d.value(tk) for tk in t[:-1]])
+        # (steps, m) even for a run stopped before its first step
+        traj.v_d = np.array([sc.v_d.value(tk) for tk in t[:-1]], dtype=float).reshape(len(t) - 1, q.shape[2])
     return traj
 
 
