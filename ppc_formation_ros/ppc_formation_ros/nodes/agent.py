@@ -28,7 +28,7 @@ from ..core import funnel as fn
 from ..core.controller import AgentController, AgentSpec
 from ..core.feasibility import cap_binds_from
 from ..core.laws import LAWS, RobustParams
-from .base import PPCNode
+from .base import LINK_POLL_S, PPCNode
 from .params import declare, reject_changes
 from .spin import NodeFailed, exit_process, run_nodes, take_queued
 
@@ -41,10 +41,6 @@ END_ACK_TIMEOUT_S = 30.0  # at the run's end: how long to wait for every reader 
 #: (cmd_vel_timeout 0.5 s), needs a zero at most this often to stay stopped.
 STALE_ZERO_PERIOD_S = 0.1
 EDGES_WATCH_S = 0.25  # how often the agent asks whether /agent_<i>/edges has a reader
-#: The links come up on DDS matched events (_link_up, _release_held); this slow poll is only a
-#: safety net. Polling alone (every 10 and 5 ms) cost an idle agent 2.9 % of a core: 50 agents
-#: waiting for discovery took 1.4 of this machine's 2 cores from the Discovery Server and the world.
-LINK_POLL_S = 0.25
 #: At the run's end, the agent waits for its writers' readers to leave (_end): on their matched
 #: events, and by this slow poll for the acknowledgements. Polling every 20 ms, 100 agents
 #: waiting for the world's teardown took about 1 of the 2 cores, and the world, runnable, got

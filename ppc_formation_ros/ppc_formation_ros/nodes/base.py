@@ -24,6 +24,11 @@ from .params import declare
 from .spin import NodeFailed
 
 REPORT_PERIOD_S = 1.0
+#: The links of the agents and the leader come up on DDS matched events (their _link_up and
+#: _release_held); this slow poll is only a safety net. Polling alone (every 10 and 5 ms) cost an
+#: idle agent 2.9 % of a core: 50 agents waiting for discovery took 1.4 of this machine's 2 cores
+#: from the Discovery Server and the world.
+LINK_POLL_S = 0.25
 
 
 class PPCNode(Node):

@@ -3,9 +3,18 @@
 Like an operator's radio command, it is given the leader's orientation: it reads R_L from
 its own pose in /world/poses (in place, raw.PosesCodec.decode_pose) and publishes
 R_L^T n v_d(t_k) on /agent_<L>/feedforward, stamped t_k, for every pose message stamped t_k.
-It is not part of the decentralized law. Its /world/poses subscription is created only once
-the feedforward link is matched, so a world that waits for its poses subscriber knows the
-leader's link is up. A /world/poses message it cannot use (not
+It is not part of the decentralized law.
+
+Start-up (docs/conventions.md "Start-up handshake"): its feedforward publisher is created only
+once its /world/poses reader knows the world's writer. The leader agent creates its command
+publisher only once its feedforward reader knows this writer, and the world starts only once
+it has every command publisher: so the world never sends a pose the leader could miss (a
+volatile reader that has not matched its writer loses what is sent meanwhile, although the
+writer already counts it). A feedforward computed before this writer knows its readers (the
+leader agent, a recorder) is held, the newest only, and sent once they are matched. Before
+session 21 the subscription came second, after the writer had matched: the leader could then
+miss step 0's poses, and a lockstep run waited at step 0 for its start timeout (one
+maneuver run in four here). A /world/poses message it cannot use (not
 n poses in frame `world`, undecodable, off the grid, or the leader's own pose non-finite) is
 dropped and counted (nodes/base.py); the leader then publishes nothing for that step.
 """
@@ -13,13 +22,14 @@ from __future__ import annotations
 
 from geometry_msgs.msg import PoseArray, Quaternion, TwistStamped
 from rclpy.clock import Clock, ClockType
+from rclpy.event_handler import PublisherEventCallbacks, SubscriptionEventCallbacks
 import numpy as np
 
 from ppc_formation_msgs_py import convert, frames, qos, raw, topics
 
 from ..core.errors import ScenarioError
 from ..core.scenario import load_scenario
-from .base import PPCNode
+from .base import LINK_POLL_S, PPCNode
 from .params import declare, reject_changes
 from .spin import NodeFailed, exit_process, run_node
 from .teleop_input import CmdVelInput
@@ -49,15 +59,32 @@ class LeaderNode(PPCNode):
         self.poses = raw.PosesCodec(frames.WORLD, [(0.0, 0.0, 0.0, 1.0)] * sc.n)
         self._quat = self._rot_t = None  # R_L^T, recomputed only when R_L changes
         self._newest = -1
-        # a steady-clock timer: with use_sim_time, a ROS-time timer would wait for /clock, which
+        self.pub = None  # created once the poses reader knows its writer (_link_up)
+        self._matched = False  # the feedforward writer knows need_ff readers
+        self._held = None  # the newest feedforward computed before that
+        self._writer_matched = PublisherEventCallbacks(matched=self._release_held)
+        self.poses_sub = self.create_subscription(PoseArray, topics.WORLD_POSES, self._on_poses, qos.STATE, raw=True,
+                                                  event_callbacks=SubscriptionEventCallbacks(matched=self._link_up))
+        # the matched events drive it; this slow poll is the safety net (as the agent's). A
+        # steady-clock timer: with use_sim_time, a ROS-time timer would wait for /clock, which
         # the world publishes only once this link is up
-        self._wait = self.create_timer(0.02, self._subscribe_when_matched, clock=Clock(clock_type=ClockType.STEADY_TIME))
+        self._poll = self.create_timer(LINK_POLL_S, self._link_up, clock=Clock(clock_type=ClockType.STEADY_TIME))
         self.get_logger().info(f"leader: agent {self.agent}, n = {sc.n}")
 
-    def _subscribe_when_matched(self) -> None:
-        if self.pub.get_subscription_count() >= self.need_ff:
-            self._wait.cancel()
-            self.create_subscription(PoseArray, topics.WORLD_POSES, self._on_poses, qos.STATE, raw=True)
+    def _link_up(self, _status=None) -> None:
+        if self.pub is None and self.poses_sub.get_publisher_count() >= 1:
+            self.pub = self.create_publisher(TwistStamped, topics.feedforward(self.agent), qos.CONTROL,
+                                             event_callbacks=self._writer_matched)
+        self._release_held()
+
+    def _release_held(self, _status=None) -> None:
+        if self._matched or self.pub is None or self.pub.get_subscription_count() < self.need_ff:
+            return
+        self._matched = True
+        self._poll.cancel()
+        if self._held is not None:
+            held, self._held = self._held, None
+            self.pub.publish(held)
 
     def _on_poses(self, data: bytes) -> None:
         try:
@@ -73,8 +100,13 @@ class LeaderNode(PPCNode):
         t = ns / 1e9
         v_d = self.teleop.v_d(t, self.sc.v_d.value) if self.teleop else self.sc.v_d.value(t)
         ff = self._rot_t @ (self.sc.n * v_d)
-        if np.all(np.isfinite(ff)):
+        if not np.all(np.isfinite(ff)):
+            return
+        if self._matched:
             self.pub.publish(self.codec.encode(ns, ff))
+        else:  # not every reader hears us yet: the newest is sent once they do
+            self._held = self.codec.encode(ns, ff)
+            self._release_held()
 
 
 def main(args=None):
