@@ -28,6 +28,8 @@ setup(
             "markers = ppc_formation_ros.nodes.markers:main",
             "foxglove_bridge = ppc_formation_ros.nodes.foxglove_bridge:main",
             "container = ppc_formation_ros.nodes.container:main",
+            # the run's fork server, which the launcher forks the node processes from
+            "forkserver = ppc_formation_ros.nodes.forkserver:main",
             # the launcher and the keyboard teleop
             "run_formation = ppc_formation_ros.launcher.cli:entry_point",
             "teleop = ppc_formation_ros.teleop_keyboard:entry_point",

@@ -15,7 +15,8 @@ from ros_helpers import bag_metadata
 
 pytestmark = [pytest.mark.ros, pytest.mark.slow]
 
-NODES = ("agent", "world", "leader", "recorder")  # the processes of a recorded run (markers: in the recorder's)
+# the processes of a recorded run (markers: in the recorder's), and the fork server they come from
+NODES = ("agent", "world", "leader", "recorder", "forkserver")
 ENTRY_POINTS = NODES + ("markers", "player", "foxglove_bridge", "container", "run_formation", "teleop")
 
 

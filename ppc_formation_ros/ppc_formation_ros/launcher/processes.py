@@ -7,15 +7,20 @@ it no longer holds, where the next run would meet them.
 """
 from __future__ import annotations
 
+import contextlib
 import os
 import signal
 import subprocess
 import sys
+import threading
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import Callable
 
 from .executables import node_command
+from . import forkserver
+from .forkserver import ForkServer
 
 SIGINT_GRACE_S = 5.0  # after SIGINT, so long without any process ending (then SIGTERM)
 SIGINT_MAX_S = 60.0  # and at most this long in all, however many end
@@ -25,6 +30,26 @@ SIGTERM_GRACE_S = 3.0
 TEARDOWN_CUT_SHORT = -signal.SIGALRM
 
 
+_local = threading.local()
+
+
+@contextlib.contextmanager
+def fork_server(env: dict, logs: Path, label: str):
+    """Within the block, this thread's start_process forks its node processes from one server
+    that imported the node modules once (launcher/forkserver.py); stopped at the block's end.
+    Where Linux lacks what it needs (pidfd_open, from 5.3), each process starts on its own."""
+    if not forkserver.supported():
+        yield None
+        return
+    server = ForkServer(env, logs / "forkserver.log", label)
+    previous, _local.server = getattr(_local, "server", None), server
+    try:
+        yield server
+    finally:
+        _local.server = previous
+        server.close()
+
+
 @dataclass
 class Proc:
     name: str
@@ -32,6 +57,7 @@ class Proc:
     log: Path
     cmd: list = field(default_factory=list)
     env: dict = field(default_factory=dict)
+    launch: Callable | None = None  # launch(fh) starts it again (restart)
     killed_with: str | None = None
     asked_to_stop: bool = False  # we sent it SIGINT: dying of that signal is a clean stop
     agents: tuple = ()  # the agent ids this process runs
@@ -50,8 +76,17 @@ def start_process(name, module, ros_args, env, logs: Path, stdout=None, script: 
                   extra_args=(), agents=()) -> Proc:
     """Start `python -m module [extra_args] --ros-args ...` (or `python script ...`) in its own
     session, its output appended to logs/<name>.log."""
-    cmd = [*([sys.executable, str(script)] if script else node_command(module)), *extra_args, "--ros-args", *ros_args]
-    return _popen(name, cmd, env, logs / f"{name}.log", stdout, agents)
+    args = [*extra_args, "--ros-args", *ros_args]
+    cmd = [*([sys.executable, str(script)] if script else node_command(module)), *args]
+    server = getattr(_local, "server", None)
+    if server is None:
+        return _popen(name, cmd, env, logs / f"{name}.log", stdout, agents)
+
+    def launch(fh):
+        return server.spawn(argv=args, env=env, cmdline=cmd, stdout=(stdout or fh).fileno(), stderr=fh.fileno(),
+                            **({"script": str(script)} if script else {"module": module}))
+
+    return _start(name, launch, cmd, env, logs / f"{name}.log", agents)
 
 
 def start_command(name, cmd, env, log: Path, stdout=None) -> Proc:
@@ -63,6 +98,8 @@ def restart(p: Proc) -> Proc:
     """The same command and environment again, appending to the same log."""
     with open(p.log, "a") as fh:
         fh.write(f"\n--- restarted after exit code {p.returncode} ---\n")
+    if p.launch is not None:
+        return _start(p.name, p.launch, p.cmd, p.env, p.log, p.agents)
     return _popen(p.name, p.cmd, p.env, p.log, None, p.agents)
 
 
@@ -83,6 +120,12 @@ def _popen(name, cmd, env, log: Path, stdout, agents) -> Proc:
                              preexec_fn=die_with_parent if sys.platform.startswith("linux") else None)
     fh.close()
     return Proc(name, popen, log, list(cmd), dict(env), agents=tuple(agents))
+
+
+def _start(name, launch, cmd, env, log: Path, agents) -> Proc:
+    with open(log, "a") as fh:
+        popen = launch(fh)
+    return Proc(name, popen, log, list(cmd), dict(env), launch=launch, agents=tuple(agents))
 
 
 def stop_all(procs: list[Proc], report) -> None:

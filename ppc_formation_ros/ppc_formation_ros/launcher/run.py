@@ -44,8 +44,9 @@ from ..run_io import write_run
 from .. import scheduling
 from . import discovery
 from .environment import isolated_env, unique_domain
+from .forkserver import ForkServerError
 from .parameters import start_timeout, write_parameters
-from .processes import TEARDOWN_CUT_SHORT, restart, start_process, stop_all, tail, wait_for_exit
+from .processes import TEARDOWN_CUT_SHORT, fork_server, restart, start_process, stop_all, tail, wait_for_exit
 from .selection import Selection
 from .viewers import start_viewers
 
@@ -181,13 +182,15 @@ def run_formation(sc: Scenario, mode: str, out: Path, plots: bool = True, extra_
         shutil.rmtree(stale, ignore_errors=True)
     world_out = out / "world.npz"
     world_out.unlink(missing_ok=True)
-    for line in [*feasibility_report(sc, mode, out), *([scheduling_note] if scheduling_note else [])]:
-        say(line)
     restarts = np.zeros(sc.n, dtype=int)
     interrupted = False
     with contextlib.ExitStack() as stack:
         domain = domain_id if domain_id is not None else stack.enter_context(unique_domain())
         env = isolated_env(domain)
+        # started first, so that its imports overlap the feasibility report's work
+        forks = None if single_process else stack.enter_context(fork_server(env, logs, str(out)))
+        for line in [*feasibility_report(sc, mode, out), *([scheduling_note] if scheduling_note else [])]:
+            say(line)
         if how in ("subnet", "external server"):
             env = discovery.network_env(env, out / "fastdds_profiles.xml", server=discovery_server)
         elif how in ("localhost", "server"):
@@ -265,6 +268,8 @@ def run_formation(sc: Scenario, mode: str, out: Path, plots: bool = True, extra_
                 return any(p.returncode is None and id(p) not in gone for p in ending)
 
             while running():
+                if forks is not None and (why := forks.failure()):
+                    break  # reported below
                 failed = False
                 for idx, p in enumerate(procs):
                     if p is world or p.returncode is None or id(p) in gone:
@@ -300,7 +305,10 @@ def run_formation(sc: Scenario, mode: str, out: Path, plots: bool = True, extra_
                     result.exit_code = 1
                     break
                 time.sleep(POLL_S)
-            if world is not None and world.returncode is not None and not world.exited_well:  # reported now
+            if forks is not None and (why := forks.failure()):
+                say(why)
+                result.exit_code = 1
+            elif world is not None and world.returncode is not None and not world.exited_well:  # reported now
                 say(f"{world.name} failed with exit code {world.returncode}:\n{tail(world.log)}{stuck_agents(world, procs)}")
                 result.exit_code = 1
             if recorder is not None and (world is None or world.exited_well):
@@ -317,6 +325,9 @@ def run_formation(sc: Scenario, mode: str, out: Path, plots: bool = True, extra_
         except KeyboardInterrupt:
             interrupted = True
             say("interrupted: stopping every process")
+        except ForkServerError as err:  # a process could not be started: the machine's fault, not the run's
+            say(f"could not start the run's processes: {err}")
+            result.exit_code = 1
         finally:
             # the recorder last: the others' writers first wait for it to acknowledge what they
             # sent (nodes/spin.py), so that a stopped run's bag holds all of it
