@@ -1,7 +1,8 @@
 """A run on one machine talks UDP on 127.0.0.1 only, never Fast DDS's shared memory (in which
 one killed reader stalls the others: docs/reliability.md), its writers do not wake Fast DDS's
 event thread per sample (discovery.NACK_SUPPRESSION_NS), they learn within a second that
-their readers hold everything (discovery.loopback_heartbeat_ns), and an agent waiting at
+their readers hold everything (discovery.loopback_heartbeat_ns), a process that starts late
+meets the others at once (discovery.INITIAL_ANNOUNCEMENTS), and an agent waiting at
 its end for its readers to leave is woken by their leaving, not a fast poll (agent.END_POLL_S).
 Checked on live processes."""
 import re
@@ -158,6 +159,55 @@ def test_a_writer_on_one_machine_learns_within_a_heartbeat_period_that_its_reade
     assert writer.returncode == 0, writer.stderr
     waits = [float(w) for w in writer.stdout.split("waits", 1)[1].split()]
     assert len(waits) == 5 and max(waits) < loopback_heartbeat_ns(0) / 1e9 + 0.25, waits
+
+
+LATE_PROBE = """
+import sys, time
+import rclpy
+from std_msgs.msg import Empty
+
+rclpy.init()
+me, other = sys.argv[1], "b" if sys.argv[1] == "a" else "a"
+node = rclpy.create_node("late_probe_" + me)
+pub = node.create_publisher(Empty, "late_probe_" + me, 10)
+sub = node.create_subscription(Empty, "late_probe_" + other, lambda m: None, 10)
+up = time.monotonic()
+end = up + float(sys.argv[2])
+while time.monotonic() < end:
+    rclpy.spin_once(node, timeout_sec=0.01)
+    if sub.get_publisher_count() and pub.get_subscription_count():
+        print(f"matched after {time.monotonic() - up:.3f}", flush=True)
+        if me == "b":
+            break
+node.destroy_node()
+rclpy.try_shutdown()
+"""
+
+
+def test_a_process_that_starts_two_seconds_after_another_meets_it_at_once(tmp_path):
+    """discovery.INITIAL_ANNOUNCEMENTS: a participant does not answer one it has just
+    discovered, so a late one heard the early one only at its next announcement. With Fast
+    DDS's 5 first announcements in 0.5 s, then one every 3 s, probes 2 s apart matched 1.5 s
+    after the second was up."""
+    import sys
+
+    from ppc_formation_ros.launcher.discovery import loopback_env
+    from ppc_formation_ros.launcher.environment import isolated_env, unique_domain
+
+    script = tmp_path / "late_probe.py"
+    script.write_text(LATE_PROBE)
+    with unique_domain() as domain:
+        env = loopback_env(isolated_env(domain), tmp_path / "profiles.xml", agents=5)
+        early = subprocess.Popen([sys.executable, str(script), "a", "8"], env=env, stdout=subprocess.PIPE, text=True)
+        try:
+            time.sleep(2.0)
+            late = subprocess.run([sys.executable, str(script), "b", "6"], env=env, capture_output=True, text=True,
+                                  timeout=60)
+        finally:
+            early.kill()
+    assert late.returncode == 0, late.stderr
+    assert "matched after" in late.stdout, late.stdout + late.stderr
+    assert float(late.stdout.split("matched after")[1].split()[0]) < 0.8, late.stdout
 
 
 # a reader of /agent_1/cmd_vel that stays after the world has gone, until the file argv[1]

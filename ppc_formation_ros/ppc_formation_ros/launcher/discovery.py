@@ -181,11 +181,31 @@ _LOCALHOST_PEERS = """\
             <locator><udpv4><address>127.0.0.1</address></udpv4></locator>
           </initialPeersList>
 """
+#: A participant of a run on one machine announces itself this many times, this often, from
+#: its start (Fast DDS: 5 times every 100 ms, then every 3 s). A participant does not answer
+#: one it has just discovered: a process that comes up after another's first announcements is
+#: heard at once, but hears the other only at its next announcement. Two probe processes started
+#: 2 s apart matched 1.5 s after the second was up with the defaults, 10-94 ms with 30 every
+#: 100 ms; about one small run in 75 waited 2.4-2.7 s for its start so (docs/performance.md,
+#: sessions 20 and 21). 3 s covers the start of a run on one machine, and the 3 s period the
+#: rest (a restarted agent still waits up to that for the others). Each announcement is one
+#: datagram to each of LOCALHOST_MAX_PROCESSES ports, read by each live participant: every
+#: 250 ms, not 100, keeps that under 0.1 of a core while 25 processes start.
+INITIAL_ANNOUNCEMENTS = 12
+INITIAL_ANNOUNCEMENT_PERIOD_NS = 250_000_000
+_LOCALHOST_ANNOUNCEMENTS = f"""\
+          <discovery_config>
+            <initialAnnouncements>
+              <count>{INITIAL_ANNOUNCEMENTS}</count>
+              <period>{_duration_xml(INITIAL_ANNOUNCEMENT_PERIOD_NS)}</period>
+            </initialAnnouncements>
+          </discovery_config>
+"""
 
 
 def loopback_profiles_xml(agents: int) -> str:
     """The profiles of a run of `agents` agents with LOCALHOST's unicast discovery."""
-    return _loopback_profiles("ppc_formation_loopback", _NO_MULTICAST + _LOCALHOST_PEERS,
+    return _loopback_profiles("ppc_formation_loopback", _LOCALHOST_ANNOUNCEMENTS + _NO_MULTICAST + _LOCALHOST_PEERS,
                               heartbeat_ns=loopback_heartbeat_ns(agents))
 
 
