@@ -50,7 +50,8 @@ def server(tmp_path):
 
 def _child(tmp_path, how, name=None, env=None):
     script = tmp_path / "child.py"
-    script.write_text(CHILD)
+    if not script.exists():  # once: rewriting it while a child reads it gave that child an empty script
+        script.write_text(CHILD)
     return start_process(name or how, None, [], env or {"PPC_TEST_MARKER": "yes"}, tmp_path, script=script,
                          extra_args=[how])
 

@@ -60,18 +60,17 @@ class Child:
 
 
 class ForkServer:
-    """Start the server now (its imports run while the launcher goes on); `spawn` waits for it."""
+    """Start the server now (its imports run while the launcher goes on); `spawn` waits for it.
+    `preexec_fn` runs in the server before exec (the launcher's: die with the launcher)."""
 
-    def __init__(self, env: dict, log: Path, label: str):
-        from .processes import die_with_parent
-
+    def __init__(self, env: dict, log: Path, label: str, preexec_fn=None):
         ours, theirs = socket.socketpair(socket.AF_UNIX, socket.SOCK_SEQPACKET)
         self.log = log
         cmd = [*node_command(MODULE), "--fd", str(theirs.fileno()), "--room", "." * ROOM, label]
         with open(log, "a") as fh:
             self._popen = subprocess.Popen(cmd, env=env, stdout=fh, stderr=fh, stdin=subprocess.DEVNULL,
                                            pass_fds=[theirs.fileno()], start_new_session=True,
-                                           preexec_fn=die_with_parent)
+                                           preexec_fn=preexec_fn)
         theirs.close()
         self._sock = ours
         self._lock = threading.Lock()  # one request at a time: its descriptors are the next message's

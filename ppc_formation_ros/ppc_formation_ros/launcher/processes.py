@@ -4,6 +4,10 @@ signal reaches the whole process group).
 On Linux every child also asks the kernel for SIGTERM when the launcher dies
 (PR_SET_PDEATHSIG): a launcher killed hard must not leave nodes running on a domain whose lock
 it no longer holds, where the next run would meet them.
+
+Within a run (`fork_server`), start_process forks the node processes from the run's fork
+server instead of starting each interpreter anew (launcher/forkserver.py): the same processes,
+signals, logs and exit codes, without each one importing numpy and rclpy again.
 """
 from __future__ import annotations
 
@@ -18,9 +22,8 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Callable
 
-from .executables import node_command
 from . import forkserver
-from .forkserver import ForkServer
+from .executables import node_command
 
 SIGINT_GRACE_S = 5.0  # after SIGINT, so long without any process ending (then SIGTERM)
 SIGINT_MAX_S = 60.0  # and at most this long in all, however many end
@@ -41,7 +44,7 @@ def fork_server(env: dict, logs: Path, label: str):
     if not forkserver.supported():
         yield None
         return
-    server = ForkServer(env, logs / "forkserver.log", label)
+    server = forkserver.ForkServer(env, logs / "forkserver.log", label, preexec_fn=die_with_parent)
     previous, _local.server = getattr(_local, "server", None), server
     try:
         yield server
