@@ -103,7 +103,11 @@ def serve(sock: socket.socket) -> None:
 
 
 def _fork(request: dict, fds: list, sock: socket.socket, sel) -> int:
-    """Fork, and return the child's pid once it has its session."""
+    """Fork, and return the child's pid once it has its session. The wait also paces a large
+    run's start: with the server setting the child's process group itself and answering at once
+    (tried in session 21), the 101 forks of an n = 100 run took 24.8 s instead of 7.2-7.5 (each
+    fork waited behind every child still starting, on 2 cores), and the whole run 86 s instead
+    of 51-53."""
     if len(fds) != 2:
         raise ValueError(f"a request carries 2 descriptors (stdout, stderr), not {len(fds)}")
     sys.stdout.flush()
