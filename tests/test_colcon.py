@@ -12,12 +12,15 @@ import pytest
 
 from conftest import CONFIG, ROOT
 from ros_helpers import bag_metadata
+from ppc_formation_ros.launcher import forkserver
 
 pytestmark = [pytest.mark.ros, pytest.mark.slow]
 
 # the processes of a recorded run (markers: in the recorder's), and the fork server they come from
-NODES = ("agent", "world", "leader", "recorder", "forkserver")
-ENTRY_POINTS = NODES + ("markers", "player", "foxglove_bridge", "container", "run_formation", "teleop")
+# (where Linux has pidfd_open: launcher/forkserver.supported)
+NODES = ("agent", "world", "leader", "recorder") + (("forkserver",) if forkserver.supported() else ())
+ENTRY_POINTS = ("agent", "world", "leader", "recorder", "forkserver", "markers", "player", "foxglove_bridge",
+                "container", "run_formation", "teleop")
 
 
 def _clean_env() -> dict:
