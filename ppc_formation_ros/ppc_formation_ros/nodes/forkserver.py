@@ -62,7 +62,12 @@ def main(argv=None) -> None:
     _set_command_line(_without_room(open("/proc/self/cmdline", "rb").read().decode()))
     sock = socket.socket(fileno=args.fd)
     for module in PRELOAD:
-        importlib.import_module(module)
+        try:
+            importlib.import_module(module)
+        except Exception:  # a node that needs it fails in its own process, in its own log
+            print(f"forkserver: could not preload {module} (a process that runs it imports it itself):",
+                  file=sys.stderr)
+            traceback.print_exc()
     _send(sock, {"ready": os.getpid()})
     serve(sock)
     sys.stdout.flush()
@@ -128,7 +133,7 @@ def _fork(request: dict, fds: list, sock: socket.socket, sel) -> int:
         sel.close()
         sock.close()
         code = _child(request, fds, ready_w)
-    except BaseException:  # noqa: B036 - the child must never return into the server's loop
+    except BaseException:  # the child must never return into the server's loop
         traceback.print_exc()
     finally:
         _end(code)
@@ -173,7 +178,7 @@ def _child(request: dict, fds: list, ready_w: int) -> int:
         signal.signal(signal.SIGINT, signal.SIG_DFL)
         os.kill(os.getpid(), signal.SIGINT)
         return 130
-    except BaseException:  # noqa: B036 - as the interpreter: the traceback, then exit 1
+    except BaseException:  # as the interpreter: the traceback, then exit 1
         traceback.print_exc()
         return 1
 
