@@ -167,9 +167,10 @@ def test_realtime_over_a_wifi_like_link_reaches_the_right_shape_as_predicted(tmp
 
 @needs_lossless_hosts
 def test_a_hosts_run_that_fails_removes_every_namespace_and_process(tmp_path):
-    """A run whose hosts cannot finish (a 1 s limit: the agents' hosts give up before the world
-    starts) exits 1, and leaves nothing behind."""
-    sc = load_scenario(CONFIG / "pentagon.yaml").with_overrides(method="sampled", rate_hz=100.0, duration=1.0)
+    """A run whose hosts cannot finish (6 000 lockstep steps under a 1 s limit) exits 1, and
+    leaves nothing behind. It gave its 1 s run 1 s before: since the fork server (session 21) such
+    a run could finish within it."""
+    sc = load_scenario(CONFIG / "pentagon.yaml").with_overrides(method="sampled", rate_hz=100.0, duration=60.0)
     said = []
     res = run_formation(sc, "lockstep", tmp_path / "run", plots=False, hosts=2, timeout_s=1.0, report=said.append)
     assert res.exit_code == 1, "\n".join(said)
