@@ -2,7 +2,7 @@
 
 Every node process of a run is forked from one server process that imported the node modules
 once, instead of each importing numpy, rclpy and our code itself (0.35-0.5 s of a core each,
-7 processes for the pentagon and 101 at n = 100, on 2 cores). Each child is still its own
+6-7 processes for the pentagon and 101 at n = 100, on 2 cores). Each child is still its own
 process: its own session, log, environment, exit code and command line, signalled, killed and
 restarted as before (launcher/processes.py).
 
@@ -78,9 +78,9 @@ class ForkServer:
         self._codes: dict[int, int] = {}
         self._gone = False
         self._closing = False
+        self._ready = False  # its first message, {"ready": pid}, not yet taken
         self._reader = threading.Thread(target=self._read, name="forkserver", daemon=True)
         self._reader.start()
-        self._ready = False
 
     def spawn(self, *, argv: list, env: dict, cmdline: list, stdout: int, stderr: int,
               module: str | None = None, script: str | None = None) -> Child:

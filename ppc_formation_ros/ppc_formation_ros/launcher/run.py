@@ -268,7 +268,7 @@ def run_formation(sc: Scenario, mode: str, out: Path, plots: bool = True, extra_
                 return any(p.returncode is None and id(p) not in gone for p in ending)
 
             while running():
-                if forks is not None and (why := forks.failure()):
+                if forks is not None and forks.failure():
                     break  # reported below
                 failed = False
                 for idx, p in enumerate(procs):

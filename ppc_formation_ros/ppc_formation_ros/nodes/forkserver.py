@@ -41,6 +41,8 @@ import sys
 import traceback
 import warnings
 
+from .spin import exit_process
+
 #: imported before the first fork: every module a node process starts from
 PRELOAD = (
     "ppc_formation_ros.nodes.agent",
@@ -184,18 +186,12 @@ def _child(request: dict, fds: list, ready_w: int) -> int:
 
 
 def _end(code: int) -> None:
-    """What the interpreter does at its end that matters here (atexit, flushed streams), then
-    the exit: the server's own finalization is not the child's."""
+    """What the interpreter does at its end that matters here (atexit, then the flushed streams
+    of spin.exit_process), then the exit: the server's own finalization is not the child's."""
     try:
         atexit._run_exitfuncs()
     finally:
-        for stream in (sys.stdout, sys.stderr):
-            try:
-                stream.flush()
-            except (OSError, ValueError):
-                pass
-        ctypes.CDLL(None).fflush(None)
-        os._exit(code & 0xFF if code >= 0 else 1)
+        exit_process(code & 0xFF if code >= 0 else 1)
 
 
 def _set_command_line(cmdline: list[str]) -> None:
@@ -217,13 +213,9 @@ def _without_room(cmdline: str) -> list[str]:
 
 def _send(sock: socket.socket, message: dict) -> None:
     try:
-        sock.sendall(_line(message))
+        sock.sendall(json.dumps(message).encode())  # one message: the socket keeps its bounds
     except OSError:
         pass  # the launcher has gone: nobody to tell
-
-
-def _line(message: dict) -> bytes:
-    return json.dumps(message).encode() + b"\n"
 
 
 if __name__ == "__main__":
