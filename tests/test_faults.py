@@ -171,6 +171,10 @@ def test_realtime_restart_rejoins_with_the_original_funnel(tmp_path, discovery):
     # sim time lags the wall clock of the kill when the world runs behind real time: at RTF 0.9
     # on a slow machine, the kill 3.0 s after the first step was at t = 2.79 s (CI, session 10)
     assert 0.85 * killed_at <= down < 5.0 and back > down, episodes
+    # it hears the run again at once: same-port LOCALHOST rejoins took 0.16-0.27 s of sim time,
+    # and a Discovery Server's 1.02-1.04 s with Fast DDS's 450 ms rounds, 0.44 s with ours
+    # (discovery.SERVER_SYNC_PERIOD_NS)
+    assert back - down < 0.8, episodes
     assert not [(a, e) for a, es in episodes.items() if a != 3 for e in es if down <= e[0] < back], episodes
 
 

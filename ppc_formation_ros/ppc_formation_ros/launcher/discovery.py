@@ -188,7 +188,8 @@ _LOCALHOST_PEERS = """\
 #: 2 s apart matched 1.5 s after the second was up with the defaults, 10-94 ms with 30 every
 #: 100 ms; about one small run in 75 waited 2.4-2.7 s for its start so (docs/performance.md,
 #: sessions 20 and 21). 3 s covers the start of a run on one machine, and the 3 s period the
-#: rest (a restarted agent still waits up to that for the others). Each announcement is one
+#: rest (a restarted agent, on the port of the process it replaces, which the others still
+#: know, hears them at once: docs/reliability.md). Each announcement is one
 #: datagram to each of LOCALHOST_MAX_PROCESSES ports, read by each live participant: every
 #: 250 ms, not 100, keeps that under 0.1 of a core while 25 processes start.
 INITIAL_ANNOUNCEMENTS = 12
@@ -209,11 +210,28 @@ def loopback_profiles_xml(agents: int) -> str:
                               heartbeat_ns=loopback_heartbeat_ns(agents))
 
 
+#: How often a Discovery Server of a run on one machine and its clients run their discovery
+#: rounds (Fast DDS's clientAnnouncementPeriod, 450 ms by default: a client's pings until the
+#: server knows it, the server's own routine). Each step of a client's meeting with the run
+#: waits for one, so an agent restarted in a real-time pentagon run on a Discovery Server was
+#: gone 1.02-1.04 s of sim time with the default, 0.68 s with 250 ms, 0.44 s with 100 ms and
+#: 0.34 s with 50 ms (kill to first fresh command; with LOCALHOST discovery 0.16-0.27 s).
+#: Neither a 50-agent nor a 100-agent run started slower with it (whole runs 15.1-18.0 s
+#: against 15.4-18.4, and 73-80 s against 70-82), and in steady state the server stayed idle
+#: (14 system calls in 2 s either way): once a client is known, nothing is sent at this period
+#: (docs/performance.md, session 22).
+SERVER_SYNC_PERIOD_NS = 100_000_000
+_SERVER_SYNC = f"<clientAnnouncementPeriod>{_duration_xml(SERVER_SYNC_PERIOD_NS)}</clientAnnouncementPeriod>"
+
+
 def server_client_profiles_xml(agents: int) -> str:
     """A run past LOCALHOST_MAX_PROCESSES, with a Discovery Server of its own: the same loopback
     UDP transport and no initial peers; ROS_DISCOVERY_SERVER makes each participant (SIMPLE in
-    the profile) a client of the server, which Fast DDS does for a SIMPLE participant itself."""
-    return _loopback_profiles("ppc_formation_loopback", _NO_MULTICAST, heartbeat_ns=loopback_heartbeat_ns(agents))
+    the profile) a client of the server, which Fast DDS does for a SIMPLE participant itself.
+    Its discovery rounds are SERVER_SYNC_PERIOD_NS apart."""
+    return _loopback_profiles("ppc_formation_loopback",
+                              f"          <discovery_config>{_SERVER_SYNC}</discovery_config>\n" + _NO_MULTICAST,
+                              heartbeat_ns=loopback_heartbeat_ns(agents))
 
 
 #: The GUID prefix of server id 0, the one a client expects at the first (here the only)
@@ -224,9 +242,10 @@ SERVER_GUID_PREFIX = "44.53.00.5f.45.50.52.4f.53.49.4d.41"
 def server_profiles_xml(port: int) -> str:
     """The run's Discovery Server: on the loopback transport above, listening on 127.0.0.1:port
     with its buffers. Without it, `fast-discovery-server -l 127.0.0.1` bound 0.0.0.0 with the
-    kernel's default 208 KiB buffer, and dropped 6 863 datagrams while 51 processes started."""
+    kernel's default 208 KiB buffer, and dropped 6 863 datagrams while 51 processes started.
+    Its discovery rounds are SERVER_SYNC_PERIOD_NS apart, as its clients'."""
     return _loopback_profiles("ppc_formation_discovery_server", f"""\
-          <discovery_config><discoveryProtocol>SERVER</discoveryProtocol></discovery_config>
+          <discovery_config><discoveryProtocol>SERVER</discoveryProtocol>{_SERVER_SYNC}</discovery_config>
           <metatrafficUnicastLocatorList>
             <locator><udpv4><address>127.0.0.1</address><port>{port}</port></udpv4></locator>
           </metatrafficUnicastLocatorList>
