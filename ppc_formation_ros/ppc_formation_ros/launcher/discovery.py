@@ -216,8 +216,9 @@ def loopback_profiles_xml(agents: int) -> str:
 #: waits for one, so an agent restarted in a real-time pentagon run on a Discovery Server was
 #: gone 1.02-1.04 s of sim time with the default, 0.68 s with 250 ms, 0.44 s with 100 ms and
 #: 0.34 s with 50 ms (kill to first fresh command; with LOCALHOST discovery 0.16-0.27 s).
-#: Neither a 50-agent nor a 100-agent run started slower with it (whole runs 15.1-18.0 s
-#: against 15.4-18.4, and 73-80 s against 70-82), and in steady state the server stayed idle
+#: Neither a 50-agent nor a 100-agent run started slower with it (alternating runs, whole runs
+#: 15.1-18.0 s against 15.4-18.4, and 64.6-79.8 s against 66.1-92.3); the server took 0.23-0.44
+#: of a core while 100 clients discovered, against 0.23-0.24. In steady state it stayed idle
 #: (14 system calls in 2 s either way): once a client is known, nothing is sent at this period
 #: (docs/performance.md, session 22).
 SERVER_SYNC_PERIOD_NS = 100_000_000
