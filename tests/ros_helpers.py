@@ -141,7 +141,13 @@ def started_at(out: Path):
 def run_processes(out: Path) -> dict:
     """{pid: its command-line arguments (bytes)} of every live node process of the run in `out`
     (each is given out/params.yaml)."""
-    key = str(out / "params.yaml").encode()
+    return processes_with(str(out / "params.yaml"))
+
+
+def processes_with(*args: str) -> dict:
+    """{pid: its command-line arguments (bytes)} of every live process that has each of `args`
+    among its arguments."""
+    keys = [a.encode() for a in args]
     found = {}
     for pid in Path("/proc").iterdir():
         if not pid.name.isdigit():
@@ -150,7 +156,7 @@ def run_processes(out: Path) -> dict:
             cmd = (pid / "cmdline").read_bytes().split(b"\0")
         except OSError:
             continue
-        if key in cmd:
+        if all(k in cmd for k in keys):
             found[int(pid.name)] = cmd
     return found
 

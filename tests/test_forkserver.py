@@ -13,7 +13,7 @@ from pathlib import Path
 import pytest
 
 from conftest import CONFIG
-from ros_helpers import run_in_thread, run_processes
+from ros_helpers import processes_with, run_in_thread, run_processes
 from ppc_formation_ros.core.scenario import load_scenario
 from ppc_formation_ros.launcher import forkserver
 from ppc_formation_ros.launcher.processes import fork_server, restart, send, start_process
@@ -72,15 +72,10 @@ def _ready(p, timeout=30.0):
 
 
 def _find_server(label: Path) -> int:
-    for d in Path("/proc").iterdir():
-        if d.name.isdigit():
-            try:
-                cmd = (d / "cmdline").read_bytes().split(b"\0")
-            except OSError:
-                continue
-            if forkserver.MODULE.encode() in cmd and str(label).encode() in cmd:
-                return int(d.name)
-    raise AssertionError(f"no fork server for {label}")
+    found = processes_with(forkserver.MODULE, str(label))
+    if not found:
+        raise AssertionError(f"no fork server for {label}")
+    return next(iter(found))
 
 
 def test_a_forked_process_is_the_command_it_stands_for(tmp_path, server):
