@@ -31,8 +31,8 @@ setup(
             # the run's fork server, which the launcher forks the node processes from
             "forkserver = ppc_formation_ros.nodes.forkserver:main",
             # the launcher and the keyboard teleop
-            "run_formation = ppc_formation_ros.launcher.cli:entry_point",
-            "teleop = ppc_formation_ros.teleop_keyboard:entry_point",
+            "run_formation = ppc_formation_ros.cli.run_formation:entry_point",
+            "teleop = ppc_formation_ros.tools.teleop_keyboard:entry_point",
         ],
     },
 )

@@ -9,8 +9,8 @@ import argparse
 import math
 from pathlib import Path
 
-from ppc_formation_ros import cli
-from ppc_formation_ros.from_bag import open_run_bag
+from ppc_formation_ros.cli import common as cli
+from ppc_formation_ros.bag.run import open_run_bag
 
 
 def main(argv=None) -> int:
@@ -27,8 +27,8 @@ def main(argv=None) -> int:
     out = Path(args.out) if args.out else bags[0].path.parent / "animation.gif"
     if out.suffix.lower() not in (".gif", ".mp4"):
         return cli.bad_input(f"{out}: the output must end in .gif or .mp4")
-    from ppc_formation_ros.animation import animate, writer_for  # matplotlib: only once the input is good
-    from ppc_formation_ros.from_bag import trajectory_from_bag
+    from ppc_formation_ros.analysis.animation import animate, writer_for  # matplotlib: only once the input is good
+    from ppc_formation_ros.bag.run import trajectory_from_bag
 
     try:
         writer_for(out)

@@ -8,7 +8,7 @@ Exit 0 (an empty bag too); 2 with one line for anything that is not a readable b
 --check for a damaged chunk or counts that differ."""
 import argparse
 
-from ppc_formation_ros import cli
+from ppc_formation_ros.cli import common as cli
 from ppc_formation_ros.bag.info import info_lines
 from ppc_formation_ros.bag.validate import check_messages, open_bag
 

@@ -26,7 +26,8 @@ from pathlib import Path
 
 import numpy as np
 
-from ppc_formation_ros import cli, scheduling
+from ppc_formation_ros.cli import common as cli
+from ppc_formation_ros.runtime import scheduling
 from ppc_formation_ros.core.scenario import load_scenario, random_formation_scenario
 from ppc_formation_ros.core.simulate import simulate
 
@@ -107,7 +108,7 @@ def generated(n: int, tmp: Path) -> Path:
 
 def ros(args) -> None:
     from ppc_formation_ros.launcher import run_formation
-    from ppc_formation_ros.pingpong import round_trips
+    from ppc_formation_ros.tools.pingpong import round_trips
 
     def lockstep(sc, **kw):
         """(steps/s, the bag's counts exact or None, the summary with `whole_run_s`: the launcher's

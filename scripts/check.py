@@ -8,8 +8,8 @@ Exit 0: the scenario is valid (and, with --rate, feasible or marginal); 1: with 
 report says INFEASIBLE or UNSTABLE; 2: bad input (one line naming the field)."""
 import math
 
-from ppc_formation_ros import cli
-from ppc_formation_ros.check import check_lines
+from ppc_formation_ros.cli import common as cli
+from ppc_formation_ros.analysis.check import check_lines
 from ppc_formation_ros.core.errors import ScenarioError
 from ppc_formation_ros.core.feasibility import COMPUTE_S, MODES, analyze
 from ppc_formation_ros.core.laws import LAWS

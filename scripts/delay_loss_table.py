@@ -14,7 +14,7 @@ import sys
 import time
 from pathlib import Path
 
-from ppc_formation_ros import cli
+from ppc_formation_ros.cli import common as cli
 from ppc_formation_ros.core.channel import Channel
 from ppc_formation_ros.core.feasibility import analyze
 from ppc_formation_ros.core.scenario import load_scenario

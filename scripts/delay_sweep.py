@@ -9,7 +9,7 @@ from pathlib import Path
 
 import numpy as np
 
-from ppc_formation_ros import cli
+from ppc_formation_ros.cli import common as cli
 from ppc_formation_ros.core.channel import Channel
 from ppc_formation_ros.core.feasibility import analyze
 from ppc_formation_ros.core.metrics import summarize

@@ -12,10 +12,10 @@ import os
 import sys
 from pathlib import Path
 
-from ppc_formation_ros import cli
+from ppc_formation_ros.cli import common as cli
 from ppc_formation_ros.core.scenario import load_scenario
 from ppc_formation_ros.core.simulate import simulate
-from ppc_formation_ros.run_io import write_run
+from ppc_formation_ros.analysis.run_output import write_run
 
 ROOT = Path(__file__).resolve().parent.parent
 

@@ -5,7 +5,7 @@ sum-of-sinusoid disturbances on some agents. The same arguments give a byte-iden
 import sys
 from pathlib import Path
 
-from ppc_formation_ros import cli
+from ppc_formation_ros.cli import common as cli
 from ppc_formation_ros.core.errors import ScenarioError
 from ppc_formation_ros.core.generate import GeneratorOptions, generate
 from ppc_formation_ros.core.laws import LAWS

@@ -7,11 +7,11 @@ import math
 import sys
 from pathlib import Path
 
-from ppc_formation_ros import cli
+from ppc_formation_ros.cli import common as cli
 from ppc_formation_ros.core import study
 from ppc_formation_ros.core.errors import ScenarioError
 from ppc_formation_ros.core.scenario import METHODS
-from ppc_formation_ros.study_runner import Plan, load_config, run_study
+from ppc_formation_ros.study.runner import Plan, load_config, run_study
 
 DEFAULT_SCALES = ("0.1", "0.3", "0.6", "box")
 

@@ -4,10 +4,10 @@ import sys
 import time
 from pathlib import Path
 
-from ppc_formation_ros import cli
+from ppc_formation_ros.cli import common as cli
 from ppc_formation_ros.core.errors import ScenarioError
-from ppc_formation_ros.study_report import report
-from ppc_formation_ros.study_runner import RESULTS
+from ppc_formation_ros.study.report import report
+from ppc_formation_ros.study.runner import RESULTS
 
 
 def main(argv=None) -> int:

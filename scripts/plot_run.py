@@ -6,9 +6,9 @@ one of ours (it carries the scenario); a broken or foreign bag exits 2 with one 
 """
 from pathlib import Path
 
-from ppc_formation_ros import cli
-from ppc_formation_ros.from_bag import open_run_bag, trajectory_from_bag
-from ppc_formation_ros.run_io import write_run
+from ppc_formation_ros.cli import common as cli
+from ppc_formation_ros.bag.run import open_run_bag, trajectory_from_bag
+from ppc_formation_ros.analysis.run_output import write_run
 
 
 def main(argv=None) -> int:

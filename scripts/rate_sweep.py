@@ -5,7 +5,7 @@ error, min funnel margin, and what the feasibility analysis predicted before the
 """
 from pathlib import Path
 
-from ppc_formation_ros import cli
+from ppc_formation_ros.cli import common as cli
 from ppc_formation_ros.core.feasibility import analyze
 from ppc_formation_ros.core.metrics import summarize
 from ppc_formation_ros.core.scenario import load_scenario

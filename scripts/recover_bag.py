@@ -11,7 +11,7 @@ import argparse
 import sys
 from pathlib import Path
 
-from ppc_formation_ros import cli
+from ppc_formation_ros.cli import common as cli
 from ppc_formation_ros.bag.reader import recover
 from ppc_formation_ros.bag.validate import DATA_CRC_FAILED, BagError, check_magic, locate
 

@@ -2,9 +2,9 @@
 """Offline simulation of a scenario: writes DIR/summary.json, DIR/trajectory.npz, DIR/plots/."""
 import sys
 
-from ppc_formation_ros import cli
+from ppc_formation_ros.cli import common as cli
 from ppc_formation_ros.core.simulate import FunnelExit, simulate
-from ppc_formation_ros.run_io import write_run
+from ppc_formation_ros.analysis.run_output import write_run
 
 
 def main(argv=None) -> int:

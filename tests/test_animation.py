@@ -77,7 +77,7 @@ def test_two_bags_side_by_side_and_bad_input(bag_only, tmp_path):
 
 
 def test_frame_indices_cover_the_run_evenly():
-    from ppc_formation_ros.animation import frame_indices
+    from ppc_formation_ros.analysis.animation import frame_indices
 
     ks = frame_indices(151, 12)
     assert ks[0] == 0 and ks[-1] == 150 and len(ks) == 12 and np.all(np.diff(ks) > 0)

@@ -19,7 +19,7 @@ import pytest
 import yaml
 
 from conftest import CONFIG, ROOT
-from ppc_formation_ros import cli
+from ppc_formation_ros.cli import common as cli
 
 N_GOOD, FLUSH_EVERY, N_FOREIGN = 20, 5, 50
 FOREIGN_TOPIC = "/foreign/talk"
@@ -450,7 +450,7 @@ def test_a_damaged_compressed_chunk_is_one_line_and_recovered_around(tmp_path):
 def test_a_reader_that_leaves_the_pipe_ends_a_tool_quietly_with_141():
     """`bag_info.py BAG --check | head`: the reader goes, the next write fails with EPIPE, and
     the tool ends as SIGPIPE would end it (141), with no traceback (cli.run_main)."""
-    code = ("from ppc_formation_ros import cli\n"
+    code = ("from ppc_formation_ros.cli import common as cli\n"
             "def main():\n"
             "    for k in range(100000):\n"
             "        print('a line of output', k, flush=True)\n"
@@ -464,7 +464,7 @@ def test_a_reader_that_leaves_the_pipe_ends_a_tool_quietly_with_141():
     # output still buffered when main() returns (a shell's stdout, PYTHONUNBUFFERED unset): its
     # flush at the interpreter's exit said "Exception ignored ... BrokenPipeError", exit 120
     code = ("import sys\n"
-            "from ppc_formation_ros import cli\n"
+            "from ppc_formation_ros.cli import common as cli\n"
             "def main():\n"
             "    print('check:     the last line')\n"
             "    sys.stdin.readline()  # until the reader has gone\n"

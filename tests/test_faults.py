@@ -367,7 +367,7 @@ def test_a_world_that_timed_out_on_agents_shows_their_log_tails(tmp_path):
     """The 50-agent start that failed once said only "no command yet from agents [39]": the
     error now ends with the log of the process that runs each agent waited for (at most 3)."""
     from ppc_formation_ros.launcher.processes import Proc
-    from ppc_formation_ros.launcher.run import stuck_agents
+    from ppc_formation_ros.launcher.results import stuck_agents
 
     def proc(name, agents, text):
         log = tmp_path / f"{name}.log"

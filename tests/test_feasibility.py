@@ -150,7 +150,7 @@ def test_the_report_of_a_formation_past_a_hundred_agents_aligns_its_edge_rows():
 
 
 def test_a_bounded_table_keeps_every_edge_that_is_not_feasible_and_the_least_margins(pentagon):
-    """lines(max_edges): what the launcher prints before a run (launcher/run.REPORT_EDGES; the
+    """lines(max_edges): what the launcher prints before a run (launcher/results.REPORT_EDGES; the
     whole report goes to DIR/feasibility.txt). Every edge that is not feasible is shown even past
     the bound; then the feasible edges of least width/drift, in edge order; one line counts the
     rest, with the least margin among them."""

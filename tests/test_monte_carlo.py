@@ -12,8 +12,8 @@ import pytest
 from conftest import CONFIG, ROOT
 from ppc_formation_ros.core import study
 from ppc_formation_ros.core.formation import pairwise_distances, shape_error
-from ppc_formation_ros.study_report import Study, example_rows, rate_cell, report
-from ppc_formation_ros.study_runner import (COLUMNS, RESULTS, Plan, load_config, open_client, read_results, row_key,
+from ppc_formation_ros.study.report import Study, example_rows, rate_cell, report
+from ppc_formation_ros.study.runner import (COLUMNS, RESULTS, Plan, load_config, open_client, read_results, row_key,
                                            run_study, spec_of)
 
 
@@ -273,7 +273,7 @@ def test_a_results_file_of_another_layout_is_refused(tmp_path):
 def test_a_law_with_no_runs_for_a_formation_is_never_ranked(law, tmp_path, monkeypatch):
     """A law with no rows for a formation had a NaN rate, and every comparison with NaN is
     false: the report called it lowest or highest "with disjoint 95 % intervals"."""
-    from ppc_formation_ros.study_report import LAW_LABEL, Study, _findings
+    from ppc_formation_ros.study.report import LAW_LABEL, Study, _findings
 
     monkeypatch.chdir(ROOT)
     with open(COMMITTED / "results.csv", newline="") as fh:

@@ -181,7 +181,7 @@ def test_launcher_writes_the_run_directory(runs):
     run_dir = ros_run_dir(runs, "pentagon.yaml", duration=2.0, rate_hz=1000.0)
     on_disk = json.loads((run_dir / "summary.json").read_text())
     assert on_disk["steps"] == 2000 and on_disk["wall_time_s"] > 0
-    assert on_disk["rt_priority"] == 0  # lockstep: normal scheduling unless asked (scheduling.py)
+    assert on_disk["rt_priority"] == 0  # lockstep: normal scheduling unless asked (runtime/scheduling.py)
     assert (run_dir / "params.yaml").exists() and (run_dir / "logs" / "world.log").exists()
 
 

@@ -1,7 +1,7 @@
 """What the launcher says of a finished run, from its summary.json alone (launcher/run.py and
-launcher/cli.py): no ROS needed."""
-from ppc_formation_ros.launcher.cli import result_line
-from ppc_formation_ros.launcher.run import bag_lacks
+cli/run_formation.py): no ROS needed."""
+from ppc_formation_ros.cli.run_formation import result_line
+from ppc_formation_ros.launcher.results import bag_lacks
 
 SUMMARY = dict(scenario="pentagon_realtime", controller="ppc", rate_hz=100.0, steps=12, wall_time_s=0.4,
                real_time_factor=0.3, final_shape_error=0.5, min_funnel_margin=0.01)

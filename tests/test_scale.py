@@ -10,7 +10,7 @@ from ppc_formation_ros.core.scenario import load_scenario
 from ppc_formation_ros.core.simulate import simulate
 from ppc_formation_ros.launcher import run_formation
 from ppc_formation_ros.launcher.parameters import clock_steps
-from ppc_formation_ros.launcher.run import REPORT_EDGES
+from ppc_formation_ros.launcher.results import REPORT_EDGES
 from ros_helpers import bag_metadata
 
 pytestmark = [pytest.mark.ros, pytest.mark.slow]

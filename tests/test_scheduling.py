@@ -1,4 +1,4 @@
-"""Real-time scheduling of the control loop (ppc_formation_ros/scheduling.py, docs/conventions.md
+"""Real-time scheduling of the control loop (ppc_formation_ros/runtime/scheduling.py, docs/conventions.md
 "Scheduling"): SCHED_FIFO for the world, the agents, the leader and the recorder, inherited by
 their ROS and Fast DDS threads; refused rights are a reason, never a silent normal priority."""
 import os
@@ -9,7 +9,7 @@ import threading
 import pytest
 
 from conftest import CONFIG, ROOT
-from ppc_formation_ros import scheduling
+from ppc_formation_ros.runtime import scheduling
 from ppc_formation_ros.core.scenario import load_scenario
 from ros_helpers import per_thread, run_in_thread, run_processes, started_at, wait_for
 

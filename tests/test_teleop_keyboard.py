@@ -6,7 +6,7 @@ import sys
 import numpy as np
 
 from conftest import ROOT
-from ppc_formation_ros.teleop_keyboard import Command, on_key
+from ppc_formation_ros.tools.teleop_keyboard import Command, on_key
 
 
 def test_keys_set_the_direction_and_scale_the_speed():

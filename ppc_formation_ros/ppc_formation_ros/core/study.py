@@ -1,7 +1,7 @@
 """The Monte Carlo study of wrong-shape convergence: seeded draws, one run, the classifier.
 
 Pure: NumPy plus the public API of scenario, simulate and formation. The Dask orchestration is
-in `ppc_formation_ros/study_runner.py`, the front end in `scripts/monte_carlo.py`, and the
+in `ppc_formation_ros/study/runner.py`, the front end in `scripts/monte_carlo.py`, and the
 report in `scripts/monte_carlo_report.py` (docs/monte_carlo.md).
 
 A **row** is one run: a formation, a perturbation scale, a draw, a law and a disturbance

@@ -14,7 +14,7 @@ import random
 import tempfile
 from pathlib import Path
 
-from ..scheduling import ENV as RT_PRIORITY_ENV
+from ..runtime.scheduling import ENV as RT_PRIORITY_ENV
 
 LOCK_DIR = Path(tempfile.gettempdir()) / "ppc_formation_domains"
 DOMAIN_IDS = range(1, 101)  # 0 is everyone's default; ids above ~101 collide with ephemeral ports
@@ -63,7 +63,7 @@ def isolated_env(domain: int, base: dict | None = None) -> dict:
     env.pop("ROS_STATIC_PEERS", None)
     env.pop("ROS_DISCOVERY_SERVER", None)  # only a run's own server (discovery.py), never an inherited one
     env.pop("ROS_SUPER_CLIENT", None)
-    env.pop(RT_PRIORITY_ENV, None)  # the launcher gives it to the control loop's processes only (scheduling.py)
+    env.pop(RT_PRIORITY_ENV, None)  # the launcher gives it to the control loop's processes only (runtime/scheduling.py)
     # always Fast DDS: the isolation (its XML profiles, its Discovery Server, LOCALHOST's 32
     # participants) is Fast DDS's; an inherited rmw_cyclonedds_cpp would discover on the LAN
     env["RMW_IMPLEMENTATION"] = "rmw_fastrtps_cpp"

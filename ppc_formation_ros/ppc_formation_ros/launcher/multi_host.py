@@ -21,8 +21,10 @@ import numpy as np
 from ..core.feasibility import analyze
 from .environment import isolated_env, unique_domain
 from .hosts import Hosts, HostsUnavailable, missing_requirements
+from ..runtime import scheduling
+from .options import RunOptions
 from .processes import Proc, start_command, stop_all, tail
-from .run import REPORT_EDGES
+from .results import REPORT_EDGES, RunResult, report_summary, write_live_run
 from .selection import split_over_hosts
 
 POLL_S = 0.05
@@ -54,12 +56,9 @@ def host_arguments(sc, mode: str, out: Path, selection: str, domain: int, *, rec
     return args
 
 
-def run_on_hosts(sc, mode: str, out: Path, hosts: int, loss_pct: float, *, plots: bool, timeout_s, report,
-                 record: bool, agents_per_process: int, on_agent_exit: str, max_restarts: int,
-                 rt_priority: int | None = None):
-    from .. import scheduling
-    from .run import RunResult, report_summary, write_live_run
-
+def run_on_hosts(sc, opts: RunOptions, out: Path, report) -> RunResult:
+    """The run over opts.hosts emulated hosts; its result, with the summary of host 0's world."""
+    mode, hosts, loss_pct = opts.mode, opts.hosts, opts.loss_pct
     problem = missing_requirements(loss_pct)
     if problem:
         raise HostsUnavailable(problem)
@@ -68,8 +67,8 @@ def run_on_hosts(sc, mode: str, out: Path, hosts: int, loss_pct: float, *, plots
     if hosts - 1 > sc.n:
         raise ValueError(f"--hosts {hosts}: more agent hosts ({hosts - 1}) than agents ({sc.n})")
     selections = split_over_hosts(sc.n, hosts)
-    priority, _ = scheduling.control_priority(rt_priority, mode)  # every host is this machine: decided once
-    if agents_per_process > 1 and any(len(s.agents) % agents_per_process for s in selections[1:-1]):
+    priority, _ = scheduling.control_priority(opts.rt_priority, mode)  # every host is this machine: decided once
+    if opts.agents_per_process > 1 and any(len(s.agents) % opts.agents_per_process for s in selections[1:-1]):
         raise ValueError("--agents-per-process must divide each host's block of agents")
     out.mkdir(parents=True, exist_ok=True)
     logs = out / "logs"
@@ -93,11 +92,11 @@ def run_on_hosts(sc, mode: str, out: Path, hosts: int, loss_pct: float, *, plots
         env = dict(isolated_env(domain), FASTDDS_BUILTIN_TRANSPORTS="UDPv4")
         try:
             for h in reversed(range(hosts)):  # the agents' hosts first: the world waits for them
-                args = host_arguments(sc, mode, dirs[h], selections[h].text(), domain, record=record,
-                                      agents_per_process=agents_per_process, on_agent_exit=on_agent_exit,
-                                      max_restarts=max_restarts, timeout_s=timeout_s, rt_priority=priority)
+                args = host_arguments(sc, mode, dirs[h], selections[h].text(), domain, record=opts.record,
+                                      agents_per_process=opts.agents_per_process, on_agent_exit=opts.on_agent_exit,
+                                      max_restarts=opts.max_restarts, timeout_s=opts.timeout_s, rt_priority=priority)
                 dirs[h].mkdir(parents=True, exist_ok=True)
-                cmd = [*net.exec_prefix(h), sys.executable, "-m", "ppc_formation_ros.launcher.cli", *args]
+                cmd = [*net.exec_prefix(h), sys.executable, "-m", "ppc_formation_ros.cli.run_formation", *args]
                 procs.append(start_command(f"host_{h}", cmd, env, logs / f"host_{h}.log",
                                            sys.stdout if h == 0 else None))
             say(f"hosts: {hosts} network namespaces ({net.run_id}), 198.18.0.1-{hosts} on one bridge, DDS over UDP "
@@ -140,7 +139,7 @@ def run_on_hosts(sc, mode: str, out: Path, hosts: int, loss_pct: float, *, plots
         extra = dict(hosts=hosts, loss_pct=loss_pct, network=traffic, rt_priority=priority,
                      udp_packets_dropped=int(sum(t.get("udp_dropped", 0) for t in traffic)),
                      launch_wall_time_s=time.monotonic() - started)
-        result.summary = s = write_live_run(sc, out / "world.npz", out, plots, restarts,
+        result.summary = s = write_live_run(sc, out / "world.npz", out, opts.plots, restarts,
                                             more_logs=[d / "logs" for d in dirs[1:]], extra_summary=extra)
         report_summary(s, sc, say)
         if loss_pct > 0:

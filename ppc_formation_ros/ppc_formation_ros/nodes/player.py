@@ -92,7 +92,7 @@ def main(argv=None) -> int:
     from rclpy.executors import ExternalShutdownException
     from rclpy.utilities import remove_ros_args
 
-    from .. import cli
+    from ..cli import common as cli
     from ..bag.validate import open_bag
 
     argv = sys.argv[1:] if argv is None else argv
@@ -135,6 +135,6 @@ def main(argv=None) -> int:
 
 
 def entry_point() -> None:
-    from .. import cli
+    from ..cli import common as cli
 
     cli.run_main(main)

@@ -39,7 +39,7 @@ from rclpy.experimental import EventsExecutor
 from rclpy.signals import SignalHandlerOptions
 from rclpy.task import Future
 
-from .. import scheduling
+from ..runtime import scheduling
 
 STOP_POLL_S = 0.1  # how soon a SIGINT or SIGTERM is acted on
 # after a SIGINT or SIGTERM, the callbacks of what already arrived still run for this long before
@@ -93,7 +93,7 @@ def run_nodes(factories, args=None, companions=()) -> int:
     for sig in (signal.SIGINT, signal.SIGTERM):
         signal.signal(sig, request_stop)
     # the control loop's real-time priority, if the launcher gave one: now, so that every thread
-    # of ROS and Fast DDS inherits it (scheduling.py)
+    # of ROS and Fast DDS inherits it (runtime/scheduling.py)
     if (line := scheduling.apply_from_env()) is not None:
         print(f"[scheduling] {line}", file=sys.stderr, flush=True)
     rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)

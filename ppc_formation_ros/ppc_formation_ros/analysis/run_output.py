@@ -6,7 +6,7 @@ from __future__ import annotations
 
 from pathlib import Path
 
-from .core.metrics import summarize, write_summary
+from ..core.metrics import summarize, write_summary
 
 
 def write_run(traj, out_dir, extra: dict | None = None, plots: bool = True) -> dict:

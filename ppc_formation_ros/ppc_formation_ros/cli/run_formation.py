@@ -17,11 +17,11 @@ import argparse
 import sys
 from pathlib import Path
 
-from .. import cli
-from . import discovery
-from .hosts import MAX_HOSTS
-from .selection import Selection
-from .viewers import FOXGLOVE_DEFAULT_PORT
+from . import common as cli
+from ..launcher import discovery
+from ..launcher.options import EXIT_POLICIES, RunOptions
+from ..launcher.selection import Selection
+from ..launcher.viewers import FOXGLOVE_DEFAULT_PORT
 
 
 def _port(text: str) -> int:
@@ -37,8 +37,8 @@ def _port(text: str) -> int:
 def main(argv=None) -> int:
     from rclpy.utilities import remove_ros_args
 
-    from .multi_host import HostsUnavailable
-    from .run import EXIT_POLICIES, run_formation
+    from ..launcher.hosts import HostsUnavailable
+    from ..launcher.run import run_formation
 
     p = cli.ArgumentParser(prog="run_formation", description=__doc__,
                                 formatter_class=argparse.RawDescriptionHelpFormatter)
@@ -83,43 +83,35 @@ def main(argv=None) -> int:
     net.add_argument("--loss-pct", type=float, default=0.0, metavar="P",
                      help="with --hosts: drop P %% of the UDP packets leaving each host (nftables; needs `nft`)")
     args = p.parse_args(remove_ros_args(sys.argv[1:] if argv is None else argv))
-    if args.agents_per_process < 1:
-        p.error("--agents-per-process must be >= 1")
-    if args.max_restarts < 0:
-        p.error("--max-restarts must be >= 0")
-    if args.domain_id is not None and not 0 <= args.domain_id <= 232:
-        p.error("--domain-id must be in 0..232")
-    if args.hosts and args.hosts < 2:
-        p.error("--hosts needs at least 2 hosts (the world's and one for agents)")
-    if args.hosts > MAX_HOSTS:
-        p.error(f"--hosts: at most {MAX_HOSTS} (one /24 of 198.18.0.0/15, its broadcast address left out)")
-    if args.loss_pct and not args.hosts:
-        p.error("--loss-pct needs --hosts (the loss is applied on the emulated hosts' links)")
-    if not 0.0 <= args.loss_pct < 100.0:
-        p.error("--loss-pct must be in [0, 100)")
     sc = cli.scenario_from_args(args, method="sampled")
     try:
-        nodes = Selection.parse(args.nodes, sc.n) if args.nodes else None
+        opts = options_from_args(args, sc.n)
     except ValueError as err:
-        p.error(str(err))
+        return cli.bad_input(err)
     if args.foxglove is not None:
         print(f"Foxglove: open ws://127.0.0.1:{args.foxglove} in the Foxglove app (layout: config/foxglove_layout.json)",
               flush=True)
     try:
-        res = run_formation(sc, args.mode, Path(args.out), plots=not args.no_plots, timeout_s=args.timeout,
-                            record=not args.no_record, foxglove_port=args.foxglove, discovery_mode=args.discovery,
-                            agents_per_process=args.agents_per_process, on_agent_exit=args.on_agent_exit,
-                            max_restarts=args.max_restarts, nodes=nodes, domain_id=args.domain_id,
-                            discovery_server=args.discovery_server, hosts=args.hosts, loss_pct=args.loss_pct,
-                            single_process=args.single_process, rt_priority=args.rt_priority)
+        res = run_formation(sc, args.mode, Path(args.out), opts=opts)
     except (ValueError, HostsUnavailable) as err:
         return cli.bad_input(err)
+    nodes = opts.nodes
     if res.summary and not args.hosts:  # with --hosts, host 0's launcher printed these lines
         print(result_line(res.summary, args.mode))
         print(f"wrote {args.out}/summary.json, {args.out}/trajectory.npz" + ("" if args.no_plots else f", {args.out}/plots/"))
     elif nodes is not None and not nodes.world and res.exit_code == 0:
         print(f"this machine's part of the run ({nodes.text()}) is done; the world's machine writes the summary")
     return res.exit_code
+
+
+def options_from_args(args, n_agents: int) -> RunOptions:
+    """The launch options of a parsed command line, checked (ValueError: exit 2)."""
+    return RunOptions(mode=args.mode, plots=not args.no_plots, timeout_s=args.timeout, record=not args.no_record,
+                      foxglove_port=args.foxglove, discovery_mode=args.discovery,
+                      agents_per_process=args.agents_per_process, on_agent_exit=args.on_agent_exit,
+                      max_restarts=args.max_restarts, nodes=Selection.parse(args.nodes, n_agents) if args.nodes else None,
+                      domain_id=args.domain_id, discovery_server=args.discovery_server, hosts=args.hosts,
+                      loss_pct=args.loss_pct, single_process=args.single_process, rt_priority=args.rt_priority)
 
 
 def result_line(s: dict, mode: str) -> str:

@@ -21,7 +21,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from . import cli
+from ..cli import common as cli
 
 #: key -> unit direction (x, y, z) in the world frame
 KEYS = {"i": (0, 1, 0), ",": (0, -1, 0), "j": (-1, 0, 0), "l": (1, 0, 0),
@@ -72,7 +72,7 @@ def main(argv=None) -> int:
     if args.domain is not None:
         if not 0 <= args.domain <= 232:
             return cli.bad_input(f"--domain: must be in 0..232, got {args.domain}")
-        from .launcher.environment import isolated_env
+        from ..launcher.environment import isolated_env
 
         os.environ.update(isolated_env(args.domain))
     if not sys.stdin.isatty():

@@ -10,8 +10,8 @@ import os
 from collections import Counter, defaultdict
 from pathlib import Path
 
-from .core import study
-from .study_runner import LOG, RESULTS, read_results
+from ..core import study
+from .runner import LOG, RESULTS, read_results
 
 LAW_LABEL = {"ppc": "ppc", "conventional": "conventional", "robust_conventional": "robust conv."}
 
@@ -81,7 +81,7 @@ class Study:
 
     def scenario(self, spec):
         """The formation's scenario, loaded once (configs are read from the current directory)."""
-        from .study_runner import load_config
+        from .runner import load_config
 
         if spec not in self._scenarios:
             self._scenarios[spec] = load_config(spec).scenario

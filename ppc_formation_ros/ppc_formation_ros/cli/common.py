@@ -11,11 +11,11 @@ import os
 import signal
 import sys
 
-from .bag.validate import BagError
-from .core.channel import Channel
-from .core.errors import ScenarioError
-from .core.laws import LAWS
-from .core.scenario import METHODS, Scenario, load_scenario
+from ..bag.validate import BagError
+from ..core.channel import Channel
+from ..core.errors import ScenarioError
+from ..core.laws import LAWS
+from ..core.scenario import METHODS, Scenario, load_scenario
 
 EXIT_OK, EXIT_FAILED, EXIT_BAD_INPUT = 0, 1, 2
 

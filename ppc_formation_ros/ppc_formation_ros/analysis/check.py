@@ -3,8 +3,8 @@ from __future__ import annotations
 
 import numpy as np
 
-from .core.formation import edge_vectors, rigidity_report
-from .core.scenario import Scenario
+from ..core.formation import edge_vectors, rigidity_report
+from ..core.scenario import Scenario
 
 
 def check_lines(sc: Scenario) -> list[str]:

@@ -27,9 +27,9 @@ import time
 from dataclasses import dataclass
 from pathlib import Path
 
-from .core import study
-from .core.errors import ScenarioError
-from .core.scenario import Scenario, read_scenario_text, scenario_from_text
+from ..core import study
+from ..core.errors import ScenarioError
+from ..core.scenario import Scenario, read_scenario_text, scenario_from_text
 
 RESULTS = "results.csv"
 LOG = "invocations.jsonl"
@@ -64,7 +64,7 @@ def canonical_path(spec: str) -> str:
 def load_config(spec: str) -> Config:
     """A YAML path or generated:N:M:SEED; a bad one raises ScenarioError (one line)."""
     if spec.startswith("generated:"):
-        from .core.generate import generate
+        from ..core.generate import generate
 
         parts = spec.split(":")[1:]
         try:

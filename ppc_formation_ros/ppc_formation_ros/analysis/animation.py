@@ -24,8 +24,8 @@ from matplotlib.collections import LineCollection  # noqa: E402
 
 from ppc_formation_msgs_py.convert import margin_rgba  # noqa: E402
 
-from .core.alignment import align_target  # noqa: E402
-from .core.metrics import funnel_margins  # noqa: E402
+from ..core.alignment import align_target  # noqa: E402
+from ..core.metrics import funnel_margins  # noqa: E402
 
 WRITERS = {".gif": "pillow", ".mp4": "ffmpeg"}
 

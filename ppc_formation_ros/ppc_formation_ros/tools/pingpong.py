@@ -1,6 +1,6 @@
 """A two-process ping-pong over the system's own QoS and executor, for scripts/benchmark.py.
 
-`python -m ppc_formation_ros.pingpong pong` echoes /bench/ping to /bench/pong;
+`python -m ppc_formation_ros.tools.pingpong pong` echoes /bench/ping to /bench/pong;
 `round_trips(n)` (in the calling process) measures n round trips of a TwistStamped.
 """
 from __future__ import annotations
@@ -18,9 +18,9 @@ from rclpy.task import Future
 
 from ppc_formation_msgs_py import qos
 
-from .nodes.spin import run_node
-from .launcher.discovery import loopback_env
-from .launcher.environment import isolated_env, unique_domain
+from ..nodes.spin import run_node
+from ..launcher.discovery import loopback_env
+from ..launcher.environment import isolated_env, unique_domain
 
 
 class Pong(Node):
@@ -41,7 +41,7 @@ def round_trips(n: int = 2000) -> dict:
         # the transports of a run on this machine (UDP on 127.0.0.1), so that the ratio of a
         # lockstep step to this round trip compares like with like
         env = loopback_env(isolated_env(domain), Path(tmp) / "fastdds_profiles.xml", agents=0)
-        pong = subprocess.Popen([sys.executable, "-m", "ppc_formation_ros.pingpong", "pong"], env=env,
+        pong = subprocess.Popen([sys.executable, "-m", "ppc_formation_ros.tools.pingpong", "pong"], env=env,
                                 stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
         import os
 

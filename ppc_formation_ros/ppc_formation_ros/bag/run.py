@@ -7,12 +7,12 @@ from rclpy.serialization import deserialize_message
 
 from ppc_formation_msgs_py import convert, topics
 
-from .bag import reader
-from .bag.schema import message_class
-from .bag.validate import Bag, BagError, locate, open_bag
-from .core.channel import Channel
-from .core.scenario import scenario_from_text
-from .core.simulate import make_trajectory
+from . import reader
+from .schema import message_class
+from .validate import Bag, BagError, locate, open_bag
+from ..core.channel import Channel
+from ..core.scenario import scenario_from_text
+from ..core.simulate import make_trajectory
 
 RUN_KEYS = ("law", "rate_hz", "duration", "disturbance_scale", "frame_seed")
 

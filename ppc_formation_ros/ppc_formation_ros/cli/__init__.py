@@ -1,0 +1,5 @@
+"""The command-line front ends (scripts/ and the console scripts).
+
+- common.py         argparse types, scenario options, exit codes and the one-line error path
+- run_formation.py  the run_formation command (scripts/run_formation.py)
+"""

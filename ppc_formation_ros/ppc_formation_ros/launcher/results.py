@@ -1,0 +1,120 @@
+"""A run's results: its summary and trajectory from the world's ground truth, and the lines
+the launcher says about them."""
+from __future__ import annotations
+
+import json
+import re
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from ..analysis.run_output import write_run
+from ..bag.info import lost_line
+from ..core.feasibility import analyze
+from ..core.scenario import Scenario
+from ..core.simulate import make_trajectory
+from .processes import tail
+
+STUCK_SHOWN = 3  # a world that timed out waiting for agents: the log tails of at most this many
+#: the feasibility report printed before a run shows at most this many edges (every edge that is
+#: not feasible always); DIR/feasibility.txt has them all
+REPORT_EDGES = 12
+
+
+@dataclass
+class RunResult:
+    exit_code: int
+    summary: dict | None = None
+    messages: list[str] = field(default_factory=list)
+
+
+def feasibility_report(sc: Scenario, mode: str, out: Path) -> list[str]:
+    """The lines printed before a run: the feasibility report, its table cut to REPORT_EDGES
+    rows (never an edge that is not feasible). The whole report goes to DIR/feasibility.txt."""
+    report = analyze(sc, mode=mode)
+    whole, lines = report.lines(), report.lines(max_edges=REPORT_EDGES)
+    path = out / "feasibility.txt"
+    path.write_text("\n".join(whole) + "\n")
+    if len(lines) < len(whole):
+        lines[-1] += f": every edge in {path}"
+    return lines
+
+
+def report_summary(s: dict, sc: Scenario, say) -> None:
+    """The lines a finished run adds about its faults."""
+    if not s["complete"]:
+        say(f"the run stopped at t = {s['duration_s']:g} s of {sc.duration:g} s: wrote the summary and "
+            f"trajectory of the {s['steps']} steps done")
+    if s["funnel_exit_events"]:
+        say(f"funnel: {s['funnel_exit_events']} exit events; {s['funnel_violation_samples']} of {s['steps'] + 1} "
+            f"samples had an edge outside its bounds (min margin {s['min_funnel_margin']:.3g}); the agents "
+            f"reported each exit on /diagnostics and in their logs")
+    if s["dropped_messages"]:
+        say(f"dropped invalid messages: {s['dropped_messages']} (reported on /diagnostics and in the logs)")
+    if any(s.get("unanswered_steps", ())):
+        say(f"steps no command answered (a late agent answered a newer measurement), per agent: "
+            f"{s['unanswered_steps']}")
+    if any(s["stale_command_steps"]):
+        say(f"steps with a stale or absent command (velocity zero), per agent: {s['stale_command_steps']}")
+
+
+def bag_lacks(s: dict) -> str | None:
+    """The line that fails a run whose bag lacks messages, from the recorder's own count
+    (summary.json's `bag_lost_messages`), however the recorder ended: one stopped by a signal
+    (its 60 s to finish past, or a Ctrl-C) writes its count but exits 0."""
+    lost = s.get("bag_lost_messages") or {}
+    return lost_line(lost) if lost else None
+
+
+def collect_stats(*logs: Path, key: str = "dropped_messages") -> dict:
+    """The nodes' counts under `key` (logs/stats/*.json, written at shutdown), added up per name:
+    the drops per reason, or the recorder's lost messages per topic (`bag_lost_messages`)."""
+    total: dict[str, int] = {}
+    for path in sorted(p for d in logs for p in (d / "stats").glob("*.json")):
+        try:
+            stats = json.loads(path.read_text())
+        except (OSError, ValueError):
+            continue
+        for name, count in stats.get(key, {}).items():
+            total[name] = total.get(name, 0) + int(count)
+    return total
+
+
+def write_live_run(sc: Scenario, world_npz: Path, out: Path, plots: bool, restarts=None, more_logs=(),
+                   extra_summary: dict | None = None) -> dict:
+    """summary.json and trajectory.npz from the world's ground truth, as the offline simulator
+    writes them (the same `make_trajectory` and `summarize`), plus the run's fault counts (from
+    out/logs and `more_logs`, the other hosts' log folders)."""
+    z = np.load(world_npz)
+    t = z["t"]
+    meta = dict(scenario=sc.name, controller=sc.law, method="sampled", rate_hz=sc.rate_hz,
+                duration_s=float(t[-1]), n_agents=sc.n, dimension=sc.m, disturbance_scale=sc.disturbance_scale,
+                steps=int(z["steps"]), wall_time_s=float(z["wall_time_s"]))
+    traj = make_trajectory(sc, t, z["q"], meta)
+    extra = {}
+    if str(z["mode"]) == "realtime":
+        per_step = z["latency_s"][:-1]  # (steps, agents); NaN: no command answered that step
+        lat = per_step[np.isfinite(per_step)] * 1e3
+        extra = dict(latency_p50_ms=float(np.percentile(lat, 50)) if lat.size else None,
+                     latency_p99_ms=float(np.percentile(lat, 99)) if lat.size else None,
+                     # a late agent answers the newest measurement: the steps it skipped have no answer
+                     unanswered_steps=[int(x) for x in np.isnan(per_step).sum(axis=0)])
+    extra.update(channel_delay_ms=sc.channel.delay_s * 1e3, channel_jitter_ms=sc.channel.jitter_s * 1e3,
+                 complete=not bool(z["partial"]), dropped_messages=collect_stats(out / "logs", *more_logs),
+                 bag_lost_messages=collect_stats(out / "logs", *more_logs, key="bag_lost_messages"),
+                 stale_command_steps=[int(x) for x in z["stale_command_steps"]],
+                 agent_restarts=[int(x) for x in (restarts if restarts is not None else np.zeros(sc.n))],
+                 **(extra_summary or {}))
+    return write_run(traj, out, extra=extra, plots=plots)
+
+
+def stuck_agents(world, procs) -> str:
+    """The log tails of the agents a failed world was still waiting for (its watchdog names
+    them: "no command yet from agents [...]"), so that the cause shows in the error itself."""
+    found = re.search(r"no command yet from agents \[([\d, ]+)\]", tail(world.log, 40))
+    if not found:
+        return ""
+    waited = {int(x) for x in found.group(1).split(",")}
+    shown = [p for p in procs if p.agents and waited & set(p.agents)][:STUCK_SHOWN]
+    return "".join(f"\n{p.name} (waited for) ends its log with:\n{tail(p.log)}" for p in shown)
