@@ -275,13 +275,39 @@ def scenario_from_text(text: str, source: str = "") -> Scenario:
 
 def scenario_from_dict(data, source: str = "", check_rigidity: bool = True) -> Scenario:
     """A validated Scenario from YAML data. `check_rigidity=False` skips the SVD rank tests of
-    R(q*) and R(q(0)) (O((mn)^3): minutes at n = 1000) for synthetic formations whose
-    construction makes them rigid; the edge count is still checked."""
+    R(q*) and R(q(0)), O((mn)^3), for synthetic formations rigid by construction; the edge
+    count is still checked."""
     data = _mapping(data, "scenario", TOP_KEYS)
     m = data.get("dimension")
     if m not in (2, 3) or isinstance(m, bool):
         raise ScenarioError("dimension", f"must be 2 or 3, got {m!r}")
+    q0, r_s, r_c = _agents(data, m)
+    n = len(q0)
+    edges = _edges(data.get("edges"), n)
+    formation = _formation(_target(data.get("target"), n, m), edges, q0, check_rigidity)
+    perf, delay_bound_s = _performance(data.get("performance"))
+    law, k_ppc, k_conventional, robust = _controller(data.get("controller"))
+    dist = _mapping(data.get("disturbance"), "disturbance", {"scale", "components", "bound"})
+    disturbance = parse_profile(dist.get("components"), n=n, m=m, path="disturbance.components")
+    leader, v_d = _leader(data.get("leader"), n, m)
+    duration, rate_hz, method = _simulation(data.get("simulation"))
+    s = Scenario(
+        name=str(data.get("name") or Path(source).stem or "scenario"),
+        formation=formation, q0=q0, r_s=r_s, r_c=r_c, performance=perf, law=law, k_ppc=k_ppc,
+        k_conventional=k_conventional, robust=robust, disturbance=disturbance,
+        disturbance_scale=_finite(dist.get("scale", 1.0), "disturbance.scale", nonneg=True),
+        disturbance_bound=(None if dist.get("bound") is None
+                           else _finite(dist.get("bound"), "disturbance.bound", nonneg=True)),
+        leader=leader, v_d=v_d, duration=duration, rate_hz=rate_hz, method=method,
+        frame_seed=_seed(data.get("frame_seed"), "frame_seed"), source=source,
+        channel=_channel(data.get("channel")), delay_bound_s=delay_bound_s)
+    _check_steps(s)
+    _check_edges(s)
+    return s
 
+
+def _agents(data, m):
+    """q(0) (n, m), r_s (n,) and r_c (n,) from `agents:` and the `radii:` defaults."""
     agents = data.get("agents")
     if not isinstance(agents, list) or len(agents) < m + 1:
         raise ScenarioError("agents", f"must list at least {m + 1} agents in {m}D")
@@ -303,8 +329,11 @@ def scenario_from_dict(data, source: str = "", check_rigidity: bool = True) -> S
         r_c[k] = _finite(rc, f"{f}.sensing_radius", positive=True)
         if r_c[k] <= r_s[k]:
             raise ScenarioError(f"{f}.sensing_radius", f"must exceed the safety radius ({r_c[k]} <= {r_s[k]})")
+    return q0, r_s, r_c
 
-    edges_raw = data.get("edges")
+
+def _edges(edges_raw, n) -> tuple:
+    """The `edges:` list as sorted pairs (i < j), each once."""
     if not isinstance(edges_raw, list) or not edges_raw:
         raise ScenarioError("edges", "must be a non-empty list of [i, j] pairs")
     edges, seen = [], set()
@@ -323,9 +352,13 @@ def scenario_from_dict(data, source: str = "", check_rigidity: bool = True) -> S
             raise ScenarioError(f, f"duplicate edge {list(key)}")
         seen.add(key)
         edges.append(key)
+    return tuple(edges)
 
-    q_star = _target(data.get("target"), n, m)
-    formation = Formation(q_star=q_star, edges=tuple(edges))
+
+def _formation(q_star, edges, q0, check_rigidity: bool) -> Formation:
+    """The target framework, checked minimally and infinitesimally rigid at q* and at q(0)."""
+    formation = Formation(q_star=q_star, edges=edges)
+    n, m = formation.n, formation.m
     if np.any(formation.all_distances[~np.eye(n, dtype=bool)] <= 1e-12):
         raise ScenarioError("target", "two agents share a target position (some d_ij = 0)")
     if not check_rigidity:
@@ -334,19 +367,24 @@ def scenario_from_dict(data, source: str = "", check_rigidity: bool = True) -> S
         if formation.l != expected_rank(n, m):
             raise ScenarioError("edges", f"the graph is not minimally rigid: {formation.l} edges, "
                                          f"a minimally rigid graph in {m}D with {n} agents has {expected_rank(n, m)}")
-    rep = rigidity_report(q_star, formation.edges) if check_rigidity else None
-    if rep is not None and not rep.minimally_rigid:
+        return formation
+    rep = rigidity_report(q_star, formation.edges)
+    if not rep.minimally_rigid:
         raise ScenarioError("edges", f"the graph is not minimally rigid: {formation.l} edges, "
                                      f"a minimally rigid graph in {m}D with {n} agents has {rep.expected_rank}")
-    if rep is not None and not rep.infinitesimally_rigid:
+    if not rep.infinitesimally_rigid:
         raise ScenarioError("edges", f"the target framework is not infinitesimally rigid: rank R(q*) = "
                                      f"{rep.rank} < {rep.expected_rank}")
-    init_rep = rigidity_report(q0, formation.edges) if check_rigidity else None
-    if init_rep is not None and not init_rep.infinitesimally_rigid:
+    init_rep = rigidity_report(q0, formation.edges)
+    if not init_rep.infinitesimally_rigid:
         raise ScenarioError("agents[*].initial", f"the initial framework is not infinitesimally rigid: rank R(q(0)) = "
                                                  f"{init_rep.rank} < {init_rep.expected_rank}")
+    return formation
 
-    perf_d = _mapping(data.get("performance"), "performance",
+
+def _performance(data) -> tuple[fn.PerformanceSpec, float]:
+    """The `performance:` section, and the aware law's declared delay bound in s."""
+    perf_d = _mapping(data, "performance",
                       {"mu", "mu_upper", "mu_lower", "rho0", "rho_inf", "a", "rc_rule", "delay_bound_ms"})
     perf = fn.PerformanceSpec(
         mu=_finite(perf_d.get("mu"), "performance.mu", positive=True),
@@ -360,8 +398,13 @@ def scenario_from_dict(data, source: str = "", check_rigidity: bool = True) -> S
         raise ScenarioError("performance.rc_rule", f"must be one of {list(fn.RC_RULES)}, got {perf.rc_rule!r}")
     if perf.rho_inf >= perf.rho0:
         raise ScenarioError("performance.rho_inf", f"must be < rho0 ({perf.rho_inf} >= {perf.rho0})")
+    delay_bound_s = _finite(perf_d.get("delay_bound_ms", 0.0), "performance.delay_bound_ms", nonneg=True) / 1e3
+    return perf, delay_bound_s
 
-    ctrl = _mapping(data.get("controller"), "controller", {"law", "k", "conventional", "robust_conventional"})
+
+def _controller(data) -> tuple[str, float, float, RobustParams]:
+    """The `controller:` section: the law, PPC's and the conventional law's k, the robust law."""
+    ctrl = _mapping(data, "controller", {"law", "k", "conventional", "robust_conventional"})
     law = ctrl.get("law", "ppc")
     if law not in LAWS:
         raise ScenarioError("controller.law", f"must be one of {list(LAWS)}, got {law!r}")
@@ -372,41 +415,30 @@ def scenario_from_dict(data, source: str = "", check_rigidity: bool = True) -> S
         epsilon=_finite(rob.get("epsilon", 0.01), "controller.robust_conventional.epsilon", positive=True),
         theta=_finite(rob.get("theta", 0.01), "controller.robust_conventional.theta", positive=True),
         w=_finite(rob.get("w", 1.5), "controller.robust_conventional.w", positive=True))
+    k_ppc = _finite(ctrl.get("k"), "controller.k", positive=True)
+    k_conventional = _finite(conv.get("k", 0.3), "controller.conventional.k", positive=True)
+    return law, k_ppc, k_conventional, robust
 
-    dist = _mapping(data.get("disturbance"), "disturbance", {"scale", "components", "bound"})
-    disturbance = parse_profile(dist.get("components"), n=n, m=m, path="disturbance.components")
 
-    leader, v_d = None, None
-    if data.get("leader") is not None:
-        ld = _mapping(data.get("leader"), "leader", {"agent", "velocity"})
-        leader = ld.get("agent")
-        if isinstance(leader, bool) or not isinstance(leader, int) or not 1 <= leader <= n:
-            raise ScenarioError("leader.agent", f"must be an agent id in 1..{n}, got {leader!r}")
-        v_d = parse_profile(ld.get("velocity"), n=None, m=m, path="leader.velocity")
+def _leader(data, n, m) -> tuple[int | None, Profile | None]:
+    """The `leader:` section: the leader's id and the desired centroid velocity v_d(t)."""
+    if data is None:
+        return None, None
+    ld = _mapping(data, "leader", {"agent", "velocity"})
+    leader = ld.get("agent")
+    if isinstance(leader, bool) or not isinstance(leader, int) or not 1 <= leader <= n:
+        raise ScenarioError("leader.agent", f"must be an agent id in 1..{n}, got {leader!r}")
+    return leader, parse_profile(ld.get("velocity"), n=None, m=m, path="leader.velocity")
 
-    sim = _mapping(data.get("simulation"), "simulation", {"duration", "rate_hz", "method"})
+
+def _simulation(data) -> tuple[float, float, str]:
+    """The `simulation:` section: duration (s), rate (Hz) and method."""
+    sim = _mapping(data, "simulation", {"duration", "rate_hz", "method"})
     method = sim.get("method", "continuous")
     if method not in METHODS:
         raise ScenarioError("simulation.method", f"must be one of {list(METHODS)}, got {method!r}")
-
-    s = Scenario(
-        name=str(data.get("name") or Path(source).stem or "scenario"),
-        formation=formation, q0=q0, r_s=r_s, r_c=r_c, performance=perf, law=law,
-        k_ppc=_finite(ctrl.get("k"), "controller.k", positive=True),
-        k_conventional=_finite(conv.get("k", 0.3), "controller.conventional.k", positive=True),
-        robust=robust, disturbance=disturbance,
-        disturbance_scale=_finite(dist.get("scale", 1.0), "disturbance.scale", nonneg=True),
-        disturbance_bound=(None if dist.get("bound") is None
-                           else _finite(dist.get("bound"), "disturbance.bound", nonneg=True)),
-        leader=leader, v_d=v_d,
-        duration=_finite(sim.get("duration"), "simulation.duration", positive=True),
-        rate_hz=_finite(sim.get("rate_hz", 1000.0), "simulation.rate_hz", positive=True),
-        method=method, frame_seed=_seed(data.get("frame_seed"), "frame_seed"), source=source,
-        channel=_channel(data.get("channel")),
-        delay_bound_s=_finite(perf_d.get("delay_bound_ms", 0.0), "performance.delay_bound_ms", nonneg=True) / 1e3)
-    _check_steps(s)
-    _check_edges(s)
-    return s
+    return (_finite(sim.get("duration"), "simulation.duration", positive=True),
+            _finite(sim.get("rate_hz", 1000.0), "simulation.rate_hz", positive=True), method)
 
 
 def _check_edges(s: Scenario) -> None:
