@@ -29,7 +29,7 @@ from ..core.controller import AgentController, AgentSpec
 from ..core.feasibility import cap_binds_from
 from ..core.laws import LAWS, RobustParams
 from .base import LINK_POLL_S, PPCNode
-from .params import declare, reject_changes
+from .params import Param, declare_table, reject_changes
 from .spin import NodeFailed, exit_process, run_nodes, take_queued
 
 END_ACK_TIMEOUT_S = 30.0  # at the run's end: how long to wait for every reader to be done and gone
@@ -48,6 +48,57 @@ EDGES_WATCH_S = 0.25  # how often the agent asks whether /agent_<i>/edges has a 
 END_POLL_S = 0.25
 
 
+SPEC_PARAMETERS = (  # what the agent knows of itself and its neighbours: its AgentSpec
+    Param("agent_id", 1, "this agent's id i (1..n)", min_value=1),
+    Param("dimension", 2, "space dimension m", min_value=2, max_value=3),
+    Param("neighbors", [0], "neighbour ids j, in edge order"),
+    Param("distances", [0.0], "desired distances d_ij, one per neighbour"),
+    Param("neighbor_safety_radii", [0.0], "r_sj of each neighbour (exchanged at t = 0)"),
+    Param("neighbor_sensing_radii", [0.0], "r_cj of each neighbour (exchanged at t = 0)"),
+    Param("neighbor_degrees", [0], "number of neighbours of each neighbour (static)"),
+    Param("safety_radius", 0.0, "own geometric radius r_si", min_value=0.0),
+    Param("sensing_radius", 1.0, "own sensing radius r_ci", min_value=0.0),
+    Param("law", "ppc", f"control law: one of {', '.join(LAWS)}"),
+    Param("k", 0.3, "gain k_ij of the law", min_value=0.0),
+    Param("mu", 0.12, "Algorithm 1: mu", min_value=0.0),
+    Param("mu_upper", 0.3, "Algorithm 1: formation robustness constant mu_bar", min_value=0.0),
+    Param("mu_lower", 0.3, "Algorithm 1: formation robustness constant mu_underbar", min_value=0.0),
+    Param("rho0", 1.0, "rho_ij(0)", min_value=0.0),
+    Param("rho_inf", 0.03, "rho_ij(infinity)", min_value=0.0),
+    Param("a", 1.0, "convergence rate a_ij of rho_ij", min_value=0.0),
+    Param("rc_rule", "algorithm", f"r_cij rule: one of {', '.join(fn.RC_RULES)}"),
+    Param("robust_epsilon", 0.01, "robust_conventional: epsilon", min_value=0.0),
+    Param("robust_theta", 0.01, "robust_conventional: theta", min_value=0.0),
+    Param("robust_w", 1.5, "robust_conventional: adaptation weight w", min_value=0.0),
+    Param("control_period", 0.001, "control period dt in s (the sampled-aware law uses it)", min_value=0.0),
+    Param("gain_cap_scale", 0.75, "c of the sampled-data-aware law's gain cap (static, from the target "
+          "formation: docs/sampled_data_law.md)", min_value=0.0),
+)
+PARAMETERS = (  # how the agent takes part in the run
+    Param("leader", False, "this agent receives n v_d on feedforward and adds it"),
+    Param("wait_for_feedforward", True, "leader only: compute step k only once the feedforward stamped t_k "
+          "arrived (lockstep); false uses the latest one (realtime)"),
+    Param("answer_newest", False, "real time: answer only the newest of the measurements already queued, so "
+          "that a late agent never answers a backlog (each is still validated)"),
+    Param("state_file", "", "where this agent keeps its Algorithm 1 funnel, so that a restarted process "
+          "continues with it (empty: nowhere)"),
+    Param("measurement_timeout", 0.0, "real time: s (wall) without a valid measurement after which the agent "
+          "commands zero (0: never)", min_value=0.0),
+    Param("stale_zero_period", STALE_ZERO_PERIOD_S, "real time: s (wall) between the zero commands of a stale "
+          "agent (the first is sent at once; never more often than every control period)", min_value=0.0),
+    Param("cmd_subscribers", 1, "matched subscriptions (the world, a recorder) the command publisher must have "
+          "before the first command", min_value=0),
+    Param("edges_subscribers", 0, "matched subscriptions (a recorder) the edges publisher must have before the "
+          "first command", min_value=0),
+    Param("stamp_lead", 0.05, "s of sim time a measurement's stamp may be ahead of this node's clock (/clock "
+          "is published at a finite rate)", min_value=0.0),
+    Param("final_stamp_ns", 0, "the stamp of the run's last step: once it has answered it (and every reader "
+          "acknowledged), the agent exits 0 (0: never)", min_value=0),
+    Param("end_stamp_ns", 0, "sim time of the run's end: an agent whose clock reaches it exits 0 even if it "
+          "missed the last step (0: never)", min_value=0),
+)
+
+
 class AgentNode(PPCNode):
     def __init__(self, **kwargs):
         super().__init__("agent", **kwargs)
@@ -55,30 +106,12 @@ class AgentNode(PPCNode):
         i = self.spec.agent
         self.frame = frames.agent_frame(i)
         self.controller = AgentController(self.spec)
-        self.leader = declare(self, "leader", False, "this agent receives n v_d on feedforward and adds it")
-        self.wait_ff = declare(self, "wait_for_feedforward", True,
-                               "leader only: compute step k only once the feedforward stamped t_k arrived "
-                               "(lockstep); false uses the latest one (realtime)")
-        self.answer_newest = declare(self, "answer_newest", False,
-                                     "real time: answer only the newest of the measurements already queued, so "
-                                     "that a late agent never answers a backlog (each is still validated)")
-        self.state_file = declare(self, "state_file", "", "where this agent keeps its Algorithm 1 funnel, so that "
-                                  "a restarted process continues with it (empty: nowhere)")
-        self.meas_timeout = declare(self, "measurement_timeout", 0.0, "real time: s (wall) without a valid "
-                                    "measurement after which the agent commands zero (0: never)", min_value=0.0)
-        self.zero_period = declare(self, "stale_zero_period", STALE_ZERO_PERIOD_S, "real time: s (wall) between the "
-                                   "zero commands of a stale agent (the first is sent at once; never more often "
-                                   "than every control period)", min_value=0.0)
-        self.need_cmd = declare(self, "cmd_subscribers", 1, "matched subscriptions (the world, a recorder) the "
-                                "command publisher must have before the first command", min_value=0)
-        self.need_edges = declare(self, "edges_subscribers", 0, "matched subscriptions (a recorder) the edges "
-                                  "publisher must have before the first command", min_value=0)
-        lead = declare(self, "stamp_lead", 0.05, "s of sim time a measurement's stamp may be ahead of this node's "
-                       "clock (/clock is published at a finite rate)", min_value=0.0)
-        self.final_ns = declare(self, "final_stamp_ns", 0, "the stamp of the run's last step: once it has answered "
-                                "it (and every reader acknowledged), the agent exits 0 (0: never)", min_value=0)
-        self.end_ns = declare(self, "end_stamp_ns", 0, "sim time of the run's end: an agent whose clock reaches it "
-                              "exits 0 even if it missed the last step (0: never)", min_value=0)
+        p = declare_table(self, PARAMETERS)
+        self.leader, self.wait_ff, self.answer_newest = p.leader, p.wait_for_feedforward, p.answer_newest
+        self.state_file, self.meas_timeout, self.zero_period = p.state_file, p.measurement_timeout, p.stale_zero_period
+        self.need_cmd, self.need_edges = p.cmd_subscribers, p.edges_subscribers
+        self.final_ns, self.end_ns = p.final_stamp_ns, p.end_stamp_ns
+        lead = p.stamp_lead
         reject_changes(self)
         self.lead_ns = convert.time_to_ns(lead)
         self.rate_hz = 1.0 / self.spec.dt if self.spec.dt > 0 else 0.0
@@ -132,31 +165,10 @@ class AgentNode(PPCNode):
 
     # ------------------------------------------------------------------------------ parameters
     def _spec_from_parameters(self) -> AgentSpec:
-        agent = declare(self, "agent_id", 1, "this agent's id i (1..n)", min_value=1)
-        m = declare(self, "dimension", 2, "space dimension m", min_value=2, max_value=3)
-        neighbors = declare(self, "neighbors", [0], "neighbour ids j, in edge order")
-        d = declare(self, "distances", [0.0], "desired distances d_ij, one per neighbour")
-        nrs = declare(self, "neighbor_safety_radii", [0.0], "r_sj of each neighbour (exchanged at t = 0)")
-        nrc = declare(self, "neighbor_sensing_radii", [0.0], "r_cj of each neighbour (exchanged at t = 0)")
-        ndeg = declare(self, "neighbor_degrees", [0], "number of neighbours of each neighbour (static)")
-        rs = declare(self, "safety_radius", 0.0, "own geometric radius r_si", min_value=0.0)
-        rc = declare(self, "sensing_radius", 1.0, "own sensing radius r_ci", min_value=0.0)
-        law = declare(self, "law", "ppc", f"control law: one of {', '.join(LAWS)}")
-        k = declare(self, "k", 0.3, "gain k_ij of the law", min_value=0.0)
-        mu = declare(self, "mu", 0.12, "Algorithm 1: mu", min_value=0.0)
-        mu_up = declare(self, "mu_upper", 0.3, "Algorithm 1: formation robustness constant mu_bar", min_value=0.0)
-        mu_lo = declare(self, "mu_lower", 0.3, "Algorithm 1: formation robustness constant mu_underbar", min_value=0.0)
-        rho0 = declare(self, "rho0", 1.0, "rho_ij(0)", min_value=0.0)
-        rho_inf = declare(self, "rho_inf", 0.03, "rho_ij(infinity)", min_value=0.0)
-        a = declare(self, "a", 1.0, "convergence rate a_ij of rho_ij", min_value=0.0)
-        rc_rule = declare(self, "rc_rule", "algorithm", f"r_cij rule: one of {', '.join(fn.RC_RULES)}")
-        eps = declare(self, "robust_epsilon", 0.01, "robust_conventional: epsilon", min_value=0.0)
-        theta = declare(self, "robust_theta", 0.01, "robust_conventional: theta", min_value=0.0)
-        w = declare(self, "robust_w", 1.5, "robust_conventional: adaptation weight w", min_value=0.0)
-        dt = declare(self, "control_period", 0.001, "control period dt in s (the sampled-aware law uses it)",
-                     min_value=0.0)
-        cap = declare(self, "gain_cap_scale", 0.75, "c of the sampled-data-aware law's gain cap (static, from "
-                      "the target formation: docs/sampled_data_law.md)", min_value=0.0)
+        p = declare_table(self, SPEC_PARAMETERS)
+        agent, m, neighbors, d, law, dt, rc_rule = p.agent_id, p.dimension, p.neighbors, p.distances, p.law, \
+            p.control_period, p.rc_rule
+        nrs, nrc, ndeg = p.neighbor_safety_radii, p.neighbor_sensing_radii, p.neighbor_degrees
         deg = len(neighbors)
         problems = []
         if law not in LAWS:
@@ -176,11 +188,12 @@ class AgentNode(PPCNode):
         if problems:
             raise NodeFailed("invalid parameters: " + "; ".join(problems), code=2)
         return AgentSpec(
-            agent=agent, neighbors=tuple(neighbors), d=tuple(d), r_s=rs, r_c=rc, neighbor_r_s=tuple(nrs),
-            neighbor_r_c=tuple(nrc), degree=deg, neighbor_degrees=tuple(ndeg),
-            performance=fn.PerformanceSpec(mu=mu, mu_upper=mu_up, mu_lower=mu_lo, rho0=rho0, rho_inf=rho_inf,
-                                           a=a, rc_rule=rc_rule),
-            law=law, k=k, robust=RobustParams(k=k, epsilon=eps, theta=theta, w=w), dt=dt, m=m, gain_cap_scale=cap)
+            agent=agent, neighbors=tuple(neighbors), d=tuple(d), r_s=p.safety_radius, r_c=p.sensing_radius,
+            neighbor_r_s=tuple(nrs), neighbor_r_c=tuple(nrc), degree=deg, neighbor_degrees=tuple(ndeg),
+            performance=fn.PerformanceSpec(mu=p.mu, mu_upper=p.mu_upper, mu_lower=p.mu_lower, rho0=p.rho0,
+                                           rho_inf=p.rho_inf, a=p.a, rc_rule=rc_rule),
+            law=law, k=p.k, robust=RobustParams(k=p.k, epsilon=p.robust_epsilon, theta=p.robust_theta, w=p.robust_w),
+            dt=dt, m=m, gain_cap_scale=p.gain_cap_scale)
 
     # -------------------------------------------------------------------------------- callbacks
     def _link_up(self, _status=None) -> None:

@@ -2,6 +2,9 @@
 they describe the scenario, which does not change during a run)."""
 from __future__ import annotations
 
+from dataclasses import dataclass
+from types import SimpleNamespace
+
 from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor, SetParametersResult
 from rclpy.node import Node
 
@@ -29,3 +32,21 @@ def reject_changes(node: Node) -> None:
         return SetParametersResult(successful=True)
 
     node.add_on_set_parameters_callback(cb)
+
+
+@dataclass(frozen=True)
+class Param:
+    """One row of a node's parameter table: its name, default (which gives its type), what it
+    means, and an optional range."""
+
+    name: str
+    default: object
+    description: str
+    min_value: float | int | None = None
+    max_value: float | int | None = None
+
+
+def declare_table(node: Node, table) -> SimpleNamespace:
+    """Declare every row of `table` (read-only, with its descriptor); their values by name."""
+    return SimpleNamespace(**{p.name: declare(node, p.name, p.default, p.description, min_value=p.min_value,
+                                              max_value=p.max_value) for p in table})

@@ -53,7 +53,7 @@ from ..core.rotations import draw_rotations
 from ..core.scenario import load_scenario
 from ..core.simulate import PeriodIntegrals, plant_step, sample_time, subsample_every
 from .base import PPCNode
-from .params import declare, reject_changes
+from .params import Param, declare_table, reject_changes
 from .spin import NodeFailed, exit_process, run_node
 
 MODES = ("lockstep", "realtime")
@@ -76,64 +76,89 @@ def _timeout_hint(server: bool) -> str:
             f"or raise start_timeout on a slow machine")
 
 
+PARAMETERS = (
+    Param("scenario", "", "scenario YAML file (config/README.md)"),
+    Param("mode", "lockstep", f"one of {', '.join(MODES)}"),
+    Param("rate_hz", 0.0, "control rate in Hz (0: the scenario's)", min_value=0.0),
+    Param("duration", 0.0, "simulated seconds (0: the scenario's)", min_value=0.0),
+    Param("disturbance_scale", -1.0, "disturbance scale (< 0: the scenario's)"),
+    Param("frame_seed", -1, "frame rotations: -1 identity, else the seed of uniform rotations"),
+    Param("output", "", "npz file written at the end (empty: none)"),
+    Param("start_timeout", 60.0, "s to wait for every endpoint to match"),
+    Param("step_timeout", 20.0, "lockstep: s without progress before failing (step 0, the end of the "
+          "start-up handshake: start_timeout)"),
+    Param("clock_rate_hz", 100.0, "sim-time rate of /clock (0: every step), like `ros2 bag play --clock HZ`",
+          min_value=0.0),
+    Param("progress_period", 2.0, "s between progress lines (0: none)"),
+    Param("extra_subscribers", 0, "nodes besides the agents and the leader (a recorder) that subscribe to "
+          "every world topic; the first step waits for them", min_value=0),
+    Param("ready_publishers", 0, "recorders that announce on /recorder/ready that they hear every world "
+          "topic; the first step waits for them", min_value=0),
+    Param("pose_subscribers", 0, "tools that subscribe to /world/poses only (the markers node); the first "
+          "step waits for them too", min_value=0),
+    Param("law", "", "the agents' law, for the feasibility report (empty: the scenario's)"),
+    Param("feasibility_report", True, "log the feasibility report at start-up (the launcher prints it "
+          "itself and turns this off)"),
+    Param("command_timeout", -1.0, "real time: s after which a robot's last command is stale and its "
+          "velocity zero (< 0: 3 control periods)"),
+    Param("on_agent_loss", "wait", "lockstep: 'wait' for an agent that stopped answering (it may be "
+          "restarted), or 'zero' its velocity after agent_loss_timeout and go on"),
+    Param("agent_loss_timeout", 2.0, "lockstep, on_agent_loss 'zero': s (wall) without an answer before an "
+          "agent is taken as stopped (step 0: start_timeout)", min_value=0.0),
+    Param("channel_delay_s", -1.0, "modelled one-way delay of each measurement and command (< 0: the "
+          "scenario's channel)"),
+    Param("channel_jitter_s", -1.0, "its seeded uniform jitter, +- s (< 0: the scenario's)"),
+    Param("channel_seed", -1, "seed of the jitter (< 0: the scenario's)"),
+    Param("delay_bound_s", -1.0, "the aware law's declared delay bound, for the feasibility report (< 0: "
+          "the scenario's)"),
+)
+
+
 class WorldNode(PPCNode):
     def __init__(self, **kwargs):
         super().__init__("world", **kwargs)
-        path = declare(self, "scenario", "", "scenario YAML file (config/README.md)")
-        self.mode = declare(self, "mode", "lockstep", f"one of {', '.join(MODES)}")
-        rate = declare(self, "rate_hz", 0.0, "control rate in Hz (0: the scenario's)", min_value=0.0)
-        duration = declare(self, "duration", 0.0, "simulated seconds (0: the scenario's)", min_value=0.0)
-        scale = declare(self, "disturbance_scale", -1.0, "disturbance scale (< 0: the scenario's)")
-        seed = declare(self, "frame_seed", -1, "frame rotations: -1 identity, else the seed of uniform rotations")
-        self.output = declare(self, "output", "", "npz file written at the end (empty: none)")
-        self.start_timeout = declare(self, "start_timeout", 60.0, "s to wait for every endpoint to match")
-        self.step_timeout = declare(self, "step_timeout", 20.0, "lockstep: s without progress before failing "
-                                    "(step 0, the end of the start-up handshake: start_timeout)")
-        clock_rate = declare(self, "clock_rate_hz", 100.0, "sim-time rate of /clock (0: every step); like "
-                             "`ros2 bag play --clock HZ`, since nodes only need it for their ROS time", min_value=0.0)
-        self.progress_period = declare(self, "progress_period", 2.0, "s between progress lines (0: none)")
-        self.extra_subs = declare(self, "extra_subscribers", 0, "nodes besides the agents and the leader (a recorder) "
-                                  "that subscribe to every world topic; the first step waits for them", min_value=0)
-        self.ready_pubs = declare(self, "ready_publishers", 0, "recorders that announce on /recorder/ready that "
-                                  "they hear every world topic; the first step waits for them", min_value=0)
-        self.pose_subs = declare(self, "pose_subscribers", 0, "tools that subscribe to /world/poses only (the "
-                                 "markers node); the first step waits for them too", min_value=0)
-        law = declare(self, "law", "", "the agents' law, for the feasibility report (empty: the scenario's)")
-        report = declare(self, "feasibility_report", True, "log the feasibility report at start-up (the launcher "
-                         "prints it itself and turns this off: at n = 100 it took the world seconds of CPU "
-                         "while a hundred processes were starting)")
-        cmd_timeout = declare(self, "command_timeout", -1.0, "real time: s after which a robot's last command is "
-                              "stale and its velocity zero (< 0: 3 control periods)")
-        self.on_loss = declare(self, "on_agent_loss", "wait", "lockstep: 'wait' for an agent that stopped answering "
-                               "(it may be restarted), or 'zero' its velocity after agent_loss_timeout and go on")
-        self.loss_timeout = declare(self, "agent_loss_timeout", 2.0, "lockstep, on_agent_loss 'zero': s (wall) "
-                                    "without an answer before an agent is taken as stopped (step 0: start_timeout)",
-                                    min_value=0.0)
-        delay = declare(self, "channel_delay_s", -1.0, "modelled one-way delay of each measurement and command "
-                        "(< 0: the scenario's channel)")
-        jitter = declare(self, "channel_jitter_s", -1.0, "its seeded uniform jitter, +- s (< 0: the scenario's)")
-        ch_seed = declare(self, "channel_seed", -1, "seed of the jitter (< 0: the scenario's)")
-        bound = declare(self, "delay_bound_s", -1.0, "the aware law's declared delay bound, for the feasibility "
-                        "report (< 0: the scenario's)")
+        p = declare_table(self, PARAMETERS)
         reject_changes(self)
+        self.mode, self.output, self.on_loss = p.mode, p.output, p.on_agent_loss
+        self.start_timeout, self.step_timeout, self.loss_timeout = p.start_timeout, p.step_timeout, p.agent_loss_timeout
+        self.progress_period = p.progress_period
+        self.extra_subs, self.ready_pubs, self.pose_subs = p.extra_subscribers, p.ready_publishers, p.pose_subscribers
         if self.mode not in MODES:
             raise NodeFailed(f"mode: must be one of {list(MODES)}, got {self.mode!r}", code=2)
         if self.on_loss not in LOSS_POLICIES:
             raise NodeFailed(f"on_agent_loss: must be one of {list(LOSS_POLICIES)}, got {self.on_loss!r}", code=2)
+        self.sc = sc = self._scenario(p)
+        self._init_truth(sc, p.clock_rate_hz)
+        self._init_commands(sc, p.command_timeout)
+        self._init_endpoints(sc)
+        self._init_timers()
+        for line in analyze(sc, sc.rate_hz, p.law or None, mode=self.mode).lines() if p.feasibility_report else ():
+            self.get_logger().info(line)
+        self.get_logger().info(
+            f"{sc.name}: n = {sc.n}, {sc.m}D, {self.mode} at {sc.rate_hz:g} Hz for {sc.duration:g} s "
+            f"({self.n_steps} steps), frames {'identity' if sc.frame_seed is None else f'seed {sc.frame_seed}'}, "
+            f"disturbance x{sc.disturbance_scale:g}")
+
+    def _scenario(self, p):
+        """The scenario with the launcher's overrides; NodeFailed (exit 2) if it is bad."""
         try:
-            sc = load_scenario(path)
-            sc = sc.with_overrides(method="sampled", rate_hz=rate or None, duration=duration or None,
-                                   disturbance_scale=scale if scale >= 0 else None,
-                                   frame_seed=seed if seed >= 0 else None)
+            sc = load_scenario(p.scenario)
+            sc = sc.with_overrides(method="sampled", rate_hz=p.rate_hz or None, duration=p.duration or None,
+                                   disturbance_scale=p.disturbance_scale if p.disturbance_scale >= 0 else None,
+                                   frame_seed=p.frame_seed if p.frame_seed >= 0 else None)
             ch = sc.channel
-            sc = sc.with_overrides(channel=Channel(delay_s=delay if delay >= 0 else ch.delay_s,
-                                                   jitter_s=jitter if jitter >= 0 else ch.jitter_s,
-                                                   seed=ch_seed if ch_seed >= 0 else ch.seed),
-                                   delay_bound_s=bound if bound >= 0 else None)
+            sc = sc.with_overrides(
+                channel=Channel(delay_s=p.channel_delay_s if p.channel_delay_s >= 0 else ch.delay_s,
+                                jitter_s=p.channel_jitter_s if p.channel_jitter_s >= 0 else ch.jitter_s,
+                                seed=p.channel_seed if p.channel_seed >= 0 else ch.seed),
+                delay_bound_s=p.delay_bound_s if p.delay_bound_s >= 0 else None)
             self._init_channel(sc)
         except ScenarioError as err:
             raise NodeFailed(str(err), code=2) from None
-        self.sc = sc
+        return sc
+
+    def _init_truth(self, sc, clock_rate: float) -> None:
+        """The frames, the disturbance, the time grid and the states q(t_k)."""
         n, m = sc.n, sc.m
         self.rotations = draw_rotations(n, m, sc.frame_seed)
         self.quaternions = [convert.rotation_to_quaternion(r) for r in self.rotations]
@@ -152,6 +177,10 @@ class WorldNode(PPCNode):
         self.ns = [convert.time_to_ns(tk) for tk in self.t]
         self.clock_every = subsample_every(sc.rate_hz, clock_rate)
         self.k = 0
+
+    def _init_commands(self, sc, cmd_timeout: float) -> None:
+        """The commands held, and what the world counts about them."""
+        n, m = sc.n, sc.m
         self.u_local = np.zeros((n, m))  # latest command of each agent, in its own frame
         self.received = np.zeros(n, dtype=bool)
         self.n_received = 0  # lockstep: how many of `received` are set (a count, not a numpy call per command)
@@ -172,6 +201,8 @@ class WorldNode(PPCNode):
         self.started = False
         self.wall_start = self.wall_end = None
 
+    def _init_endpoints(self, sc) -> None:
+        n, m = sc.n, sc.m
         self.clock_pub = self.create_publisher(ClockMsg, topics.CLOCK, qos.CLOCK)
         self.poses_pub = self.create_publisher(PoseArray, topics.WORLD_POSES, qos.STATE)
         self.poses_codec = raw.PosesCodec(frames.WORLD, self.quaternions)
@@ -183,6 +214,8 @@ class WorldNode(PPCNode):
         self.cmd_subs = [self.create_subscription(TwistStamped, topics.cmd_vel(i),
                                                   lambda data, a=i: self._on_cmd(a, data), qos.CONTROL, raw=True)
                          for i in range(1, n + 1)]
+
+    def _init_timers(self) -> None:
         self._steady = Clock(clock_type=ClockType.STEADY_TIME)  # the world is the clock: its timers are wall time
         self._t_created = time.monotonic()
         self._last_progress_wall = None
@@ -192,12 +225,6 @@ class WorldNode(PPCNode):
         self._last_wait_check = 0.0
         if self.mode == "lockstep":
             self.create_timer(0.05, self._check_waiting, clock=self._steady)
-        for line in analyze(sc, sc.rate_hz, law or None, mode=self.mode).lines() if report else ():
-            self.get_logger().info(line)
-        self.get_logger().info(
-            f"{sc.name}: n = {n}, {m}D, {self.mode} at {sc.rate_hz:g} Hz for {sc.duration:g} s "
-            f"({self.n_steps} steps), frames {'identity' if sc.frame_seed is None else f'seed {sc.frame_seed}'}, "
-            f"disturbance x{sc.disturbance_scale:g}")
 
     # ------------------------------------------------------------------------ channel delay
     def _init_channel(self, sc) -> None:
