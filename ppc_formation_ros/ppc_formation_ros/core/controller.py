@@ -7,6 +7,7 @@ tests check that the two agree (tests/test_laws.py).
 """
 from __future__ import annotations
 
+import dataclasses
 import math
 import operator
 from dataclasses import dataclass, field
@@ -109,6 +110,23 @@ class AgentController:
         self.cap_weight = self.spec.gain_cap_scale * laws.metropolis_weights(
             self.spec.degree, np.asarray(self.spec.neighbor_degrees))
         self._edges = None  # per-edge constants as floats, once the funnel is known
+
+    def ensure_funnel(self, relative) -> None:
+        """Algorithm 1 on this first sample, if it has not run yet (InadmissibleInitialState)."""
+        if self.funnel is None:
+            s = self.spec
+            dist = np.sqrt(np.einsum("ek,ek->e", np.asarray(relative, dtype=float), np.asarray(relative, dtype=float)))
+            d = np.asarray(s.d)
+            r_sij, r_cij = fn.combined_radii(s.r_s, np.asarray(s.neighbor_r_s), s.r_c,
+                                             np.asarray(s.neighbor_r_c), s.performance.rc_rule)
+            self.funnel = fn.funnel_from_initial_errors(dist - d, d, r_sij, r_cij, s.performance)
+
+    def set_gain_cap_scale(self, c: float) -> None:
+        """Run the aware law with the gain cap's scale c from now on (core/loop.py: the cap of a
+        measured loop delay)."""
+        self.spec = dataclasses.replace(self.spec, gain_cap_scale=c)
+        self.cap_weight = c * laws.metropolis_weights(self.spec.degree, np.asarray(self.spec.neighbor_degrees))
+        self._edges = None
 
     def command(self, t: float, relative) -> tuple[np.ndarray, EdgeView]:
         """u_i^i from the neighbours' relative positions R_i^T (q_j - q_i), (deg, m), in

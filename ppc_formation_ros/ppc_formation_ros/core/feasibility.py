@@ -24,6 +24,7 @@ for what the disturbance can do in one period? (docs/sampled_data_law.md)
 from __future__ import annotations
 
 import dataclasses
+import functools
 import math
 from dataclasses import dataclass
 
@@ -269,6 +270,7 @@ class Feasibility:
         return set(flagged + rest[:max(0, max_edges - len(flagged))])
 
 
+@functools.lru_cache(maxsize=16)
 def edge_disturbance_bound(sc: Scenario, declared: float | None = None) -> tuple[np.ndarray, str]:
     """Per edge, how fast the disturbance can change the edge's length, in m/s.
 
@@ -344,6 +346,89 @@ def _fastest_modes(sc: Scenario, law: str, dt: float, ts: np.ndarray, lam_exact:
     return kappa
 
 
+def edge_reports(sc: Scenario, f, dbar: np.ndarray, dt: float, delay_steps: int,
+                 delay_seconds: float) -> list[EdgeReport]:
+    """Per edge, whether the funnel is wide enough for the disturbance's drift over the
+    1 + delay_steps periods before a command answers it, and what would make it so."""
+    periods = 1 + delay_steps
+    rho_inf = f.rho_inf
+    w_inf = np.minimum(fn.upper_bound(f.d, f.b_up, rho_inf), fn.lower_bound(f.d, f.b_lo, rho_inf))
+    reports = []
+    for e, (ij, db) in enumerate(zip(sc.formation.edges, dbar)):
+        drift = db * dt * periods
+        # a rate with dt + tau < width / disturbance, tau the delay in seconds (fixed as the rate changes)
+        room = w_inf[e] - db * delay_seconds
+        d = f.d[e]
+        rho_up = ((drift + d) ** 2 - d ** 2) / f.b_up[e]
+        rho_lo = (d ** 2 - (d - drift) ** 2) / f.b_lo[e] if drift < d else np.inf
+        rho_crit = max(rho_up, rho_lo)
+        infeasible_from = None
+        if rho_crit >= rho_inf[e]:
+            frac = (rho_crit - rho_inf[e]) / (f.rho0[e] - rho_inf[e])
+            infeasible_from = 0.0 if frac >= 1.0 else float(-np.log(max(frac, 1e-300)) / f.a[e])
+            if infeasible_from > sc.duration:
+                infeasible_from = None
+        reports.append(EdgeReport(edge=ij, disturbance=float(db), drift=float(drift), width_inf=float(w_inf[e]),
+                                  infeasible_from=infeasible_from,
+                                  rate_needed=float(db / room) if room > 0 else float("inf"),
+                                  rho_inf_needed=float(rho_crit), rho_inf_max=float(f.rho0[e]), periods=periods))
+    return reports
+
+
+def tolerated_delay_profile(sc: Scenario, rate_hz: float | None = None, law: str | None = None, *,
+                            adaptive: bool = False, max_steps: int = 64) -> tuple[np.ndarray, np.ndarray]:
+    """(ts, d) on a GRID_HZ grid of the run: the largest loop delay d(t), in periods, that the law
+    holds at time t; -1 where not even none. Fixed gains: the delayed loop's stability,
+    x_{k+1} = x_k - kappa(t) x_{k-d} (kappa(t) < laws.delay_gain_limit(d)). The PPC laws also need
+    each funnel wide enough at t for the disturbance's drift over 1 + d periods. `adaptive`: the
+    agents run "ppc" with the cap of their measured delay d (core/loop.py), stable for any d, but
+    that cap contracts an error by only laws.delay_kappa(d) a period, so the drift beyond the
+    declared bound is divided by it, relative to the declared bound's."""
+    rate = rate_hz or sc.rate_hz
+    law = law or sc.law
+    dbar, _ = edge_disturbance_bound(sc, sc.disturbance_bound)  # does not depend on the rate
+    if rate != sc.rate_hz:
+        sc = dataclasses.replace(sc, rate_hz=rate)
+    dt = 1.0 / rate
+    f = sc.initial_funnel()
+    ts = np.arange(0.0, sc.duration + 0.5 / GRID_HZ, 1.0 / GRID_HZ)
+    adaptive = adaptive and law == "ppc"
+    kappa = np.zeros(len(ts))
+    if not adaptive:
+        q, edges, k = sc.formation.q_star, sc.formation.edges, sc.k_for(law)
+        lam_exact = np.array([_lambda_max(q, edges, k * _secant_gain(f, t)) for t in ts])
+        kappa = _fastest_modes(sc, law, dt, ts, lam_exact, laws.delay_gain_limit(max_steps))
+    rho = f.rho(ts[:, None])  # (T, l)
+    d0 = sc.delay_bound_steps
+    tolerated = np.full(len(ts), -1)
+    holds = np.ones(len(ts), dtype=bool)
+    for d in range(max_steps + 1):
+        holds &= kappa < laws.delay_gain_limit(d)
+        if law in ("ppc", "ppc_exact"):
+            slow = (min(1.0, laws.delay_kappa(d0)) / min(1.0, laws.delay_kappa(d))) if adaptive and d > d0 else 1.0
+            holds &= np.all(rho > _rho_critical(f, dbar * dt * (1 + d) * slow), axis=1)
+        if not holds.any():
+            break
+        tolerated[holds] = d
+    return ts, tolerated
+
+
+def _rho_critical(f, drift: np.ndarray) -> np.ndarray:
+    """Per edge, the rho below which the funnel's half-width is no wider than `drift` (edge_reports)."""
+    d = f.d
+    rho_up = ((drift + d) ** 2 - d ** 2) / f.b_up
+    with np.errstate(invalid="ignore"):
+        rho_lo = np.where(drift < d, (d ** 2 - (d - drift) ** 2) / f.b_lo, np.inf)
+    return np.maximum(rho_up, rho_lo)
+
+
+def tolerated_delay_steps(sc: Scenario, rate_hz: float | None = None, law: str | None = None, *,
+                          adaptive: bool = False, max_steps: int = 64) -> int:
+    """The largest loop delay, in periods, that the law holds over the whole run
+    (tolerated_delay_profile's least d); -1 if not even none."""
+    return int(tolerated_delay_profile(sc, rate_hz, law, adaptive=adaptive, max_steps=max_steps)[1].min())
+
+
 def analyze(sc: Scenario, rate_hz: float | None = None, law: str | None = None,
             declared_bound: float | None = None, *, delay_s: float | None = None, jitter_s: float | None = None,
             loss_pct: float = 0.0, mode: str = "lockstep", compute_s: float = COMPUTE_S,
@@ -354,6 +439,7 @@ def analyze(sc: Scenario, rate_hz: float | None = None, law: str | None = None,
     rate = rate_hz or sc.rate_hz
     law = law or sc.law
     dt = 1.0 / rate
+    original = sc  # the disturbance bound does not depend on the rate (and is cached for it)
     if rate != sc.rate_hz:  # the declared delay bound, and so the cap, depend on the rate
         sc = dataclasses.replace(sc, rate_hz=rate)
     delay = loop_delay(rate, sc.channel.delay_s if delay_s is None else delay_s,
@@ -382,30 +468,9 @@ def analyze(sc: Scenario, rate_hz: float | None = None, law: str | None = None,
     else:
         lam_end = float(kappa[-1])
 
-    dbar, source = edge_disturbance_bound(sc, declared_bound if declared_bound is not None else sc.disturbance_bound)
-    periods = 1 + delay.steps
-    rho_inf = f.rho_inf
-    w_inf = np.minimum(fn.upper_bound(f.d, f.b_up, rho_inf), fn.lower_bound(f.d, f.b_lo, rho_inf))
-    reports = []
-    for e, (ij, db) in enumerate(zip(edges, dbar)):
-        drift = db * dt * periods  # the disturbance acts for 1 + d periods before a command answers it
-        # a rate with dt + tau < width / disturbance, tau the delay in seconds (fixed as the rate changes)
-        room = w_inf[e] - db * delay.seconds
-        d = f.d[e]
-        rho_up = ((drift + d) ** 2 - d ** 2) / f.b_up[e]
-        rho_lo = (d ** 2 - (d - drift) ** 2) / f.b_lo[e] if drift < d else np.inf
-        rho_crit = max(rho_up, rho_lo)
-        infeasible_from = None
-        if rho_crit >= rho_inf[e]:
-            span = f.rho0[e] - rho_inf[e]
-            frac = (rho_crit - rho_inf[e]) / span
-            infeasible_from = 0.0 if frac >= 1.0 else float(-np.log(max(frac, 1e-300)) / f.a[e])
-            if infeasible_from > sc.duration:
-                infeasible_from = None
-        reports.append(EdgeReport(edge=ij, disturbance=float(db), drift=float(drift), width_inf=float(w_inf[e]),
-                                  infeasible_from=infeasible_from,
-                                  rate_needed=float(db / room) if room > 0 else float("inf"),
-                                  rho_inf_needed=float(rho_crit), rho_inf_max=float(f.rho0[e]), periods=periods))
+    dbar, source = edge_disturbance_bound(original, declared_bound if declared_bound is not None
+                                          else sc.disturbance_bound)
+    reports = edge_reports(sc, f, dbar, dt, delay.steps, delay.seconds)
     return Feasibility(scenario=sc.name, law=law, rate_hz=rate, disturbance_source=source, stable=stable,
                        unstable_from=unstable_from, lambda_end=lam_end, rate_needed_for_stability=rate_stab,
                        cap_active_from=cap_from, edges=tuple(reports), delay=delay, kappa=float(kappa.max()),
