@@ -6,6 +6,8 @@
 - STATE: /world/poses and the agents' edge views, the same reliability.
 - CLOCK: /clock is published reliably. It is compatible with rclpy's own best-effort clock
   subscription, and a recorder that asks for reliable delivery gets every tick.
+- CLOCK_LISTENER: a node's own /clock reader (nodes/run_clock.py), best effort as rclpy's is:
+  a reliable reader of a process that died would hold the world's last acknowledgements.
 - DIAGNOSTICS: reliable, depth 100.
 - MARKERS: /formation/markers, reliable, depth 10 (a viewer wants the latest picture; the
   recorder's KEEP_ALL subscription still gets every message).
@@ -20,6 +22,8 @@ STATE = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=100, reliability=Relia
                    durability=DurabilityPolicy.VOLATILE)
 CLOCK = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=100, reliability=ReliabilityPolicy.RELIABLE,
                    durability=DurabilityPolicy.VOLATILE)
+CLOCK_LISTENER = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=10, reliability=ReliabilityPolicy.BEST_EFFORT,
+                            durability=DurabilityPolicy.VOLATILE)
 DIAGNOSTICS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=100, reliability=ReliabilityPolicy.RELIABLE,
                          durability=DurabilityPolicy.VOLATILE)
 MARKERS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=10, reliability=ReliabilityPolicy.RELIABLE,

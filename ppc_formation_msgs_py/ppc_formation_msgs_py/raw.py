@@ -43,6 +43,8 @@ REASONS = {
     "stamp_future": "a stamp ahead of the run's clock",
     "stamp_grid": "a stamp that is not a sample time k / rate of the run",
     "size": "the wrong number of poses for the formation",
+    "implausible": "a neighbour beyond the edge's sensing radius or inside its collision radius",
+    "untrusted": "the topic has a writer of an unexpected node (nodes/trust.py)",
 }
 
 _STAMP = struct.Struct("<iI")  # builtin_interfaces/Time right after the 4-byte encapsulation header
@@ -357,6 +359,30 @@ def _deserialize(data: bytes, msg_type):
 
 
 # ------------------------------------------------------------------------------------ stamps
+
+def warmup_stamp(k: int, rate_hz: float) -> int:
+    """The stamp, in ns, of warm-up step k < 0: before the run's t = 0, on its grid."""
+    return -convert.time_to_ns(-k / rate_hz)
+
+
+def check_warmup_stamp(ns: int, rate_hz: float) -> int:
+    """The step k < 0 of a warm-up stamp; Invalid (stamp_grid) unless it is one."""
+    k = round(ns * rate_hz / _NS)
+    if k >= 0 or warmup_stamp(k, rate_hz) != ns:
+        raise Invalid("stamp_grid", f"stamp {ns} ns is not a warm-up sample time of {rate_hz:g} Hz")
+    return k
+
+
+def check_plausible(rows, low_sq, high_sq) -> None:
+    """Invalid (implausible) unless every neighbour's squared distance lies in [low_sq, high_sq]
+    (per neighbour, in order): a true measurement of an edge is inside its collision and sensing
+    radii (docs/reliability.md "Plausible measurements")."""
+    for row, lo, hi in zip(rows, low_sq, high_sq):
+        sq = sum(x * x for x in row)
+        if not lo <= sq <= hi:
+            raise Invalid("implausible", f"a neighbour at {math.sqrt(sq):.6g} m, outside [{math.sqrt(lo):.6g}, "
+                                         f"{math.sqrt(hi):.6g}] m")
+
 
 def check_stamp(ns: int, rate_hz: float, newest_ns: int, now_ns: int, lead_ns: int) -> int:
     """The sample index k of a stamp that is on the run's grid (t_k = k / rate), newer than

@@ -8,8 +8,10 @@ DIR/params.yaml, DIR/feasibility.txt (the whole feasibility report: the one prin
 most 12 edges, every edge that is not feasible among them), DIR/fastdds_profiles.xml (the
 transport), DIR/logs/ and DIR/state/ (each agent's Algorithm 1 funnel, for restarts).
 --foxglove [PORT] streams every topic live to the Foxglove app.
-Exit codes: 0 success, 1 the run failed (its summary and trajectory are still written for the
-steps done), 2 bad input, 130 interrupted.
+Exit codes: 0 success; 1 a process failed (its summary and trajectory are still written for the
+steps done); 2 bad input, a real-time rate the warm-up finds not sustainable among it; 3 the
+control loop was lost (an overrun, or the formation left the law's domain: the robots were stopped,
+and the summary and trajectory are written); 130 interrupted.
 """
 from __future__ import annotations
 
@@ -65,6 +67,12 @@ def main(argv=None) -> int:
                    help="SCHED_FIFO priority 1..99 of the control loop's processes (the world, the agents, the "
                         "leader) and the recorder, or 0 for normal scheduling (default: 50 in real time where this machine allows "
                         "it, else normal; normal in lockstep; docs/conventions.md \"Scheduling\")")
+    p.add_argument("--force", action="store_true",
+                   help="real time: run even if the warm-up before the first step finds the rate not sustainable "
+                        "on this machine (docs/reliability.md \"Overloaded loops\")")
+    p.add_argument("--no-delay-adaptation", action="store_true",
+                   help="real time: the agents keep the scenario's declared delay bound instead of the gain cap of "
+                        "their own measured loop delay (for comparison; docs/reliability.md \"Overloaded loops\")")
     p.add_argument("--on-agent-exit", choices=EXIT_POLICIES, default="fail",
                    help="when an agent process exits: fail the run, let its robot stop, or restart it "
                         "(default: %(default)s; docs/reliability.md)")
@@ -111,7 +119,8 @@ def options_from_args(args, n_agents: int) -> RunOptions:
                       agents_per_process=args.agents_per_process, on_agent_exit=args.on_agent_exit,
                       max_restarts=args.max_restarts, nodes=Selection.parse(args.nodes, n_agents) if args.nodes else None,
                       domain_id=args.domain_id, discovery_server=args.discovery_server, hosts=args.hosts,
-                      loss_pct=args.loss_pct, single_process=args.single_process, rt_priority=args.rt_priority)
+                      loss_pct=args.loss_pct, single_process=args.single_process, rt_priority=args.rt_priority,
+                      force=args.force, adapt_delay=not args.no_delay_adaptation)
 
 
 def result_line(s: dict, mode: str) -> str:

@@ -36,6 +36,8 @@ class RunOptions:
     loss_pct: float = 0.0
     single_process: bool = False
     rt_priority: int | None = None
+    force: bool = False  # real time: run even if the warm-up finds the rate not sustainable
+    adapt_delay: bool = True  # real time, law ppc: the agents run the gain cap of their measured delay
     extra_processes: tuple[Callable, ...] = field(default=())
     side_processes: tuple[Callable, ...] = field(default=())
 

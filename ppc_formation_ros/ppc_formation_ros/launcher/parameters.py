@@ -3,8 +3,10 @@ process is given (`--params-file`), so a run's exact configuration is kept with 
 from __future__ import annotations
 
 import json
+from dataclasses import dataclass
 from pathlib import Path
 
+import numpy as np
 import yaml
 
 from ppc_formation_msgs_py import topics
@@ -19,6 +21,33 @@ from .viewers import recorded_viewer_topics, viewer_parameters
 CLOCK_RATE_HZ = 100.0
 #: real time: a command or measurement older than this many control periods is stale
 STALE_PERIODS = 3
+#: real time: the warm-up before the first step (nodes/warmup.py), s
+WARMUP_S = 0.25
+
+
+@dataclass(frozen=True)
+class LoopSettings:
+    """Real time: the warm-up, and the loop delay the world watches and the agents follow."""
+
+    warmup_s: float = 0.0
+    force: bool = False  # run even if the warm-up finds the rate not sustainable
+    adapt: bool = False  # the agents run the gain cap of their own measured delay (law ppc)
+    #: the largest loop delay the law holds from each time on: change points (s) and periods
+    tolerated_times: tuple = ()
+    tolerated_steps: tuple = ()
+
+
+def loop_settings(sc: Scenario, mode: str, force: bool = False, adapt: bool = True) -> LoopSettings:
+    """The real-time loop's settings (core/feasibility.tolerated_delay_steps); none in lockstep."""
+    if mode != "realtime":
+        return LoopSettings()
+    from ..core.feasibility import tolerated_delay_profile
+
+    adapt = adapt and sc.law == "ppc"
+    ts, d = tolerated_delay_profile(sc, adaptive=adapt)
+    at = [0, *(np.flatnonzero(np.diff(d)) + 1)]
+    return LoopSettings(warmup_s=WARMUP_S, force=force, adapt=adapt, tolerated_times=tuple(float(ts[i]) for i in at),
+                        tolerated_steps=tuple(int(d[i]) for i in at))
 
 
 def agent_parameters(sc: Scenario, agent: int, law: str, dt: float, wait_for_feedforward: bool) -> dict:
@@ -70,9 +99,15 @@ def recorder_parameters(sc: Scenario, mode: str, bag_dir: Path, markers: bool = 
             "run": json.dumps(run_description(sc, mode))}
 
 
-def clock_steps(steps: int, rate_hz: float) -> list[int]:
-    """The steps at which a launched run's world publishes /clock (CLOCK_RATE_HZ, and the last)."""
-    return subsample_steps(steps, subsample_every(rate_hz, CLOCK_RATE_HZ))
+def clock_rate_hz(mode: str) -> float:
+    """The world's /clock rate: every step in real time (the agents' stamp check, nodes/run_clock.py),
+    CLOCK_RATE_HZ of sim time in lockstep (0: every step)."""
+    return 0.0 if mode == "realtime" else CLOCK_RATE_HZ
+
+
+def clock_steps(steps: int, rate_hz: float, mode: str = "lockstep") -> list[int]:
+    """The steps at which a launched run's world publishes /clock (and always the last)."""
+    return subsample_steps(steps, subsample_every(rate_hz, clock_rate_hz(mode)))
 
 
 def start_timeout(processes: int) -> float:
@@ -84,13 +119,13 @@ def start_timeout(processes: int) -> float:
 def write_parameters(sc: Scenario, mode: str, out: Path, world_output: Path, extra_subscribers: int = 0,
                      record_to: Path | None = None, on_agent_exit: str = "fail", markers: bool = False,
                      foxglove_port: int | None = None, stale_periods: float = STALE_PERIODS,
-                     processes: int = 0) -> Path:
+                     processes: int = 0, loop: LoopSettings = LoopSettings()) -> Path:
     logs = out / "logs"
     stats = logs / "stats"
-    clock_rate = CLOCK_RATE_HZ  # a recorder keeps its own sim clock from /clock and the stamps (nodes/recorder.py)
+    clock_rate = clock_rate_hz(mode)  # a recorder keeps its own sim clock from /clock and the stamps (nodes/recorder.py)
     # how far a measurement's stamp may lead an agent's sim clock: /clock's period, once more for
     # the race between topics, and a step
-    clock_period = max(sc.dt, 1.0 / clock_rate)
+    clock_period = max(sc.dt, 1.0 / clock_rate if clock_rate > 0 else 0.0)
     # a message the modelled channel holds is late by design, not stale: the timeouts count
     # from when it is due (one hop for a measurement, both for a command)
     worst_delay = sc.channel.delay_s + sc.channel.jitter_s
@@ -108,6 +143,8 @@ def write_parameters(sc: Scenario, mode: str, out: Path, world_output: Path, ext
             "on_agent_loss": "zero" if on_agent_exit == "stop" else "wait",
             "channel_delay_s": float(sc.channel.delay_s), "channel_jitter_s": float(sc.channel.jitter_s),
             "channel_seed": int(sc.channel.seed), "delay_bound_s": float(sc.delay_bound_s),
+            "tolerated_delay_times": list(loop.tolerated_times) or [0.0],
+            "tolerated_delay_steps": list(loop.tolerated_steps) or [-1], "warmup_s": loop.warmup_s, "force": loop.force,
             "stats_file": str(stats / "world.json")}},
     }
     if record_to is not None:
@@ -126,7 +163,10 @@ def write_parameters(sc: Scenario, mode: str, out: Path, world_output: Path, ext
                  answer_newest=mode == "realtime",
                  stamp_lead=2.0 * clock_period + sc.dt, cmd_subscribers=1 + int(record_to is not None),
                  edges_subscribers=int(record_to is not None), final_stamp_ns=time_to_ns((sc.steps - 1) / sc.rate_hz),
-                 end_stamp_ns=time_to_ns(sc.steps / sc.rate_hz))
+                 end_stamp_ns=time_to_ns(sc.steps / sc.rate_hz), realtime=mode == "realtime",
+                 adapt_to_delay=loop.adapt, declared_delay_steps=int(sc.delay_bound_steps),
+                 tolerated_delay_times=list(loop.tolerated_times) or [0.0],
+                 tolerated_delay_steps=list(loop.tolerated_steps) or [-1])
         params[f"{topics.agent_namespace(i)}/agent"] = {"ros__parameters": p}
     path = out / "params.yaml"
     path.write_text(yaml.safe_dump(params, sort_keys=False))

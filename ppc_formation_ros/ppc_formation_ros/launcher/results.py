@@ -71,11 +71,7 @@ def collect_stats(*logs: Path, key: str = "dropped_messages") -> dict:
     """The nodes' counts under `key` (logs/stats/*.json, written at shutdown), added up per name:
     the drops per reason, or the recorder's lost messages per topic (`bag_lost_messages`)."""
     total: dict[str, int] = {}
-    for path in sorted(p for d in logs for p in (d / "stats").glob("*.json")):
-        try:
-            stats = json.loads(path.read_text())
-        except (OSError, ValueError):
-            continue
+    for stats in _stats_files(*logs):
         for name, count in stats.get(key, {}).items():
             total[name] = total.get(name, 0) + int(count)
     return total
@@ -100,13 +96,56 @@ def write_live_run(sc: Scenario, world_npz: Path, out: Path, plots: bool, restar
                      latency_p99_ms=float(np.percentile(lat, 99)) if lat.size else None,
                      # a late agent answers the newest measurement: the steps it skipped have no answer
                      unanswered_steps=[int(x) for x in np.isnan(per_step).sum(axis=0)])
+    logs = [out / "logs", *more_logs]
+    lost_at = float(z["loop_lost_at"]) if "loop_lost_at" in z.files else float("nan")
     extra.update(channel_delay_ms=sc.channel.delay_s * 1e3, channel_jitter_ms=sc.channel.jitter_s * 1e3,
-                 complete=not bool(z["partial"]), dropped_messages=collect_stats(out / "logs", *more_logs),
-                 bag_lost_messages=collect_stats(out / "logs", *more_logs, key="bag_lost_messages"),
+                 complete=not bool(z["partial"]), dropped_messages=collect_stats(*logs),
+                 bag_lost_messages=collect_stats(*logs, key="bag_lost_messages"),
                  stale_command_steps=[int(x) for x in z["stale_command_steps"]],
                  agent_restarts=[int(x) for x in (restarts if restarts is not None else np.zeros(sc.n))],
+                 loop_lost_at=None if np.isnan(lost_at) else lost_at,
+                 foreign_writers=most_foreign_writers(*logs),
+                 untrusted_steps=[int(w + a) for w, a in zip(_array(z, "untrusted_steps", sc.n),
+                                                             agent_counts(sc.n, *logs, key="untrusted_steps"))],
                  **(extra_summary or {}))
+    if str(z["mode"]) == "realtime":
+        extra.update(overrun_steps=[int(x) for x in _array(z, "overrun_steps", sc.n)],
+                     warmup=str(z["warmup"]) if "warmup" in z.files else "")
     return write_run(traj, out, extra=extra, plots=plots)
+
+
+def _array(z, key: str, n: int) -> np.ndarray:
+    return z[key] if key in z.files else np.zeros(n, dtype=np.int64)
+
+
+def most_foreign_writers(*logs: Path) -> dict:
+    """topic -> the most writers of unexpected nodes any reader matched at once (nodes/trust.py)."""
+    most: dict[str, int] = {}
+    for stats in _stats_files(*logs):
+        for topic, count in stats.get("foreign_writers", {}).items():
+            most[topic] = max(most.get(topic, 0), int(count))
+    return most
+
+
+def agent_counts(n: int, *logs: Path, key: str) -> list[int]:
+    """Per agent, a count the agents' stats files (agent_<i>.json) hold under `key`."""
+    out = [0] * n
+    for d in logs:
+        for i in range(1, n + 1):
+            path = d / "stats" / f"agent_{i}.json"
+            try:
+                out[i - 1] += int(json.loads(path.read_text()).get(key, 0))
+            except (OSError, ValueError):
+                continue
+    return out
+
+
+def _stats_files(*logs: Path):
+    for path in sorted(p for d in logs for p in (d / "stats").glob("*.json")):
+        try:
+            yield json.loads(path.read_text())
+        except (OSError, ValueError):
+            continue
 
 
 def stuck_agents(world, procs) -> str:

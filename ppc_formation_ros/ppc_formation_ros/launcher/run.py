@@ -20,7 +20,7 @@ from ..core.scenario import Scenario
 from .environment import isolated_env, unique_domain
 from .forkserver import ForkServerError
 from .options import RunOptions
-from .parameters import start_timeout, write_parameters
+from .parameters import loop_settings, start_timeout, write_parameters
 from .plan import (Environments, Plan, agent_process_args, agent_process_name, container_args, discovery_env,
                    environments, make_plan)
 from .processes import fork_server, start_process
@@ -85,7 +85,8 @@ def _run_here(plan: Plan, out: Path, report) -> RunResult:
             shutil.rmtree(bag_dir)
         params = write_parameters(sc, opts.mode, out, world_out, len(opts.extra_processes),
                                   bag_dir if opts.record else None, opts.on_agent_exit, opts.markers,
-                                  opts.foxglove_port, opts.stale_periods, plan.n_procs)
+                                  opts.foxglove_port, opts.stale_periods, plan.n_procs,
+                                  loop_settings(sc, opts.mode, opts.force, opts.adapt_delay))
         started = Started()
         try:
             server = None

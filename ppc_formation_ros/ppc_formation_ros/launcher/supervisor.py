@@ -11,6 +11,9 @@ from .processes import TEARDOWN_CUT_SHORT, Proc, restart, stop_all, tail, wait_f
 from .results import stuck_agents
 
 POLL_S = 0.05
+#: the world's own verdicts, which are the run's exit code: bad input (a rate the warm-up found
+#: not sustainable) and a lost loop (docs/conventions.md "Exit codes")
+WORLD_VERDICTS = (2, 3)
 AGENTS_END_S = 35.0  # after a complete run: how long the agents may take to end by themselves
 RECORDER_END_S = 60.0  # after the world: how long the recorder may take to drain its queues
 
@@ -103,6 +106,9 @@ class Supervisor:
         if self.forks is not None and (why := self.forks.failure()):
             self.say(why)
             return 1
+        if world is not None and world.returncode in WORLD_VERDICTS:
+            self.say(world_error(world))
+            return world.returncode
         if world is not None and world.returncode is not None and not world.exited_well:
             self.say(f"{world.name} failed with exit code {world.returncode}:\n{tail(world.log)}"
                      f"{stuck_agents(world, self.run.procs)}")
@@ -120,6 +126,14 @@ class Supervisor:
         if run.world is not None and run.world.exited_well:
             stop_all(run.viewers, self.say)
             wait_for_exit([p for p in run.procs if p.agents], AGENTS_END_S, POLL_S)
+
+
+def world_error(world: Proc) -> str:
+    """The world's own one-line verdict (its "error:" line), else its log's tail."""
+    for line in reversed(tail(world.log, 40).splitlines()):
+        if "] error: " in line:
+            return line.split("] error: ", 1)[1]
+    return f"{world.name} exited with code {world.returncode}:\n{tail(world.log)}"
 
 
 def stop_run(run: Started, say) -> None:
@@ -140,6 +154,8 @@ def final_code(run: Started, on_agent_exit: str, code: int, say) -> int:
         rc = p.returncode
         if p.exited_well or (p.agents and on_agent_exit != "fail" and rc is not None):
             continue
+        if p is run.world and rc in WORLD_VERDICTS:
+            continue  # said and counted by the supervisor
         if p.killed_with is None and rc is not None and not (p.asked_to_stop and rc in (-2, 130)):
             if code == 0:
                 say(f"{p.name} failed with exit code {rc}:\n{tail(p.log)}")

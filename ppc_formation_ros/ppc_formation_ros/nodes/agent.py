@@ -29,7 +29,10 @@ from ..core.controller import AgentController, AgentSpec
 from ..core.feasibility import cap_binds_from
 from ..core.laws import LAWS, RobustParams
 from .base import LINK_POLL_S, PPCNode
+from ..core.loop import DelayAdaptation, DelayProfile
 from .params import Param, declare_table, reject_changes
+from .run_clock import RunClock
+from .trust import TRUSTED, WriterTrust
 from .spin import NodeFailed, exit_process, run_nodes, take_queued
 
 END_ACK_TIMEOUT_S = 30.0  # at the run's end: how long to wait for every reader to be done and gone
@@ -96,7 +99,23 @@ PARAMETERS = (  # how the agent takes part in the run
           "acknowledged), the agent exits 0 (0: never)", min_value=0),
     Param("end_stamp_ns", 0, "sim time of the run's end: an agent whose clock reaches it exits 0 even if it "
           "missed the last step (0: never)", min_value=0),
+    Param("realtime", False, "real time: a measurement stamped past the newest /clock (the world publishes one "
+          "every step, before its measurements) is dropped, and a feedforward more than max(dt / 2, 2 ms) ahead "
+          "of the run's schedule (nodes/run_clock.py); in lockstep, one more than a step past the newest"),
+    Param("adapt_to_delay", False, "real time, law ppc: run the gain cap of this agent's own measured loop delay "
+          "whenever it exceeds the declared bound (core/loop.py)"),
+    Param("declared_delay_steps", 0, "the declared delay bound in periods that gain_cap_scale is for", min_value=0),
+    Param("tolerated_delay_times", [0.0], "the times (s) from which tolerated_delay_steps hold"),
+    Param("tolerated_delay_steps", [-1], "the largest loop delay in periods the law holds from each of "
+          "tolerated_delay_times on (core/feasibility.tolerated_delay_profile), for the report of a larger "
+          "measured one (< 0: unknown)"),
+    Param("measurement_writers", ["/world", "/player"], "the nodes that may write our measurements (nodes/trust.py)"),
+    Param("feedforward_writers", ["/leader"], "the nodes that may write our feedforward"),
 )
+#: a real sensor reads a neighbour up to this share past its sensing radius (range noise); a
+#: measurement beyond it, or inside the collision radius by as much, is implausible
+SENSING_SLACK = 0.05
+MIN_AHEAD_S = 0.002  # real time: the least tolerance of a stamp ahead of the run's clock
 
 
 class AgentNode(PPCNode):
@@ -112,6 +131,7 @@ class AgentNode(PPCNode):
         self.need_cmd, self.need_edges = p.cmd_subscribers, p.edges_subscribers
         self.final_ns, self.end_ns = p.final_stamp_ns, p.end_stamp_ns
         lead = p.stamp_lead
+        self.tolerated = DelayProfile(p.tolerated_delay_times, p.tolerated_delay_steps)
         reject_changes(self)
         self.lead_ns = convert.time_to_ns(lead)
         self.rate_hz = 1.0 / self.spec.dt if self.spec.dt > 0 else 0.0
@@ -125,10 +145,12 @@ class AgentNode(PPCNode):
                                                event_callbacks=self._writer_matched)
         self.meas_topic = self.resolve_topic_name(topics.NEIGHBORS)
         self.ff_topic = self.resolve_topic_name(topics.FEEDFORWARD)
-        linked = SubscriptionEventCallbacks(matched=self._link_up)
+        self.trust = [WriterTrust(self, self.meas_topic, p.measurement_writers, self._on_trust)]
         self.meas_sub = self.create_subscription(PointCloud2, topics.NEIGHBORS, self._on_neighbors, qos.CONTROL,
-                                                 raw=True, event_callbacks=linked)
+                                                 raw=True, event_callbacks=self._linked(self.trust[0]))
+        self.trust[0].attach(self.meas_sub)
         self.ff_sub = None
+        self._init_checks(p)
         self._pending_meas: dict[int, list] = {}
         self._pending_ff: dict[int, tuple] = {}
         self._latest_ff, self._latest_ff_ns = (0.0,) * self.spec.m, -1
@@ -147,8 +169,10 @@ class AgentNode(PPCNode):
         self.skipped = 0  # answer_newest: steps between two answered measurements, never answered
         self._answered_ns = -1
         if self.leader:
+            self.trust.append(WriterTrust(self, self.ff_topic, p.feedforward_writers, self._on_trust))
             self.ff_sub = self.create_subscription(TwistStamped, topics.FEEDFORWARD, self._on_feedforward, qos.CONTROL,
-                                                   raw=True, event_callbacks=linked)
+                                                   raw=True, event_callbacks=self._linked(self.trust[1]))
+            self.trust[1].attach(self.ff_sub)
         steady = Clock(clock_type=ClockType.STEADY_TIME)
         self._link_timer = self.create_timer(LINK_POLL_S, self._link_up, clock=steady)
         self._release_timer = self.create_timer(LINK_POLL_S, self._release_held, clock=steady)
@@ -162,6 +186,40 @@ class AgentNode(PPCNode):
             f"agent {i}: neighbours {list(self.spec.neighbors)}, law {self.spec.law}, "
             f"control period {self.spec.dt * 1e3:g} ms{', leader' if self.leader else ''}"
             f"{'; resumed its Algorithm 1 funnel of t = 0 from ' + self.state_file if resumed else ''}")
+
+    def _linked(self, trust: WriterTrust) -> SubscriptionEventCallbacks:
+        """A reader's matched events: our links come up (_link_up), and its writers are checked."""
+        def matched(status):
+            trust.check()
+            self._link_up(status)
+        return SubscriptionEventCallbacks(matched=matched)
+
+    def _init_checks(self, p) -> None:
+        """What makes an input believable: its stamp against the run's clock, its distances
+        against each edge's radii, and its writers (docs/reliability.md)."""
+        s = self.spec
+        r_sij, r_cij = fn.combined_radii(s.r_s, np.asarray(s.neighbor_r_s), s.r_c, np.asarray(s.neighbor_r_c),
+                                         s.performance.rc_rule)
+        self._low_sq = ((np.asarray(r_sij) * (1.0 - SENSING_SLACK)) ** 2).tolist()
+        self._high_sq = ((np.asarray(r_cij) * (1.0 + SENSING_SLACK)) ** 2).tolist()
+        self.realtime = p.realtime
+        self.run_clock = RunClock(self, p.measurement_writers) if p.realtime else None
+        self.ahead_ns = convert.time_to_ns(max(s.dt / 2.0, MIN_AHEAD_S))
+        self.step_ns = convert.time_to_ns(s.dt)
+        self.adaptation = (DelayAdaptation(self.rate_hz, p.declared_delay_steps, s.gain_cap_scale)
+                           if p.adapt_to_delay and p.realtime and s.law == "ppc" else None)
+        self._rx_wall = 0.0
+        self.untrusted_steps = 0
+        self.delay_steps_used = p.declared_delay_steps
+
+    def _on_trust(self, state: str) -> None:
+        """An input's trust changed: while any is not trusted, every answer is zero."""
+        if state != TRUSTED and self.cmd_pub is not None and self._newest_meas >= 0:
+            self.cmd_pub.publish(self.cmd_codec.encode(self._newest_meas, (0.0,) * self.spec.m))
+
+    @property
+    def trusted(self) -> bool:
+        return all(t.trusted for t in self.trust)
 
     # ------------------------------------------------------------------------------ parameters
     def _spec_from_parameters(self) -> AgentSpec:
@@ -223,9 +281,14 @@ class AgentNode(PPCNode):
             self._answer(*accepted)
 
     def _accept(self, data: bytes):
-        """(ns, rows) of a valid measurement newer than any accepted, else None (dropped, counted)."""
+        """(ns, rows) of a valid, plausible measurement newer than any accepted, else None
+        (dropped, counted; a warm-up measurement is answered with zero). Nothing dropped moves
+        the newest stamp accepted."""
         try:
             ns, rows = self.meas_codec.decode(data)
+            if ns < 0:
+                return self._warm_up(ns)
+            raw.check_plausible(rows, self._low_sq, self._high_sq)
             if self.rate_hz > 0:
                 self._check_stamp(ns, self._newest_meas)
         except raw.Invalid as err:
@@ -233,7 +296,16 @@ class AgentNode(PPCNode):
             return None
         self._newest_meas = ns
         self._last_meas_wall = time.monotonic()
+        self._rx_wall = time.perf_counter()
         return ns, rows
+
+    def _warm_up(self, ns: int):
+        """A warm-up measurement (nodes/warmup.py): answered at once with a zero command of its
+        stamp, which the world never applies; the law does not see it."""
+        raw.check_warmup_stamp(ns, self.rate_hz or 1.0)
+        if self.cmd_pub is not None and self._newest_meas < 0:
+            self.cmd_pub.publish(self.cmd_codec.encode(ns, (0.0,) * self.spec.m))
+        return None
 
     def _answer(self, ns: int, rows) -> None:
         if not self._cmd_matched:  # at start and after a restart: not everyone may hear us yet
@@ -247,12 +319,22 @@ class AgentNode(PPCNode):
                 return
         self._measured(ns, rows)
 
-    def _check_stamp(self, ns: int, newest_ns: int) -> None:
-        """raw.check_stamp against our clock (`_now_ns`). "Now" is never behind the newest
-        stamp accepted, so a stamp at most stamp_lead past that one cannot be in the future:
-        the clock is read only for a jump (lockstep's next step never reads it)."""
-        now = newest_ns if 0 <= newest_ns and ns - newest_ns <= self.lead_ns else self._now_ns(newest_ns)
-        raw.check_stamp(ns, self.rate_hz, newest_ns, now, self.lead_ns)
+    def _check_stamp(self, ns: int, newest_ns: int, measurement: bool = True) -> None:
+        """raw.check_stamp against the run's clock. Real time: a measurement against the newest
+        /clock (RunClock.latest_ns), a feedforward against the latest sim time the run can be at
+        with a tolerance of max(dt / 2, MIN_AHEAD_S). Lockstep: the next genuine stamp is the
+        newest accepted plus one step; a first one (at the start, after a restart) is checked
+        against our sim clock with stamp_lead."""
+        clock = self.run_clock
+        if clock is not None and measurement and clock.latest_ns is not None:
+            latest = clock.latest_ns if ns <= clock.latest_ns else clock.catch_up()
+            raw.check_stamp(ns, self.rate_hz, newest_ns, latest, 0)
+        elif clock is not None and (now := clock.now_ns()) is not None:
+            raw.check_stamp(ns, self.rate_hz, newest_ns, now, self.ahead_ns)
+        elif newest_ns >= 0:
+            raw.check_stamp(ns, self.rate_hz, newest_ns, newest_ns, self.step_ns)
+        else:
+            raw.check_stamp(ns, self.rate_hz, newest_ns, self._now_ns(newest_ns), self.lead_ns)
 
     def _now_ns(self, newest_ns: int) -> int:
         """"Now" for the stamp check: our sim clock, or the newest stamp we accepted on that
@@ -301,6 +383,7 @@ class AgentNode(PPCNode):
             held, self._held = self._held, None
             self.get_logger().info(f"our writers know their readers after {time.monotonic() - self._held_since:.2f} s: "
                                    f"answering t = {held[0] / 1e9:g} s")
+            self._rx_wall = 0.0  # its wait for the links is no loop delay (_measure_delay)
             self._measured(*held)
 
     def _measured(self, ns: int, rows) -> None:
@@ -327,7 +410,7 @@ class AgentNode(PPCNode):
         try:
             ns, ff = self.ff_codec.decode(data)
             if self.rate_hz > 0:
-                self._check_stamp(ns, self._newest_ff)
+                self._check_stamp(ns, self._newest_ff, measurement=False)
         except raw.Invalid as err:
             return self.drop(self.ff_topic, err)
         self._newest_ff = ns
@@ -377,17 +460,26 @@ class AgentNode(PPCNode):
         t = ns / 1e9
         first = self.controller.funnel is None
         try:
-            view = self.controller.step(t, rows)
+            if not self.trusted:  # an input has a foreign writer: no law, a zero command
+                self.controller.ensure_funnel(rows)  # Algorithm 1 is of t = 0, whatever follows
+            else:
+                view = self.controller.step(t, rows)
         except fn.InadmissibleInitialState as err:
             return self._fail(f"Algorithm 1 at t = {t:g} s: {err}", code=3)
         if first:
             self._log_funnel()
             self._save_funnel()
+        if not self.trusted:
+            self.untrusted_steps += 1
+            self.cmd_pub.publish(self.cmd_codec.encode(ns, (0.0,) * self.spec.m))
+            return
         u = [x + f for x, f in zip(view.u, feedforward)] if self.leader else view.u
         if not all(map(math.isfinite, u)):
             self._report(convert.ns_to_stamp(ns), t, view, diverged=True)
             u = [0.0] * self.spec.m
         self.cmd_pub.publish(self.cmd_codec.encode(ns, u))
+        if self.adaptation is not None and not first:  # Algorithm 1's first step is no loop delay
+            self._measure_delay(ns)
         if self._edges_listened:  # monitoring: only built when someone listens
             if all(map(math.isfinite, view.margin)):  # nothing non-finite is published
                 rec = self.edges_codec.records
@@ -400,6 +492,31 @@ class AgentNode(PPCNode):
             self._outside = outside
         if ns == self.final_ns:
             self._answered_last_step(t)
+
+    def _measure_delay(self, ns: int) -> None:
+        """Real time: this answer's measured loop delay (core/loop.py); a larger one than the gain
+        cap assumes changes the cap, reported, and so is a delay the funnel cannot hold."""
+        clock = self.run_clock
+        rx, now = clock.now_ns(self._rx_wall), clock.now_ns()
+        if rx is None or self._rx_wall == 0.0:
+            return
+        change = self.adaptation.add((rx - ns) / 1e9, (now - ns) / 1e9)
+        if change is None:
+            return
+        d, c = change
+        self.controller.set_gain_cap_scale(c)
+        self.delay_steps_used = max(self.delay_steps_used, d)
+        lat = self.adaptation.estimator.latency_s() * 1e3
+        line = (f"measured loop delay {lat:.3g} ms (p90): the gain cap now assumes {d} period(s) of delay "
+                f"(cap scale {c:.4g})")
+        tolerated = self.tolerated.at(ns / 1e9)
+        if 0 <= tolerated < d:
+            line += f"; INFEASIBLE: the funnels hold at most {tolerated} period(s) of delay now at this rate"
+            self.get_logger().error(line)
+        else:
+            self.get_logger().info(line)
+        level = DiagnosticStatus.ERROR if 0 <= tolerated < d else DiagnosticStatus.WARN
+        self.publish_status(level, f"agent_{self.spec.agent}/loop_delay", line, delay_steps=d, latency_ms=lat)
 
     def _answered_last_step(self, t: float) -> None:
         """A delayed last measurement may come after the clock's end (_check_end): the agent is
@@ -475,7 +592,9 @@ class AgentNode(PPCNode):
 
     def stats(self) -> dict:
         return {**super().stats(), "stale_measurement_periods": self.stale_periods,
-                "stale_zero_commands": self.stale_zeros, "skipped_measurements": self.skipped}
+                "stale_zero_commands": self.stale_zeros, "skipped_measurements": self.skipped,
+                "untrusted_steps": self.untrusted_steps, "delay_bound_steps_used": self.delay_steps_used,
+                "foreign_writers": {t.topic: t.most_foreign for t in self.trust if t.most_foreign}}
 
     def _log_funnel(self) -> None:
         """At start-up (after Algorithm 1): each edge's bounds and, for the PPC laws, from when

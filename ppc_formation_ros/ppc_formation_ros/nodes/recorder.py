@@ -105,6 +105,7 @@ class RecorderNode(Node):
         self.stamped = {}  # topic -> whether its type leads with a std_msgs/Header
         self.sim_ns = 0  # the newest /clock received (the recorder's sim clock)
         self.received = 0
+        self.warmup_messages = 0  # left out of the bag: stamped before t = 0 (nodes/warmup.py)
         self._last_rx = time.monotonic()
         self._seen_end = False
         self._steady = Clock(clock_type=ClockType.STEADY_TIME)
@@ -176,6 +177,9 @@ class RecorderNode(Node):
                     self.several_writers.add(topic)
             last_seq[topic] = seq
             stamp = _stamp(data) if stamped[topic] or topic == topics.CLOCK else -1
+            if stamp < 0 and stamped[topic]:
+                self.warmup_messages += 1  # the real-time warm-up before t = 0 is not part of the run
+                continue
             if topic == topics.CLOCK:
                 self.sim_ns = max(self.sim_ns, stamp)  # rosgraph_msgs/Clock is a Time alone
             sim = self.sim_ns

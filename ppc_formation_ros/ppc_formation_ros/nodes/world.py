@@ -47,6 +47,7 @@ from sensor_msgs.msg import PointCloud2
 from ppc_formation_msgs_py import convert, frames, qos, raw, topics
 
 from ..core.channel import Channel, newest_arrived
+from ..core.loop import DelayProfile, LoopWatch
 from ..core.errors import ScenarioError
 from ..core.feasibility import analyze
 from ..core.rotations import draw_rotations
@@ -55,6 +56,8 @@ from ..core.simulate import PeriodIntegrals, plant_step, sample_time, subsample_
 from .base import PPCNode
 from .params import Param, declare_table, reject_changes
 from .spin import NodeFailed, exit_process, run_node
+from .trust import FOREIGN, PENDING, TRUSTED, WriterTrust
+from .warmup import WarmUp
 
 MODES = ("lockstep", "realtime")
 REJOIN_CHECK_S = 0.25  # lockstep: a step waited for this long is checked for a restarted agent
@@ -111,7 +114,17 @@ PARAMETERS = (
     Param("channel_seed", -1, "seed of the jitter (< 0: the scenario's)"),
     Param("delay_bound_s", -1.0, "the aware law's declared delay bound, for the feasibility report (< 0: "
           "the scenario's)"),
+    Param("tolerated_delay_times", [0.0], "real time: the times (s) from which tolerated_delay_steps hold"),
+    Param("tolerated_delay_steps", [-1], "real time: the largest loop delay in periods the law holds from each "
+          "of tolerated_delay_times on (core/feasibility.tolerated_delay_profile); commands older than that on "
+          "more than 10 % of a window's steps (core/loop.py) lose the loop: the robots stop and the run exits 3 (< 0: not watched)"),
+    Param("warmup_s", 0.0, "real time: s of warm-up before the first step, measuring the loop with zero "
+          "commands (0: none)", min_value=0.0),
+    Param("force", False, "real time: run even if the warm-up finds the rate not sustainable"),
 )
+SILENT_S = 0.05  # real time: an agent that sent nothing for this long (or 3 periods) is gone, not late
+#: exit codes of the world (the launcher's, too: docs/conventions.md "Exit codes")
+EXIT_BAD_INPUT, EXIT_LOOP_LOST = 2, 3
 
 
 class WorldNode(PPCNode):
@@ -127,6 +140,8 @@ class WorldNode(PPCNode):
             raise NodeFailed(f"mode: must be one of {list(MODES)}, got {self.mode!r}", code=2)
         if self.on_loss not in LOSS_POLICIES:
             raise NodeFailed(f"on_agent_loss: must be one of {list(LOSS_POLICIES)}, got {self.on_loss!r}", code=2)
+        self.tolerated = DelayProfile(p.tolerated_delay_times, p.tolerated_delay_steps)
+        self.warmup_s, self.force = p.warmup_s, p.force
         self.sc = sc = self._scenario(p)
         self._init_truth(sc, p.clock_rate_hz)
         self._init_commands(sc, p.command_timeout)
@@ -176,6 +191,7 @@ class WorldNode(PPCNode):
         self.delta = PeriodIntegrals(self.disturbance, self.t)  # each period's disturbance integral
         self.ns = [convert.time_to_ns(tk) for tk in self.t]
         self.clock_every = subsample_every(sc.rate_hz, clock_rate)
+        self._edge_radii = sc.edge_radii()  # (r_sij, r_cij): the law's domain (_outside_domain)
         self.k = 0
 
     def _init_commands(self, sc, cmd_timeout: float) -> None:
@@ -187,6 +203,7 @@ class WorldNode(PPCNode):
         self.gone = np.zeros(n, dtype=bool)  # on_agent_loss 'zero': taken as stopped
         self.n_gone = 0
         self.cmd_step = np.full(n, -1)  # real time: the step each held command answers
+        self.last_cmd_wall = np.full(n, np.inf)  # real time: when each agent's newest command came (perf_counter)
         self.cmd_timeout_steps = (3 if cmd_timeout < 0 else cmd_timeout * sc.rate_hz)
         self._released_at = None  # real time: when the last measurement went out (_end_of_run)
         self.stale = np.zeros(n, dtype=bool)
@@ -196,6 +213,13 @@ class WorldNode(PPCNode):
         self.repeated_zeros = [0] * n
         self._links = None  # lockstep: each agent's endpoint GIDs now, to notice a restarted one
         self._start_links = None  # each agent's endpoint GIDs at the start
+        self.foreign = np.zeros(n, dtype=bool)  # commands from a topic with a foreign writer: robot held
+        self.pending = np.zeros(n, dtype=bool)  # a new writer not resolved yet: its commands wait
+        self._held_cmd = [None] * n  # lockstep: the latest command that came while pending
+        self.untrusted_steps = np.zeros(n, dtype=np.int64)
+        self.watch = LoopWatch(n, sc.rate_hz) if self.mode == "realtime" and self.tolerated.watched else None
+        self.loop_lost_at = None
+        self.warmup = None
         self.sent_wall = np.full(self.n_steps + 1, np.nan)
         self.latency = np.full((self.n_steps + 1, n), np.nan)
         self.started = False
@@ -211,9 +235,14 @@ class WorldNode(PPCNode):
         self.meas_codecs = [raw.NeighborsCodec(frames.agent_frame(i), self.neighbors[i - 1], m)
                             for i in range(1, n + 1)]
         self.cmd_codecs = [raw.TwistCodec(frames.agent_frame(i), m) for i in range(1, n + 1)]
+        self.trust = [WriterTrust(self, topics.cmd_vel(i), {f"{topics.agent_namespace(i)}/agent"},
+                                  on_change=lambda state, a=i - 1: self._on_trust(a, state)) for i in range(1, n + 1)]
         self.cmd_subs = [self.create_subscription(TwistStamped, topics.cmd_vel(i),
-                                                  lambda data, a=i: self._on_cmd(a, data), qos.CONTROL, raw=True)
+                                                  lambda data, a=i: self._on_cmd(a, data), qos.CONTROL, raw=True,
+                                                  event_callbacks=self.trust[i - 1].callbacks)
                          for i in range(1, n + 1)]
+        for trust, sub in zip(self.trust, self.cmd_subs):
+            trust.attach(sub)
 
     def _init_timers(self) -> None:
         self._steady = Clock(clock_type=ClockType.STEADY_TIME)  # the world is the clock: its timers are wall time
@@ -290,6 +319,7 @@ class WorldNode(PPCNode):
             ff = topics.feedforward(self.sc.leader)
             if self.count_publishers(ff) < 1 or self.count_subscribers(ff) < 1:
                 out.append(ff)
+        out += [f"{t.topic} (its writers' nodes)" for t in self.trust if t.check() == PENDING]
         return out
 
     def _check_matched(self) -> None:
@@ -301,34 +331,76 @@ class WorldNode(PPCNode):
             self._start_links = [self._link_ids(a) for a in range(self.sc.n)]
             if self.mode == "lockstep":
                 self._links = list(self._start_links)
-            self.started = True
-            # step 0's wait counts from now, not from this node's start: discovery at n = 100
-            # took 35-51 s, and a clock started at construction failed the run "after 20 s
-            # without progress" at the first watchdog tick, 0.2 s after step 0 was sent
-            self._last_step_change = time.monotonic()
-            self._watch_poses()
-            self.wall_start = time.perf_counter()
-            self._last_progress_wall = self.wall_start
-            self._publish_step(0)
-            if self.mode == "realtime":
-                self._tick_timer = self.create_timer(self.sc.dt, self._tick, clock=self._steady)
-                if self.delayed:
-                    self.create_timer(DELIVERY_POLL_S, self._deliver, clock=self._steady)
+            if self.mode == "realtime" and self.warmup_s > 0:
+                self.warmup = WarmUp(self, self.warmup_s, self._warmed_up)
+                return self.warmup.start()
+            self._start_run()
         elif time.monotonic() - self._t_created > self.start_timeout:
             shown = ", ".join(missing[:12]) + (f" and {len(missing) - 12} more" if len(missing) > 12 else "")
             self._fail(f"timed out after {self.start_timeout:g} s waiting for endpoints to match: {shown}. "
                        + _timeout_hint(server=bool(os.environ.get("ROS_DISCOVERY_SERVER"))))
 
+    def _warmed_up(self, ok: bool, summary: str) -> None:
+        if ok:
+            self.get_logger().info(summary)
+        elif self.force:
+            self.get_logger().warning(f"{summary}; running anyway (--force)")
+        else:
+            return self._fail(f"{summary}. Run at that rate (--rate), or pass --force to run anyway",
+                              code=EXIT_BAD_INPUT)
+        self.warmup_line = summary
+        self._start_run()
+
+    warmup_line = ""
+
+    def publish_warmup(self, ns: int) -> None:
+        """A warm-up measurement of q(0), stamped ns < 0, to every agent (nodes/warmup.py)."""
+        rows = self._measurements(self.q[0]).tolist()
+        sl = self._slices
+        for a, (pub, codec) in enumerate(zip(self.meas_pubs, self.meas_codecs)):
+            pub.publish(codec.encode(ns, rows[sl[a]:sl[a + 1]]))
+
+    def _start_run(self) -> None:
+        self.started = True
+        self.received |= self.foreign  # a robot whose command topic has a foreign writer is held
+        self.n_received = int(np.count_nonzero(self.received))
+        # step 0's wait counts from now, not from this node's start (a long discovery)
+        self._last_step_change = time.monotonic()
+        self._watch_poses()
+        self.wall_start = time.perf_counter()
+        self._last_progress_wall = self.wall_start
+        self._publish_step(0)
+        if self.mode == "realtime":
+            self._tick_timer = self.create_timer(self.sc.dt, self._tick, clock=self._steady)
+            if self.delayed:
+                self.create_timer(DELIVERY_POLL_S, self._deliver, clock=self._steady)
+
+    # ---------------------------------------------------------------------------- trust
+    def _on_trust(self, a: int, state: str) -> None:
+        """Agent a's command topic changed trust: a foreign writer holds its robot (lockstep goes
+        on without it); a pending one holds its commands until resolved (nodes/trust.py)."""
+        self.foreign[a], self.pending[a] = state == FOREIGN, state == PENDING
+        if self.mode != "lockstep" or not self.started or self.k >= self.n_steps:
+            return
+        held, self._held_cmd[a] = self._held_cmd[a], None
+        if state == FOREIGN and not self.received[a]:
+            self.received[a] = True
+            self.n_received += 1
+            if self.n_received == self.sc.n:
+                self._advance()
+        elif state == TRUSTED and held is not None:
+            self._on_cmd(a + 1, held)
+
     # ---------------------------------------------------------------------------- stepping
-    def _publish_step(self, k: int) -> None:
+    def _publish_step(self, k: int, measurements: bool = True) -> None:
         ns = self.ns[k]
         q = self.q[k]
-        if k % self.clock_every == 0 or k == self.n_steps:
+        if k % self.clock_every == 0 or k == self.n_steps or not measurements:
             self.clock_pub.publish(raw.clock_bytes(ns))
         if self._poses_listened:  # the truth, for tools: only when someone listens
             self.poses_pub.publish(self.poses_codec.encode(ns, q))
         self.sent_wall[k] = time.perf_counter()
-        if k == self.n_steps:
+        if k == self.n_steps or not measurements:
             return
         sl = self._slices
         if self.delayed and self.mode == "lockstep":
@@ -366,16 +438,26 @@ class WorldNode(PPCNode):
             self.u_hist[k] = u  # every agent (but one taken as stopped) answered step k
             c = self.cmd_src[k]
             u = np.where((c >= 0)[:, None], self.u_hist[np.maximum(c, 0), np.arange(self.sc.n)], 0.0)
+        held = self.foreign | self.pending
+        untrusted = held.any()
+        if untrusted:
+            self.untrusted_steps += held
+            u = np.where(held[:, None], 0.0, u)
         if self.n_gone or (self.mode == "realtime" and self.stale.any()):
             zero = self.gone | self.stale
             u = np.where(zero[:, None], 0.0, u)
             self.stale_steps += zero
+        tolerated = self.tolerated.at(self.t[k]) if self.watch is not None else -1
+        lost = self.watch.record(k, self._command_ages(held), tolerated) if tolerated >= 0 else None
+        if lost is not None:
+            u = np.zeros_like(u)  # the robots stop
         self.q[k + 1] = plant_step(self.q[k], self.t[k], self.t[k + 1], u, self.disturbance, self.delta[k])
-        if not np.all(np.isfinite(self.q[k + 1])):
-            return self._fail(f"non-finite state at t = {self.t[k + 1]:g} s")
         self.k = k + 1
-        self.received[:] = self.gone
-        self.n_received = self.n_gone
+        why = self._overrun_line(lost) if lost is not None else self._outside_domain(self.k)
+        if why is not None:
+            return self._lose_loop(why, "overrun" if lost is not None else "domain")
+        self.received[:] = self.gone | self.foreign
+        self.n_received = int(np.count_nonzero(self.received)) if untrusted else self.n_gone
         self._last_step_change = time.monotonic()
         self._publish_step(self.k)
         self._progress()
@@ -384,6 +466,57 @@ class WorldNode(PPCNode):
                 self._end_of_run()
             else:
                 self._finish_run()
+
+    # ------------------------------------------------------------------------ the lost loop
+    def _command_ages(self, held: np.ndarray) -> np.ndarray:
+        """Real time: how many periods old each applied command is. A robot held on purpose
+        (stopped, foreign writer), whose agent has not answered yet, or whose agent has sent
+        nothing for SILENT_S (its process gone: the exit policy's case) counts as on time."""
+        ages = np.where(self.cmd_step >= 0, self.k - self.cmd_step, 0)
+        silent = time.perf_counter() - self.last_cmd_wall > max(3 * self.sc.dt, SILENT_S)
+        return np.where(held | self.gone | silent, 0, ages)
+
+    def _outside_domain(self, k: int) -> str | None:
+        """Why q(t_k) has left the law's domain, if it has: a non-finite state, or an edge past
+        its sensing radius r_cij or inside its collision radius r_sij."""
+        q = self.q[k]
+        if not np.all(np.isfinite(q)):
+            return f"non-finite state at t = {self.t[k]:.6g} s"
+        i, j = self.sc.formation.edge_index
+        dist = np.sqrt(np.einsum("ek,ek->e", q[i] - q[j], q[i] - q[j]))
+        r_s, r_c = self._edge_radii
+        bad = np.flatnonzero((dist >= r_c) | (dist <= r_s))
+        if not bad.size:
+            return None
+        e = int(bad[0])
+        a, b = self.sc.formation.edges[e]
+        side = f"past its sensing radius r_c = {r_c[e]:.4g}" if dist[e] >= r_c[e] else \
+            f"inside its collision radius r_s = {r_s[e]:.4g}"
+        return f"edge ({a},{b}) at t = {self.t[k]:.6g} s is {dist[e]:.4g} m long, {side}: the formation left the law's domain"
+
+    def _overrun_line(self, lost) -> str:
+        """The overrun's one line: rate, measured p99 delay, period, the rate this run sustained."""
+        rate, period = self.sc.rate_hz, 1e3 / self.sc.rate_hz
+        lat = self.latency[:self.k][np.isfinite(self.latency[:self.k])]
+        p99 = float(np.percentile(lat, 99)) * 1e3 if lat.size else float("inf")
+        held = 1e3 / p99 if p99 > 0 else float("inf")
+        return (f"overrun at t = {self.t[lost.step]:.4g} s: at {rate:g} Hz (period {period:.3g} ms) agent {lost.agent}'s "
+                f"commands were older than the {lost.tolerated} period(s) the law tolerates on {lost.late_share:.0%} of "
+                f"the last {lost.window} steps; measured p99 measurement -> command delay {p99:.3g} ms; this machine "
+                f"sustained about {held:.3g} Hz in this run (1 / p99); the robots are stopped")
+
+    def _lose_loop(self, why: str, kind: str) -> None:
+        self.loop_lost_at = float(self.t[self.k])
+        self.publish_status(DiagnosticStatus.ERROR, f"world/loop/{kind}", why, stamp=convert.ns_to_stamp(self.ns[self.k]),
+                            t=self.loop_lost_at)
+        self.get_logger().error(why)
+        if self.mode == "realtime":
+            self._tick_timer.cancel()
+        self.wall_end = time.perf_counter()
+        self._publish_step(self.k, measurements=False)  # the last state, for the tools; no agent acts on it
+        self._write_output()
+        self._drain(timeout_s=5.0)
+        self._fail(why, code=EXIT_LOOP_LOST)
 
     def _end_of_run(self) -> None:
         """Real time, after the last step: the run's time is over (its wall time and real-time
@@ -423,9 +556,14 @@ class WorldNode(PPCNode):
         self.stale = stale
 
     def _on_cmd(self, agent: int, data: bytes) -> None:
+        """A command: validated (stamp and content), and applied only from a trusted topic."""
         a = agent - 1
         try:
             ns, u_local = self.cmd_codecs[a].decode(data)
+            if ns < 0:  # a warm-up answer (nodes/warmup.py): measured, never applied
+                if self.warmup is not None and not self.started:
+                    self.warmup.answered(a, ns)
+                return
             k = self._step_of(ns)
         except raw.Invalid as err:
             return self.drop(topics.cmd_vel(agent), err)
@@ -436,26 +574,12 @@ class WorldNode(PPCNode):
                 self.latency[k, a] = time.perf_counter() - self.sent_wall[k]  # measured only (_end_of_run)
             return
         if self.mode == "realtime":
-            if k > self.k:
-                return self.drop(topics.cmd_vel(agent), raw.Invalid("stamp_future", f"answers step {k}, now {self.k}"))
-            if k == self.cmd_step[a] and not any(u_local):
-                self.repeated_zeros[a] += 1  # its robot's command is held, and goes stale as usual
-                return
-            if k <= self.cmd_step[a]:
-                return self.drop(topics.cmd_vel(agent), raw.Invalid("stamp_past", f"answers step {k}, "
-                                                                    f"already have {self.cmd_step[a]}"))
-            now = time.perf_counter()
-            if np.isnan(self.latency[k, a]):
-                self.latency[k, a] = now - self.sent_wall[k]
-            if self.delayed:
-                heapq.heappush(self._cmd_queue, (now + self.cmd_wait[k, a], k, a, u_local))
-                return
-            self.u_local[a] = u_local
-            self.cmd_step[a] = k
-            return
+            return self._realtime_cmd(a, k, u_local)
         if k != self.k:
             reason = "stamp_past" if k < self.k else "stamp_future"
             return self.drop(topics.cmd_vel(agent), raw.Invalid(reason, f"answers step {k}, the current step is {self.k}"))
+        if not self._trusted_cmd(a, data):
+            return
         if self.received[a]:
             return self.drop(topics.cmd_vel(agent), raw.Invalid("stamp_past", f"a second command for step {k}"))
         self.u_local[a] = u_local
@@ -463,6 +587,39 @@ class WorldNode(PPCNode):
         self.n_received += 1
         if self.n_received == self.sc.n:
             self._advance()
+
+    def _trusted_cmd(self, a: int, data: bytes) -> bool:
+        """Whether agent a's command topic is trusted; a command of a pending one is kept for
+        when it resolves (lockstep), one of a foreign one dropped."""
+        if self.trust[a].trusted:
+            return True
+        if self.pending[a] and self.mode == "lockstep":
+            self._held_cmd[a] = data  # used once the writer is known to be the agent's own
+            return False
+        self.drop(topics.cmd_vel(a + 1), raw.Invalid("untrusted", "the topic has a foreign writer"))
+        return False
+
+    def _realtime_cmd(self, a: int, k: int, u_local) -> None:
+        """Real time: the newest valid command of a trusted topic is held until a newer one."""
+        topic = topics.cmd_vel(a + 1)
+        if k > self.k:
+            return self.drop(topic, raw.Invalid("stamp_future", f"answers step {k}, now {self.k}"))
+        if k == self.cmd_step[a] and not any(u_local):
+            self.repeated_zeros[a] += 1  # its robot's command is held, and goes stale as usual
+            return
+        if k <= self.cmd_step[a]:
+            return self.drop(topic, raw.Invalid("stamp_past", f"answers step {k}, already have {self.cmd_step[a]}"))
+        if not self._trusted_cmd(a, b""):
+            return
+        now = time.perf_counter()
+        self.last_cmd_wall[a] = now
+        if np.isnan(self.latency[k, a]):
+            self.latency[k, a] = now - self.sent_wall[k]
+        if self.delayed:
+            heapq.heappush(self._cmd_queue, (now + self.cmd_wait[k, a], k, a, u_local))
+            return
+        self.u_local[a] = u_local
+        self.cmd_step[a] = k
 
     def _step_of(self, ns: int) -> int:
         """The step a stamp names; Invalid unless it is one of this run's sample times."""
@@ -605,6 +762,9 @@ class WorldNode(PPCNode):
         np.savez(self.output, t=self.t[:k + 1], q=self.q[:k + 1], rotations=self.rotations,
                  wall_time_s=end - self.wall_start if self.wall_start else 0.0, steps=k,
                  partial=k < self.n_steps, stale_command_steps=self.stale_steps,
+                 untrusted_steps=self.untrusted_steps,
+                 overrun_steps=(self.watch.late_steps if self.watch is not None else np.zeros(self.sc.n, dtype=np.int64)),
+                 loop_lost_at=np.nan if self.loop_lost_at is None else self.loop_lost_at, warmup=self.warmup_line,
                  latency_s=self.latency[:k + 1] if self.mode == "realtime" else np.zeros((0, self.sc.n)),
                  mode=self.mode, frame_seed=-1 if self.sc.frame_seed is None else self.sc.frame_seed)
 
@@ -617,7 +777,8 @@ class WorldNode(PPCNode):
 
     def stats(self) -> dict:
         return {**super().stats(), "stale_command_steps": self.stale_steps.tolist(),
-                "repeated_zero_commands": self.repeated_zeros}
+                "repeated_zero_commands": self.repeated_zeros,
+                "foreign_writers": {t.topic: t.most_foreign for t in self.trust if t.most_foreign}}
 
 
 def main(args=None):
