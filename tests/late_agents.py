@@ -2,7 +2,7 @@
 creates their endpoints only `join_after` s after it saw the world (a long discovery), and answers
 step 0 only `first_answer_after` s after it arrived (Algorithm 1 on a hundred processes sharing
 two cores). Every later step it answers at once. Every answer is a zero velocity, stamped and
-framed as an agent's own."""
+framed as an agent's own, from a node of agent i's own name (nodes/trust.py)."""
 import sys
 
 from geometry_msgs.msg import TwistStamped
@@ -44,7 +44,9 @@ class LateAgents(Node):
         self._join.cancel()
         self.get_logger().info(f"creating the endpoints of {self.n} agents")
         for i in range(1, self.n + 1):
-            self.pubs.append(self.create_publisher(TwistStamped, topics.cmd_vel(i), qos.CONTROL))
+            # each command writer belongs to a node named as agent i's own, as the world trusts
+            stand_in = Node("agent", namespace=topics.agent_namespace(i), context=self.context)
+            self.pubs.append(stand_in.create_publisher(TwistStamped, topics.cmd_vel(i), qos.CONTROL))
             self.create_subscription(PointCloud2, topics.neighbors(i), lambda msg, a=i - 1: self._on_meas(a, msg),
                                      qos.CONTROL)
             self.create_subscription(ClockMsg, topics.CLOCK, lambda msg: None, qos.CLOCK)  # one per agent, as agents do

@@ -32,13 +32,24 @@ class Rogue(Node):
         self.until = declare(self, "until", 3.0, "sim s at which to write the output")
         self.out = declare(self, "output", "", "JSON file")
         self.viewers = declare(self, "viewers", False, "attack the viewers' inputs instead")
+        self.plausibility = declare(self, "plausibility", False, "send well-formed but implausible or "
+                                    "future-stamped measurements instead, after every /clock")
+        self.far = declare(self, "far", 100.0, "plausibility: a distance beyond every sensing radius (m)")
+        self.near = declare(self, "near", 0.001, "plausibility: a distance inside every collision radius (m)")
+        self.period = declare(self, "period", 0.01, "plausibility: the run's control period (s)")
         self.now_ns = 0
         self.sent = {}
         self.reported = set()
-        self.meas = self.create_publisher(PointCloud2, topics.neighbors(self.target), qos.CONTROL)
-        self.cmd = self.create_publisher(TwistStamped, topics.cmd_vel(self.target), qos.CONTROL)
-        self.poses = self.create_publisher(PoseArray, topics.WORLD_POSES, qos.STATE)
-        self.edges = self.create_publisher(PointCloud2, topics.edges(self.target), qos.STATE)
+        self.genuine = None  # plausibility: the newest measurement the world sent (its rows)
+        if self.plausibility:
+            self.meas = self.create_publisher(PointCloud2, topics.neighbors(self.target), qos.CONTROL)
+            self.create_subscription(PointCloud2, topics.neighbors(self.target), self._overhear, qos.CONTROL)
+        elif self.viewers:  # only the writers of the topics it attacks (any other is a foreign writer too)
+            self.poses = self.create_publisher(PoseArray, topics.WORLD_POSES, qos.STATE)
+            self.edges = self.create_publisher(PointCloud2, topics.edges(self.target), qos.STATE)
+        else:
+            self.meas = self.create_publisher(PointCloud2, topics.neighbors(self.target), qos.CONTROL)
+            self.cmd = self.create_publisher(TwistStamped, topics.cmd_vel(self.target), qos.CONTROL)
         self.create_subscription(ClockMsg, topics.CLOCK, self._on_clock, qos.CLOCK)
         self.create_subscription(DiagnosticArray, topics.DIAGNOSTICS, self._on_diag, qos.DIAGNOSTICS)
         self.create_timer(0.05, self._attack, clock=Clock(clock_type=ClockType.STEADY_TIME))
@@ -46,6 +57,30 @@ class Rogue(Node):
 
     def _on_clock(self, msg):
         self.now_ns = convert.stamp_to_ns(msg.clock)
+        if self.plausibility and self.start * 1e9 <= self.now_ns < self.until * 1e9:
+            self._attack_plausibility()
+
+    def _overhear(self, msg):
+        if convert.stamp_to_ns(msg.header.stamp) <= self.now_ns:  # not one of ours
+            self.genuine = convert.msg_to_neighbors(msg, self.m)[1]
+
+    def _attack_plausibility(self):
+        """Right after /clock k: rows at 1e300, beyond r_c and inside r_s, then the world's own
+        newest rows stamped 1, 2 and 100 periods ahead."""
+        if self.genuine is None or self.meas.get_subscription_count() < 1:
+            return
+        frame, step = f"agent_{self.target}", round(self.period * 1e9)
+        unit = np.zeros((len(self.ids), self.m))
+        unit[:, 0] = 1.0
+        rows = {"implausible:1e300": unit * 1e300, "implausible:far": unit * self.far,
+                "implausible:near": unit * self.near}
+        for label, rel in rows.items():
+            self.meas.publish(convert.neighbors_to_msg(convert.ns_to_stamp(self.now_ns + step), frame, self.ids, rel))
+            self.sent[label] = self.sent.get(label, 0) + 1
+        for ahead in (1, 2, 100):
+            stamp = convert.ns_to_stamp(self.now_ns + ahead * step)
+            self.meas.publish(convert.neighbors_to_msg(stamp, frame, self.ids, self.genuine))
+            self.sent[f"stamp_future:{ahead}"] = self.sent.get(f"stamp_future:{ahead}", 0) + 1
 
     def _on_diag(self, msg):
         for st in msg.status:
@@ -60,12 +95,12 @@ class Rogue(Node):
             if not self.done.done():
                 # who reads the viewers' inputs, named by node: the writers wait for each reader
                 readers = {pub.topic_name: sorted(i.node_name for i in self.get_subscriptions_info_by_topic(
-                    pub.topic_name)) for pub in (self.poses, self.edges)}
+                    pub.topic_name)) for pub in ((self.poses, self.edges) if self.viewers else ())}
                 with open(self.out, "w") as fh:
                     json.dump({"sent": self.sent, "reported": sorted(self.reported), "readers": readers}, fh)
                 self.done.set_result(0)
             return
-        if self._round >= 5:  # five of each, then listen
+        if self._round >= 5 or self.plausibility:  # five of each, then listen
             return
         # a side process the world does not wait for: its writers may match after sim t = 1 s
         # (seen once: agent 1 had heard none of them), and what a volatile writer sends before

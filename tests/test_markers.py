@@ -17,12 +17,13 @@ RATE_HZ, DURATION = 100.0, 3.0
 
 @pytest.fixture(scope="module")
 def naive_run(tmp_path_factory):
-    """ppc_exact at 100 Hz leaves its funnel: the margins cover inside and outside."""
+    """The conventional law keeps no funnel: its margins cover inside and outside, and its edges
+    stay in the law's domain (ppc_exact at 100 Hz leaves that too, and the world stops the run)."""
     from ppc_formation_ros.core.scenario import load_scenario
     from ppc_formation_ros.launcher import run_formation
 
     out = tmp_path_factory.mktemp("markers")
-    sc = load_scenario(CONFIG / "pentagon.yaml").with_overrides(method="sampled", law="ppc_exact", rate_hz=RATE_HZ,
+    sc = load_scenario(CONFIG / "pentagon.yaml").with_overrides(method="sampled", law="conventional", rate_hz=RATE_HZ,
                                                                 duration=DURATION)
     res = run_formation(sc, "lockstep", out, plots=False, record=True, report=lambda m: None)
     assert res.exit_code == 0, res.messages

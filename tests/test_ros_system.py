@@ -220,22 +220,32 @@ def test_seeded_frames_really_rotate_what_each_agent_measures(tmp_path, config, 
 
 
 def test_a_naive_law_fails_safely_through_ros(tmp_path):
-    """ppc_exact at 100 Hz leaves its funnel: the agents report each exit (diagnostics and log),
-    their commands stay finite, and the launcher and the summary report it."""
+    """ppc_exact at 100 Hz leaves its funnel, then the law's domain: the agents report each
+    funnel exit and their commands stay finite; the world stops the robots at the first step at
+    which an edge is past its sensing radius or inside its collision radius (the offline
+    oracle's step), and the run exits 3 with the summary and trajectory of the steps done."""
     from ppc_formation_ros.core.scenario import load_scenario
     from ppc_formation_ros.launcher import run_formation
 
     sc = load_scenario(CONFIG / "pentagon.yaml").with_overrides(method="sampled", law="ppc_exact", rate_hz=100.0,
                                                                 duration=3.0)
+    offline = simulate(sc)
+    i, j = sc.formation.edge_index
+    dist = np.linalg.norm(offline.q[:, i] - offline.q[:, j], axis=2)
+    r_s, r_c = sc.edge_radii()
+    lost = int(np.flatnonzero(np.any((dist >= r_c) | (dist <= r_s), axis=1))[0])
     said = []
     res = run_formation(sc, "lockstep", tmp_path, plots=False, report=said.append)
-    assert res.exit_code == 0, said
+    assert res.exit_code == 3, said
     s = res.summary
+    assert s["loop_lost_at"] == offline.t[lost] and s["steps"] == lost and not s["complete"]
+    assert any("left the law's domain" in line and f"t = {offline.t[lost]:.6g} s" in line for line in said), said
     assert s["funnel_exit_events"] > 0 and s["funnel_violation_samples"] > 0
     assert any("funnel:" in line and "exit events" in line for line in said)
     assert any("UNSTABLE" in line for line in said)  # predicted before the run
+    assert s["dropped_messages"] == {}  # no measurement of the lost state went out
     z = np.load(tmp_path / "trajectory.npz")
-    assert np.all(np.isfinite(z["q"])) and np.max(np.abs(z["q"])) < 100
+    assert np.all(np.isfinite(z["q"])) and np.max(np.abs(z["q"] - offline.q[:lost + 1])) <= 1e-9
     logs = "".join((tmp_path / "logs" / f"agent_{i}.log").read_text() for i in range(1, 6))
     assert "left its funnel by" in logs
 
