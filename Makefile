@@ -28,9 +28,9 @@ nftables:
 	fi
 
 # Our packages are on the path by a .pth file, so pip never compiled them; where the
-# environment sets PYTHONDONTWRITEBYTECODE (this CI machine does), every node process then
-# compiled them again at start-up (importing the agent: 0.66 s, 0.56 s compiled; medians of 10).
-# compileall writes the __pycache__ that an install would have; it skips what is up to date.
+# environment sets PYTHONDONTWRITEBYTECODE, every node process would compile them again at
+# start-up. compileall writes the __pycache__ that an install would have; it skips what is up
+# to date.
 bytecode: $(STAMP)
 	@$(PY) -m compileall -q ppc_formation_ros/ppc_formation_ros ppc_formation_msgs_py/ppc_formation_msgs_py
 

@@ -2,7 +2,7 @@
 
 - CONTROL: measurements, commands and feed-forward. Reliable and volatile, with a queue deep
   enough that a lockstep run never drops a sample (a subscription with many publishers on one
-  topic needs depth >= n: shared/notes/ros2_performance.md).
+  topic needs depth >= n).
 - STATE: /world/poses and the agents' edge views, the same reliability.
 - CLOCK: /clock is published reliably. It is compatible with rclpy's own best-effort clock
   subscription, and a recorder that asks for reliable delivery gets every tick.

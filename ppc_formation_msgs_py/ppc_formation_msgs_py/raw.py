@@ -6,8 +6,8 @@ serializing it, costs several times what the control law does (docs/performance.
 world, the agents and the leader exchange bytes built here.
 
 The bytes are `rclpy.serialization.serialize_message` of the equivalent message with every CDR
-padding byte zero: rclpy leaves whatever was in its buffer there (measured: two processes
-serialize the same message with different padding), so we zero it, which makes our bytes
+padding byte zero: rclpy leaves whatever was in its buffer there (two processes serialize the
+same message with different padding), so we zero it, which makes our bytes
 deterministic and equal, byte for byte, to rosbags' serializer (tests/test_wire.py checks both,
 and that rosbags decodes them). Each codec serializes one prototype message with rclpy at
 construction, zeroes its padding, and then only patches the fields that change (the stamp, the

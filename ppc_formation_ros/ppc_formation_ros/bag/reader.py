@@ -156,7 +156,7 @@ def recover(src_mcap, dst_dir) -> Recovered:
                     except (KeyError, ValueError):
                         pass  # a damaged run record: the messages are still worth having
         unverified = len(loose) if cut and cut[0] == DATA_CRC_FAILED else 0
-        for rec in loose[:len(loose) - unverified]:  # a truncated file's: no CRC to check, kept as before
+        for rec in loose[:len(loose) - unverified]:  # a truncated file's: no CRC to check, kept as read
             out.write(channels[rec.channel_id].topic, rec.data, rec.log_time, rec.publish_time)
             n += 1
         out.close()

@@ -34,7 +34,7 @@ def trajectory_from_bag(bag):
     if missing:
         raise BagError(bag.path, f"its run record lacks {', '.join(missing)}")
     sc = scenario_from_text(text, source=str(bag.path))
-    # bags recorded before the channel existed have no channel keys: the scenario's own
+    # a run record without channel keys takes the scenario's own channel
     ch = Channel(delay_s=run.get("channel_delay_s", sc.channel.delay_s),
                  jitter_s=run.get("channel_jitter_s", sc.channel.jitter_s), seed=run.get("channel_seed", sc.channel.seed))
     sc = sc.with_overrides(method="sampled", law=run["law"], rate_hz=run["rate_hz"], duration=run["duration"],

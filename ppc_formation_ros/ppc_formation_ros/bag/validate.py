@@ -65,8 +65,8 @@ def damaged(f, exc: Exception) -> BagError:
 
 def mcap_reader(fh):
     """The reader every bag tool reads an .mcap with: each chunk's CRC checked as it is read
-    (the mcap package checks none by default, and a byte changed inside a message was read back
-    as data). A chunk that fails raises CRCValidationError, one of READ_ERRORS."""
+    (the mcap package checks none by default). A chunk that fails raises CRCValidationError,
+    one of READ_ERRORS."""
     return make_reader(fh, validate_crcs=True)
 
 
@@ -87,9 +87,8 @@ def file_records(f: Path, fh, skipped: list | None = None, cut: list | None = No
     by the records it holds, with every CRC checked (each chunk's and the data section's).
     Damage raises BagError, but:
     - with `skipped`, a chunk whose CRC fails or whose bytes do not decompress is left out, its
-      byte offset appended, and reading goes on after it (at the end its record length gives:
-      a chunk header whose data length was damaged read past it), so the chunks after it are
-      not lost;
+      byte offset appended, and reading goes on where its record length says it ends, so the
+      chunks after it are not lost;
     - with `cut`, a record that cannot be read (cut short, garbage lengths) ends the reading,
       its reason appended (DATA_CRC_FAILED when it is the data section's CRC that fails)."""
     def unreadable(exc: Exception, where: str) -> None:
@@ -227,8 +226,7 @@ def check_file(f: Path):
 
 def summary_crc_holds(fh) -> bool | None:
     """Whether the summary section of a complete .mcap matches its footer's CRC (None: it has
-    no summary or no CRC). mcap's readers never check it, and a changed topic name there was
-    listed, and replayed, as the recorded one."""
+    no summary or no CRC); mcap's readers never check it."""
     size = fh.seek(0, 2)
     if size < 2 * len(MAGIC) + _FOOTER.size:
         return None

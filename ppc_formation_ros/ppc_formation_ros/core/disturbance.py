@@ -45,7 +45,7 @@ class Profile:
                        self.omega, self.phase, self.is_cos)
 
     def _accumulate(self, per_term) -> np.ndarray:
-        size = math.prod(self.shape)  # np.prod on a tuple: a third of value() (measured)
+        size = math.prod(self.shape)  # math.prod: np.prod on a tuple is slow on this per-step path
         return np.bincount(self.index, weights=per_term, minlength=size).reshape(self.shape)
 
     def value(self, t: float) -> np.ndarray:

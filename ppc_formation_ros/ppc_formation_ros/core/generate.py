@@ -292,7 +292,7 @@ def scenario_data(n: int, m: int, seed: int, opt: GeneratorOptions = GeneratorOp
     return data, g
 
 
-#: libyaml's loader when present (10x faster on 200 agents); the same safe schema
+#: libyaml's loader when present (much faster on large scenarios); the same safe schema
 _LOADER = getattr(yaml, "CSafeLoader", yaml.SafeLoader)
 
 

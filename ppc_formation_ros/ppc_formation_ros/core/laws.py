@@ -163,10 +163,8 @@ def edge_gain_scalar(law: str, eta: float, rho: float, b_up: float, b_lo: float,
                      k: float = 0.0, dt: float = 0.0, cap_weight: float = 0.0) -> float:
     """`edge_gain` of one edge, on Python floats, with rho = rho_ij(t) given.
 
-    An agent has a handful of edges, where numpy's per-call overhead would cost several times
-    the arithmetic (measured: docs/performance.md). The formulas are funnel.py's, the same as
-    `edge_gain`'s, and so are the branches; tests/test_laws.py checks that the two agree.
-    """
+    The formulas and branches are `edge_gain`'s, without numpy's per-call overhead;
+    tests/test_laws.py checks that the two agree."""
     if law in ("conventional", "robust_conventional"):
         return eta
     if law not in PPC_LAWS:
@@ -221,9 +219,8 @@ def stacked_command(qtilde, edge_index, n, k, g, operator=None):
     return -agent_edge_sum(np.asarray(k) * g, qtilde, edge_index, n, operator)
 
 
-#: up to this many entries (n l), edge_sum_operator is a dense array: applying a sparse matrix
-#: costs about 4 us whatever its size, a dense one 1.4 us at the pentagon's 5 x 7 and as much as
-#: the sparse one near 4 000 entries (docs/performance.md "Offline sampled method at scale")
+#: up to this many entries (n l), edge_sum_operator is a dense array, which is cheaper to apply
+#: than a sparse one at that size (docs/performance.md, figure F3)
 DENSE_EDGE_SUM_MAX = 2000
 
 

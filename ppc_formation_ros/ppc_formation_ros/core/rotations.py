@@ -14,8 +14,8 @@ def draw_rotations(n: int, m: int, seed: int | None) -> np.ndarray:
         a = rng.uniform(0.0, 2.0 * np.pi, size=n)
         c, s = np.cos(a), np.sin(a)
         return np.stack([np.stack([c, -s], -1), np.stack([s, c], -1)], -2)
-    # imported here: scipy.spatial costs 0.6 s of CPU to import, and the world node, which needs
-    # it only for 3D rotated frames, starts with every other process of a run on a small machine
+    # imported here: scipy.spatial is slow to import, and the world node, which needs it only
+    # for 3D rotated frames, starts with every other process of a run on a small machine
     from scipy.spatial.transform import Rotation
 
     return Rotation.random(n, random_state=rng).as_matrix()
