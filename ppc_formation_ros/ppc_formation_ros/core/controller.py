@@ -218,8 +218,8 @@ class FormationController:
         return u, edge_view(t, np.sqrt(sq), self.funnel, rho), s
 
     def velocity(self, t, q, d_hat=None):
-        """`command`'s (u, s) without the edge view, which the offline loop does not need (it
-        was a sixth of a step): its Trajectory takes the errors and bounds from q afterwards."""
+        """`command`'s (u, s) without the edge view, which the offline loop does not need: its
+        Trajectory takes the errors and bounds from q afterwards."""
         return self._velocity(t, q, d_hat)[:2]
 
     def _velocity(self, t, q, d_hat):
