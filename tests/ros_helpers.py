@@ -36,7 +36,7 @@ def _run(config: str, mode: str, overrides: tuple, out: str, agents_per_process:
 def lingering_readers(out: Path) -> list[str]:
     """The agents' warnings that a reader of theirs was still there at their end timeout: an
     agent ends only once its readers have left, so each such line is a run that ended that
-    many seconds late (every recorded run did, 30 s, while the markers node stayed)."""
+    many seconds late (30 s when a viewer stays)."""
     return [line for log in sorted((out / "logs").glob("agent*.log"))
             for line in log.read_text().splitlines() if "a reader was still there" in line]
 
@@ -62,9 +62,9 @@ def ros_run_again(tmp_root: Path, config: str, mode: str = "lockstep", **overrid
 
 def ros_run(tmp_root: Path, config: str, mode: str = "lockstep", agents_per_process: int = 1,
             single_process: bool = False, **overrides):
-    """Run (once per session for the same arguments) and return (scenario, summary, npz arrays).
+    """Run (once per pytest process for the same arguments) and return (scenario, summary, npz arrays).
     `agents_per_process` > 1 groups the agent nodes (still one node each, on their own topics):
-    the same trajectory (tests/test_scale.py checks it), about 1.3x faster at n = 5 here.
+    the same trajectory (tests/test_scale.py checks it), faster on few cores.
     `single_process` runs every node in one process (tests/test_single_process.py)."""
     key = tuple(sorted(overrides.items()))
     out = ros_run_dir(tmp_root, config, mode, agents_per_process, single_process, **overrides)

@@ -1,9 +1,9 @@
-"""A node whose rclpy teardown blocks, as rclpy 7.1.6's once did (docs/reliability.md "A node's
+"""A node whose rclpy teardown blocks, as rclpy 7.1.6's can (docs/reliability.md "A node's
 teardown hangs"): it ends at once (done with 0, or failing with code 2: argv[1] is ok, fail or
 clean), then its destroy_node blocks in libc's sleep() called through ctypes.PyDLL, which keeps
 the GIL, as a call blocked inside rclpy does, so that no Python thread of the process can run;
-again after a signal, which ends a sleep() (the launcher's SIGINT at the run's end did, once a
-run ended sooner than the guard).
+again after a signal, which ends a sleep() (the launcher's SIGINT at the run's end does, when
+the run ends before the guard).
 `clean` does not block. nodes/spin's guard is shortened to 1 s."""
 import ctypes
 import sys

@@ -297,11 +297,11 @@ def test_bag_info_check_reads_every_message_of_a_sound_bag_and_says_what_it_veri
 
 
 def test_a_byte_changed_inside_a_message_is_refused_not_read_as_data(bags, tmp_path):
-    """One message's payload changed in a copy, every record length intact: the mcap package
-    checks no CRC by default, and the bag tools read "HELLO 7" back as the recorded data. Now
-    every read checks each chunk's CRC: the messages are refused in one line, bag_info (the
-    summary only, as `ros2 bag info`) lists the bag but --check refuses it, and recovery keeps
-    every chunk but the changed one, each message as recorded, and says which it left out."""
+    """One message's payload changed in a copy, every record length intact (the mcap package
+    checks no CRC by default): every read checks each chunk's CRC, so the messages are refused
+    in one line, bag_info (the summary only, as `ros2 bag info`) lists the bag but --check refuses
+    it, and recovery keeps every chunk but the changed one, each message as recorded, and says
+    which it left out."""
     from rclpy.serialization import deserialize_message
     from std_msgs.msg import String
 
@@ -365,11 +365,11 @@ def _chunk_starts(mcap: Path) -> list:
 def test_recovery_keeps_every_chunk_whose_crc_holds_whatever_else_is_damaged(bags, tmp_path):
     """Three kinds of damage recovery must see through, none of them read back as data:
     - the first chunk changed: the schema and channel records are in it (mcap's writer puts
-      them in the chunk open when they were registered), and every later message was left out
-      as of no channel: the complete file's summary names the channels;
-    - a chunk header whose data length was damaged: reading that chunk ran into the next one,
-      whose records were then read as loose ones with no CRC check ("HELLO 12" was recovered):
-      reading goes on where the chunk's record length says it ends;
+      them in the chunk open when they were registered), so every later message would be left
+      out as of no channel: the complete file's summary names the channels;
+    - a chunk header whose data length was damaged: reading that chunk would run into the next
+      one and read its records as loose ones, with no CRC check: reading goes on where the
+      chunk's record length says it ends;
     - a changed byte in a later chunk on top of that: left out too."""
     from rclpy.serialization import deserialize_message
     from std_msgs.msg import String
@@ -420,8 +420,8 @@ def test_a_changed_summary_is_refused_by_its_crc(bags):
 
 
 def test_a_damaged_compressed_chunk_is_one_line_and_recovered_around(tmp_path):
-    """zstd is mcap's default compression: damaged compressed bytes raised ZstdError, a
-    traceback from every bag tool. Now it is one line, and recovery leaves that chunk out."""
+    """Damaged zstd bytes (mcap's default compression; zstd raises ZstdError) are one line from
+    every bag tool, never a traceback, and recovery leaves that chunk out."""
     from mcap.writer import CompressionType, Writer
 
     from ppc_formation_ros.bag import reader
@@ -626,10 +626,9 @@ def test_replay_takes_any_bags_qos_profiles_jazzy_humble_or_partial():
 
 
 def test_a_damaged_chunk_is_one_line_to_replay_and_recovered_around_it(bags, tmp_path):
-    """A chunk in the middle whose record lengths are garbage, the file's ends intact: the
-    mcap package raised OverflowError, which escaped replay_bag.py and recover_bag.py as a
-    traceback. Now replay refuses it in one line (its CRC fails before its records are parsed),
-    and recovery keeps every message of the other chunks."""
+    """A chunk in the middle whose record lengths are garbage, the file's ends intact (the mcap
+    package raises OverflowError on it): replay refuses it in one line (its CRC fails before its
+    records are parsed), and recovery keeps every message of the other chunks."""
     from rosbags.highlevel import AnyReader
 
     _, paths = bags

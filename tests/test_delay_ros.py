@@ -63,8 +63,7 @@ def test_a_realtime_delay_longer_than_a_period_still_delivers_and_records_the_la
     """12 +- 1 ms each way at 100 Hz holds each measurement past the next tick, so the last one
     is still in the channel when the run's time ends. The world delivers it and waits for the
     answers: every agent answers the last step, the bag holds every measurement, command and
-    edge view, and the run ends at once. Before, no agent saw its last measurement, the recorder
-    waited its 30 s for it and the bag lacked it."""
+    edge view, and the run ends at once."""
     from ros_helpers import bag_metadata
 
     sc = load_scenario(CONFIG / "pentagon_wifi.yaml").with_overrides(
@@ -90,9 +89,9 @@ def test_a_realtime_delay_longer_than_a_period_still_delivers_and_records_the_la
 
 
 def test_a_last_step_answered_after_the_clocks_end_is_reported_as_answered(tmp_path, capfd):
-    """The race of the test above (a CI run lost it once): the agent's clock check may see the
-    run's end before the delayed last measurement comes. The agent then already waits for its
-    readers; once it answers the last step, its closing line says so, not that it missed it."""
+    """The race of the test above: the agent's clock check may see the run's end before the
+    delayed last measurement comes. The agent then already waits for its readers; once it answers
+    the last step, its closing line says so, not that it missed it."""
     import rclpy
     from rclpy.context import Context
     from rclpy.executors import SingleThreadedExecutor

@@ -102,11 +102,11 @@ def test_rogue_measurements_and_commands_are_dropped_counted_and_reported(tmp_pa
 
 def test_garbage_for_the_viewers_is_dropped_and_the_recorded_run_ends_well(tmp_path):
     """A rogue node sends garbage on /world/poses and /agent_1/edges during a recorded lockstep
-    run. Only the markers node, in the recorder's process, decodes those: it used to raise, and
-    took the recorder down with it. Now the run exits 0, the markers go on to the end, and their
-    drops are counted in summary.json. The recorder's tap is the only reader of those topics (besides
-    the rogue's own): the markers draw what it takes (nodes/recorder.with_markers), so the
-    world's and the agents' writers have no reader more to deliver to and wait for."""
+    run. Only the markers node, in the recorder's process, decodes those, and must not take the
+    recorder down: the run exits 0, the markers go on to the end, and their drops are counted in
+    summary.json. The recorder's tap is the only reader of those topics (besides the rogue's own):
+    the markers draw what it takes (nodes/recorder.with_markers), so the world's and the agents'
+    writers have no reader more to deliver to and wait for."""
     sc = load_scenario(CONFIG / "pentagon.yaml").with_overrides(method="sampled", duration=2.5)
     rogue_out = tmp_path / "rogue.json"
 
@@ -169,7 +169,7 @@ def test_realtime_restart_rejoins_with_the_original_funnel(tmp_path, discovery):
     episodes = _stale_episodes((out / "logs" / "world.log").read_text())
     down, back = episodes[3][0]  # from the kill to its first fresh command
     # sim time lags the wall clock of the kill when the world runs behind real time: at RTF 0.9
-    # on a slow machine, the kill 3.0 s after the first step was at t = 2.79 s (CI, session 10)
+    # on a slow machine, a kill 3.0 s after the first step can come at t = 2.79 s
     assert 0.85 * killed_at <= down < 5.0 and back > down, episodes
     # it hears the run again at once: same-port LOCALHOST rejoins took 0.16-0.27 s of sim time,
     # and a Discovery Server's 1.02-1.04 s with Fast DDS's 450 ms rounds, 0.44 s with ours
@@ -341,7 +341,7 @@ def test_a_launcher_killed_hard_takes_its_nodes_with_it(tmp_path):
 def test_a_node_whose_teardown_hangs_after_it_ended_well_does_not_fail_the_run(tmp_path, how, code):
     """A node process of the run whose rclpy teardown blocks (tests/stuck_teardown_node.py) is
     cut short by its guard: if its work had ended well the run is complete and says so, if it
-    was failing the run fails. Before the guard, such a world held the run until its timeout."""
+    was failing the run fails."""
     sc = load_scenario(CONFIG / "pentagon.yaml").with_overrides(method="sampled", duration=0.5)
 
     def stuck(env, logs):
@@ -354,7 +354,7 @@ def test_a_node_whose_teardown_hangs_after_it_ended_well_does_not_fail_the_run(t
     said = "\n".join(res.messages)
     assert res.exit_code == code, said
     # rclpy's own teardown hang (the one nodes/spin.py guards against) may also catch a real node
-    # of the run, as agent_5 once did in CI: the line then names it beside "stuck"
+    # of the run: the line then names it beside "stuck"
     cut = re.search(r"rclpy's teardown hung in (.+?) after the work was done", said)
     assert ("stuck" in (cut.group(1).split(", ") if cut else [])) == (how == "ok"), said
     assert "Timeout (0:00:01)!" in (tmp_path / "run" / "logs" / "stuck.log").read_text()  # its stacks
@@ -364,8 +364,8 @@ def test_a_node_whose_teardown_hangs_after_it_ended_well_does_not_fail_the_run(t
 
 
 def test_a_world_that_timed_out_on_agents_shows_their_log_tails(tmp_path):
-    """The 50-agent start that failed once said only "no command yet from agents [39]": the
-    error now ends with the log of the process that runs each agent waited for (at most 3)."""
+    """A world that timed out waiting for agents ends its error with the log tail of the process
+    that runs each agent it waited for (at most 3), not only "no command yet from agents [39]"."""
     from ppc_formation_ros.launcher.processes import Proc
     from ppc_formation_ros.launcher.results import stuck_agents
 
@@ -405,11 +405,9 @@ def _stalled_run(out: Path, pid_of, **kw):
 @pytest.mark.flaky(reruns=1)
 def test_a_stalled_agent_answers_the_newest_measurement_not_its_backlog(tmp_path):
     """SIGSTOP agent 3 of a real-time run for 0.4 s (40 periods): once resumed it answers the
-    newest measurement, and the 40 it slept through are never answered. Before, its reader
-    queued them (depth 100) and it answered each in turn, every command acting up to 0.4 s
-    late: at the teleop test's 50-period command timeout, a slow machine's start-up stall made
-    the formation diverge (CI, session 10). The others are untouched, and the run ends at once:
-    a real-time agent sends no stale zeros after the last step, which kept a recorder (and so
+    newest measurement, and the 40 it slept through are never answered (answered in turn, each
+    command would act up to 0.4 s late). The others are untouched, and the run ends at once: a
+    real-time agent sends no stale zeros after the last step, which would keep a recorder (and so
     every agent) waiting 30 s."""
     out = tmp_path / "run"
     res, stats = _stalled_run(out, lambda: _agent_pid(out, 3), record=True)
@@ -429,10 +427,10 @@ def test_a_stalled_agent_answers_the_newest_measurement_not_its_backlog(tmp_path
 def test_a_stalled_world_gets_stale_zeros_that_are_not_counted_as_invalid(tmp_path):
     """SIGSTOP the world of a real-time run for 0.4 s (40 periods): every agent hears no
     measurement for more than measurement_timeout and commands zero at once, then every
-    stale_zero_period (0.1 s), not every period: a world too slow for real time was flooded
-    with its 50 agents' zeros, which slowed it further. Each zero is stamped with the newest
-    measurement the agent has, a step the world already holds: it counts them per agent
-    (repeated_zero_commands), and they are not invalid messages (they were stamp_past)."""
+    stale_zero_period (0.1 s), not every period, which would flood a world too slow for real
+    time. Each zero is stamped with the newest measurement the agent has, a step the world
+    already holds: it counts them per agent (repeated_zero_commands), and they are not invalid
+    messages (not stamp_past)."""
     from ppc_formation_ros.nodes.agent import STALE_ZERO_PERIOD_S
 
     out = tmp_path / "run"
@@ -453,16 +451,13 @@ def test_a_stalled_world_gets_stale_zeros_that_are_not_counted_as_invalid(tmp_pa
 
 @pytest.mark.parametrize("policy,first_answer", [("wait", 1.0), ("zero", 1.0), ("wait", 4.0), ("zero", 4.0)])
 def test_a_first_step_after_a_long_discovery_gets_the_full_timeouts(tmp_path, policy, first_answer):
-    """Discovery at n = 100 took 35-51 s, and the world's wait for step 0 counted from its own
-    start: 0.2 s after sending step 0 it failed with "no progress for 20 s" (and under
-    on_agent_loss 'zero' it took every agent that had not answered yet as stopped). Here
-    stand-in agents appear only after a whole step timeout and answer step 0 after 1 s (two
-    watchdog periods, less than either timeout): the world must wait for them, take nobody as
-    stopped, and complete. Step 0 ends the start-up handshake (an agent answers it once its
-    command link is up, which a loaded Discovery Server may deliver late: once at n = 100, 4
-    agents had not answered 20 s after step 0), so it
-    gets the start timeout, for the step and for taking an agent as stopped: an answer after
-    4 s, more than both timeouts, still completes with nobody stopped."""
+    """Discovery at n = 100 can outlast the step timeout, so the world counts each step's wait
+    from when it sent the step. Here stand-in agents appear only after a whole step timeout and
+    answer step 0 after 1 s (two watchdog periods, less than either timeout): the world must wait
+    for them, take nobody as stopped (on_agent_loss 'zero' too), and complete. Step 0 ends the
+    start-up handshake (an agent answers it once its command link is up, which a loaded Discovery
+    Server may deliver late), so it gets the start timeout, for the step and for taking an agent
+    as stopped: an answer after 4 s, more than both timeouts, still completes with nobody stopped."""
     from ppc_formation_ros.launcher.environment import isolated_env, unique_domain
     from ppc_formation_ros.launcher.parameters import write_parameters
     from ppc_formation_ros.launcher.processes import stop_all

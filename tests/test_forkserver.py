@@ -1,7 +1,8 @@
 """The run's fork server (nodes/forkserver.py, launcher/forkserver.py), on real processes: a
 forked process is the command it stands for (its command line, arguments, environment,
-session, streams and exit code), signals and restarts reach it as before, it dies with the
-server, and a run's node processes are all forked from the run's server."""
+process group, streams and exit code), signals and restarts reach it as they reach a process
+started on its own, it dies with the server, and a run's node processes are all forked from
+the run's server."""
 import json
 import os
 import signal
@@ -88,7 +89,7 @@ def test_a_forked_process_is_the_command_it_stands_for(tmp_path, server):
     assert seen["argv"] == [str(tmp_path / "child.py"), "report", "--ros-args"]
     assert seen["main"] == "__main__"
     assert seen["marker"] == "yes" and seen["home"] is None  # exactly the environment given
-    assert seen["sid"] == seen["pid"] == p.popen.pid  # its own session: the launcher signals its group
+    assert seen["sid"] == seen["pid"] == p.popen.pid  # its own process group (setsid): the launcher signals the group
     assert seen["ppid"] == _find_server(tmp_path)
     assert seen["stdin"] == "/dev/null"
     assert "to stderr" in lines and "a raw write" in lines
@@ -103,8 +104,8 @@ def test_a_forked_process_ends_as_the_interpreter_would(tmp_path, server, how, c
 
 
 def test_a_signal_sent_as_soon_as_it_started_reaches_it(tmp_path, server):
-    """start_process returns once the child has its session: a SIGKILL to its group at once
-    cannot miss it (before the child's setsid the group did not exist)."""
+    """start_process returns once the child has called setsid: a SIGKILL to its group at once
+    cannot miss it (before the child's setsid the group does not exist)."""
     procs = [_child(tmp_path, "wait", name=f"w{i}") for i in range(5)]
     for p in procs:
         send(p, signal.SIGKILL)

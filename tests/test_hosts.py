@@ -123,8 +123,8 @@ def test_hosts_without_what_they_need_exit_2_with_one_line(tmp_path):
 @needs_lossless_hosts
 def test_a_kernel_that_refuses_the_loss_rule_is_one_line_and_exit_2_and_leaves_nothing(tmp_path):
     """A kernel without nf_tables (a container's) fails `nft add table`, which `which nft` cannot
-    foresee: an `nft` that fails so is put first on PATH. It was a traceback; now one line, and
-    every namespace made before is gone."""
+    foresee: an `nft` that fails so is put first on PATH. The failure is one line, exit 2, and
+    every namespace made before is removed."""
     fake = tmp_path / "bin"
     fake.mkdir()
     (fake / "nft").write_text("#!/bin/sh\necho 'Error: Could not process rule: Operation not supported' >&2\nexit 1\n")
@@ -168,8 +168,7 @@ def test_realtime_over_a_wifi_like_link_reaches_the_right_shape_as_predicted(tmp
 @needs_lossless_hosts
 def test_a_hosts_run_that_fails_removes_every_namespace_and_process(tmp_path):
     """A run whose hosts cannot finish (6 000 lockstep steps under a 1 s limit) exits 1, and
-    leaves nothing behind. It gave its 1 s run 1 s before: since the fork server (session 21) such
-    a run could finish within it."""
+    leaves nothing behind."""
     sc = load_scenario(CONFIG / "pentagon.yaml").with_overrides(method="sampled", rate_hz=100.0, duration=60.0)
     said = []
     res = run_formation(sc, "lockstep", tmp_path / "run", plots=False, hosts=2, timeout_s=1.0, report=said.append)

@@ -32,8 +32,8 @@ def naive_run(tmp_path_factory):
 def test_a_recorded_run_ends_once_the_recorder_has_everything(naive_run):
     """An agent ends only once the readers of its edges have left, and the markers node draws
     until it is stopped: a recorded run's lives in the recorder's process and leaves with it
-    (the launcher stops the other viewers once the world and the recorder are done). Every
-    recorded run used to end 30 s late, at the agents' own timeout."""
+    (the launcher stops the other viewers once the world and the recorder are done), so no
+    recorded run waits out the agents' own 30 s timeout."""
     _, out = naive_run
     assert lingering_readers(out) == []
     assert not (out / "logs" / "markers.log").exists()  # recorded: it rides in the recorder's process
@@ -169,8 +169,7 @@ def _grey(sc, array) -> set:
 def test_an_agent_that_sends_no_views_greys_its_edges_and_the_markers_go_on():
     """Agent 3 of the pentagon sends no edge views (killed under --on-agent-exit stop). Each
     step is drawn once poses VIEW_WAIT_S newer have come, with agent 3's edges grey and the
-    others coloured by their margins, and the node keeps no more than that window. Before, it
-    drew nothing more, and kept every later pose."""
+    others coloured by their margins, and the node keeps no more than that window."""
     from ppc_formation_msgs_py import convert
     from ppc_formation_ros.nodes.markers import VIEW_WAIT_S
 
@@ -192,11 +191,10 @@ def test_an_agent_that_sends_no_views_greys_its_edges_and_the_markers_go_on():
 
 
 def test_bad_poses_and_views_are_dropped_counted_and_the_markers_go_on():
-    """Like every node of ours, the markers node never dies of a message (docs/reliability.md).
-    It used to raise on bytes without a stamp, on a view of another layout or with a missing
-    edge: in a recorded run it shares the recorder's process, so one rogue message ended the
-    bag. Now each bad one is dropped and counted per reason; a bad view's edges are grey, and a
-    step whose poses are bad is not drawn."""
+    """Like every node of ours, the markers node never dies of a message (docs/reliability.md):
+    in a recorded run it shares the recorder's process, so one rogue message would end the bag.
+    Bytes without a stamp, a view of another layout or with a missing edge: each is dropped and
+    counted per reason; a bad view's edges are grey, and a step whose poses are bad is not drawn."""
     import struct
 
     from ppc_formation_msgs_py import convert
@@ -245,8 +243,8 @@ def test_bad_poses_and_views_are_dropped_counted_and_the_markers_go_on():
 
 def test_poses_that_decode_but_cannot_be_drawn_are_dropped():
     """A zero orientation quaternion (scipy refuses to make a rotation of it) and finite but
-    absurd positions (the aligned ghost overflows): well-formed poses that used to raise out
-    of the node all the same. Each such step is dropped, and the next one is drawn."""
+    absurd positions (the aligned ghost overflows): well-formed poses that cannot be drawn. Each
+    such step is dropped, and the next one is drawn."""
     from geometry_msgs.msg import Quaternion
     from rclpy.serialization import serialize_message
 

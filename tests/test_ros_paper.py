@@ -5,8 +5,8 @@ sampled-data-aware law (issue: make the paper's guarantees hold in the sampled s
 runs its agents grouped in one process (GROUPED agent nodes, each its own node and topics,
 beside the world's process): the same trajectories as one process per agent
 (tests/test_scale.py). The others run every node in one process (`single_process`, the same
-nodes and topics, equal to the offline oracle in tests/test_single_process.py), 1.45x faster
-here than grouped. One process per agent is what tests/test_ros_system.py runs."""
+nodes and topics, equal to the offline oracle in tests/test_single_process.py), faster than
+grouped. One process per agent is what tests/test_ros_system.py runs."""
 import numpy as np
 import pytest
 

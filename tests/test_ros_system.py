@@ -84,9 +84,8 @@ def test_realtime_demo_holds_its_funnel_at_100hz_and_reports_latency(runs):
     sc, summary, z = ros_run_again(runs, "pentagon_realtime.yaml", mode="realtime", frame_seed=7)
     assert summary["steps"] == 1000 and summary["rate_hz"] == 100.0
     # The typical command answers its own period (the loop works); the tail is the machine's:
-    # p99 < 10 ms held for sessions, then failed in two fresh-clone suites of session 6 (15 and
-    # 33 ms) and in 3 of 4 alternating runs of that session's code and the previous one's. The
-    # benchmark prints the p99 (docs/performance.md); a test does not time the machine.
+    # on a loaded machine p99 exceeds 10 ms. The benchmark prints the p99 (docs/performance.md);
+    # a test does not time the machine.
     assert 0 < summary["latency_p50_ms"] <= summary["latency_p99_ms"] < math.inf
     assert summary["latency_p50_ms"] < 10.0  # half the commands answer within their 10 ms period
     assert 0.8 < summary["real_time_factor"] < 1.2
@@ -243,8 +242,7 @@ def test_a_naive_law_fails_safely_through_ros(tmp_path):
 def test_a_partial_launch_with_the_leader_but_not_the_world_ends_with_its_agents(tmp_path):
     """Two launches of one run on one domain (docs/multi_host.md): the world's, and one with the
     leader and every agent. The second ends once its agents answered the last step, its leader
-    stopped then; before, it waited for the leader, which never ends by itself, to the run's
-    time limit (140 s here) and failed."""
+    stopped then, not at the run's time limit (the leader never ends by itself)."""
     from ppc_formation_ros.core.scenario import load_scenario
     from ppc_formation_ros.launcher.environment import unique_domain
     from ppc_formation_ros.launcher.selection import Selection

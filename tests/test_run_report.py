@@ -27,8 +27,8 @@ def test_a_summary_whose_bag_lost_messages_fails_the_run_with_the_topics_named()
 
 def test_a_run_with_a_leader_stopped_before_its_first_step_is_summarized(maneuver):
     """The launcher summarizes what the world did: a maneuver run stopped at step 0 (its leader
-    killed there) has q(0) only. Its summary raised a broadcast error before, in the launcher's
-    thread, and the run ended with a traceback and no summary."""
+    killed there) has q(0) only, and still gets its summary, with no traceback in the launcher's
+    thread."""
     import numpy as np
 
     from ppc_formation_ros.core.metrics import summarize

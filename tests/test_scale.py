@@ -155,8 +155,8 @@ def test_more_processes_than_a_domain_holds_is_refused_before_anything_starts(tm
     from ppc_formation_ros.launcher import discovery
 
     sc = _scenario(tmp_path, 150, 0.05)
-    # a previous run's files in DIR: a refused command line leaves them as they were (it used
-    # to delete the kept funnel states, the drop counts and world.npz before refusing)
+    # a previous run's files in DIR: a refused command line leaves them as they were (the kept
+    # funnel states, the drop counts and world.npz)
     previous = [tmp_path / "run" / "state" / "agent_1.json", tmp_path / "run" / "logs" / "stats" / "world.json",
                 tmp_path / "run" / "world.npz"]
     for path in previous:

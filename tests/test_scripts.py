@@ -55,7 +55,7 @@ def test_check_reports_rigidity_bounds_and_admissibility():
 
 def test_delay_loss_table_renders_a_cell_that_no_command_answered(tmp_path):
     """A cell whose run had no latency (None: no command answered a measurement) is rendered as
-    such; it was a TypeError that lost the whole page."""
+    such, and the rest of the page with it."""
     saved = json.loads((ROOT / "docs" / "delay_loss" / "results.json").read_text())
     saved["rows"][0]["latency_p99_ms"] = None
     (tmp_path / "results.json").write_text(json.dumps(saved))

@@ -169,7 +169,7 @@ def _run_two_nodes(tmp_path, how):
 
 def test_one_nodes_failing_close_does_not_skip_the_others_and_the_process_fails(tmp_path):
     """In one process (the container: the world's output, then the recorder's bag), the world's
-    close failing on a full disk used to skip the recorder's: the bag lost its end."""
+    close failing on a full disk does not skip the recorder's, so the bag keeps its end."""
     done = _run_two_nodes(tmp_path, "close")
     assert (tmp_path / "closed").read_text() == "closed", done.stderr  # the second node closed
     assert done.returncode == 1 and "No space left on device" in done.stderr, done.stderr
@@ -184,7 +184,7 @@ def test_a_node_that_fails_while_built_is_named_itself_not_the_one_before(tmp_pa
 
 def test_a_node_that_fails_in_the_grace_after_sigint_fails_the_process(tmp_path):
     """After SIGINT, what already arrived is still handled for spin.STOP_GRACE_S; a node that
-    failed then used to exit 0, its error unreported."""
+    fails then fails the process, with its error reported."""
     done = _run_two_nodes(tmp_path, "grace")
     assert done.returncode == 4, done.stderr
     assert "[/probe/grace] error: failed in the grace" in done.stderr, done.stderr

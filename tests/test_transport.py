@@ -44,8 +44,8 @@ def test_every_process_of_a_run_uses_loopback_udp_and_no_shared_memory(tmp_path,
     assert len(loop) == 2, processes
     # discovery.NACK_SUPPRESSION_NS: Fast DDS's event thread is not woken per sample. Per sample,
     # it woke 2.9-3.5 times as often as the executor's thread; with the suppression, 0.15-0.25
-    # times (its wake-ups are about constant, the executor's follow the step rate: a bound of a
-    # quarter failed once, at 0.252, in a fresh clone's suite on a loaded machine)
+    # times (its wake-ups are about constant, the executor's follow the step rate, so on a loaded
+    # machine the share rises: the bound is one, not a quarter)
     for p in loop:
         woke = {name: after[p][name] - before[p][name] for name in ("dds.ev.0", "python")}
         assert woke["python"] > 100 and woke["dds.ev.0"] < woke["python"], (processes[p], woke)
@@ -138,8 +138,7 @@ rclpy.try_shutdown()
 def test_a_writer_on_one_machine_learns_within_a_heartbeat_period_that_its_reader_has_everything(tmp_path):
     """discovery.loopback_heartbeat_ns: every wait for acknowledgements at a run's end lasts
     until the writer's next periodic heartbeat (our Fast DDS, 2.14.5, sends none when asked to
-    wait). A run of few agents has the shortest period, 100 ms; with the 1 s of session 16
-    these waits were 0.67-0.69 s, with Fast DDS's default 3 s 2.69 s."""
+    wait). A run of few agents has the shortest period, 100 ms, so its waits are the shortest."""
     import sys
 
     from ppc_formation_ros.launcher.discovery import loopback_env, loopback_heartbeat_ns
@@ -186,9 +185,9 @@ rclpy.try_shutdown()
 
 def test_a_process_that_starts_two_seconds_after_another_meets_it_at_once(tmp_path):
     """discovery.INITIAL_ANNOUNCEMENTS: a participant does not answer one it has just
-    discovered, so a late one heard the early one only at its next announcement. With Fast
-    DDS's 5 first announcements in 0.5 s, then one every 3 s, probes 2 s apart matched 1.5 s
-    after the second was up."""
+    discovered, so a late one hears the early one only at its next announcement. With Fast
+    DDS's 5 first announcements in 0.5 s, then one every 3 s, probes 2 s apart match 1.5 s
+    after the second is up."""
     import sys
 
     from ppc_formation_ros.launcher.discovery import loopback_env
@@ -238,11 +237,11 @@ rclpy.try_shutdown()
 
 def test_an_agent_waiting_at_its_end_for_a_reader_to_leave_is_woken_by_its_leaving_not_a_fast_poll(tmp_path):
     """agent.END_POLL_S: an agent that has answered the last step waits until its writers'
-    readers have left. It learns of that on their matched events; polling every 20 ms, 100
-    agents waiting for the world's teardown took about one of this machine's two cores from
-    it. Here a reader of agent 1's commands stays after the world has gone: while it stays,
-    agent 1's threads are woken less often than a 20 ms poll alone would wake them, and once
-    it leaves the agent ends by itself (exit 0)."""
+    readers have left. It learns of that on their matched events (100 agents polling every
+    20 ms would take about one of this machine's two cores from the world's teardown). Here a
+    reader of agent 1's commands stays after the world has gone: while it stays, agent 1's
+    threads are woken less often than a 20 ms poll alone would wake them, and once it leaves the
+    agent ends by itself (exit 0)."""
     from ppc_formation_ros.launcher.processes import start_process
 
     sc = load_scenario(CONFIG / "pentagon.yaml").with_overrides(method="sampled", duration=0.3)
