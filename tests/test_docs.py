@@ -1,5 +1,5 @@
 """The docs describe the current system: no work-period word anywhere, bounded page lengths, and
-every relative link, anchor and repository path the pages name exists."""
+every relative link, anchor, repository path and section title the pages name exists."""
 import re
 import subprocess
 import unicodedata
@@ -100,3 +100,26 @@ def test_every_repository_path_a_page_names_exists(page):
     missing = sorted({p for p in PATH.findall(text)
                       if not any((base / p.rstrip(".")).exists() for base in PACKAGES)})
     assert not missing, f"{page} names paths that are not in the repository: {missing}"
+
+
+SECTION = re.compile(r'((?:docs/)?[\w]+\.md) "([^"]+)"')
+
+
+def sections(page: Path) -> list[str]:
+    """The headings and bold run-in titles of a page, without Markdown's backticks."""
+    text = re.sub(r"```.*?```", "", page.read_text(), flags=re.S)
+    names = re.findall(r"^#+\s+(.*)$", text, flags=re.M) + re.findall(r"\*\*(.+?)\*\*", text)
+    return [name.replace("`", "").strip() for name in names]
+
+
+@pytest.mark.parametrize("page", PAGES)
+def test_every_section_a_page_names_by_title_exists(page):
+    source = ROOT / page
+    text = " ".join(source.read_text().split())  # a title may wrap across lines
+    missing = []
+    for file, title in SECTION.findall(text):
+        dest = next((d for d in (ROOT / file, source.parent / file) if d.exists()), None)
+        title = title.replace("`", "")
+        if dest is None or not any(name.startswith(title) for name in sections(dest)):
+            missing.append(f'{file} "{title}"')
+    assert not missing, f"{page} names sections that do not exist: {missing}"
