@@ -60,8 +60,21 @@ def summarize(traj, extra: dict | None = None) -> dict:
         max_centroid_velocity_error=cv_err, steps=int(meta["steps"]), wall_time_s=wall,
         real_time_factor=float(meta["duration_s"]) / wall if wall > 0 else None,
     )
+    out.update(robot_summary(traj))
     if extra:
         out.update(extra)
+    return out
+
+
+def robot_summary(traj) -> dict:
+    """The keys a unicycle or MuJoCo run adds: `robot`, `projection_distance` and, per agent,
+    `saturated_steps` (the steps whose command the agent saturated); `plant`."""
+    meta, out = traj.meta, {}
+    if traj.saturated_steps is not None:
+        out.update(robot=meta["robot"], projection_distance=float(meta["projection_distance"]),
+                   saturated_steps=[int(x) for x in traj.saturated_steps])
+    if meta.get("plant", "kinematic") != "kinematic":
+        out.update(plant=meta["plant"])
     return out
 
 

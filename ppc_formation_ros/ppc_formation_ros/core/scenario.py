@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
+import re
 from dataclasses import dataclass
 from functools import cached_property
 from pathlib import Path
@@ -19,10 +20,19 @@ from .disturbance import Profile, parse_profile
 from .errors import ScenarioError
 from .formation import Formation, edge_vectors, rigidity_report
 from .laws import LAWS, RobustParams
+from .plant import KINDS as PLANTS
+from .plant import MujocoSpec, Pose
+from .robots import MODELS, PRESETS, PROJECTION_SHARE, Robot, bodies, initial_headings
 
 METHODS = ("continuous", "sampled")
 TOP_KEYS = {"name", "description", "dimension", "agents", "radii", "target", "edges", "performance",
-            "controller", "disturbance", "leader", "simulation", "frame_seed", "channel"}
+            "controller", "disturbance", "leader", "simulation", "frame_seed", "channel", "robot", "plant",
+            "mujoco"}
+AGENT_KEYS = {"id", "initial", "safety_radius", "sensing_radius", "initial_heading", "name"}
+ROBOT_KEYS = {"model", "projection_distance", "preset", "wheel_radius", "axle_length", "max_wheel_speed",
+              "max_linear_speed", "max_angular_speed", "heading_seed"}
+#: a robot's name is a ROS name token: a letter, then letters, digits and single underscores
+ROBOT_NAME = re.compile(r"[A-Za-z](?:_?[A-Za-z0-9])*")
 
 
 @dataclass(frozen=True, eq=False)
@@ -53,6 +63,13 @@ class Scenario:
     #: the aware law's declared loop-delay bound in s (performance.delay_bound_ms): its loop
     #: stays stable for any total delay (measurement + command) up to this
     delay_bound_s: float = 0.0
+    robot: Robot = Robot()
+    #: (n,) initial headings (unicycle; zeros otherwise)
+    headings0: np.ndarray | None = None
+    #: (n,) robot names: robot_<i> unless the scenario names an agent
+    names: tuple = ()
+    plant: str = "kinematic"
+    mujoco: MujocoSpec = MujocoSpec()
 
     @property
     def n(self) -> int:
@@ -105,11 +122,20 @@ class Scenario:
     def scaled_disturbance(self) -> Profile:
         return self.disturbance.scaled(self.disturbance_scale)
 
+    def initial_pose(self) -> Pose:
+        """The bodies' poses at t = 0: q0 holds the law's points, a unicycle's body is d behind."""
+        if not self.robot.unicycle:
+            return Pose(self.q0, None)
+        return Pose(bodies(self.robot, self.q0, self.headings0), self.headings0)
+
     def with_overrides(self, *, law=None, disturbance_scale=None, method=None, rate_hz=None,
                        duration=None, frame_seed=None, channel: Channel | None = None,
-                       delay_bound_s=None) -> "Scenario":
-        """A copy with command-line overrides, validated like the YAML fields they replace."""
-        changes = {}
+                       delay_bound_s=None, robot=None, projection_distance=None, plant=None) -> "Scenario":
+        """A copy with command-line overrides, validated like the YAML fields they replace
+        (`robot`: the robot model's name)."""
+        changes = _robot_overrides(self, robot, projection_distance)
+        if plant is not None:
+            changes["plant"] = _choice(plant, PLANTS, "plant")
         if law is not None:
             if law not in LAWS:
                 raise ScenarioError("controller.law", f"must be one of {list(LAWS)}, got {law!r}")
@@ -134,7 +160,25 @@ class Scenario:
             changes["delay_bound_s"] = _finite(delay_bound_s, "performance.delay_bound_ms", nonneg=True)
         out = dataclasses.replace(self, **changes)
         _check_steps(out)
+        _check_plant(out)
         return out
+
+
+def _robot_overrides(sc: Scenario, model, projection_distance) -> dict:
+    """The robot changes of `with_overrides`: a model (a unicycle gets the default d if it had
+    none) and a projection distance."""
+    if model is None and projection_distance is None:
+        return {}
+    robot = sc.robot
+    if model is not None:
+        robot = dataclasses.replace(robot, model=_choice(model, MODELS, "robot.model"))
+    if projection_distance is not None:
+        robot = dataclasses.replace(robot, projection_distance=_finite(
+            projection_distance, "robot.projection_distance", positive=True))
+    if robot.unicycle and robot.projection_distance <= 0:
+        robot = dataclasses.replace(robot, projection_distance=PROJECTION_SHARE * float(np.mean(sc.formation.d)))
+    _check_robot(robot, sc.m)
+    return dict(robot=robot)
 
 
 # ------------------------------------------------------------------------------------ helpers
@@ -285,6 +329,8 @@ def scenario_from_dict(data, source: str = "", check_rigidity: bool = True) -> S
     n = len(q0)
     edges = _edges(data.get("edges"), n)
     formation = _formation(_target(data.get("target"), n, m), edges, q0, check_rigidity)
+    robot = _robot(data.get("robot"), m, formation)
+    headings0, names = _agent_extras(data["agents"], robot)
     perf, delay_bound_s = _performance(data.get("performance"))
     law, k_ppc, k_conventional, robust = _controller(data.get("controller"))
     dist = _mapping(data.get("disturbance"), "disturbance", {"scale", "components", "bound"})
@@ -300,8 +346,11 @@ def scenario_from_dict(data, source: str = "", check_rigidity: bool = True) -> S
                            else _finite(dist.get("bound"), "disturbance.bound", nonneg=True)),
         leader=leader, v_d=v_d, duration=duration, rate_hz=rate_hz, method=method,
         frame_seed=_seed(data.get("frame_seed"), "frame_seed"), source=source,
-        channel=_channel(data.get("channel")), delay_bound_s=delay_bound_s)
+        channel=_channel(data.get("channel")), delay_bound_s=delay_bound_s, robot=robot, headings0=headings0,
+        names=names, plant=_choice(data.get("plant", "kinematic"), PLANTS, "plant"),
+        mujoco=_mujoco(data.get("mujoco")))
     _check_steps(s)
+    _check_plant(s)
     _check_edges(s)
     return s
 
@@ -318,7 +367,7 @@ def _agents(data, m):
     q0, r_s, r_c = np.zeros((n, m)), np.zeros(n), np.zeros(n)
     for k, a in enumerate(agents):
         f = f"agents[{k}]"
-        a = _mapping(a, f, {"id", "initial", "safety_radius", "sensing_radius"})
+        a = _mapping(a, f, AGENT_KEYS)
         if a.get("id") != k + 1 or isinstance(a.get("id"), bool):
             raise ScenarioError(f"{f}.id", f"agents must be listed with ids 1..{n} in order; expected {k + 1}, got {a.get('id')!r}")
         q0[k] = _vector(a.get("initial"), m, f"{f}.initial")
@@ -330,6 +379,97 @@ def _agents(data, m):
         if r_c[k] <= r_s[k]:
             raise ScenarioError(f"{f}.sensing_radius", f"must exceed the safety radius ({r_c[k]} <= {r_s[k]})")
     return q0, r_s, r_c
+
+
+def _agent_extras(agents, robot: Robot) -> tuple[np.ndarray, tuple]:
+    """The initial headings (n,) (zeros but for a unicycle) and the robot names of `agents:`."""
+    given, names = [], []
+    for k, a in enumerate(agents):
+        h = a.get("initial_heading")
+        if h is not None and not robot.unicycle:
+            raise ScenarioError(f"agents[{k}].initial_heading", "only a unicycle has a heading (robot.model: unicycle)")
+        given.append(None if h is None else _finite(h, f"agents[{k}].initial_heading"))
+        name = a.get("name", f"robot_{k + 1}")
+        if not isinstance(name, str) or not ROBOT_NAME.fullmatch(name):
+            raise ScenarioError(f"agents[{k}].name", f"must be a ROS name (a letter, then letters, digits and single "
+                                                     f"underscores), got {name!r}")
+        if name in names:
+            raise ScenarioError(f"agents[{k}].name", f"{name!r} is the name of agent {names.index(name) + 1} too")
+        names.append(name)
+    headings = initial_headings(len(agents), given, robot.heading_seed) if robot.unicycle else np.zeros(len(agents))
+    return headings, tuple(names)
+
+
+def _choice(v, allowed, field):
+    if not isinstance(v, str) or v not in allowed:
+        raise ScenarioError(field, f"must be one of {list(allowed)}, got {v!r}")
+    return v
+
+
+def _robot(data, m: int, formation: Formation) -> Robot:
+    """The `robot:` section: the model, d (default 5 % of the mean edge length), a preset's
+    geometry and limits, and the keys that override them."""
+    r = _mapping(data, "robot", ROBOT_KEYS)
+    model = _choice(r.get("model", "single_integrator"), MODELS, "robot.model")
+    if model != "unicycle":
+        extra = sorted(set(r) - {"model"})
+        if extra:
+            raise ScenarioError(f"robot.{extra[0]}", "only a unicycle has it (robot.model: unicycle)")
+        return Robot()
+    preset = r.get("preset")
+    values = dict(PRESETS[_choice(preset, PRESETS, "robot.preset")]) if preset is not None else {}
+    for key in ("wheel_radius", "axle_length", "max_wheel_speed", "max_linear_speed", "max_angular_speed"):
+        if key in r:
+            values[key] = _finite(r[key], f"robot.{key}", positive=True)
+    d = r.get("projection_distance")
+    d = PROJECTION_SHARE * float(np.mean(formation.d)) if d is None else _finite(d, "robot.projection_distance",
+                                                                                positive=True)
+    robot = Robot(model=model, projection_distance=d, preset=preset,
+                  heading_seed=_seed(r.get("heading_seed"), "robot.heading_seed"), **values)
+    _check_robot(robot, m)
+    return robot
+
+
+def _check_robot(robot: Robot, m: int) -> None:
+    if robot.unicycle and m != 2:
+        raise ScenarioError("robot.model", f"a unicycle is planar: it needs dimension 2, got {m}")
+    if robot.max_wheel_speed is not None and (robot.wheel_radius is None or robot.axle_length is None):
+        raise ScenarioError("robot.max_wheel_speed", "needs robot.wheel_radius and robot.axle_length")
+
+
+def _mujoco(data) -> MujocoSpec:
+    """The `mujoco:` section: the MuJoCo plant's parameters (each > 0; damping >= 0)."""
+    fields = {f.name: f.default for f in dataclasses.fields(MujocoSpec)}
+    d = _mapping(data, "mujoco", set(fields))
+    out = {}
+    for key, value in d.items():
+        if value is None and fields[key] is None:
+            continue
+        if key == "chassis_inertia":
+            out[key] = tuple(_finite(x, f"mujoco.{key}[{k}]", positive=True) for k, x in enumerate(
+                _list_of(value, 3, f"mujoco.{key}")))
+        else:
+            out[key] = _finite(value, f"mujoco.{key}", positive=key not in ("damping", "disturbance_gain"),
+                               nonneg=True)
+    return MujocoSpec(**out)
+
+
+def _list_of(v, size, field) -> list:
+    if not isinstance(v, (list, tuple)) or len(v) != size:
+        raise ScenarioError(field, f"must be a list of {size} numbers or null, got {v!r}")
+    return list(v)
+
+
+def _check_plant(s: Scenario) -> None:
+    """MuJoCo steps in discrete time, a whole number of physics steps per control period."""
+    if s.plant != "mujoco":
+        return
+    if s.method != "sampled":
+        raise ScenarioError("plant", "the MuJoCo plant steps in discrete time: it needs simulation.method sampled")
+    per = s.dt / s.mujoco.timestep
+    if per < 1.0 - 1e-9 or abs(per - round(per)) > 1e-9 * per:
+        raise ScenarioError("mujoco.timestep", f"the control period {s.dt:g} s must be a whole number of physics "
+                                               f"steps of {s.mujoco.timestep:g} s")
 
 
 def _edges(edges_raw, n) -> tuple:

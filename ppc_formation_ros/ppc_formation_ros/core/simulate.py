@@ -13,10 +13,15 @@ t_k = k dt for k = 0..N, N = round(duration * rate_hz):
      integral is exact (disturbances are sums of sinusoids, disturbance.Profile.integral);
   3. robust_conventional's D_hat advances by the exact solution of its linear ODE with the
      step-k input held.
-The ROS world node calls `plant_step` with the same arguments, so it reproduces this to rounding.
+Step 2 is the plant's (core/plant.py, or a MuJoCo plant from ppc_formation_ros.plants): the ROS
+world node steps the same plant with the same arguments, so it reproduces this to rounding.
 With a channel delay (core/channel.py, docs/conventions.md "Channel delay"), step 1 uses each
 agent's own delayed snapshot q(t_{src_m[k, i]}) and step 2 the command that answered step
 src_c[k, i] (`_sampled_delayed`); the continuous method refuses a delay.
+
+Unicycles (docs/robots.md): q holds the law's points xi. Each agent computes its command in its
+body frame R(theta_i) and turns it into a saturated twist (core/robots.py); the plant integrates
+the twists (`_sampled_unicycle`, `_UnicycleLoop` in continuous time).
 """
 from __future__ import annotations
 
@@ -27,10 +32,11 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from . import laws
+from . import robots as rb
 from .channel import newest_arrived
 from .controller import FormationController
-from .disturbance import Profile
 from .errors import ScenarioError
+from .plant import KinematicUnicycle, kinematic_plant, plant_step  # noqa: F401 - plant_step: the world node's
 from .scenario import Scenario
 
 RTOL = 1e-8
@@ -61,20 +67,26 @@ class Trajectory:
     centroid_velocity: np.ndarray | None = None
     v_d: np.ndarray | None = None
     meta: dict = field(default_factory=dict)
+    #: unicycles: (T, n) headings, and per agent the steps whose command was saturated (n,)
+    heading: np.ndarray | None = None
+    saturated_steps: np.ndarray | None = None
+
+    def body_positions(self) -> np.ndarray:
+        """(T, n, m) body positions: q itself, or d behind the point for a unicycle."""
+        if self.heading is None:
+            return self.q
+        robot = rb.Robot(model="unicycle", projection_distance=float(self.meta["projection_distance"]))
+        return rb.bodies(robot, self.q, self.heading)
 
     def save_npz(self, path) -> None:
         arrays = dict(t=self.t, q=self.q, e=self.e, e_upper=self.e_upper, e_lower=self.e_lower,
                       edges=np.asarray(self.edges, dtype=np.int64), q_star=self.q_star)
         if self.cv_t is not None:
             arrays.update(cv_t=self.cv_t, centroid_velocity=self.centroid_velocity, v_d=self.v_d)
+        if self.heading is not None:
+            arrays.update(heading=self.heading, saturated_steps=self.saturated_steps,
+                          projection_distance=float(self.meta["projection_distance"]))
         np.savez_compressed(path, **arrays)
-
-
-def plant_step(q: np.ndarray, t0: float, t1: float, u_world: np.ndarray, disturbance: Profile,
-               delta: np.ndarray | None = None) -> np.ndarray:
-    """One zero-order-hold period of q' = u + delta(t): exact for any sum-of-sinusoids delta.
-    `delta`: the disturbance's integral over [t0, t1] when the caller has it (PeriodIntegrals)."""
-    return q + (t1 - t0) * u_world + (disturbance.integral(t0, t1) if delta is None else delta)
 
 
 class PeriodIntegrals:
@@ -119,21 +131,35 @@ def leader_term(sc: Scenario, t: float) -> np.ndarray:
     return out
 
 
-def simulate(sc: Scenario) -> Trajectory:
-    """Run the scenario with its law, method, rate, duration and disturbance scale."""
+def simulate(sc: Scenario, plant=None) -> Trajectory:
+    """Run the scenario with its law, method, rate, duration and disturbance scale on `plant`
+    (default: the kinematic plant of its robot model; ppc_formation_ros.plants.make_plant builds
+    the scenario's own, MuJoCo too)."""
+    if plant is None:
+        if sc.plant != "kinematic":
+            raise ScenarioError("plant", f"the {sc.plant} plant is built by ppc_formation_ros.plants.make_plant: "
+                                         f"this front end runs the kinematic plant only")
+        plant = kinematic_plant(sc.robot, sc.scaled_disturbance())
     if sc.method == "sampled":
-        return _sampled(sc) if sc.channel.zero else _sampled_delayed(sc)
+        if sc.robot.unicycle:
+            return _sampled_unicycle(sc, plant)
+        return _sampled(sc, plant) if sc.channel.zero else _sampled_delayed(sc, plant)
     if not sc.channel.zero:
         raise ScenarioError("channel", "the continuous method has no channel delay: use method sampled "
                                        "(or a zero channel)")
-    return _continuous(sc)
+    return _continuous_unicycle(sc) if sc.robot.unicycle else _continuous(sc)
 
 
-def _meta(sc: Scenario, steps: int, wall: float) -> dict:
-    return dict(scenario=sc.name, controller=sc.law, method=sc.method,
+def _meta(sc: Scenario, steps: int, wall: float, plant=None) -> dict:
+    meta = dict(scenario=sc.name, controller=sc.law, method=sc.method,
                 rate_hz=sc.rate_hz if sc.method == "sampled" else None, duration_s=sc.duration,
                 n_agents=sc.n, dimension=sc.m, disturbance_scale=sc.disturbance_scale,
                 steps=steps, wall_time_s=wall)
+    if sc.robot.unicycle:
+        meta.update(robot=sc.robot.model, projection_distance=sc.robot.projection_distance)
+    if plant is not None and plant.kind != "kinematic":
+        meta.update(plant=plant.kind)
+    return meta
 
 
 def make_trajectory(sc: Scenario, t: np.ndarray, q: np.ndarray, meta: dict) -> Trajectory:
@@ -155,13 +181,15 @@ def make_trajectory(sc: Scenario, t: np.ndarray, q: np.ndarray, meta: dict) -> T
     return traj
 
 
-def _sampled(sc: Scenario) -> Trajectory:
+def _sampled(sc: Scenario, plant=None) -> Trajectory:
     ctrl = FormationController(sc, sc.law, sc.dt)
     dist = sc.scaled_disturbance()
+    plant = plant or kinematic_plant(sc.robot, dist)
     n_steps = sc.steps
     t = np.array([sample_time(k, sc.rate_hz) for k in range(n_steps + 1)])
     q = np.empty((n_steps + 1, sc.n, sc.m))
-    q[0] = sc.q0
+    state = plant.initial_state(sc.initial_pose())
+    q[0] = plant.pose(state).p
     d_hat = np.zeros((sc.n, sc.m))
     delta = PeriodIntegrals(dist, t)
     t_start = time.perf_counter()
@@ -176,38 +204,72 @@ def _sampled(sc: Scenario) -> Trajectory:
             margin = np.nanmin(ctrl.command(t[k], q[k], d_hat)[1].margin)
             raise FunnelExit(f"the {sc.law} law gave a non-finite command at t = {t[k]:.6g} s: the run "
                              f"diverged (min funnel margin {margin:.3g})")
-        q[k + 1] = plant_step(q[k], t[k], t[k + 1], u, dist, delta[k])
+        state = plant.step(state, t[k], t[k + 1], u, delta[k])
+        q[k + 1] = plant.pose(state).p
     wall = time.perf_counter() - t_start
-    return make_trajectory(sc, t, q, _meta(sc, n_steps, wall))
+    return make_trajectory(sc, t, q, _meta(sc, n_steps, wall, plant))
 
 
-def _sampled_delayed(sc: Scenario) -> Trajectory:
+class _DirectedLaw:
+    """The law over the 2 l directed edges (owner, other), each seen by its owner, sorted by owner
+    so that each agent's sum over its edges is one np.add.reduceat segment (every agent of a
+    rigid graph has edges). What the agents compute, stacked: for delayed snapshots, which
+    differ between an edge's two ends, and for frames that turn (unicycles)."""
+
+    def __init__(self, sc: Scenario):
+        self.sc = sc
+        self.ctrl = ctrl = FormationController(sc, sc.law, sc.dt)  # the funnel (Algorithm 1 from q(0)), k, cap, rho
+        i, j = ctrl.edge_index
+        l = len(i)  # noqa: E741
+        order = np.argsort(np.concatenate([i, j]), kind="stable")
+        self.owner, self.other = np.concatenate([i, j])[order], np.concatenate([j, i])[order]
+        self.edge = np.concatenate([np.arange(l), np.arange(l)])[order]
+        self.starts = np.searchsorted(self.owner, np.arange(sc.n))  # agent a's edges: starts[a]:starts[a + 1]
+        self.funnel = ctrl.funnel.select(self.edge)
+        self.d_sq = self.funnel.d * self.funnel.d
+        self.cap_weight = ctrl.cap_weight[self.edge]
+        self.robust = sc.law == "robust_conventional"
+
+    def command(self, t0: float, t1: float, qtilde: np.ndarray, d_hat: np.ndarray):
+        """Every agent's command (n, m) at t0, and robust_conventional's D_hat at t1, from
+        q~_ij = q_i - q_j of each directed edge in its owner's view."""
+        sq = np.einsum("ek,ek->e", qtilde, qtilde)
+        eta = sq - self.d_sq
+        ctrl, starts = self.ctrl, self.starts
+        if self.robust:
+            s_i = np.add.reduceat(eta[:, None] * qtilde, starts, axis=0)
+            u = laws.robust_command(s_i, d_hat, self.sc.robust)
+            return u, laws.robust_dhat_step(s_i, d_hat, self.sc.robust, t1 - t0)
+        rho = ctrl.rho(t0)
+        g = laws.edge_gain(self.sc.law, eta, t0, self.funnel, qtilde_sq=sq, k=ctrl.k, dt=ctrl.dt,
+                           cap_weight=self.cap_weight, rho=rho[self.edge] if np.ndim(rho) else rho)
+        return -np.add.reduceat((ctrl.k * g)[:, None] * qtilde, starts, axis=0), d_hat
+
+    def diverged(self, t: float, q: np.ndarray, d_hat) -> FunnelExit:
+        """The error of a non-finite command at t, with the formation's min funnel margin at q."""
+        margin = np.nanmin(self.ctrl.command(t, q, d_hat)[1].margin)
+        return FunnelExit(f"the {self.sc.law} law gave a non-finite command at t = {t:.6g} s: the run "
+                          f"diverged (min funnel margin {margin:.3g})")
+
+
+def _sampled_delayed(sc: Scenario, plant=None) -> Trajectory:
     """`_sampled` under the channel's delays, exactly as the agents and the world apply them
     (core/channel.py): agent i computes u from its own snapshot q(t_{src_m[k, i]}) (q(0) before
     any sample has arrived) with its clock t_k, the world applies the command that answered
     step src_c[k, i] (zero before any has arrived). The agents' snapshots differ, so the edge
-    (i, j) seen by i and by j may be from different samples: the law runs over the 2 l directed
-    edges (owner, other), each with its owner's snapshot, sorted by owner so that each agent's
-    sum over its edges is one np.add.reduceat segment (every agent of a rigid graph has edges)."""
+    (i, j) seen by i and by j may be from different samples: the law runs over directed edges."""
     n, m, n_steps = sc.n, sc.m, sc.steps
-    ctrl = FormationController(sc, sc.law, sc.dt)  # the funnel (Algorithm 1 from q(0)), k, cap, rho
+    law = _DirectedLaw(sc)
+    owner, other = law.owner, law.other
     meas, cmd = sc.channel.step_delays(sc.rate_hz, n_steps, n)
     snap = np.maximum(newest_arrived(meas), 0)  # sample 0 and the history are both q(0)
     src_c = newest_arrived(cmd)
-    i, j = ctrl.edge_index
-    l = len(i)  # noqa: E741
-    order = np.argsort(np.concatenate([i, j]), kind="stable")
-    owner, other = np.concatenate([i, j])[order], np.concatenate([j, i])[order]
-    edge = np.concatenate([np.arange(l), np.arange(l)])[order]
-    starts = np.searchsorted(owner, np.arange(n))  # agent a's directed edges: starts[a]:starts[a + 1]
-    funnel = ctrl.funnel.select(edge)
-    d_sq = funnel.d * funnel.d
-    cap_weight = ctrl.cap_weight[edge]
-    robust = sc.law == "robust_conventional"
     dist = sc.scaled_disturbance()
+    plant = plant or kinematic_plant(sc.robot, dist)
     t = np.array([sample_time(k, sc.rate_hz) for k in range(n_steps + 1)])
     q = np.empty((n_steps + 1, n, m))
-    q[0] = sc.q0
+    state = plant.initial_state(sc.initial_pose())
+    q[0] = plant.pose(state).p
     u_hist = np.empty((n_steps + 1, n, m))  # u_hist[k]: the commands answering step k (world frame)
     d_hat = np.zeros((n, m))
     agents = np.arange(n)
@@ -215,28 +277,65 @@ def _sampled_delayed(sc: Scenario) -> Trajectory:
     t_start = time.perf_counter()
     for k in range(n_steps):
         s_e = snap[k, owner]
-        qtilde = q[s_e, owner] - q[s_e, other]  # q~_ij = q_i - q_j in the owner's snapshot
-        sq = np.einsum("ek,ek->e", qtilde, qtilde)
-        eta = sq - d_sq
-        if robust:
-            s_i = np.add.reduceat(eta[:, None] * qtilde, starts, axis=0)
-            u = laws.robust_command(s_i, d_hat, sc.robust)
-            d_hat = laws.robust_dhat_step(s_i, d_hat, sc.robust, t[k + 1] - t[k])
-        else:
-            rho = ctrl.rho(t[k])
-            g = laws.edge_gain(sc.law, eta, t[k], funnel, qtilde_sq=sq, k=ctrl.k, dt=ctrl.dt,
-                               cap_weight=cap_weight, rho=rho[edge] if np.ndim(rho) else rho)
-            u = -np.add.reduceat((ctrl.k * g)[:, None] * qtilde, starts, axis=0)
+        u, d_hat = law.command(t[k], t[k + 1], q[s_e, owner] - q[s_e, other], d_hat)  # in the owner's snapshot
         u_hist[k] = u + leader_term(sc, t[k])
         if not np.all(np.isfinite(u_hist[k])):
-            margin = np.nanmin(ctrl.command(t[k], q[k], d_hat)[1].margin)
-            raise FunnelExit(f"the {sc.law} law gave a non-finite command at t = {t[k]:.6g} s: the run "
-                             f"diverged (min funnel margin {margin:.3g})")
+            raise law.diverged(t[k], q[k], d_hat)
         src = src_c[k]
         applied = np.where((src >= 0)[:, None], u_hist[np.maximum(src, 0), agents], 0.0)
-        q[k + 1] = plant_step(q[k], t[k], t[k + 1], applied, dist, delta[k])
+        state = plant.step(state, t[k], t[k + 1], applied, delta[k])
+        q[k + 1] = plant.pose(state).p
     wall = time.perf_counter() - t_start
-    return make_trajectory(sc, t, q, _meta(sc, n_steps, wall))
+    return make_trajectory(sc, t, q, _meta(sc, n_steps, wall, plant))
+
+
+def _law_points(robot: rb.Robot, pose) -> tuple[np.ndarray, np.ndarray]:
+    """The law's points (n, 2) and the headings (n,) of a unicycle plant's pose."""
+    return rb.points(robot, pose.p, pose.heading), pose.heading
+
+
+def _sampled_unicycle(sc: Scenario, plant) -> Trajectory:
+    """The sampled method for unicycles (with the channel's delays, as `_sampled_delayed`): agent
+    i measures q~_ij = R(theta_i)^T (xi_i - xi_j) in its body frame at its snapshot, computes u
+    there (the leader adds R(theta_L)^T n v_d(t_k)) and publishes the saturated twist
+    (robots.twists); the world's driver limits what it applies (robots.driver_limit), and the
+    plant integrates it over the period."""
+    n, n_steps, robot = sc.n, sc.steps, sc.robot
+    law = _DirectedLaw(sc)
+    owner, other = law.owner, law.other
+    meas, cmd = sc.channel.step_delays(sc.rate_hz, n_steps, n)
+    snap = np.maximum(newest_arrived(meas), 0)
+    src_c = newest_arrived(cmd)
+    dist = sc.scaled_disturbance()
+    t = np.array([sample_time(k, sc.rate_hz) for k in range(n_steps + 1)])
+    xi, heading = np.empty((n_steps + 1, n, 2)), np.empty((n_steps + 1, n))
+    state = plant.initial_state(sc.initial_pose())
+    xi[0], heading[0] = _law_points(robot, plant.pose(state))
+    vw_hist = np.empty((n_steps + 1, n, 2))  # vw_hist[k]: the twists answering step k
+    saturated = np.zeros(n, dtype=np.int64)
+    d_hat = np.zeros((n, 2))
+    agents = np.arange(n)
+    delta = PeriodIntegrals(dist, t)
+    lead = None if sc.leader is None else sc.leader - 1
+    t_start = time.perf_counter()
+    for k in range(n_steps):
+        s_e = snap[k, owner]
+        rel = np.einsum("ek,ekc->ec", xi[s_e, owner] - xi[s_e, other], rb.heading_rotations(heading[s_e, owner]))
+        u, d_hat = law.command(t[k], t[k + 1], rel, d_hat)
+        if lead is not None:
+            u[lead] += (sc.n * sc.v_d.value(t[k])) @ rb.heading_rotations(heading[snap[k, lead], lead])
+        if not np.all(np.isfinite(u)):
+            raise law.diverged(t[k], xi[k], d_hat)
+        vw_hist[k], sat = rb.twists(robot, u)
+        saturated += sat
+        src = src_c[k]
+        applied = np.where((src >= 0)[:, None], vw_hist[np.maximum(src, 0), agents], 0.0)
+        state = plant.step(state, t[k], t[k + 1], rb.driver_limit(robot, applied)[0], delta[k])
+        xi[k + 1], heading[k + 1] = _law_points(robot, plant.pose(state))
+    wall = time.perf_counter() - t_start
+    traj = make_trajectory(sc, t, xi, _meta(sc, n_steps, wall, plant))
+    traj.heading, traj.saturated_steps = heading, saturated
+    return traj
 
 
 class _ClosedLoop:
@@ -375,4 +474,90 @@ def _continuous(sc: Scenario) -> Trajectory:
         traj.cv_t = t_out  # the instantaneous centroid velocity at every sample, from the vector field
         traj.centroid_velocity = loop.velocity(t_out, q, d_hat)[0].mean(axis=1)
         traj.v_d = np.vstack([traj.v_d, sc.v_d.value(t_out[-1])])  # make_trajectory's v_d(t_k), k < N
+    return traj
+
+
+class _UnicycleLoop(_ClosedLoop):
+    """The continuous-time closed loop of unicycles: x = (x, y, theta) of every agent (3 n), plus
+    D_hat (2 n) in the body frames for robust_conventional. Each agent's command is computed in
+    its body frame from the points xi (robots.points), saturated (robots.twists) and integrated
+    by the kinematic unicycle; LSODA estimates the Jacobian by finite differences."""
+
+    def __init__(self, sc: Scenario):
+        super().__init__(sc)
+        self.robot = sc.robot
+        self.plant = KinematicUnicycle(sc.robot, self.dist)
+
+    def _split(self, x):
+        n = self.n
+        return x[:3 * n].reshape(n, 3), (x[3 * n:].reshape(n, 2) if self.robust else None)
+
+    def twists(self, t: float, pose: np.ndarray, d_hat):
+        """Every agent's twist (n, 2) and saturation (n,) at (t, pose), and D_hat' (or None)."""
+        rot = rb.heading_rotations(pose[:, 2])
+        qtilde, eta = self._edges(rb.points(self.robot, pose[:, :2], pose[:, 2]))
+        rate = None
+        if self.robust:
+            s = np.einsum("nk,nkc->nc", self._edge_sum(eta, qtilde), rot)
+            u = laws.robust_command(s, d_hat, self.sc.robust)
+            rate = laws.robust_dhat_rate(s, d_hat, self.sc.robust)
+        else:
+            g = laws.edge_gain(self.law, eta, t, self.funnel, rho=self._rho(t))
+            u = np.einsum("nk,nkc->nc", -self._edge_sum(self.k * g, qtilde), rot)
+        if self.sc.leader is not None:
+            a = self.sc.leader - 1
+            u[a] += (self.n * self.sc.v_d.value(t)) @ rot[a]
+        vw, saturated = rb.twists(self.robot, u)
+        return vw, saturated, rate
+
+    def rhs(self, t, x):
+        pose, d_hat = self._split(x)
+        vw, _, rate = self.twists(t, pose, d_hat)
+        if not np.isfinite(vw).all():
+            raise FunnelExit(f"the {self.law} law is undefined at t = {t:.6g} s: an edge error left the funnel")
+        dx = self.plant.rate(pose, vw, self.dist.value(t)).ravel()
+        return np.concatenate([dx, rate.ravel()]) if self.robust else dx
+
+    def point_velocity(self, t: float, x) -> tuple[np.ndarray, np.ndarray]:
+        """The points' velocity xi' = p' + d theta' (-sin, cos) (n, 2), and the saturation (n,)."""
+        pose, d_hat = self._split(x)
+        vw, saturated, _ = self.twists(t, pose, d_hat)
+        dx = self.plant.rate(pose, vw, self.dist.value(t))
+        th = pose[:, 2]
+        turn = self.robot.projection_distance * dx[:, 2:3] * np.column_stack([-np.sin(th), np.cos(th)])
+        return dx[:, :2] + turn, saturated
+
+
+def _continuous_unicycle(sc: Scenario) -> Trajectory:
+    """The continuous method for unicycles (LSODA, as `_continuous`); saturated_steps counts the
+    output samples at which an agent's command is saturated."""
+    from scipy.integrate import solve_ivp
+
+    loop = _UnicycleLoop(sc)
+    n = sc.n
+    pose0 = loop.plant.initial_state(sc.initial_pose())
+    x0 = np.concatenate([pose0.ravel(), np.zeros(2 * n)]) if loop.robust else pose0.ravel()
+    n_out = int(round(sc.duration * sc.rate_hz))
+    t_out = np.minimum(np.arange(n_out + 1) / sc.rate_hz, sc.duration)
+    t_start = time.perf_counter()
+    sol = solve_ivp(loop.rhs, (0.0, sc.duration), x0, method="LSODA", rtol=RTOL, atol=ATOL,
+                    max_step=MAX_STEP, dense_output=True)
+    if sol.status != 0:
+        raise FunnelExit(f"the solver stopped at t = {sol.t[-1]:.6g} s: {sol.message}")
+    x = sol.sol(t_out).T
+    x[0] = x0
+    if t_out[-1] == sol.t[-1]:
+        x[-1] = sol.y[:, -1]
+    wall = time.perf_counter() - t_start
+    pose = x[:, :3 * n].reshape(-1, n, 3)
+    xi = rb.points(sc.robot, pose[..., :2], pose[..., 2])
+    traj = make_trajectory(sc, t_out, xi, _meta(sc, len(sol.t) - 1, wall))
+    traj.heading, traj.saturated_steps = pose[..., 2], np.zeros(n, dtype=np.int64)
+    if sc.robot.limited or sc.leader is not None:
+        rates = [loop.point_velocity(tk, xk) for tk, xk in zip(t_out, x)]
+        traj.saturated_steps = np.sum([sat for _, sat in rates], axis=0).astype(np.int64)
+        if sc.leader is not None:
+            traj.cv_t = t_out
+            traj.centroid_velocity = np.array([v.mean(axis=0) for v, _ in rates])
+            traj.v_d = np.vstack([traj.v_d, sc.v_d.value(t_out[-1])])
     return traj
