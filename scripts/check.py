@@ -4,15 +4,19 @@ with --rate, the sampled-data feasibility (loop stability and funnel width vs di
 under the channel's delay and loss (--delay-ms, --jitter-ms, --loss-pct; default: the
 scenario's `channel:` section and no loss).
 
+For unicycles, also whether the wheels can hold the funnels and what 2d does to the radii.
+
 Exit 0: the scenario is valid (and, with --rate, feasible or marginal); 1: with --rate, the
-report says INFEASIBLE or UNSTABLE; 2: bad input (one line naming the field)."""
+report says INFEASIBLE or UNSTABLE, or the funnels need more speed than the wheels allow;
+2: bad input (one line naming the field)."""
 import math
 
 from ppc_formation_ros.cli import common as cli
-from ppc_formation_ros.analysis.check import check_lines
+from ppc_formation_ros.analysis.check import check_lines, robot_lines
 from ppc_formation_ros.core.errors import ScenarioError
-from ppc_formation_ros.core.feasibility import COMPUTE_S, MODES, analyze
+from ppc_formation_ros.core.feasibility import COMPUTE_S, MODES, analyze, robot_feasibility
 from ppc_formation_ros.core.laws import LAWS
+from ppc_formation_ros.core.robots import MODELS
 from ppc_formation_ros.core.scenario import load_scenario
 
 
@@ -44,6 +48,8 @@ def main(argv=None) -> int:
                    help="realtime: processing latency allowance of one loop (default %(default)g ms)")
     p.add_argument("--delay-bound-ms", type=float,
                    help="the aware law's declared delay bound (default: the scenario's performance.delay_bound_ms)")
+    p.add_argument("--robot", choices=MODELS, help="robot model (default: the scenario's robot.model)")
+    p.add_argument("--projection-distance", type=float, metavar="D", help="a unicycle's projection distance d in m")
     args = p.parse_args(argv)
     delay_s, jitter_s = _ms(args.delay_ms, "--delay-ms"), _ms(args.jitter_ms, "--jitter-ms")
     compute_s, bound_s = _ms(args.compute_ms, "--compute-ms"), _ms(args.delay_bound_ms, "--delay-bound-ms")
@@ -54,15 +60,19 @@ def main(argv=None) -> int:
     if args.rate is None and args.disturbance_bound is not None:
         raise ScenarioError("--disturbance-bound", "the sampled-data feasibility it bounds needs --rate HZ")
     sc = load_scenario(args.config).with_overrides(  # raises ScenarioError (exit 2) for any infeasibility
-        law=args.controller, disturbance_scale=args.disturbance_scale, rate_hz=args.rate, delay_bound_s=bound_s)
+        law=args.controller, disturbance_scale=args.disturbance_scale, rate_hz=args.rate, delay_bound_s=bound_s,
+        robot=args.robot, projection_distance=args.projection_distance)
     print("\n".join(check_lines(sc)))
+    robots = robot_feasibility(sc)
+    if robots is not None:
+        print("\n".join(robot_lines(robots)))
     if args.rate is not None:
         report = analyze(sc, args.rate, declared_bound=args.disturbance_bound, delay_s=delay_s, jitter_s=jitter_s,
                          loss_pct=args.loss_pct, mode=args.mode, compute_s=compute_s)
         print("\n".join(report.lines()))
         if not report.ok:
             return cli.EXIT_FAILED
-    return cli.EXIT_OK
+    return cli.EXIT_OK if robots is None or robots.feasible else cli.EXIT_FAILED
 
 
 if __name__ == "__main__":

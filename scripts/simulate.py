@@ -3,8 +3,11 @@
 import sys
 
 from ppc_formation_ros.cli import common as cli
+from ppc_formation_ros.core.feasibility import robot_feasibility
 from ppc_formation_ros.core.simulate import FunnelExit, simulate
+from ppc_formation_ros.analysis.check import robot_warning
 from ppc_formation_ros.analysis.run_output import write_run
+from ppc_formation_ros.plants import make_plant
 
 
 def main(argv=None) -> int:
@@ -14,8 +17,9 @@ def main(argv=None) -> int:
     p.add_argument("--no-plots", action="store_true", help="skip the PNG figures")
     args = p.parse_args(argv)
     sc = cli.scenario_from_args(args)
+    plant = make_plant(sc)
     try:
-        traj = simulate(sc)
+        traj = simulate(sc, plant)
     except FunnelExit as err:
         print(f"failed: {err}", file=sys.stderr)
         return cli.EXIT_FAILED
@@ -24,6 +28,11 @@ def main(argv=None) -> int:
     print(f"{s['scenario']}: {s['controller']} ({s['method']}{rate}), disturbance x{s['disturbance_scale']:g}, "
           f"{s['duration_s']:g} s: final shape error {s['final_shape_error']:.3g}, "
           f"min funnel margin {s['min_funnel_margin']:.3g}, wall {s['wall_time_s']:.2f} s")
+    if "saturated_steps" in s:
+        print(f"{s['robot']} (d = {s['projection_distance']:.4g} m) on the {s.get('plant', 'kinematic')} plant: "
+              f"saturated steps per agent {s['saturated_steps']}")
+    if (warning := robot_warning(robot_feasibility(sc))) is not None:
+        print(warning)
     print(f"wrote {args.out}/summary.json, {args.out}/trajectory.npz" + ("" if args.no_plots else f" and figures in {args.out}/plots/"))
     return cli.EXIT_OK
 

@@ -18,13 +18,18 @@ def plot_all(traj, out_dir) -> list[Path]:
              error_norm(traj, out / "error_norm.png")]
     if traj.centroid_velocity is not None:
         paths.append(centroid_velocity(traj, out / "centroid_velocity.png"))
+    if traj.heading is not None:
+        paths.append(headings(traj, out / "headings.png"))
     return paths
 
 
 def _title(traj) -> str:
     m = traj.meta
     rate = f" @ {m['rate_hz']:g} Hz" if m.get("rate_hz") else ""
-    return f"{m['scenario']}: {m['controller']} ({m['method']}{rate}), disturbance x{m['disturbance_scale']:g}"
+    robot = f", unicycles (d = {m['projection_distance']:.3g} m)" if traj.heading is not None else ""
+    plant = f", {m['plant']}" if m.get("plant", "kinematic") != "kinematic" else ""
+    return (f"{m['scenario']}: {m['controller']} ({m['method']}{rate}), disturbance "
+            f"x{m['disturbance_scale']:g}{robot}{plant}")
 
 
 def edge_errors(traj, path) -> Path:
@@ -42,7 +47,7 @@ def edge_errors(traj, path) -> Path:
         ax.plot(traj.t, traj.e_upper[:, k], "r--", lw=0.9)
         ax.plot(traj.t, traj.e_lower[:, k], "r--", lw=0.9)
         ax.axhline(0.0, color="0.6", lw=0.5)
-        ax.set_ylabel(f"$e_{{{i}{j}}}$ [m]")
+        ax.set_ylabel(f"$e_{{{i}{j}}}$ [m]" + (r" ($\xi$)" if traj.heading is not None else ""))
         ax.grid(alpha=0.3)
     for ax in axes[-1]:
         ax.set_xlabel("t [s]")
@@ -70,6 +75,11 @@ def trajectories(traj, path) -> Path:
     if traj.centroid_velocity is not None:
         c = q.mean(axis=1)
         ax.plot(*[c[:, k] for k in range(m)], "k*", ms=2, alpha=0.4, label="centroid")
+    if traj.heading is not None:  # the bodies, d behind the points the law moves
+        p = traj.body_positions()
+        for a in range(p.shape[1]):
+            ax.plot(p[:, a, 0], p[:, a, 1], color="0.5", lw=0.6, ls="--")
+        ax.plot([], [], color="0.5", lw=0.6, ls="--", label="bodies")
     if m == 2:
         ax.set_aspect("equal", adjustable="datalim")
     ax.legend(fontsize=7, loc="best")
@@ -105,6 +115,22 @@ def centroid_velocity(traj, path) -> Path:
     np.atleast_1d(axes)[0].legend(fontsize=8)
     np.atleast_1d(axes)[-1].set_xlabel("t [s]")
     fig.suptitle(_title(traj), fontsize=9)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return Path(path)
+
+
+def headings(traj, path) -> Path:
+    """Each unicycle's heading theta_i(t), unwrapped."""
+    fig, ax = plt.subplots(figsize=(6, 3))
+    for a in range(traj.heading.shape[1]):
+        ax.plot(traj.t, np.unwrap(traj.heading[:, a]), lw=1.0, label=f"agent {a + 1}")
+    ax.set_xlabel("t [s]")
+    ax.set_ylabel(r"$\theta_i$ [rad]")
+    ax.grid(alpha=0.3)
+    ax.legend(fontsize=7, loc="best")
+    ax.set_title(_title(traj), fontsize=9)
     fig.tight_layout()
     fig.savefig(path, dpi=110)
     plt.close(fig)

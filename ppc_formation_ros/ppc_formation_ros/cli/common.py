@@ -15,6 +15,8 @@ from ..bag.validate import BagError
 from ..core.channel import Channel
 from ..core.errors import ScenarioError
 from ..core.laws import LAWS
+from ..core.plant import KINDS as PLANTS
+from ..core.robots import MODELS
 from ..core.scenario import METHODS, Scenario, load_scenario
 
 EXIT_OK, EXIT_FAILED, EXIT_BAD_INPUT = 0, 1, 2
@@ -65,6 +67,10 @@ def add_scenario_args(p: argparse.ArgumentParser, methods: bool = True) -> None:
     p.add_argument("--channel-seed", type=int, help="seed of the jitter")
     p.add_argument("--delay-bound-ms", type=float, help="the aware law's declared loop-delay bound (default: the "
                    "scenario's performance.delay_bound_ms; docs/sampled_data_law.md)")
+    p.add_argument("--robot", choices=MODELS, help="robot model (default: the scenario's robot.model; docs/robots.md)")
+    p.add_argument("--projection-distance", type=float, metavar="D",
+                   help="a unicycle's projection distance d in m (default: the scenario's, else 5 %% of the mean edge)")
+    p.add_argument("--plant", choices=PLANTS, help="kinematic, or MuJoCo physics (default: the scenario's plant)")
 
 
 def scenario_from_args(args, method: str | None = None) -> Scenario:
@@ -79,7 +85,9 @@ def scenario_from_args(args, method: str | None = None) -> Scenario:
     return sc.with_overrides(law=args.controller, disturbance_scale=args.disturbance_scale,
                              method=getattr(args, "method", None) or method, rate_hz=args.rate,
                              duration=args.duration, frame_seed=getattr(args, "frame_seed", None), channel=ch,
-                             delay_bound_s=None if args.delay_bound_ms is None else args.delay_bound_ms / 1e3)
+                             delay_bound_s=None if args.delay_bound_ms is None else args.delay_bound_ms / 1e3,
+                             robot=getattr(args, "robot", None), plant=getattr(args, "plant", None),
+                             projection_distance=getattr(args, "projection_distance", None))
 
 
 def bad_input(err: Exception) -> int:

@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from functools import cached_property
 
 import numpy as np
 
@@ -53,14 +54,19 @@ class Profile:
         w = np.where(self.is_cos, np.cos(x), np.sin(x))
         return self.constant + self._accumulate(self.amplitude * w)
 
+    @cached_property
+    def _onehot(self) -> np.ndarray:
+        """(K, size): term k -> its flat coordinate, for `values`."""
+        onehot = np.zeros((self.index.size, int(np.prod(self.shape))))
+        onehot[np.arange(self.index.size), self.index] = 1.0
+        return onehot
+
     def values(self, ts) -> np.ndarray:
         """value(t) for every t in ts, vectorized: (len(ts),) + shape."""
         ts = np.asarray(ts, dtype=float)
         x = np.outer(ts, self.omega) + self.phase
         w = self.amplitude * np.where(self.is_cos, np.cos(x), np.sin(x))  # (T, K)
-        onehot = np.zeros((self.index.size, int(np.prod(self.shape))))
-        onehot[np.arange(self.index.size), self.index] = 1.0
-        return (w @ onehot).reshape((len(ts),) + tuple(self.shape)) + self.constant
+        return (w @ self._onehot).reshape((len(ts),) + tuple(self.shape)) + self.constant
 
     def integral(self, t0: float, t1: float) -> np.ndarray:
         """The exact integral over [t0, t1], without the cancellation of cos(b) - cos(a).

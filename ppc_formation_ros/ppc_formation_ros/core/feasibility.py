@@ -20,6 +20,13 @@ for what the disturbance can do in one period? (docs/sampled_data_law.md)
    laws.delay_kappa. The disturbance acts for 1 + d periods before a command answers it, so 2.
    takes the drift over (1 + d) dt. Loss is an extra hold of the last command (real time; in
    lockstep the world waits for every message, so loss costs time, not steps).
+4. Robots (`robot_feasibility`, docs/robots.md "Feasibility"). A funnel forces each edge's length
+   to change at least as fast as its bound shrinks once the bound reaches the initial error:
+   a (|eta_ij(0)| - b rho_inf) / (2 ||q~_ij(0)||), b the side's b_up or b_lo, on top of the
+   disturbance's relative speed (worst-case direction). Its two ends move at most at the point
+   speed the wheels allow in every direction (Robot.point_speed): an edge that needs more than
+   twice that is flagged. The bodies are within d of their points, so the funnel keeps their
+   distances within 2 d more than it keeps the points'.
 """
 from __future__ import annotations
 
@@ -33,7 +40,8 @@ from . import funnel as fn
 from . import laws
 from .channel import STEP_TOLERANCE, Channel, ceil_steps
 from .errors import ScenarioError
-from .formation import rigidity_matrix
+from .formation import edge_vectors, rigidity_matrix
+from .robots import Robot
 from .scenario import Scenario
 
 #: width / drift below which a feasible edge is reported as marginal (measured on the bundled
@@ -410,3 +418,74 @@ def analyze(sc: Scenario, rate_hz: float | None = None, law: str | None = None,
                        unstable_from=unstable_from, lambda_end=lam_end, rate_needed_for_stability=rate_stab,
                        cap_active_from=cap_from, edges=tuple(reports), delay=delay, kappa=float(kappa.max()),
                        kappa_limit=limit, delay_bound_steps=sc.delay_bound_steps)
+
+
+@dataclass(frozen=True)
+class RobotEdge:
+    """One edge of a unicycle scenario: the speed its funnel needs, and its bodies' distances."""
+
+    edge: tuple[int, int]
+    funnel_speed: float  # m/s the funnel's shrinking bound forces on the edge's length
+    disturbance: float  # m/s, the disturbance's relative speed (worst-case direction)
+    body_min: float  # the bodies' least distance the funnel guarantees, d_ij - e_lo(0) - 2 d
+    body_max: float  # and their largest, d_ij + e_up(0) + 2 d
+    r_s: float  # r_sij
+    r_c: float  # r_cij
+
+    @property
+    def need(self) -> float:
+        return self.funnel_speed + self.disturbance
+
+
+@dataclass(frozen=True)
+class RobotFeasibility:
+    """Whether the wheels can hold the funnels, and what 2 d does to the collision and
+    connectivity radii (docs/robots.md "Feasibility")."""
+
+    robot: Robot
+    speed_forward: float  # the point speed the limits allow along the heading, m/s
+    speed_any: float  # and in every direction
+    edges: tuple[RobotEdge, ...]
+
+    @property
+    def too_slow(self) -> tuple[RobotEdge, ...]:
+        """The edges whose funnel needs more than twice the point speed of every direction."""
+        return tuple(e for e in self.edges if e.need > 2.0 * self.speed_any)
+
+    @property
+    def feasible(self) -> bool:
+        return not self.too_slow
+
+
+def _funnel_speed(f: fn.Funnel, e0: np.ndarray, qtilde0: np.ndarray) -> np.ndarray:
+    """Per edge, |de_bound/dt| when the bound reaches e(0): a (|eta(0)| - b rho_inf) / (2 ||q~(0)||),
+    0 where it never does."""
+    norm = np.linalg.norm(qtilde0, axis=1)
+    eta0 = norm * norm - f.d * f.d
+    b = np.where(e0 >= 0, f.b_up, f.b_lo)
+    return np.maximum(0.0, f.a * (np.abs(eta0) - b * f.rho_inf) / (2.0 * norm))
+
+
+def robot_feasibility(sc: Scenario) -> RobotFeasibility | None:
+    """The robot report of a unicycle scenario (None for single integrators)."""
+    robot = sc.robot
+    if not robot.unicycle:
+        return None
+    f = sc.initial_funnel()
+    i, j = sc.formation.edge_index
+    qtilde0 = edge_vectors(sc.q0, sc.formation.edge_index)
+    e0 = np.linalg.norm(qtilde0, axis=1) - f.d
+    ts = np.arange(0.0, sc.duration + 0.5 / GRID_HZ, 1.0 / GRID_HZ)
+    dist = sc.scaled_disturbance().values(ts)
+    if sc.leader is not None:
+        dist[:, sc.leader - 1] += sc.n * sc.v_d.values(ts)
+    rel = np.max(np.linalg.norm(dist[:, i] - dist[:, j], axis=2), axis=0)
+    r_sij, r_cij = sc.edge_radii()
+    two_d = 2.0 * robot.projection_distance
+    speed = _funnel_speed(f, e0, qtilde0)
+    edges = tuple(RobotEdge(edge=ij, funnel_speed=float(speed[k]), disturbance=float(rel[k]),
+                            body_min=float(f.d[k] - f.e_lo0[k] - two_d), body_max=float(f.d[k] + f.e_up0[k] + two_d),
+                            r_s=float(r_sij[k]), r_c=float(r_cij[k]))
+                  for k, ij in enumerate(sc.formation.edges))
+    fwd, any_dir = robot.point_speed()
+    return RobotFeasibility(robot=robot, speed_forward=fwd, speed_any=any_dir, edges=edges)
