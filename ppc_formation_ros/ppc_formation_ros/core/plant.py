@@ -40,13 +40,13 @@ class MujocoSpec:
 
     timestep: float = 0.0005  # s, physics step: the control period is a whole number of them
     mass: float = 1.0  # holonomic body, kg
-    gain: float = 200.0  # holonomic velocity actuator kv, N s/m
-    force_limit: float = 200.0  # holonomic actuator force limit, N
+    gain: float = 100.0  # holonomic velocity actuator kv, N s/m
+    force_limit: float = 500.0  # holonomic actuator force limit, N
     damping: float = 0.0  # holonomic slide-joint damping, N s/m
     chassis_mass: float = 1.0  # differential drive, kg
     chassis_inertia: tuple | None = None  # (Ixx, Iyy, Izz) kg m^2; None: from the chassis box
     wheel_mass: float = 0.05  # kg, each
-    wheel_gain: float = 0.5  # wheel velocity actuator kv, N m s/rad
+    wheel_gain: float = 0.1  # wheel velocity actuator kv, N m s/rad
     torque_limit: float = 1.5  # N m, each wheel
     friction: float = 1.0  # wheel-ground sliding friction coefficient
     disturbance_gain: float | None = None  # N s/m: F_i = c delta_i(t); None: the model's (docs/robots.md)

@@ -5,8 +5,8 @@
 - A holonomic base: one body per robot on m slide joints (world x, y[, z]), each with a velocity
   actuator (kv, force limit) and damping; no gravity (a quadrotor's thrust carries its weight).
   Its position is qpos directly (the body sits at the origin, the joints hold the offset).
-- A differential drive: a free chassis box with its origin at the axle's midpoint, two wheels on
-  hinge joints with velocity actuators and torque limits, a frictionless caster sphere behind,
+- A differential drive: a free chassis box centred on the axle's midpoint, two wheels on hinge
+  joints with velocity actuators and torque limits, a frictionless caster sphere at each end,
   on a ground plane with the wheels' friction, under gravity.
 """
 from __future__ import annotations
@@ -33,7 +33,8 @@ class DriveGeometry:
 
     @property
     def chassis_half(self) -> tuple[float, float, float]:
-        """The chassis box's half sizes: as long as the axle, 0.7 of it wide, one wheel radius high."""
+        """The chassis box's half sizes: as long as the axle, 0.7 of it wide, one wheel radius high
+        (it clears the ground by half a wheel radius)."""
         return 0.5 * self.axle_length, 0.35 * self.axle_length, 0.5 * self.wheel_radius
 
     @property
@@ -66,19 +67,20 @@ def holonomic_mjcf(names, m: int, radii, spec: MujocoSpec) -> str:
 
 
 def _chassis(name: str, g: DriveGeometry, spec: MujocoSpec) -> str:
-    """The chassis box (with its inertia when the scenario gives it) and the caster sphere."""
+    """The chassis box, centred on the axle (so that driving torques cannot tip it), with its
+    inertia when the scenario gives it, and a frictionless caster sphere at each end."""
     hx, hy, hz = g.chassis_half
     r = g.wheel_radius
     inertial = ""
     mass = f' mass="{_num(spec.chassis_mass)}"'
     if spec.chassis_inertia is not None:
-        inertial = (f'<inertial pos="0 0 {_num(hz)}" mass="{_num(spec.chassis_mass)}" '
-                    f'diaginertia="{_vec(spec.chassis_inertia)}"/>')
+        inertial = f'<inertial pos="0 0 0" mass="{_num(spec.chassis_mass)}" diaginertia="{_vec(spec.chassis_inertia)}"/>'
         mass = ""
     caster_r = 0.5 * r
-    return (f'{inertial}<geom name="{name}_chassis" type="box" size="{_vec((hx, hy, hz))}" pos="0 0 {_num(hz)}"{mass}/>'
-            f'<geom name="{name}_caster" type="sphere" size="{_num(caster_r)}" pos="{_num(-0.8 * hx)} 0 '
-            f'{_num(caster_r - r)}" mass="0.001" condim="1" priority="1"/>')
+    casters = "".join(f'<geom name="{name}_caster_{end}" type="sphere" size="{_num(caster_r)}" pos="{_num(x)} 0 '
+                      f'{_num(caster_r - r)}" mass="0.001" condim="1" priority="1"/>'
+                      for end, x in (("front", 0.8 * hx), ("back", -0.8 * hx)))
+    return f'{inertial}<geom name="{name}_chassis" type="box" size="{_vec((hx, hy, hz))}"{mass}/>{casters}'
 
 
 def _wheel(name: str, side: str, y: float, g: DriveGeometry, spec: MujocoSpec) -> str:
