@@ -11,6 +11,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from conftest import CONFIG, ROOT
+from test_bad_input import _set
 from ppc_formation_ros.core import robots as rb
 from ppc_formation_ros.core.controller import FormationController
 from ppc_formation_ros.core.errors import ScenarioError
@@ -62,6 +63,7 @@ def test_saturation_keeps_the_curvature_and_says_when_it_acts(u, limit, vmax, wm
     np.testing.assert_array_equal(vw[~saturated], raw[~saturated])
     for row, out, sat in zip(u, vw, saturated):  # the agent's floats are the offline arrays, bit for bit
         assert rb.twist(robot, row) == (out[0], out[1], sat)
+    assert np.all(rb.at_limit(robot, vw)[saturated])  # what a world can count from the commands
     passed, beyond = rb.driver_limit(robot, vw)  # a driver takes saturated commands as they are
     np.testing.assert_array_equal(passed, vw)
     assert not beyond.any()
@@ -181,10 +183,7 @@ def test_headings_names_and_defaults():
 
 def bad(path, value):
     data = copy.deepcopy(UNICYCLE)
-    node = data
-    for key in path[:-1]:
-        node = node[key]
-    node[path[-1]] = value
+    _set(path, value)(data)
     return data
 
 

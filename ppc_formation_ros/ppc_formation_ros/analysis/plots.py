@@ -83,6 +83,11 @@ def trajectories(traj, path) -> Path:
     if m == 2:
         ax.set_aspect("equal", adjustable="datalim")
     ax.legend(fontsize=7, loc="best")
+    return _save(fig, ax, traj, path)
+
+
+def _save(fig, ax, traj, path) -> Path:
+    """Title the axes with the run, and write and close the figure."""
     ax.set_title(_title(traj), fontsize=9)
     fig.tight_layout()
     fig.savefig(path, dpi=110)
@@ -96,11 +101,7 @@ def error_norm(traj, path) -> Path:
     ax.set_xlabel("t [s]")
     ax.set_ylabel(r"$\|e\|$ [m]")
     ax.grid(alpha=0.3, which="both")
-    ax.set_title(_title(traj), fontsize=9)
-    fig.tight_layout()
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
-    return Path(path)
+    return _save(fig, ax, traj, path)
 
 
 def centroid_velocity(traj, path) -> Path:
@@ -130,8 +131,4 @@ def headings(traj, path) -> Path:
     ax.set_ylabel(r"$\theta_i$ [rad]")
     ax.grid(alpha=0.3)
     ax.legend(fontsize=7, loc="best")
-    ax.set_title(_title(traj), fontsize=9)
-    fig.tight_layout()
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
-    return Path(path)
+    return _save(fig, ax, traj, path)

@@ -126,6 +126,14 @@ def driver_limit(robot: Robot, vw: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     return np.where(beyond[:, None], vw / ratio[:, None], vw), beyond
 
 
+def at_limit(robot: Robot, vw: np.ndarray) -> np.ndarray:
+    """(n,) whether twists (n, 2) reach the limits (to LIMIT_TOLERANCE): how a world that receives
+    saturated commands counts them."""
+    if not robot.limited:
+        return np.zeros(len(vw), dtype=bool)
+    return saturation_ratio(vw[:, 0], vw[:, 1], robot.limits(), absolute=np.abs) >= 1.0 - LIMIT_TOLERANCE
+
+
 def wheel_speeds(robot: Robot, vw: np.ndarray) -> np.ndarray:
     """Right and left wheel speeds (n, 2), rad/s, of twists (n, 2): (v +- omega L/2) / r."""
     half = 0.5 * robot.axle_length

@@ -446,29 +446,35 @@ class _ClosedLoop:
         return jac
 
 
-def _continuous(sc: Scenario) -> Trajectory:
+def _solve(sc: Scenario, rhs, x0: np.ndarray, jac=None):
+    """LSODA from x0 over the run, read at the sampled method's t_k: (t_out, x (T, len(x0)),
+    accepted solver steps, wall time)."""
     # imported here: the world node imports this module for the plant, never integrates, and
     # starts with every other process of a run (scipy.integrate costs 0.2 s of CPU to import)
     from scipy.integrate import solve_ivp
 
-    loop = _ClosedLoop(sc)
-    n, m = sc.n, sc.m
-    robust = loop.robust
-    x0 = np.concatenate([sc.q0.ravel(), np.zeros(n * m)]) if robust else sc.q0.ravel()
     n_out = int(round(sc.duration * sc.rate_hz))
     t_out = np.minimum(np.arange(n_out + 1) / sc.rate_hz, sc.duration)  # the sampled method's t_k
     t_start = time.perf_counter()
-    sol = solve_ivp(loop.rhs, (0.0, sc.duration), x0, method="LSODA", rtol=RTOL, atol=ATOL,
-                    max_step=MAX_STEP, dense_output=True, jac=loop.jacobian)
+    sol = solve_ivp(rhs, (0.0, sc.duration), x0, method="LSODA", rtol=RTOL, atol=ATOL,
+                    max_step=MAX_STEP, dense_output=True, jac=jac)
     if sol.status != 0:
         raise FunnelExit(f"the solver stopped at t = {sol.t[-1]:.6g} s: {sol.message}")
     x = sol.sol(t_out).T
     x[0] = x0
     if t_out[-1] == sol.t[-1]:
         x[-1] = sol.y[:, -1]
-    wall = time.perf_counter() - t_start
+    return t_out, x, len(sol.t) - 1, time.perf_counter() - t_start
+
+
+def _continuous(sc: Scenario) -> Trajectory:
+    loop = _ClosedLoop(sc)
+    n, m = sc.n, sc.m
+    robust = loop.robust
+    x0 = np.concatenate([sc.q0.ravel(), np.zeros(n * m)]) if robust else sc.q0.ravel()
+    t_out, x, solver_steps, wall = _solve(sc, loop.rhs, x0, loop.jacobian)
     q = x[:, : n * m].reshape(-1, n, m)
-    traj = make_trajectory(sc, t_out, q, _meta(sc, len(sol.t) - 1, wall))
+    traj = make_trajectory(sc, t_out, q, _meta(sc, solver_steps, wall))
     if sc.leader is not None:
         d_hat = x[:, n * m:].reshape(-1, n, m) if robust else None
         traj.cv_t = t_out  # the instantaneous centroid velocity at every sample, from the vector field
@@ -531,27 +537,14 @@ class _UnicycleLoop(_ClosedLoop):
 def _continuous_unicycle(sc: Scenario) -> Trajectory:
     """The continuous method for unicycles (LSODA, as `_continuous`); saturated_steps counts the
     output samples at which an agent's command is saturated."""
-    from scipy.integrate import solve_ivp
-
     loop = _UnicycleLoop(sc)
     n = sc.n
     pose0 = loop.plant.initial_state(sc.initial_pose())
     x0 = np.concatenate([pose0.ravel(), np.zeros(2 * n)]) if loop.robust else pose0.ravel()
-    n_out = int(round(sc.duration * sc.rate_hz))
-    t_out = np.minimum(np.arange(n_out + 1) / sc.rate_hz, sc.duration)
-    t_start = time.perf_counter()
-    sol = solve_ivp(loop.rhs, (0.0, sc.duration), x0, method="LSODA", rtol=RTOL, atol=ATOL,
-                    max_step=MAX_STEP, dense_output=True)
-    if sol.status != 0:
-        raise FunnelExit(f"the solver stopped at t = {sol.t[-1]:.6g} s: {sol.message}")
-    x = sol.sol(t_out).T
-    x[0] = x0
-    if t_out[-1] == sol.t[-1]:
-        x[-1] = sol.y[:, -1]
-    wall = time.perf_counter() - t_start
+    t_out, x, solver_steps, wall = _solve(sc, loop.rhs, x0)
     pose = x[:, :3 * n].reshape(-1, n, 3)
     xi = rb.points(sc.robot, pose[..., :2], pose[..., 2])
-    traj = make_trajectory(sc, t_out, xi, _meta(sc, len(sol.t) - 1, wall))
+    traj = make_trajectory(sc, t_out, xi, _meta(sc, solver_steps, wall))
     traj.heading, traj.saturated_steps = pose[..., 2], np.zeros(n, dtype=np.int64)
     if sc.robot.limited or sc.leader is not None:
         rates = [loop.point_velocity(tk, xk) for tk, xk in zip(t_out, x)]
