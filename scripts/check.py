@@ -61,7 +61,7 @@ def main(argv=None) -> int:
         raise ScenarioError("--disturbance-bound", "the sampled-data feasibility it bounds needs --rate HZ")
     sc = load_scenario(args.config).with_overrides(  # raises ScenarioError (exit 2) for any infeasibility
         law=args.controller, disturbance_scale=args.disturbance_scale, rate_hz=args.rate, delay_bound_s=bound_s,
-        robot=args.robot, projection_distance=args.projection_distance)
+        robot_model=args.robot, projection_distance=args.projection_distance)
     print("\n".join(check_lines(sc)))
     robots = robot_feasibility(sc)
     if robots is not None:

@@ -145,7 +145,7 @@ def test_a_saturated_run_counts_its_steps_and_is_flagged(tmp_path):
 def test_continuous_unicycles_move_their_points_as_the_points_do():
     """Unsaturated, xi' = u + delta exactly: the continuous unicycle points are the point run's."""
     sc = load_scenario(CONFIG / "pentagon.yaml").with_overrides(duration=2.0, rate_hz=100)
-    uni = simulate(sc.with_overrides(robot="unicycle"))
+    uni = simulate(sc.with_overrides(robot_model="unicycle"))
     np.testing.assert_allclose(uni.q, simulate(sc).q, rtol=0, atol=2e-6)
     assert uni.heading.shape == (201, 5)
 
@@ -178,7 +178,7 @@ def test_headings_names_and_defaults():
     burger = scenario_from_dict(dict(copy.deepcopy(UNICYCLE), robot=dict(model="unicycle", preset="turtlebot3_burger",
                                                                           max_linear_speed=0.2)))
     assert (burger.robot.max_linear_speed, burger.robot.max_angular_speed) == (0.2, 2.84)
-    assert sc.with_overrides(robot="single_integrator").initial_pose().heading is None
+    assert sc.with_overrides(robot_model="single_integrator").initial_pose().heading is None
 
 
 def bad(path, value):

@@ -86,7 +86,7 @@ def scenario_from_args(args, method: str | None = None) -> Scenario:
                              method=getattr(args, "method", None) or method, rate_hz=args.rate,
                              duration=args.duration, frame_seed=getattr(args, "frame_seed", None), channel=ch,
                              delay_bound_s=None if args.delay_bound_ms is None else args.delay_bound_ms / 1e3,
-                             robot=getattr(args, "robot", None), plant=getattr(args, "plant", None),
+                             robot_model=getattr(args, "robot", None), plant=getattr(args, "plant", None),
                              projection_distance=getattr(args, "projection_distance", None))
 
 

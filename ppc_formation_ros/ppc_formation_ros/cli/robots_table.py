@@ -33,7 +33,7 @@ class Row(NamedTuple):
 def _rows() -> dict[str, list[Row]]:
     tables = {"unicycle": [], "holonomic": [], "drive": []}
     for law in LAWS:
-        tables["unicycle"] += [Row(f"{law}, points", "pentagon_unicycle.yaml", law, dict(robot="single_integrator")),
+        tables["unicycle"] += [Row(f"{law}, points", "pentagon_unicycle.yaml", law, dict(robot_model="single_integrator")),
                                Row(f"{law}, unicycles", "pentagon_unicycle.yaml", law)]
         tables["holonomic"].append(Row(law, "pentagon_mujoco.yaml", law))
         tables["drive"].append(Row(law, "pentagon_unicycle_mujoco.yaml", law))

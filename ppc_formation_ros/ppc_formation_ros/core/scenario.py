@@ -39,7 +39,7 @@ ROBOT_NAME = re.compile(r"[A-Za-z](?:_?[A-Za-z0-9])*")
 class Scenario:
     name: str
     formation: Formation
-    q0: np.ndarray  # (n, m) initial world positions
+    q0: np.ndarray  # (n, m) initial world positions of the law's points (a unicycle's xi_i(0))
     r_s: np.ndarray  # (n,) safety (geometric) radii
     r_c: np.ndarray  # (n,) sensing radii
     performance: fn.PerformanceSpec
@@ -130,10 +130,9 @@ class Scenario:
 
     def with_overrides(self, *, law=None, disturbance_scale=None, method=None, rate_hz=None,
                        duration=None, frame_seed=None, channel: Channel | None = None,
-                       delay_bound_s=None, robot=None, projection_distance=None, plant=None) -> "Scenario":
-        """A copy with command-line overrides, validated like the YAML fields they replace
-        (`robot`: the robot model's name)."""
-        changes = _robot_overrides(self, robot, projection_distance)
+                       delay_bound_s=None, robot_model=None, projection_distance=None, plant=None) -> "Scenario":
+        """A copy with command-line overrides, validated like the YAML fields they replace."""
+        changes = _robot_overrides(self, robot_model, projection_distance)
         if plant is not None:
             changes["plant"] = _choice(plant, PLANTS, "plant")
         if law is not None:
