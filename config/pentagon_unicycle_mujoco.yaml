@@ -37,6 +37,7 @@ mujoco:                                     # the differential drive (config/REA
   timestep: 0.0005                          # s
   chassis_mass: 1.0                         # kg
   wheel_mass: 0.05                          # kg each
+  wheel_armature: 0.0                       # each motor's rotor inertia, kg m^2
   wheel_gain: 0.1                           # wheel velocity actuator kv, N m s/rad
   torque_limit: 1.5                         # N m each wheel
   friction: 1.0                             # wheel-ground sliding friction

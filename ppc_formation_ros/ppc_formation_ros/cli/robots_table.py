@@ -44,7 +44,7 @@ def _rows() -> dict[str, list[Row]]:
     for params in (dict(gain=20.0), dict(gain=5.0), dict(force_limit=100.0), dict(force_limit=30.0)):
         tables["holonomic"].append(Row(f"ppc, {_params(params)}", "pentagon_mujoco.yaml", "ppc", mujoco=params))
     for params in (dict(disturbance_gain=None), dict(disturbance_gain=20.0), dict(torque_limit=0.1),
-                   dict(wheel_gain=0.01), dict(friction=0.2)):
+                   dict(wheel_gain=0.01), dict(friction=0.2), dict(wheel_armature=0.0003), dict(timestep=0.0002)):
         tables["drive"].append(Row(f"ppc, {_params(params)}", "pentagon_unicycle_mujoco.yaml", "ppc", mujoco=params))
     return tables
 

@@ -46,6 +46,7 @@ class MujocoSpec:
     chassis_mass: float = 1.0  # differential drive, kg
     chassis_inertia: tuple | None = None  # (Ixx, Iyy, Izz) kg m^2; None: from the chassis box
     wheel_mass: float = 0.05  # kg, each
+    wheel_armature: float = 0.0  # the motor's rotor inertia at each wheel, kg m^2
     wheel_gain: float = 0.1  # wheel velocity actuator kv, N m s/rad
     torque_limit: float = 1.5  # N m, each wheel
     friction: float = 1.0  # wheel-ground sliding friction coefficient

@@ -436,8 +436,12 @@ def _check_robot(robot: Robot, m: int) -> None:
         raise ScenarioError("robot.max_wheel_speed", "needs robot.wheel_radius and robot.axle_length")
 
 
+#: the `mujoco:` keys that may be 0
+NONNEGATIVE = ("damping", "wheel_armature", "disturbance_gain")
+
+
 def _mujoco(data) -> MujocoSpec:
-    """The `mujoco:` section: the MuJoCo plant's parameters (each > 0; damping >= 0)."""
+    """The `mujoco:` section: the MuJoCo plant's parameters (each > 0; those in NONNEGATIVE >= 0)."""
     fields = {f.name: f.default for f in dataclasses.fields(MujocoSpec)}
     d = _mapping(data, "mujoco", set(fields))
     out = {}
@@ -448,8 +452,7 @@ def _mujoco(data) -> MujocoSpec:
             out[key] = tuple(_finite(x, f"mujoco.{key}[{k}]", positive=True) for k, x in enumerate(
                 _list_of(value, 3, f"mujoco.{key}")))
         else:
-            out[key] = _finite(value, f"mujoco.{key}", positive=key not in ("damping", "disturbance_gain"),
-                               nonneg=True)
+            out[key] = _finite(value, f"mujoco.{key}", positive=key not in NONNEGATIVE, nonneg=True)
     return MujocoSpec(**out)
 
 

@@ -85,9 +85,15 @@ def _chassis(name: str, g: DriveGeometry, spec: MujocoSpec) -> str:
 
 def _wheel(name: str, side: str, y: float, g: DriveGeometry, spec: MujocoSpec) -> str:
     w = g.wheel_half_width
-    return (f'<body name="{name}_{side}" pos="0 {_num(y)} 0"><joint name="{name}_{side}" type="hinge" axis="0 1 0"/>'
-            f'<geom name="{name}_{side}" type="cylinder" size="{_num(g.wheel_radius)}" fromto="0 {_num(-w)} 0 0 {_num(w)} 0" '
-            f'mass="{_num(spec.wheel_mass)}" friction="{_num(spec.friction)} 0.005 0.0001"/></body>')
+    joint = f'<joint name="{name}_{side}" type="hinge" axis="0 1 0" armature="{_num(spec.wheel_armature)}"/>'
+    geom = (f'<geom name="{name}_{side}" type="cylinder" size="{_num(g.wheel_radius)}" '
+            f'fromto="0 {_num(-w)} 0 0 {_num(w)} 0" mass="{_num(spec.wheel_mass)}" {_friction(spec)}/>')
+    return f'<body name="{name}_{side}" pos="0 {_num(y)} 0">{joint}{geom}</body>'
+
+
+def _friction(spec: MujocoSpec) -> str:
+    """Sliding friction, and MuJoCo's default torsional and rolling friction."""
+    return f'friction="{_num(spec.friction)} 0.005 0.0001"'
 
 
 def differential_drive_mjcf(names, headings, positions, g: DriveGeometry, spec: MujocoSpec) -> str:
@@ -96,11 +102,13 @@ def differential_drive_mjcf(names, headings, positions, g: DriveGeometry, spec: 
     for name, th, (x, y) in zip(names, headings, positions):
         quat = (np.cos(0.5 * th), 0.0, 0.0, np.sin(0.5 * th))
         half = 0.5 * g.axle_length
-        bodies.append(f'<body name="{name}" pos="{_vec((x, y, g.wheel_radius))}" quat="{_vec(quat)}"><freejoint name="{name}"/>'
-                      f'{_chassis(name, g, spec)}{_wheel(name, "right", -half, g, spec)}'
-                      f'{_wheel(name, "left", half, g, spec)}</body>')
-        actuators += [f'<velocity name="{name}_{side}" joint="{name}_{side}" kv="{_num(spec.wheel_gain)}" forcelimited="true" '
-                      f'forcerange="{_num(-spec.torque_limit)} {_num(spec.torque_limit)}"/>' for side in ("right", "left")]
-    ground = f'<geom name="ground" type="plane" size="0 0 1" friction="{_num(spec.friction)} 0.005 0.0001"/>'
+        bodies.append(f'<body name="{name}" pos="{_vec((x, y, g.wheel_radius))}" quat="{_vec(quat)}">'
+                      f'<freejoint name="{name}"/>{_chassis(name, g, spec)}'
+                      f'{_wheel(name, "right", -half, g, spec)}{_wheel(name, "left", half, g, spec)}</body>')
+        actuators += [f'<velocity name="{name}_{side}" joint="{name}_{side}" kv="{_num(spec.wheel_gain)}" '
+                      f'forcelimited="true" forcerange="{_num(-spec.torque_limit)} {_num(spec.torque_limit)}"/>'
+                      for side in ("right", "left")]
+    ground = f'<geom name="ground" type="plane" size="0 0 1" {_friction(spec)}/>'
     return (f'<mujoco model="differential_drive"><option timestep="{_num(spec.timestep)}" integrator="implicitfast">'
-            f'{NO_RESET}</option><worldbody>{ground}{"".join(bodies)}</worldbody><actuator>{"".join(actuators)}</actuator></mujoco>')
+            f'{NO_RESET}</option><worldbody>{ground}{"".join(bodies)}</worldbody>'
+            f'<actuator>{"".join(actuators)}</actuator></mujoco>')
