@@ -228,3 +228,10 @@ def test_bad_robot_options_exit_2_with_one_line(args, field, tmp_path):
                        capture_output=True, text=True, timeout=120)
     assert r.returncode == 2 and r.stdout == "" and r.stderr.count("\n") == 1 and field in r.stderr, r.stderr
     assert not (tmp_path / "o").exists()
+
+
+def test_check_analyzes_a_mujoco_unicycle_scenario_at_its_rate():
+    """The sampled-data feasibility takes its nominal path from the kinematic points."""
+    r = subprocess.run([sys.executable, str(ROOT / "scripts" / "check.py"), str(CONFIG / "pentagon_unicycle_mujoco.yaml"),
+                        "--rate", "1000"], capture_output=True, text=True, timeout=300)
+    assert r.returncode == 0 and "FEASIBLE" in r.stdout and "robot: unicycle" in r.stdout, r.stdout + r.stderr

@@ -281,7 +281,8 @@ def edge_disturbance_bound(sc: Scenario, declared: float | None = None) -> tuple
     """Per edge, how fast the disturbance can change the edge's length, in m/s.
 
     From the model: max_t |u_ij(t) . (delta_i(t) - delta_j(t))|, with u_ij the edge direction
-    along the continuous-time PPC solution (the paper's ground truth) on a GRID_HZ grid; the
+    along the continuous-time PPC solution of the points (the paper's ground truth; kinematic,
+    unsaturated) on a GRID_HZ grid; the
     leader's n v_d counts as a disturbance of the leader. Declared (real robots, no model):
     2 x declared (both ends pushing apart at full strength), plus the leader's n max||v_d||."""
     from .simulate import FunnelExit, simulate
@@ -295,7 +296,8 @@ def edge_disturbance_bound(sc: Scenario, declared: float | None = None) -> tuple
         on_leader = (i == (sc.leader or 0) - 1) | (j == (sc.leader or 0) - 1)
         return 2.0 * declared + lead * on_leader, f"a declared bound of {declared:g} m/s per agent"
     try:
-        nominal = simulate(sc.with_overrides(method="continuous", rate_hz=GRID_HZ, law="ppc", channel=Channel()))
+        nominal = simulate(sc.with_overrides(method="continuous", rate_hz=GRID_HZ, law="ppc", channel=Channel(),
+                                             robot_model="single_integrator", plant="kinematic"))
     except FunnelExit:
         nominal = None
     ts = nominal.t if nominal is not None else np.arange(0.0, sc.duration + 0.5 / GRID_HZ, 1.0 / GRID_HZ)
