@@ -1,8 +1,9 @@
 #!/usr/bin/env python3
 """The Monte Carlo study of wrong-shape convergence, on Dask: seeded random initial conditions
 for each formation, every law on the same draws, with and without the disturbance, each run
-classified (right shape, wrong shape, not converged, collision, lost connectivity, inadmissible).
-Rows are appended to DIR/results.csv; a restart skips the rows already there."""
+classified (right shape, wrong shape, not converged, collision, lost connectivity, inadmissible),
+and where it started (its distances to Iso(F*) and Amb(F*), Ω_F, Ω_I). Rows are appended to
+DIR/results.csv; a restart skips the rows already there. Amb(F*) is kept in DIR/ambiguity.json."""
 import math
 import sys
 from pathlib import Path
@@ -26,7 +27,8 @@ def main(argv=None) -> int:
     p.add_argument("--seed", type=int, required=True, help="master seed (>= 0)")
     p.add_argument("--scales", nargs="+", default=list(DEFAULT_SCALES),
                    help="perturbation scales: s gives q* + s L N(0, I) (L: mean edge length); "
-                        "'box' is uniform around q* (default: %(default)s)")
+                        "'box' is uniform around q*; 'start+s' gives q0 + s L N(0, I) around the "
+                        "scenario's own start (default: %(default)s)")
     p.add_argument("--laws", nargs="+", choices=study.STUDY_LAWS, default=list(study.STUDY_LAWS),
                    help="default: all three")
     p.add_argument("--disturbance-scales", nargs="+", type=float,
@@ -35,6 +37,13 @@ def main(argv=None) -> int:
     p.add_argument("--rate", type=float, default=100.0,
                    help="control rate in Hz (sampled) / output rate (continuous) (default: %(default)s)")
     p.add_argument("--duration", type=float, default=10.0, help="horizon in s (default: %(default)s)")
+    p.add_argument("--mu-factors", nargs="+", type=float, default=[1.0],
+                   help="Algorithm 1's mu: the scenario's times each factor (default: %(default)s)")
+    p.add_argument("--mu-bar-factors", nargs="+", type=float, default=[1.0],
+                   help="the robustness constants mu_upper = mu_lower: the scenario's times each factor, "
+                        "crossed with --mu-factors (default: %(default)s)")
+    p.add_argument("--omega-f-only", action="store_true",
+                   help="run only the draws that start in Omega_F and Omega_I (nearer q* than Amb(F*), admitted)")
     p.add_argument("--workers", type=int, default=2,
                    help="LocalCluster worker processes; 0 runs in this process without Dask (default: %(default)s)")
     p.add_argument("--scheduler", help="address of an existing Dask scheduler (instead of a LocalCluster)")
@@ -54,23 +63,31 @@ def main(argv=None) -> int:
         try:
             study.parse_scale(s)
         except ValueError:
-            raise ScenarioError("--scales", f"must be numbers >= 0 or 'box', got {s!r}") from None
+            raise ScenarioError("--scales", f"must be numbers >= 0, 'box' or 'start+' a number, got {s!r}") from None
+    for name, factors in (("--mu-factors", args.mu_factors), ("--mu-bar-factors", args.mu_bar_factors)):
+        if not all(math.isfinite(x) and x > 0 for x in factors):
+            raise ScenarioError(name, f"must be finite and > 0, got {factors}")
     for ds in args.disturbance_scales or ():
         if not math.isfinite(ds) or ds < 0:
             raise ScenarioError("--disturbance-scales", f"must be finite and >= 0, got {ds}")
     configs = tuple(load_config(c) for c in dict.fromkeys(args.configs))
-    for c in configs:  # validates the method, rate and horizon against each scenario
-        c.scenario.with_overrides(method=args.method, rate_hz=args.rate, duration=args.duration)
     plan = Plan(configs=configs, scales=tuple(dict.fromkeys(args.scales)),
                 draws=tuple(range(args.draws)) if args.draws is not None else (args.draw,),
                 laws=tuple(dict.fromkeys(args.laws)),
                 disturbance_scales=(None if args.disturbance_scales is None
                                     else tuple(dict.fromkeys(args.disturbance_scales))),
-                master_seed=args.seed, method=args.method, rate_hz=args.rate, duration=args.duration)
+                master_seed=args.seed, method=args.method, rate_hz=args.rate, duration=args.duration,
+                mu_factors=tuple(dict.fromkeys(args.mu_factors)), mu_bar_factors=tuple(dict.fromkeys(args.mu_bar_factors)),
+                omega_f_only=args.omega_f_only)
+    for c in configs:  # validates the method, rate, horizon and robustness constants against each scenario
+        sc = c.scenario.with_overrides(method=args.method, rate_hz=args.rate, duration=args.duration)
+        for mus in plan.robustness(sc):
+            study.with_robustness(sc, *mus)
 
     def show(row, existing):
-        print(f"{row['name']} scale {row['scale']} draw {row['draw']} {row['law']} disturbance x{float(row['disturbance_scale']):g}: "
-              f"{row['outcome']} (formation digest {row['digest']})" + (" (already in results.csv)" if existing else ""))
+        print(f"{row['name']} scale {row['scale']} draw {row['draw']} {row['law']} disturbance x{float(row['disturbance_scale']):g} "
+              f"mu {float(row['mu']):g} mu_bar {float(row['mu_upper']):g}: {row['outcome']}, in Omega_F {row['in_omega_f']} "
+              f"(formation digest {row['digest']})" + (" (already in results.csv)" if existing else ""))
 
     s = run_study(plan, Path(args.out), workers=args.workers, scheduler=args.scheduler,
                   progress=not args.no_progress, on_row=show if args.draw is not None else None)

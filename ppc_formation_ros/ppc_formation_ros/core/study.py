@@ -5,7 +5,8 @@ in `ppc_formation_ros/study/runner.py`, the front end in `scripts/monte_carlo.py
 report in `scripts/monte_carlo_report.py` (docs/monte_carlo.md).
 
 A **row** is one run: a formation, a perturbation scale, a draw, a law and a disturbance
-scale, plus the method, rate and horizon. Its initial state depends only on
+scale, plus the method, rate, horizon and the robustness constants μ, μ̄, μ̲ of Algorithm 1.
+Its initial state depends only on
 (master seed, formation text, scale, draw) through `draw_seed`, never on the law, the
 disturbance or the worker that runs it. So every law sees the same draws, and the results do
 not depend on the number of workers.
@@ -13,6 +14,8 @@ not depend on the number of workers.
 **Draws** (`draw_initial`). `L` is the formation's mean edge length and c its centroid.
 - A number s: q(0) = q* + s L N(0, I), independently per coordinate.
 - `box`: every agent uniform in the cube c ± R, with R the largest |q*_i - c| (+ L/2).
+- `start+s`: q(0) = q0 + s L N(0, I) around the scenario's own start q0 (the paper's §6.2 start
+  for config/pentagon.yaml).
 Robots are bodies, so a draw in which two agents overlap (‖q_i − q_j‖ ≤ r_si + r_sj, any pair)
 is redrawn from the same stream.
 
@@ -27,6 +30,11 @@ is redrawn from the same stream.
 5. `wrong_shape`: over the final window every |e_ij| ≤ EDGE_TOL·L, but the shape error stays
    above SHAPE_TOL·L at every sample: a realization of the edge lengths that is not q*.
 6. `not_converged`: anything else, including a run that diverged (a non-finite command).
+
+**Where a row started** (`start_fields`), in units of L, with Procrustes distances with
+reflection (core/ambiguity.py): `dist_iso` to Iso(F*), `dist_amb` to the nearest realization of
+Amb(F*) (inf when there is none), `in_omega_f` = dist_iso < dist_amb (the paper's Ω_F), and
+`in_omega_i` = Algorithm 1 admits q(0) and R(q(0)) has full rank (Ω_I).
 """
 from __future__ import annotations
 
@@ -37,7 +45,9 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .formation import Formation, pairwise_distances
+from .ambiguity import procrustes_distance, procrustes_distances
+from .errors import ScenarioError
+from .formation import Formation, pairwise_distances, rigidity_report
 from .scenario import Scenario
 from .simulate import FunnelExit, simulate
 
@@ -50,6 +60,8 @@ SHAPE_TOL = 0.25
 WINDOW = 0.1
 #: redraws of an overlapping start before giving up
 OVERLAP_REDRAWS = 10_000
+#: a scale label drawn around the scenario's own start instead of q*
+START = "start+"
 
 
 def mean_edge_length(f: Formation) -> float:
@@ -67,11 +79,16 @@ def draw_seed(master_seed: int, formation_digest: str, scale: str, draw: int) ->
     return int.from_bytes(hashlib.sha256(key).digest()[:8], "big") >> 1
 
 
+def around_start(scale: str) -> bool:
+    """Whether a scale label draws around the scenario's own start (`start+s`)."""
+    return scale.startswith(START)
+
+
 def parse_scale(scale: str) -> float | None:
-    """A scale label: a non-negative number (relative Gaussian), or `box` (None). ValueError otherwise."""
+    """A scale label's spread: s for `s` or `start+s` (s a number >= 0), None for `box`. ValueError otherwise."""
     if scale == "box":
         return None
-    v = float(scale)
+    v = float(scale[len(START):] if around_start(scale) else scale)
     if not math.isfinite(v) or v < 0:
         raise ValueError(f"scale must be a finite number >= 0 or 'box', got {scale!r}")
     return v
@@ -89,13 +106,14 @@ def draw_initial(sc: Scenario, scale: str, seed: int) -> np.ndarray:
     q_star = np.asarray(sc.formation.q_star)
     length = mean_edge_length(sc.formation)
     s = parse_scale(scale)
+    centre = np.asarray(sc.q0, dtype=float) if around_start(scale) else q_star
     c = q_star.mean(axis=0)
     half = float(np.max(np.linalg.norm(q_star - c, axis=1))) + 0.5 * length
     for _ in range(OVERLAP_REDRAWS):
         if s is None:
             q0 = c + rng.uniform(-half, half, size=q_star.shape)
         else:
-            q0 = q_star + s * length * rng.normal(size=q_star.shape)
+            q0 = centre + s * length * rng.normal(size=q_star.shape)
         if not _overlaps(q0, sc.r_s):
             return q0
     raise ValueError(f"scale {scale}: no start without overlapping agents in {OVERLAP_REDRAWS} draws")
@@ -195,6 +213,9 @@ class RowSpec:
     method: str
     rate_hz: float
     duration: float
+    mu: float
+    mu_upper: float  # μ̄_ij, the same on every edge
+    mu_lower: float  # μ̲_ij
 
     @property
     def seed(self) -> int:
@@ -202,25 +223,56 @@ class RowSpec:
 
     def key(self) -> tuple:
         return (self.formation, self.digest, self.scale, self.draw, self.master_seed, self.law,
-                float(self.disturbance_scale), self.method, float(self.rate_hz), float(self.duration))
+                float(self.disturbance_scale), self.method, float(self.rate_hz), float(self.duration),
+                float(self.mu), float(self.mu_upper), float(self.mu_lower))
 
 
 #: the key fields of a row, in RowSpec order, then the results
 KEY_FIELDS = tuple(f.name for f in dataclasses.fields(RowSpec))
-RESULT_FIELDS = ("name", "n_agents", "dimension", "draw_seed") + tuple(f.name for f in dataclasses.fields(Outcome))
+START_FIELDS = ("dist_iso", "dist_amb", "in_omega_f", "in_omega_i")
+RESULT_FIELDS = (("name", "n_agents", "dimension", "draw_seed") + START_FIELDS
+                 + tuple(f.name for f in dataclasses.fields(Outcome)))
+
+
+def with_robustness(sc: Scenario, mu: float, mu_upper: float, mu_lower: float) -> Scenario:
+    """sc with Algorithm 1's μ, μ̄_ij and μ̲_ij; ScenarioError where the loader would refuse them."""
+    d = sc.formation.d
+    r_sij, r_cij = sc.edge_radii()
+    limits = (("performance.mu", mu, math.inf), ("performance.mu_upper", mu_upper, float(np.min(r_cij - d))),
+              ("performance.mu_lower", mu_lower, float(np.min(d - r_sij))))
+    for field, v, top in limits:
+        if not (math.isfinite(v) and 0 < v <= top):
+            raise ScenarioError(field, f"must be > 0 and <= {top:.6g} on every edge, got {v}")
+    perf = dataclasses.replace(sc.performance, mu=float(mu), mu_upper=float(mu_upper), mu_lower=float(mu_lower))
+    return dataclasses.replace(sc, performance=perf)
 
 
 def scenario_for(base: Scenario, spec: RowSpec) -> Scenario:
-    """The base scenario with the row's law, disturbance, method, rate, horizon and q(0).
+    """The base scenario with the row's law, disturbance, method, rate, horizon, μ's and q(0).
 
     q(0) is replaced without the loader's admissibility check: refused_start handles that."""
     sc = base.with_overrides(law=spec.law, disturbance_scale=spec.disturbance_scale, method=spec.method,
                              rate_hz=spec.rate_hz, duration=spec.duration)
+    sc = with_robustness(sc, spec.mu, spec.mu_upper, spec.mu_lower)
     return dataclasses.replace(sc, q0=draw_initial(base, spec.scale, spec.seed))
 
 
-def run_row(base: Scenario, spec: RowSpec) -> dict:
-    """Run one row and classify it: the row as a flat dict (KEY_FIELDS + RESULT_FIELDS)."""
+def start_fields(sc: Scenario, amb: np.ndarray) -> dict:
+    """Where sc.q0 lies: dist_iso, dist_amb (units of L), in_omega_f and in_omega_i (module docstring)."""
+    f = sc.formation
+    length = mean_edge_length(f)
+    dist_iso = procrustes_distance(sc.q0, f.q_star) / length
+    dist_amb = float(procrustes_distances(sc.q0, amb).min()) / length if len(amb) else math.inf
+    admitted = refused_start(sc) is None
+    rigid = rigidity_report(sc.q0, f.edges).infinitesimally_rigid
+    return dict(dist_iso=dist_iso, dist_amb=dist_amb, in_omega_f=bool(dist_iso < dist_amb),
+                in_omega_i=bool(admitted and rigid))
+
+
+def run_row(base: Scenario, spec: RowSpec, amb: np.ndarray) -> dict:
+    """Run one row and classify it: the row as a flat dict (KEY_FIELDS + RESULT_FIELDS).
+
+    amb: Amb(F*) of the base formation, (K, n, m) (core/ambiguity.py)."""
     sc = scenario_for(base, spec)
     out = refused_start(sc)
     if out is None:
@@ -231,6 +283,7 @@ def run_row(base: Scenario, spec: RowSpec) -> dict:
             out = Outcome("not_converged", diverged=True)
     row = dataclasses.asdict(spec)
     row.update(name=sc.name, n_agents=sc.n, dimension=sc.m, draw_seed=spec.seed)
+    row.update(start_fields(sc, amb))
     row.update(dataclasses.asdict(out))
     return row
 
