@@ -12,9 +12,10 @@ import pytest
 from conftest import CONFIG, ROOT
 from ppc_formation_ros.core import study
 from ppc_formation_ros.core.formation import pairwise_distances, shape_error
+from ppc_formation_ros.study.ambiguity import load_records, realizations
 from ppc_formation_ros.study.report import Study, example_rows, rate_cell, report
-from ppc_formation_ros.study.runner import (COLUMNS, RESULTS, Plan, load_config, open_client, read_results, row_key,
-                                           run_study, spec_of)
+from ppc_formation_ros.study.runner import (COLUMNS, LEGACY_COLUMNS, RESULTS, Plan, load_config, open_client,
+                                           read_results, row_key, run_study, spec_of)
 
 
 def still(q, seconds=10.0, rate=10.0):
@@ -110,11 +111,18 @@ def test_draws_are_seeded_by_formation_scale_and_index_only(pentagon):
         assert np.array_equal(q0, study.draw_initial(pentagon, scale, 7))
         iu = np.triu_indices(5, 1)
         assert pairwise_distances(q0)[iu].min() > 0.4  # no two robots overlap
-    rows = [study.RowSpec("p", "d", "0.3", 2, 9, law, ds, "sampled", 100.0, 1.0)
-            for law in study.STUDY_LAWS for ds in (0.0, 1.0)]
+    rows = [study.RowSpec("p", "d", "0.3", 2, 9, law, ds, "sampled", 100.0, 1.0, 0.12, mu_bar, mu_bar)
+            for law in study.STUDY_LAWS for ds in (0.0, 1.0) for mu_bar in (0.3, 0.03)]
     assert len({r.seed for r in rows}) == 1
     with pytest.raises(ValueError):
         study.parse_scale("-1")
+    # around the scenario's own start (the paper's q(0)): start+0 is that start
+    assert np.array_equal(study.draw_initial(pentagon, "start+0", 7), pentagon.q0)
+    near = study.draw_initial(pentagon, "start+0.02", 7)
+    assert 0 < np.max(np.abs(near - pentagon.q0)) < 0.2 * study.mean_edge_length(pentagon.formation)
+    assert study.parse_scale("start+0.05") == 0.05 and study.around_start("start+0.05")
+    with pytest.raises(ValueError):
+        study.parse_scale("start+x")
 
 
 def test_wilson_interval():
@@ -168,8 +176,9 @@ def test_a_small_study_gives_identical_rows_on_one_and_two_workers_resumes_and_r
 
     # re-running any row from its seed and parameters reproduces it, class and figures
     base = plan.configs[0].scenario
+    amb = realizations(load_records(one)[plan.configs[0].digest])
     for r in rows[::7]:
-        again = study.run_row(base, spec_of(r))
+        again = study.run_row(base, spec_of(r), amb)
         assert again["outcome"] == r["outcome"]
         assert all(str(again[c]) == r[c] for c in COLUMNS)
 
@@ -197,11 +206,14 @@ def test_the_committed_reports_examples_reproduce_their_class(monkeypatch):
     examples = example_rows(Study(COMMITTED))
     assert {"right_shape", "wrong_shape", "collision"} <= set(examples)
     bases = {}
+    records = load_records(COMMITTED)
     for outcome, r in examples.items():
         if r["formation"] not in bases:
             bases[r["formation"]] = load_config(r["formation"])
         assert bases[r["formation"]].digest == r["digest"], f"{r['formation']} changed since the study"
-        assert study.run_row(bases[r["formation"]].scenario, spec_of(r))["outcome"] == outcome
+        again = study.run_row(bases[r["formation"]].scenario, spec_of(r), realizations(records[r["digest"]]))
+        assert again["outcome"] == outcome
+        assert all(str(again[c]) == str(r[c]) for c in study.START_FIELDS)
 
 
 def test_the_report_of_a_missing_study_exits_2(tmp_path):
@@ -235,7 +247,8 @@ def test_rerun_command_prints_the_class(tmp_path):
             "--disturbance-scales", 0, "--duration", 1, "--workers", 0, "--out", tmp_path, "--no-progress")
     assert r.returncode == 0, r.stderr
     row, = read_results(tmp_path / RESULTS)
-    assert r.stdout.strip() == f"pentagon scale 0.3 draw 3 ppc disturbance x0: {row['outcome']} (formation digest {row['digest']})"
+    assert r.stdout.strip() == (f"pentagon scale 0.3 draw 3 ppc disturbance x0 mu 0.12 mu_bar 0.3: {row['outcome']}, "
+                                f"in Omega_F {row['in_omega_f']} (formation digest {row['digest']})")
     assert row["draw_seed"] == str(study.draw_seed(5, row["digest"], "0.3", 3))
 
 
@@ -252,6 +265,9 @@ def test_rerun_command_prints_the_class(tmp_path):
     (["PENTAGON", "--draws", 2, "--seed", 1, "--disturbance-scales", -1], "--disturbance-scales"),
     (["PENTAGON", "--draws", 2, "--draw", 1, "--seed", 1], "--draw"),
     (["PENTAGON", "--draws", 2, "--seed", 1, "--scheduler", "tcp://127.0.0.1:9"], "--scheduler"),
+    (["PENTAGON", "--draws", 2, "--seed", 1, "--scales", "start+x"], "--scales"),
+    (["PENTAGON", "--draws", 2, "--seed", 1, "--mu-factors", 0], "--mu-factors"),
+    (["PENTAGON", "--draws", 2, "--seed", 1, "--mu-bar-factors", 1, 100], "performance.mu_upper"),
 ])
 def test_bad_input_exits_2_with_one_line(args, field, tmp_path, capsys):
     args = [CONFIG / "pentagon.yaml" if a == "PENTAGON" else a for a in args]
@@ -273,7 +289,7 @@ def test_a_results_file_of_another_layout_is_refused(tmp_path):
 def test_a_law_with_no_runs_for_a_formation_is_never_ranked(law, tmp_path, monkeypatch):
     """A law with no rows for a formation had a NaN rate, and every comparison with NaN is
     false: the report called it lowest or highest "with disjoint 95 % intervals"."""
-    from ppc_formation_ros.study.report import LAW_LABEL, Study, _findings
+    from ppc_formation_ros.study.report import LAW_LABEL, Study, findings
 
     monkeypatch.chdir(ROOT)
     with open(COMMITTED / "results.csv", newline="") as fh:
@@ -285,12 +301,26 @@ def test_a_law_with_no_runs_for_a_formation_is_never_ranked(law, tmp_path, monke
         w = csv.DictWriter(fh, fieldnames=list(rows[0]))
         w.writeheader()
         w.writerows(kept)
-    lines = [f for f in _findings(Study(tmp_path)) if f.startswith(f"- **{name}, disturbance")]
+    lines = [f for f in findings(Study(tmp_path)) if f.startswith(f"- **{name}, disturbance")]
     assert lines
     label = LAW_LABEL[law]
     for line in lines:
-        verdict = line.rsplit("; ", 1)[1]
-        assert not verdict.startswith(f"{label} is lowest") and f"and {label} highest" not in verdict, line
+        assert f"{label} right" not in line and f"{label} lowest" not in line and f"{label} highest" not in line, line
+
+
+def test_a_law_that_never_settles_is_never_the_safest(tmp_path, monkeypatch):
+    """The conventional law under the pentagon's disturbance neither reaches the right shape nor the
+    wrong one: the findings say so, and never rank its 0 % wrong shapes lowest."""
+    from ppc_formation_ros.study.report import Study, findings
+
+    monkeypatch.chdir(ROOT)
+    st = Study(COMMITTED)
+    line = next(f for f in findings(st) if f.startswith("- **pentagon, disturbance ×1**"))
+    right, n = st.pooled("pentagon", "conventional", 1.0, outcomes=("right_shape",))
+    wrong, _ = st.pooled("pentagon", "conventional", 1.0)
+    assert right == wrong == 0 < n
+    assert "conventional settles in no run (0 right, 0 wrong)" in line
+    assert "conventional lowest" not in line.split("wrong among the runs that settled")[-1]
 
 
 def test_one_formation_file_is_one_formation_however_it_is_spelled(tmp_path, monkeypatch):
@@ -305,3 +335,70 @@ def test_one_formation_file_is_one_formation_however_it_is_spelled(tmp_path, mon
     again = dataclasses.replace(plan, configs=(load_config(spellings[2]),))
     s = run_study(again, tmp_path, workers=0, progress=False)
     assert (s["rows_run"], s["rows_skipped"]) == (0, 4) and len(read_results(tmp_path / RESULTS)) == 4
+
+
+def test_rows_say_where_they_started_and_a_legacy_file_is_extended_not_regenerated(tmp_path):
+    plan = dataclasses.replace(small_plan(draws=4), laws=("ppc",), duration=0.5)
+    fresh = tmp_path / "fresh"
+    assert run_study(plan, fresh, workers=0, progress=False)["rows_run"] == 16
+    record, = load_records(fresh).values()
+    assert record["count"] == 3 and record["saturated"] and len(record["realizations"]) == 3
+    rows = read_results(fresh / RESULTS)
+    base = plan.configs[0].scenario
+    for r in rows:
+        sc = study.scenario_for(base, spec_of(r))
+        assert {k: str(v) for k, v in study.start_fields(sc, realizations(record)).items()} == \
+            {k: r[k] for k in study.START_FIELDS}
+        assert (r["in_omega_f"] == "True") == (float(r["dist_iso"]) < float(r["dist_amb"]))
+        assert (r["mu"], r["mu_upper"], r["mu_lower"]) == ("0.12", "0.3", "0.3")
+    assert {r["in_omega_f"] for r in rows} == {"True", "False"}  # scale 0.3 and box starts fall on both sides
+    # the same rows in the layout without the robustness constants and the start columns
+    old = tmp_path / "old"
+    old.mkdir()
+    with open(old / RESULTS, "w", newline="") as fh:
+        w = csv.DictWriter(fh, fieldnames=LEGACY_COLUMNS, extrasaction="ignore", lineterminator="\n")
+        w.writeheader()
+        w.writerows(rows)
+    s = run_study(plan, old, workers=0, progress=False)
+    assert s["rows_run"] == 0 and "extended the 16 rows" in s["note"]
+    assert sorted_rows(old / RESULTS) == sorted_rows(fresh / RESULTS)
+
+
+def test_omega_f_only_runs_the_draws_in_omega_f_and_the_mu_sweep_keys_its_constants(tmp_path):
+    plan = dataclasses.replace(small_plan(draws=6), laws=("ppc",), disturbance_scales=(0.0,), duration=0.5,
+                               mu_bar_factors=(1.0, 0.25), mu_factors=(1.0, 0.1), omega_f_only=True)
+    s = run_study(plan, tmp_path, workers=0, progress=False)
+    rows = read_results(tmp_path / RESULTS)
+    assert s["draws_outside_omega"] > 0 and len(rows) == 4 * (12 - s["draws_outside_omega"])
+    assert all(r["in_omega_f"] == "True" and r["in_omega_i"] == "True" for r in rows)
+    assert {(r["mu"], r["mu_upper"]) for r in rows} == {("0.12", "0.3"), ("0.12", "0.075"), ("0.012", "0.3"),
+                                                        ("0.012", "0.075")}
+    # the constants reach Algorithm 1: a smaller mu_bar caps the bounds
+    r = next(r for r in rows if r["mu_upper"] == "0.075")
+    funnel = study.scenario_for(plan.configs[0].scenario, spec_of(r)).initial_funnel()
+    assert max(funnel.e_up0.min(), funnel.e_lo0.min()) <= 0.075
+
+
+def test_the_report_tests_the_remark_the_paper_start_and_the_sweep(tmp_path):
+    cfg = load_config(str(CONFIG / "pentagon.yaml"))
+    main = Plan(configs=(cfg,), scales=("0.3", "0.6"), draws=tuple(range(8)), laws=("ppc", "robust_conventional"),
+                disturbance_scales=(0.0, 1.0), master_seed=3, method="sampled", rate_hz=100.0, duration=3.0)
+    run_study(main, tmp_path, workers=0, progress=False)
+    run_study(dataclasses.replace(main, scales=("start+0.05",), draws=(0, 1, 2), disturbance_scales=(2.0,)),
+              tmp_path, workers=0, progress=False)
+    run_study(dataclasses.replace(main, laws=("ppc",), mu_bar_factors=(1.0, 0.5), omega_f_only=True),
+              tmp_path, workers=0, progress=False)
+    text = report(tmp_path, tmp_path / "r.md", tmp_path / "r.png", "report")
+    rows = read_results(tmp_path / RESULTS)
+    inside = [r for r in rows if r["law"] == "ppc" and r["mu_upper"] == "0.3" and r["in_omega_f"] == "True"
+              and r["in_omega_i"] == "True" and not r["scale"].startswith("start")]
+    wrong = sum(r["outcome"] == "wrong_shape" for r in inside)
+    verdict = "does not hold" if wrong else "holds"
+    assert f"**The Remark {verdict} in these data.** From Ω_F ∩ Ω_I, ppc ends in the wrong shape in {wrong} of {len(inside)} runs" in text
+    assert "| pentagon | 5 | 2 | 7 | **3** | 3 |" in text  # Amb(F*) and what the graph implies
+    assert "## Around the paper's own start (§6.2)" in text and "| start+0.05 | ppc | 3 |" in text
+    half = [r for r in rows if r["mu_upper"] == "0.15" and r["disturbance_scale"] == "1.0"]
+    right = sum(r["outcome"] == "right_shape" for r in half)
+    assert f"| 0.12 (×1) | 0.15 (×0.5) | ×1 | {len(half)} | {rate_cell(right, len(half))} |" in text
+    # the report's rows are split: the sweep and the paper-start rows stay out of the main tables
+    assert f"({len(rows)} rows)" in text and "| ppc | none | " in text
