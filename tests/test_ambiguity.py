@@ -21,7 +21,7 @@ def moved(q, angle=0.9, shift=(2.0, -1.0), mirror=False):
 def test_the_procrustes_distance_ignores_rotations_translations_and_reflections(pentagon):
     q = np.asarray(pentagon.formation.q_star)
     for mirror in (False, True):
-        assert amb.procrustes_distance(moved(q, mirror=mirror), q) < 1e-12
+        assert amb.procrustes_distance(moved(q, mirror=mirror), q) < amb.SAME_TOL
     # a deformation is not undone; moving one agent by h costs at most h sqrt(1 - 1/n) (the best translation)
     p = q.copy()
     p[2] += [0.3, 0.0]
@@ -78,14 +78,14 @@ def test_omega_f_holds_at_q_star_fails_at_a_flip_and_flips_once_between(pentagon
     f = pentagon.formation
     found = pentagon_amb.realizations
     flip = flipped(pentagon)
-    assert amb.procrustes_distances(flip, found).min() < 1e-9  # the search found this flip
+    assert amb.procrustes_distances(flip, found).min() < amb.SAME_TOL  # the search found this flip
 
     def fields(q):
         return study.start_fields(dataclasses.replace(pentagon, q0=q), found)
 
     at_star, at_flip = fields(moved(f.q_star, mirror=True)), fields(moved(flip))
-    assert at_star["in_omega_f"] and at_star["dist_iso"] < 1e-9 and at_star["in_omega_i"]
-    assert not at_flip["in_omega_f"] and at_flip["dist_amb"] < 1e-9
+    assert at_star["in_omega_f"] and at_star["dist_iso"] < amb.SAME_TOL and at_star["in_omega_i"]
+    assert not at_flip["in_omega_f"] and at_flip["dist_amb"] < amb.SAME_TOL
     path = [fields((1 - s) * f.q_star + s * flip) for s in np.linspace(0.0, 1.0, 41)]
     decisions = [p["in_omega_f"] for p in path]
     assert decisions[0] and not decisions[-1]
