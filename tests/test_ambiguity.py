@@ -103,3 +103,14 @@ def test_a_start_algorithm_1_refuses_is_outside_omega_i(pentagon, pentagon_amb):
     found = pentagon_amb.realizations
     keys = [pairwise_distances(q) for q in found]
     assert all(np.max(np.abs(keys[a] - keys[b])) > 1e-3 for a in range(3) for b in range(a))
+
+
+def test_the_count_a_graph_implies(pentagon, tetrahedron):
+    assert amb.vertex_addition_count(pentagon.formation) == 3
+    assert amb.vertex_addition_count(tetrahedron.formation) == 0
+    # the triangular prism: every agent has three neighbours, so no vertex addition made it
+    ang = 2 * np.pi * np.arange(3) / 3
+    inner = np.column_stack([np.cos(ang), np.sin(ang)])
+    prism = Formation(q_star=np.vstack([inner, 2.5 * inner @ np.array([[0.8, -0.6], [0.6, 0.8]])]),
+                      edges=((1, 2), (1, 3), (2, 3), (4, 5), (4, 6), (5, 6), (1, 4), (2, 5), (3, 6)))
+    assert amb.vertex_addition_count(prism) is None

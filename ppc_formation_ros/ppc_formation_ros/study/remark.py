@@ -9,7 +9,7 @@ import math
 from collections import Counter
 
 from ..core import study
-from .tables import LAW_LABEL, disjoint, dist_label, rate_cell
+from .tables import LAW_LABEL, disjoint, dist_label, rate_cell, setting_label
 
 #: bins of the Ω_F margin dist_iso / dist_amb (below 1: inside Ω_F)
 BINS = ((0.0, 0.5, "< 0.5 (deep inside Ω_F)"), (0.5, 0.8, "0.5–0.8 (inside)"),
@@ -209,33 +209,50 @@ def remark_section(st, rerun_command) -> list[str]:
     return lines + _examples(st, rerun_command, names)
 
 
+def away(r) -> bool:
+    """A run that did not settle but stayed off q* (shape error > SHAPE_TOL·L) through its final window."""
+    return r["outcome"] == "not_converged" and float(r["window_min_shape_error"]) > study.SHAPE_TOL * r["length"]
+
+
+def _start_table(rows, laws, title) -> list[str]:
+    dists = sorted({r["disturbance_scale"] for r in rows})
+    scales = sorted({r["scale"] for r in rows}, key=study.parse_scale)
+    lines = [title, "", "| start | law | n | in Ω_F ∩ Ω_I | " + " | ".join(dist_label(d) for d in dists) + " |",
+             "|---|---|---|---|" + "---|" * len(dists)]
+    for s in scales:
+        for law in laws:
+            cell = {d: [r for r in rows if r["scale"] == s and r["law"] == law and r["disturbance_scale"] == d]
+                    for d in dists}
+            n = max(len(c) for c in cell.values())
+            if n:
+                inside = sum(in_omega(r) for c in cell.values() for r in c) // sum(1 for c in cell.values() if c)
+                lines.append(f"| {s} | {law} | {n} | {inside} | " + " | ".join(_start_cell(c) for c in cell.values()) + " |")
+    return lines + [""]
+
+
+def _start_cell(rows) -> str:
+    if not rows:
+        return "–"
+    if len(rows) == 1:
+        return rows[0]["outcome"] + (" (off q*)" if away(rows[0]) else "")
+    right, wrong = _count(rows, "right_shape"), _count(rows, "wrong_shape")
+    return f"right {rate_cell(*right)}, wrong {rate_cell(*wrong)}, off q* {sum(away(r) for r in rows)}"
+
+
 def paper_start_section(st) -> list[str]:
     """The draws around the scenario's own start (the paper's §6.2 q(0)), per perturbation, law and disturbance."""
     lines = ["## Around the paper's own start (§6.2)", ""]
     if not st.paper_start:
         return lines + ["No draw around a scenario's own start in this study (`--scales start+s`)."]
     lines += ["q(0) = the scenario's start + s·L·N(0, I); `start+0` is the paper's q(0) itself (one run, its class shown). "
-              "Each cell: right / wrong shape [Wilson 95 %].", ""]
+              "Each cell: the right- and wrong-shape rates [Wilson 95 %], and “off q*”: the runs that did not settle "
+              f"(an edge error above {study.EDGE_TOL:g}·L in the final window) but kept a shape error above "
+              f"{study.SHAPE_TOL:g}·L through it, i.e. near a flip without settling on it.", ""]
+    checks = [r for r in st.checks if study.around_start(r["scale"])]
     for name in dict.fromkeys(r["name"] for r in st.paper_start):
-        rows = [r for r in st.paper_start if r["name"] == name]
-        dists = sorted({r["disturbance_scale"] for r in rows})
-        scales = sorted({r["scale"] for r in rows}, key=study.parse_scale)
-        lines += [f"### {name}", "", "| start | law | n | in Ω_F ∩ Ω_I | " + " | ".join(dist_label(d) for d in dists) + " |",
-                  "|---|---|---|---|" + "---|" * len(dists)]
-        for s in scales:
-            for law in st.laws:
-                cell = {d: [r for r in rows if r["scale"] == s and r["law"] == law and r["disturbance_scale"] == d]
-                        for d in dists}
-                n = max(len(c) for c in cell.values())
-                if not n:
-                    continue
-                inside = sum(in_omega(r) for r in cell[dists[0]])
-                lines.append(f"| {s} | {law} | {n} | {inside} | " + " | ".join(_start_cell(c) for c in cell.values()) + " |")
-        lines.append("")
+        lines += _start_table([r for r in st.paper_start if r["name"] == name], st.laws,
+                              f"### {name}, {setting_label(st.setting)} (the main setting)")
+        for setting in sorted({(r["method"], r["rate_hz"], r["duration"]) for r in checks if r["name"] == name}):
+            rows = [r for r in checks if r["name"] == name and (r["method"], r["rate_hz"], r["duration"]) == setting]
+            lines += _start_table(rows, st.laws, f"### {name}, {setting_label(setting)} (a check)")
     return lines
-
-
-def _start_cell(rows) -> str:
-    if len(rows) == 1:
-        return rows[0]["outcome"]
-    return f"{rate_cell(*_count(rows, 'right_shape'))} / {rate_cell(*_count(rows, 'wrong_shape'))}"

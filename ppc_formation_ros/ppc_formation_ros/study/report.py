@@ -55,10 +55,14 @@ class Study:
         self.setting = Counter(_setting(r) for r in self.rows).most_common(1)[0][0]
         self.method, self.rate_hz, self.duration = self.setting
         self.default = {}  # formation name -> its scenario's (mu, mu_upper, mu_lower)
+        length = {}  # formation name -> its mean edge length L
         for r in self.rows:
             if r["name"] not in self.default:
-                p = self.scenario(r["formation"]).performance
+                sc = self.scenario(r["formation"])
+                p = sc.performance
                 self.default[r["name"]] = (p.mu, p.mu_upper, p.mu_lower)
+                length[r["name"]] = study.mean_edge_length(sc.formation)
+            r["length"] = length[r["name"]]
         own = [r for r in self.rows if _setting(r) == self.setting and _robustness(r) == self.default[r["name"]]]
         self.main = [r for r in own if not study.around_start(r["scale"])]
         self.paper_start = [r for r in own if study.around_start(r["scale"])]
@@ -188,7 +192,7 @@ def _setting_checks(st: Study) -> list[str]:
     """Per formation: agreement of the class between the main setting and any other setting
     (rate, horizon or method) run on the same rows (same draw, law and disturbance)."""
     by_key = defaultdict(dict)
-    for r in st.main + st.checks:
+    for r in st.main + st.paper_start + st.checks:
         k = (r["name"], r["scale"], r["draw"], r["master_seed"], r["law"], r["disturbance_scale"])
         by_key[k][_setting(r)] = r["outcome"]
     main = st.setting
@@ -440,20 +444,21 @@ def _ros_section(st: Study) -> list[str]:
     if not st.ros:
         return lines + ["No row of this study has been re-run through ROS (scripts/monte_carlo_ros.py)."]
     agree = sum(bool(r["agree"]) for r in st.ros)
+    wall = sum(float(r["wall_s"]) for r in st.ros)
     lines += [f"`scripts/monte_carlo_ros.py` re-ran {len(st.ros)} rows through the real ROS 2 system in lockstep "
-              f"(`launcher.run_formation`) and classified the world's trajectory: the class is the offline one on "
-              f"{agree} of {len(st.ros)}.", "",
+              f"(`launcher.run_formation`, {wall:.0f} s of wall time) and classified the world's trajectory: the "
+              f"class is the offline one on {agree} of {len(st.ros)}.", "",
               "| formation | scale | draw | law | disturbance | offline | ROS | max ‖q_ROS − q_offline‖ | wall s |",
               "|---|---|---|---|---|---|---|---|---|"]
     for r in st.ros:
         lines.append(f"| {r['name']} | {r['scale']} | {r['draw']} | {r['law']} | {dist_label(float(r['disturbance_scale']))} | "
                      f"{r['offline']} | {r['ros']} | {float(r['max_q_diff']):.1e} | {float(r['wall_s']):.0f} |")
-    commands = list(dict.fromkeys(" ".join(r["argv"]) for r in st.ros))
-    return lines + ["", "Command" + ("s" if len(commands) > 1 else "") + ": " + ", ".join(f"`{c}`" for c in commands) + "."]
+    return lines + ["", "Their commands are in “Reproduce” below; each holds the machine's ROS lock while it runs."]
 
 
 def _reproduce(st: Study, command: str) -> list[str]:
-    return (["## Reproduce", "", "```sh"] + [" ".join(i.get("argv", [])) for i in st.invocations]
+    ros = list(dict.fromkeys(" ".join(r["argv"]) for r in st.ros))
+    return (["## Reproduce", "", "```sh"] + [" ".join(i.get("argv", [])) for i in st.invocations] + ros
             + [command, "```", ""])
 
 
