@@ -201,18 +201,26 @@ COMMITTED = ROOT / "docs" / "monte_carlo"
 
 
 def test_the_committed_reports_examples_reproduce_their_class(monkeypatch):
-    """Each example of docs/monte_carlo.md, re-run from its seed with today's code, gets its class."""
+    """Each example of docs/monte_carlo.md (one per class, each law's deepest Ω_F wrong shape), and a
+    row of the paper's-start draws and of the μ sweep, re-run from its seed with today's code, gets its
+    class and its start columns."""
+    from ppc_formation_ros.study.remark import omega_examples
+
     monkeypatch.chdir(ROOT)  # the rows name their configs relative to the repository root
-    examples = example_rows(Study(COMMITTED))
+    st = Study(COMMITTED)
+    examples = example_rows(st)
     assert {"right_shape", "wrong_shape", "collision"} <= set(examples)
+    omega = omega_examples(st, ["pentagon"])
+    assert ("ppc", "pentagon") in omega
+    chosen = list(examples.values()) + list(omega.values()) + [st.paper_start[-1], st.sweep[-1]]
     bases = {}
     records = load_records(COMMITTED)
-    for outcome, r in examples.items():
+    for r in chosen:
         if r["formation"] not in bases:
             bases[r["formation"]] = load_config(r["formation"])
         assert bases[r["formation"]].digest == r["digest"], f"{r['formation']} changed since the study"
         again = study.run_row(bases[r["formation"]].scenario, spec_of(r), realizations(records[r["digest"]]))
-        assert again["outcome"] == outcome
+        assert again["outcome"] == r["outcome"]
         assert all(str(again[c]) == str(r[c]) for c in study.START_FIELDS)
 
 

@@ -120,11 +120,17 @@ def rerun_command(r, st: Study | None = None) -> str:
 
 
 def _verdict(ranked, label) -> str:
-    """Lowest and highest of ranked (law, k, n) by k/n, and whether their 95 % intervals are disjoint."""
-    lo, hi = ranked[0], ranked[-1]
-    if not disjoint(lo[1:], hi[1:]):
-        return f"{label}: the intervals of the lowest and highest overlap"
-    return f"{label}: {LAW_LABEL[lo[0]]} lowest, {LAW_LABEL[hi[0]]} highest (disjoint 95 % intervals)"
+    """The law with the highest rate k/n of ranked (law, k, n), the laws not distinguishable from it
+    (overlapping Wilson 95 % intervals), and those below it (disjoint)."""
+    best = ranked[-1]
+    ties = [LAW_LABEL[r[0]] for r in ranked[:-1] if not disjoint(r[1:], best[1:])]
+    below = [LAW_LABEL[r[0]] for r in ranked[:-1] if disjoint(r[1:], best[1:])]
+    text = f"{label}, highest: {LAW_LABEL[best[0]]}"
+    if ties:
+        text += f", not distinguishable from {' and '.join(ties)}"
+    if below:
+        text += f"; {' and '.join(below)} below it (disjoint 95 % intervals)"
+    return text
 
 
 def _finding(st: Study, name: str, ds: float) -> str:
@@ -148,7 +154,8 @@ def _finding(st: Study, name: str, ds: float) -> str:
         verdicts.append(_verdict(settling, "wrong among the runs that settled"))
     if len(rates) < 2:
         verdicts.append("fewer than two laws have runs here: nothing to compare")
-    return f"- **{name}, disturbance {dist_label(ds)}**, all scales pooled: {parts}; " + "; ".join(verdicts) + "."
+    text = f"- **{name}, disturbance {dist_label(ds)}**, all scales pooled: {parts}; " + "; ".join(verdicts)
+    return text if text.endswith(".") else text + "."
 
 
 def findings(st: Study) -> list[str]:
@@ -453,7 +460,12 @@ def _ros_section(st: Study) -> list[str]:
     for r in st.ros:
         lines.append(f"| {r['name']} | {r['scale']} | {r['draw']} | {r['law']} | {dist_label(float(r['disturbance_scale']))} | "
                      f"{r['offline']} | {r['ros']} | {float(r['max_q_diff']):.1e} | {float(r['wall_s']):.0f} |")
-    return lines + ["", "Their commands are in “Reproduce” below; each holds the machine's ROS lock while it runs."]
+    apart = [r for r in st.ros if float(r["max_q_diff"]) > 1e-9]
+    laws = ", ".join(sorted({f"{r['law']} {dist_label(float(r['disturbance_scale']))}" for r in apart}))
+    return lines + ["", f"{len(apart)} of the {len(st.ros)} trajectories differ from the offline one by more than 1e-9"
+                    + (f" ({laws}): there the last bits of the floats grow over the run, the class does not change."
+                       if apart else "."),
+                    "Their commands are in “Reproduce” below; each ran under the machine's ROS lock."]
 
 
 def _reproduce(st: Study, command: str) -> list[str]:
