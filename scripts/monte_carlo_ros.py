@@ -1,8 +1,8 @@
 #!/usr/bin/env python3
 """Re-run chosen rows of a Monte Carlo study (DIR/results.csv) through the real ROS 2 system in
 lockstep, classify each world trajectory, and check that the class is the offline one. Each
-re-run is appended to DIR/ros_rerun.jsonl, which the report shows. Run it under the ROS lock
-(`flock /work/ppc-ros.lock ...` on a shared machine). Exit 0: every class agrees; 1: one differs."""
+re-run is appended to DIR/ros_rerun.jsonl, which the report shows. On a machine shared with other
+ROS runs, hold their lock while it runs. Exit 0: every class agrees; 1: one differs."""
 import sys
 from pathlib import Path
 

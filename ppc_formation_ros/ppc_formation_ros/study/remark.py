@@ -9,7 +9,7 @@ import math
 from collections import Counter
 
 from ..core import study
-from .tables import LAW_LABEL, disjoint, dist_label, rate_cell, setting_label
+from .tables import LAW_LABEL, disjoint, dist_label, rate_cell, setting_label, table_row
 
 #: bins of the Ω_F margin dist_iso / dist_amb (below 1: inside Ω_F)
 BINS = ((0.0, 0.5, "< 0.5 (deep inside Ω_F)"), (0.5, 0.8, "0.5–0.8 (inside)"),
@@ -183,13 +183,10 @@ def _examples(st, rerun_command, names) -> list[str]:
              "|---|---|---|---|---|---|---|"]
     examples = omega_examples(st, names)
     for law in st.laws:
-        for name in names:
-            r = examples.get((law, name))
-            if r is None:
-                lines.append(f"| {law} | {name} | – | – | – | – | none in these data |")
-                continue
-            lines.append(f"| {law} | {name} | {r['scale']} | {r['draw']} | {dist_label(r['disturbance_scale'])} | "
-                         f"{margin(r):.3f} | `{rerun_command(r, st)}` |")
+        for name, r in ((name, examples.get((law, name))) for name in names):
+            lines.append(table_row([law, name], 4, "none in these data") if r is None else
+                         table_row([law, name, r["scale"], r["draw"], dist_label(r["disturbance_scale"]),
+                                    f"{margin(r):.3f}", f"`{rerun_command(r, st)}`"]))
     return lines
 
 

@@ -17,7 +17,7 @@ from . import remark, sweep
 from .ambiguity import load_records
 from .ros_rerun import ROS_LOG
 from .runner import LOG, RESULTS, read_results
-from .tables import LAW_LABEL, ci, disjoint, dist_label, pct, rate_cell, scale_order, setting_label
+from .tables import LAW_LABEL, ci, disjoint, dist_label, pct, rate_cell, scale_order, setting_label, table_row
 
 _FLOATS = ("disturbance_scale", "duration", "rate_hz", "mu", "mu_upper", "mu_lower", "dist_iso", "dist_amb")
 
@@ -185,13 +185,10 @@ def _examples(st: Study) -> list[str]:
     lines = ["| class | formation | scale | draw | law | disturbance | command (prints the class) |",
              "|---|---|---|---|---|---|---|"]
     examples = example_rows(st)
-    for o in study.OUTCOMES:
-        r = examples.get(o)
-        if r is None:
-            lines.append(f"| {o} | – | – | – | – | – | not observed |")
-            continue
-        lines.append(f"| {o} | {r['name']} | {r['scale']} | {r['draw']} | {r['law']} | "
-                     f"{dist_label(r['disturbance_scale'])} | `{rerun_command(r, st)}` |")
+    for o, r in ((o, examples.get(o)) for o in study.OUTCOMES):
+        lines.append(table_row([o], 5, "not observed") if r is None else
+                     table_row([o, r["name"], r["scale"], r["draw"], r["law"], dist_label(r["disturbance_scale"]),
+                                f"`{rerun_command(r, st)}`"]))
     return lines
 
 

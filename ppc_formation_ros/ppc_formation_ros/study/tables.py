@@ -41,3 +41,8 @@ def disjoint(a: tuple[int, int], b: tuple[int, int]) -> bool:
     la, ha = study.wilson_interval(ka, na)
     lb, hb = study.wilson_interval(kb, nb)
     return ha < lb or hb < la
+
+
+def table_row(cells, missing: int = 0, note: str = "") -> str:
+    """A Markdown table row of cells, then `missing` dashes and a note where the row has no data."""
+    return "| " + " | ".join([*map(str, cells), *["–"] * missing, *([note] if note else [])]) + " |"
