@@ -46,6 +46,9 @@ def main(argv=None) -> int:
                    help="lockstep (also the offline method): delays in whole periods; realtime: floor(L/dt)")
     p.add_argument("--compute-ms", type=float, default=COMPUTE_S * 1e3,
                    help="realtime: processing latency allowance of one loop (default %(default)g ms)")
+    p.add_argument("--measured-delay-ms", type=float, metavar="L",
+                   help="realtime: a measured measurement -> command latency (a run's latency_p99_ms, or its warm-up's "
+                        "p99) in place of the channel's delays and the processing allowance")
     p.add_argument("--delay-bound-ms", type=float,
                    help="the aware law's declared delay bound (default: the scenario's performance.delay_bound_ms)")
     p.add_argument("--robot", choices=MODELS, help="robot model (default: the scenario's robot.model)")
@@ -53,6 +56,9 @@ def main(argv=None) -> int:
     args = p.parse_args(argv)
     delay_s, jitter_s = _ms(args.delay_ms, "--delay-ms"), _ms(args.jitter_ms, "--jitter-ms")
     compute_s, bound_s = _ms(args.compute_ms, "--compute-ms"), _ms(args.delay_bound_ms, "--delay-bound-ms")
+    measured_s = _ms(args.measured_delay_ms, "--measured-delay-ms")
+    if measured_s is not None and args.mode != "realtime":
+        raise ScenarioError("--measured-delay-ms", "a measured loop delay is a real-time one: it needs --mode realtime")
     if not (math.isfinite(args.loss_pct) and 0 <= args.loss_pct < 100):
         raise ScenarioError("--loss-pct", f"must be a percentage in [0, 100), got {args.loss_pct:g}")
     if args.rate is None and (delay_s is not None or jitter_s is not None or args.loss_pct > 0 or args.mode != "lockstep"):
@@ -68,7 +74,7 @@ def main(argv=None) -> int:
         print("\n".join(robot_lines(robots)))
     if args.rate is not None:
         report = analyze(sc, args.rate, declared_bound=args.disturbance_bound, delay_s=delay_s, jitter_s=jitter_s,
-                         loss_pct=args.loss_pct, mode=args.mode, compute_s=compute_s)
+                         loss_pct=args.loss_pct, mode=args.mode, compute_s=compute_s, measured_delay_s=measured_s)
         print("\n".join(report.lines()))
         if not report.ok:
             return cli.EXIT_FAILED

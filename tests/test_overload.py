@@ -149,3 +149,28 @@ def test_a_loop_overloaded_by_a_cpu_hog_stops_its_robots_and_exits_3(tmp_path):
     pushed = sc.scaled_disturbance().integral(t[-2], t[-1])
     np.testing.assert_allclose(q[-1] - q[-2], pushed, rtol=0, atol=1e-12)  # the robots stopped
     assert np.all(np.isfinite(q))
+
+
+@pytest.mark.parametrize("delay_ms", [10, 20, 40])
+def test_offline_a_delay_past_the_declared_bound_ends_with_exit_3_never_a_diverged_trajectory(tmp_path, delay_ms):
+    """The pentagon at 100 Hz under a modelled delay of 1, 2 and 4 periods each way, its law
+    declaring none: the loop goes unstable, and the run stops, with exit 3 and one line, at the
+    first step that leaves the law's domain; its outputs hold the steps up to there, every one
+    finite. Declaring the delay, the same run holds (exit 0)."""
+    import subprocess
+    import sys
+
+    def run(*extra):
+        out = tmp_path / f"run{len(extra)}"
+        r = subprocess.run([sys.executable, str(ROOT / "scripts" / "simulate.py"), str(CONFIG / "pentagon_realtime.yaml"),
+                            "--method", "sampled", "--delay-ms", str(delay_ms), "--no-plots", "--out", str(out), *extra],
+                           capture_output=True, text=True, timeout=120)
+        return r, json.loads((out / "summary.json").read_text()), np.load(out / "trajectory.npz")
+
+    r, s, z = run()
+    assert r.returncode == 3, r.stderr
+    assert "the control loop was lost at t = " in r.stderr and "left the law's domain" in r.stderr
+    assert s["loop_lost_at"] == z["t"][-1] < 10.0 and np.all(np.isfinite(z["q"]))
+    r, s, z = run("--delay-bound-ms", str(2 * delay_ms))
+    assert r.returncode == 0, r.stderr
+    assert s["loop_lost_at"] is None and z["t"][-1] == 10.0

@@ -19,7 +19,8 @@ from ..core.plant import KINDS as PLANTS
 from ..core.robots import MODELS
 from ..core.scenario import METHODS, Scenario, load_scenario
 
-EXIT_OK, EXIT_FAILED, EXIT_BAD_INPUT = 0, 1, 2
+#: docs/conventions.md "Exit codes": 3 is a run whose control loop was lost (the robots stopped)
+EXIT_OK, EXIT_FAILED, EXIT_BAD_INPUT, EXIT_LOOP_LOST = 0, 1, 2, 3
 
 
 def _number(text: str, above: float | None, at_least: float | None) -> float:

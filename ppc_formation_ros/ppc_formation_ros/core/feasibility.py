@@ -76,6 +76,7 @@ class LoopDelay:
     seconds: float = 0.0  # the latency behind d, s (lockstep: 2(D + J))
     compute_s: float = 0.0  # real time: the processing allowance counted in `seconds`
     resend_s: float = 0.0  # real time: the resend time of one loss
+    measured_s: float | None = None  # real time: a measured loop latency, instead of the channel's and the allowance
 
     def describe(self) -> str:
         chan = f"channel {self.delay_s * 1e3:g} ± {self.jitter_s * 1e3:g} ms each way"
@@ -86,8 +87,12 @@ class LoopDelay:
                 line += (f"; loss {self.loss_pct:g} %: lockstep waits for every message (RELIABLE), so loss "
                          f"costs time, not steps")
             return line
-        line = (f"{chan}, + {self.compute_s * 1e3:g} ms processing allowance -> d = floor(L / dt) = "
-                f"{self.steps} step{'s' * (self.steps != 1)} (L = {self.seconds * 1e3:.4g} ms")
+        if self.measured_s is not None:
+            chan = f"a measured loop delay of {self.measured_s * 1e3:g} ms"
+        else:
+            chan += f", + {self.compute_s * 1e3:g} ms processing allowance"
+        line = (f"{chan} -> d = floor(L / dt) = {self.steps} step{'s' * (self.steps != 1)} "
+                f"(L = {self.seconds * 1e3:.4g} ms")
         if self.loss_pct > 0:
             line += (f"; loss {self.loss_pct:g} %: up to {self.losses_in_a_row} loss(es) of one message in a row "
                      f"expected in the run, each resent after {self.resend_s * 1e3:g} ms: {self.loss_steps} of "
@@ -117,14 +122,16 @@ def losses_in_a_row(loss_pct: float, messages: int) -> int:
 
 def loop_delay(rate_hz: float, delay_s: float = 0.0, jitter_s: float = 0.0, loss_pct: float = 0.0,
                mode: str = "lockstep", *, messages: int = 1, compute_s: float = COMPUTE_S,
-               resend_s: float = RESEND_S) -> LoopDelay:
+               resend_s: float = RESEND_S, measured_s: float | None = None) -> LoopDelay:
     """The loop delay d in control periods at rate_hz of a channel with a one-way delay
     delay_s ± jitter_s on each hop and loss_pct % packet loss; `messages` is how many messages
     the run sends (2 n (N + 1)), for the losses expected in a row.
 
     lockstep (and the offline method): each hop is ceil((D + J) rate) periods, d their sum;
     loss adds nothing (the world waits for every message). realtime: d = floor(L / dt),
-    L = 2 (D + J) + compute_s + r resend_s (`realtime_delay_steps`, `losses_in_a_row`)."""
+    L = 2 (D + J) + compute_s + r resend_s (`realtime_delay_steps`, `losses_in_a_row`), or, with
+    `measured_s` (a measured measurement -> command latency, e.g. summary.json's latency_p99_ms),
+    L = measured_s + r resend_s."""
     for name, v in (("channel.delay_ms", delay_s), ("channel.jitter_ms", jitter_s)):
         if not (math.isfinite(v) and v >= 0):
             raise ScenarioError(name, f"must be a finite number >= 0, got {v * 1e3:g}")
@@ -135,12 +142,14 @@ def loop_delay(rate_hz: float, delay_s: float = 0.0, jitter_s: float = 0.0, loss
     if mode == "lockstep":
         return LoopDelay(mode, delay_s, jitter_s, loss_pct, steps=2 * ceil_steps(delay_s + jitter_s, rate_hz),
                          seconds=2.0 * (delay_s + jitter_s))
-    base = 2.0 * (delay_s + jitter_s) + compute_s
+    if measured_s is not None and not (math.isfinite(measured_s) and measured_s >= 0):
+        raise ScenarioError("measured_delay_ms", f"must be a finite number >= 0, got {measured_s * 1e3:g}")
+    base = 2.0 * (delay_s + jitter_s) + compute_s if measured_s is None else measured_s
     r = losses_in_a_row(loss_pct, messages)
     steps = realtime_delay_steps(base + r * resend_s, rate_hz)
     return LoopDelay(mode, delay_s, jitter_s, loss_pct, steps=steps,
                      loss_steps=steps - realtime_delay_steps(base, rate_hz), losses_in_a_row=r,
-                     seconds=base + r * resend_s, compute_s=compute_s, resend_s=resend_s)
+                     seconds=base + r * resend_s, compute_s=compute_s, resend_s=resend_s, measured_s=measured_s)
 
 
 @dataclass(frozen=True)
@@ -442,7 +451,7 @@ def tolerated_delay_steps(sc: Scenario, rate_hz: float | None = None, law: str |
 def analyze(sc: Scenario, rate_hz: float | None = None, law: str | None = None,
             declared_bound: float | None = None, *, delay_s: float | None = None, jitter_s: float | None = None,
             loss_pct: float = 0.0, mode: str = "lockstep", compute_s: float = COMPUTE_S,
-            resend_s: float = RESEND_S) -> Feasibility:
+            resend_s: float = RESEND_S, measured_delay_s: float | None = None) -> Feasibility:
     """The feasibility report of `sc` at rate_hz (default: the scenario's) with `law`, under a
     channel delay_s ± jitter_s on each hop (default: the scenario's channel) and loss_pct % loss,
     in `mode` lockstep (also the offline method) or realtime (`loop_delay`)."""
@@ -455,7 +464,7 @@ def analyze(sc: Scenario, rate_hz: float | None = None, law: str | None = None,
     delay = loop_delay(rate, sc.channel.delay_s if delay_s is None else delay_s,
                        sc.channel.jitter_s if jitter_s is None else jitter_s, loss_pct, mode,
                        messages=2 * sc.n * (int(round(sc.duration * rate)) + 1), compute_s=compute_s,
-                       resend_s=resend_s)
+                       resend_s=resend_s, measured_s=measured_delay_s)
     limit = laws.delay_gain_limit(delay.steps)
     f = sc.initial_funnel()
     q, edges = sc.formation.q_star, sc.formation.edges

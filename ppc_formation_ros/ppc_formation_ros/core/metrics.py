@@ -14,8 +14,31 @@ SUMMARY_KEYS = (
     "scenario", "controller", "method", "rate_hz", "duration_s", "n_agents", "dimension",
     "disturbance_scale", "final_shape_error", "final_max_abs_edge_error", "min_funnel_margin",
     "funnel_violation_samples", "funnel_exit_events", "max_centroid_velocity_error", "steps", "wall_time_s",
-    "real_time_factor",
+    "real_time_factor", "loop_lost_at",
 )
+
+
+def left_domain(sc, q: np.ndarray) -> tuple[int, str] | None:
+    """(the first sample, why) at which states q (T, n, m) have left the law's domain: a
+    non-finite state, or an edge at or past its sensing radius r_cij, or at or inside its collision
+    radius r_sij (docs/reliability.md "Overloaded loops"); None if they never do."""
+    i, j = sc.formation.edge_index
+    with np.errstate(invalid="ignore", over="ignore"):
+        dist = np.sqrt(np.einsum("tek,tek->te", q[:, i] - q[:, j], q[:, i] - q[:, j]))
+        r_s, r_c = sc.edge_radii()
+        bad = ~np.isfinite(dist) | (dist >= r_c) | (dist <= r_s)
+    bad |= ~np.all(np.isfinite(q), axis=(1, 2))[:, None]
+    steps = np.flatnonzero(bad.any(axis=1))
+    if not steps.size:
+        return None
+    k = int(steps[0])
+    if not np.all(np.isfinite(q[k])):
+        return k, "a non-finite state"
+    e = int(np.flatnonzero(bad[k])[0])
+    a, b = sc.formation.edges[e]
+    side = (f"past its sensing radius r_c = {r_c[e]:.4g}" if dist[k, e] >= r_c[e]
+            else f"inside its collision radius r_s = {r_s[e]:.4g}")
+    return k, f"edge ({a},{b}) is {dist[k, e]:.4g} m long, {side}: the formation left the law's domain"
 
 
 def funnel_margins(traj) -> np.ndarray:
@@ -59,6 +82,7 @@ def summarize(traj, extra: dict | None = None) -> dict:
         funnel_exit_events=funnel_exit_events(margins),
         max_centroid_velocity_error=cv_err, steps=int(meta["steps"]), wall_time_s=wall,
         real_time_factor=float(meta["duration_s"]) / wall if wall > 0 else None,
+        loop_lost_at=meta.get("loop_lost_at"),  # s: where a run that left the law's domain stopped
     )
     out.update(robot_summary(traj))
     if extra:

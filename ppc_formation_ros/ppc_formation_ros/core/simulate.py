@@ -25,6 +25,7 @@ the twists (`_sampled_unicycle`, `_UnicycleLoop` in continuous time).
 """
 from __future__ import annotations
 
+import dataclasses
 import math
 import time
 from dataclasses import dataclass, field
@@ -70,6 +71,15 @@ class Trajectory:
     #: unicycles: (T, n) headings, and per agent the steps whose command was saturated (n,)
     heading: np.ndarray | None = None
     saturated_steps: np.ndarray | None = None
+
+    def head(self, k: int) -> "Trajectory":
+        """The samples 0..k of a run whose loop was lost at step k (summary key loop_lost_at)."""
+        cut = {name: getattr(self, name)[:k + 1] for name in ("t", "q", "e", "e_upper", "e_lower", "heading")
+               if getattr(self, name) is not None}
+        cut.update({name: getattr(self, name)[:k] for name in ("cv_t", "centroid_velocity", "v_d")
+                    if getattr(self, name) is not None})
+        meta = dict(self.meta, duration_s=float(self.t[k]), steps=k, loop_lost_at=float(self.t[k]))
+        return dataclasses.replace(self, meta=meta, **cut)
 
     def body_positions(self) -> np.ndarray:
         """(T, n, m) body positions: q itself, or d behind the point for a unicycle."""

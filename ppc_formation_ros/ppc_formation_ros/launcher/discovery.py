@@ -116,28 +116,20 @@ _LOOPBACK_TRANSPORT = f"""    <transport_descriptors>
 #: sample is resent after the next heartbeat instead. On one machine a sample is lost only to a
 #: full socket buffer, and a reader asks for it again only when a heartbeat comes (every
 #: loopback_heartbeat_ns). A run over a network (PROFILES_XML) keeps Fast DDS's 0: there,
-#: repairs within its 5 ms heartbeat matter more (docs/performance.md "Session 14").
+#: repairs within its 5 ms heartbeat matter more (docs/performance.md).
 NACK_SUPPRESSION_NS = 50_000_000
 #: How often a reliable writer of a run on one machine sends its readers a heartbeat while they
 #: have not acknowledged everything (Fast DDS's default is 3 s): at most this (1 s), for the
-#: largest runs. Only a heartbeat's answer tells a writer what its readers hold, and
-#: piggybacked heartbeats come only every few MiB sent (the 4 MiB socket buffers). The Fast DDS
+#: largest runs. Only a heartbeat's answer tells a writer what its readers hold, and the Fast DDS
 #: of our wheels (2.14.5) sends none when asked to wait for acknowledgements (2.14.6 does:
-#: eProsima/Fast-DDS#6098), so every such wait at a run's end (the world's before it exits, a
-#: stopped node's) lasts until the next periodic one. Session 16 took 3 s to 1 s: a 3 s lockstep
-#: pentagon's whole run took 6.4-6.9 s recorded instead of 8.3-8.5, n = 50 with 10 agents per
-#: process 7.2-7.5 s instead of 9.4-9.6, at the same steps/s.
+#: eProsima/Fast-DDS#6098), so every such wait at a run's end lasts until the next periodic one
+#: (docs/performance.md has the figures).
 LOOPBACK_HEARTBEAT_PERIOD_NS = 1_000_000_000
 #: ... and at least this (100 ms), for a run of few agents; in between, this much per agent
 #: (loopback_heartbeat_ns): 100 ms for the pentagon, 400 ms at n = 20, 1 s from n = 50. Each
-#: period costs every writer with unacknowledged samples (about two per agent: its measurements,
-#: its commands; three recorded) a heartbeat to each reader and the readers' answers. In
-#: alternating lockstep runs (3D, generated; docs/performance.md, session 20), against 1 s:
-#: - 100 ms at n = 50 stepped 100 / 80 / 92 / 100 against 101 / 105 / 109 / 97 steps/s with one
-#:   process per agent, and 185 / 199 against 203 / 208 with 10 agents per process;
-#: - 200 ms at n = 20, one process per agent: 296 / 315 against 312 / 331;
-#: - 100 ms for the pentagon: the same steps/s (1 219-1 268 against 1 184-1 258), and its whole
-#:   0.2 s run took 2.5-2.7 s instead of 3.3-3.6.
+#: period costs every writer with unacknowledged samples a heartbeat to each reader and the
+#: readers' answers: shorter periods at large n cost steps/s, longer ones at small n the end's
+#: wait (docs/performance.md).
 LOOPBACK_HEARTBEAT_MIN_NS = 100_000_000
 LOOPBACK_HEARTBEAT_PER_AGENT_NS = 20_000_000
 
@@ -186,8 +178,8 @@ _LOCALHOST_PEERS = """\
 #: one it has just discovered: a process that comes up after another's first announcements is
 #: heard at once, but hears the other only at its next announcement. Two probe processes started
 #: 2 s apart matched 1.5 s after the second was up with the defaults, 10-94 ms with 30 every
-#: 100 ms; about one small run in 75 waited 2.4-2.7 s for its start so (docs/performance.md,
-#: sessions 20 and 21). 3 s covers the start of a run on one machine, and the 3 s period the
+#: 100 ms; about one small run in 75 waited 2.4-2.7 s for its start so (docs/performance.md).
+#: 3 s covers the start of a run on one machine, and the 3 s period the
 #: rest (a restarted agent, on the port of the process it replaces, which the others still
 #: know, hears them at once: docs/reliability.md). Each announcement is one
 #: datagram to each of LOCALHOST_MAX_PROCESSES ports, read by each live participant: every
@@ -211,16 +203,10 @@ def loopback_profiles_xml(agents: int) -> str:
 
 
 #: How often a Discovery Server of a run on one machine and its clients run their discovery
-#: rounds (Fast DDS's clientAnnouncementPeriod, 450 ms by default: a client's pings until the
-#: server knows it, the server's own routine). Each step of a client's meeting with the run
-#: waits for one, so an agent restarted in a real-time pentagon run on a Discovery Server was
-#: gone 1.02-1.04 s of sim time with the default, 0.68 s with 250 ms, 0.44 s with 100 ms and
-#: 0.34 s with 50 ms (kill to first fresh command; with LOCALHOST discovery 0.16-0.27 s).
-#: Neither a 50-agent nor a 100-agent run started slower with it (alternating runs, whole runs
-#: 15.1-18.0 s against 15.4-18.4, and 64.6-79.8 s against 66.1-92.3); the server took 0.23-0.44
-#: of a core while 100 clients discovered, against 0.23-0.24. In steady state it stayed idle
-#: (14 system calls in 2 s either way): once a client is known, nothing is sent at this period
-#: (docs/performance.md, session 22).
+#: rounds (Fast DDS's clientAnnouncementPeriod, 450 ms by default). Each step of a client's
+#: meeting with the run waits for one: an agent restarted in a real-time pentagon on a Discovery
+#: Server rejoins in about 0.4 s with 100 ms, 1 s with the default; large runs start no slower,
+#: and an idle server sends nothing at this period (docs/performance.md, docs/reliability.md).
 SERVER_SYNC_PERIOD_NS = 100_000_000
 _SERVER_SYNC = f"<clientAnnouncementPeriod>{_duration_xml(SERVER_SYNC_PERIOD_NS)}</clientAnnouncementPeriod>"
 

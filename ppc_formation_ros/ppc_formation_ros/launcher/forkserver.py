@@ -3,7 +3,7 @@
 Every node process of a run is forked from one server process that imported the node modules
 once, instead of each importing numpy, rclpy and our code itself (0.35-0.5 s of a core each,
 6-7 processes for the pentagon and 101 at n = 100, on 2 cores). Each child is still its own
-process: its own session, log, environment, exit code and command line, signalled, killed and
+process: its own process group (setsid), log, environment, exit code and command line, signalled, killed and
 restarted as before (launcher/processes.py).
 
 The server is started by the run's thread with the run's environment, and is stopped with the
@@ -85,7 +85,7 @@ class ForkServer:
     def spawn(self, *, argv: list, env: dict, cmdline: list, stdout: int, stderr: int,
               module: str | None = None, script: str | None = None) -> Child:
         """Fork `python -m module argv...` (or `python script argv...`) with exactly `env`, its
-        stdout and stderr the given descriptors; returns once it has its own session."""
+        stdout and stderr the given descriptors; returns once it has its own process group (setsid)."""
         request = {"argv": list(argv), "env": dict(env), "cmdline": list(cmdline),
                    **({"module": module} if module else {"script": str(script)})}
         with self._lock:

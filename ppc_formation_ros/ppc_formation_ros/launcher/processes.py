@@ -1,4 +1,4 @@
-"""Starting, signalling and stopping a run's processes (each in its own session, so that a
+"""Starting, signalling and stopping a run's processes (each in its own process group, setsid, so that a
 signal reaches the whole process group).
 
 On Linux every child also asks the kernel for SIGTERM when the launcher dies
@@ -78,7 +78,7 @@ class Proc:
 def start_process(name, module, ros_args, env, logs: Path, stdout=None, script: Path | None = None,
                   extra_args=(), agents=()) -> Proc:
     """Start `python -m module [extra_args] --ros-args ...` (or `python script ...`) in its own
-    session, its output appended to logs/<name>.log."""
+    process group (setsid), its output appended to logs/<name>.log."""
     args = [*extra_args, "--ros-args", *ros_args]
     cmd = [*([sys.executable, str(script)] if script else node_command(module)), *args]
     server = getattr(_local, "server", None)
@@ -93,7 +93,7 @@ def start_process(name, module, ros_args, env, logs: Path, stdout=None, script: 
 
 
 def start_command(name, cmd, env, log: Path, stdout=None) -> Proc:
-    """Start any command the same way (its own session, dying with the launcher)."""
+    """Start any command the same way (its own process group, dying with the launcher)."""
     return _popen(name, list(cmd), env, log, stdout, ())
 
 

@@ -45,9 +45,8 @@ END_ACK_TIMEOUT_S = 30.0  # at the run's end: how long to wait for every reader 
 STALE_ZERO_PERIOD_S = 0.1
 EDGES_WATCH_S = 0.25  # how often the agent asks whether /agent_<i>/edges has a reader
 #: At the run's end, the agent waits for its writers' readers to leave (_end): on their matched
-#: events, and by this slow poll for the acknowledgements. Polling every 20 ms, 100 agents
-#: waiting for the world's teardown took about 1 of the 2 cores, and the world, runnable, got
-#: 0.03 of one: its 215 entities took 16-23 s to go (docs/performance.md, session 19).
+#: events, and by this slow poll for the acknowledgements; a fast poll by 100 agents starved the
+#: world's teardown (docs/performance.md).
 END_POLL_S = 0.25
 
 

@@ -1,6 +1,6 @@
 """A run's fork server: one process that imports the node modules once (numpy, rclpy, the
 message types and our code: 0.35-0.5 s of a core), then forks every node process of the run
-from that state, each still its own process, session, log and exit code.
+from that state, each still its own process, process group (setsid), log and exit code.
 
 Started by the launcher (launcher/forkserver.py), which speaks to it over a Unix socket given
 as `--fd N`. It never initializes rclpy or creates a participant: a child starts ROS itself,
@@ -11,7 +11,7 @@ launcher/forkserver.py), one request at a time:
 - the server says {"ready": its pid} once it has imported PRELOAD;
 - the launcher sends {"module": "..."} (or "script": a path), "argv", "env" and "cmdline" (the
   command it stands for), with two descriptors, the child's stdout and stderr. The server
-  answers {"pid": P} once the child has its own session (so that a signal to its process group
+  answers {"pid": P} once the child has its own process group (setsid: so that a signal to it
   cannot miss it), or {"error": "..."};
 - the server sends {"exited": P, "code": C} when a child ends (C as subprocess's returncode:
   negative for a signal);
@@ -19,7 +19,7 @@ launcher/forkserver.py), one request at a time:
   SIGTERM by the kernel then (PR_SET_PDEATHSIG), as every node process is when the launcher
   dies (launcher/processes.py).
 
-A child: a new session; stdin /dev/null; the given stdout and stderr; exactly the given
+A child: a new process group (setsid); stdin /dev/null; the given stdout and stderr; exactly the given
 environment; `sys.argv` and its command line (`ps`, `/proc/PID/cmdline`, `pgrep -f`) those of
 `python -m <module> ...`, so that it reads as the process it stands for. It then runs the module
 as `__main__` and ends with its exit code, as the interpreter would (a SystemExit's code, 1
@@ -110,11 +110,9 @@ def serve(sock: socket.socket) -> None:
 
 
 def _fork(request: dict, fds: list, sock: socket.socket, sel) -> int:
-    """Fork, and return the child's pid once it has its session. The wait also paces a large
-    run's start: with the server setting the child's process group itself and answering at once
-    (tried in session 21), the 101 forks of an n = 100 run took 24.8 s instead of 7.2-7.5 (each
-    fork waited behind every child still starting, on 2 cores), and the whole run 86 s instead
-    of 51-53."""
+    """Fork, and return the child's pid once it has its process group. The wait also paces a
+    large run's start: answering at once made every fork wait behind every child still starting
+    (docs/performance.md, "tried and not kept")."""
     if len(fds) != 2:
         raise ValueError(f"a request carries 2 descriptors (stdout, stderr), not {len(fds)}")
     sys.stdout.flush()

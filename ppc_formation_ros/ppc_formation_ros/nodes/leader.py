@@ -11,10 +11,9 @@ publisher only once its feedforward reader knows this writer, and the world star
 it has every command publisher: so the world never sends a pose the leader could miss (a
 volatile reader that has not matched its writer loses what is sent meanwhile, although the
 writer already counts it). A feedforward computed before this writer knows its readers (the
-leader agent, a recorder) is held, the newest only, and sent once they are matched. Before
-session 21 the subscription came second, after the writer had matched: the leader could then
-miss step 0's poses, and a lockstep run waited at step 0 for its start timeout (one
-maneuver run in four here). A /world/poses message it cannot use (not
+leader agent, a recorder) is held, the newest only, and sent once they are matched: a
+subscription made second could miss step 0's poses, and a lockstep run would wait at step 0 for
+its start timeout. A /world/poses message it cannot use (not
 n poses in frame `world`, undecodable, off the grid, or the leader's own pose non-finite) is
 dropped and counted (nodes/base.py); the leader then publishes nothing for that step.
 """

@@ -55,8 +55,7 @@ from .tap import Tap
 
 #: s without messages, once the end is seen and every final stamp delivered, before the recorder
 #: stops: the run's own topics are waited for by `final_stamps`, so this only lets in what trails
-#: them (the world's last log line came 2 ms after its last /world/poses). It was 0.5 s until
-#: session 20, half of every recorded run's end.
+#: them (the world's last log line came 2 ms after its last /world/poses).
 QUIET_PERIOD_S = 0.1
 #: how many subscriptions one drain may visit per `drain_period`: an empty take costs a few
 #: microseconds, so with hundreds of topics the drains are spaced out (each costs as much)

@@ -48,6 +48,7 @@ from ppc_formation_msgs_py import convert, frames, qos, raw, topics
 
 from ..core.channel import Channel, newest_arrived
 from ..core.loop import DelayProfile, LoopWatch
+from ..core.metrics import left_domain
 from ..core.errors import ScenarioError
 from ..core.feasibility import analyze
 from ..core.rotations import draw_rotations
@@ -191,7 +192,6 @@ class WorldNode(PPCNode):
         self.delta = PeriodIntegrals(self.disturbance, self.t)  # each period's disturbance integral
         self.ns = [convert.time_to_ns(tk) for tk in self.t]
         self.clock_every = subsample_every(sc.rate_hz, clock_rate)
-        self._edge_radii = sc.edge_radii()  # (r_sij, r_cij): the law's domain (_outside_domain)
         self.k = 0
 
     def _init_commands(self, sc, cmd_timeout: float) -> None:
@@ -477,22 +477,9 @@ class WorldNode(PPCNode):
         return np.where(held | self.gone | silent, 0, ages)
 
     def _outside_domain(self, k: int) -> str | None:
-        """Why q(t_k) has left the law's domain, if it has: a non-finite state, or an edge past
-        its sensing radius r_cij or inside its collision radius r_sij."""
-        q = self.q[k]
-        if not np.all(np.isfinite(q)):
-            return f"non-finite state at t = {self.t[k]:.6g} s"
-        i, j = self.sc.formation.edge_index
-        dist = np.sqrt(np.einsum("ek,ek->e", q[i] - q[j], q[i] - q[j]))
-        r_s, r_c = self._edge_radii
-        bad = np.flatnonzero((dist >= r_c) | (dist <= r_s))
-        if not bad.size:
-            return None
-        e = int(bad[0])
-        a, b = self.sc.formation.edges[e]
-        side = f"past its sensing radius r_c = {r_c[e]:.4g}" if dist[e] >= r_c[e] else \
-            f"inside its collision radius r_s = {r_s[e]:.4g}"
-        return f"edge ({a},{b}) at t = {self.t[k]:.6g} s is {dist[e]:.4g} m long, {side}: the formation left the law's domain"
+        """Why q(t_k) has left the law's domain, if it has (core/metrics.left_domain)."""
+        lost = left_domain(self.sc, self.q[k:k + 1])
+        return None if lost is None else f"at t = {self.t[k]:.6g} s, {lost[1]}"
 
     def _overrun_line(self, lost) -> str:
         """The overrun's one line: rate, measured p99 delay, period, the rate this run sustained."""
