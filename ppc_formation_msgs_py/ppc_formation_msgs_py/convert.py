@@ -13,7 +13,7 @@ import math
 
 import numpy as np
 from builtin_interfaces.msg import Time
-from geometry_msgs.msg import Point, Pose, PoseArray, Quaternion, TwistStamped
+from geometry_msgs.msg import Point, Pose, PoseArray, PoseStamped, Quaternion, Twist, TwistStamped
 from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import PointCloud2, PointField
 from std_msgs.msg import Header
@@ -130,6 +130,22 @@ def twist_to_vector(msg: TwistStamped, m: int) -> np.ndarray:
     return np.array([lin.x, lin.y, lin.z][:m])
 
 
+def values_to_twist(stamp: Time | None, frame: str, values):
+    """A TwistStamped (or, with no stamp, a Twist) of six values: linear x, y, z, angular x, y, z."""
+    twist = Twist()
+    (twist.linear.x, twist.linear.y, twist.linear.z, twist.angular.x, twist.angular.y,
+     twist.angular.z) = (float(x) for x in values)
+    if stamp is None:
+        return twist
+    return TwistStamped(header=Header(stamp=stamp, frame_id=frame), twist=twist)
+
+
+def twist_values(twist: Twist) -> tuple[float, ...]:
+    """The six values of a Twist: linear x, y, z, angular x, y, z."""
+    lin, ang = twist.linear, twist.angular
+    return lin.x, lin.y, lin.z, ang.x, ang.y, ang.z
+
+
 # ------------------------------------------------------------------------------------- poses
 
 def rotation_to_quaternion(r: np.ndarray) -> tuple[float, float, float, float]:
@@ -161,6 +177,27 @@ def poses_to_msg(stamp: Time, frame: str, q: np.ndarray, rotations, quaternions=
         pose.position = Point(x=float(p[0]), y=float(p[1]), z=float(p[2]) if len(p) > 2 else 0.0)
         pose.orientation = Quaternion(x=x, y=y, z=z, w=w)
         msg.poses.append(pose)
+    return msg
+
+
+def yaw_quaternions(heading: np.ndarray) -> np.ndarray:
+    """(n, 4) quaternions (x, y, z, w) of rotations by headings (n,) about z."""
+    half = 0.5 * np.asarray(heading, dtype=float)
+    zeros = np.zeros_like(half)
+    return np.column_stack([zeros, zeros, np.sin(half), np.cos(half)])
+
+
+def quaternion_yaw(x: float, y: float, z: float, w: float) -> float:
+    """The heading (rotation about z) of a quaternion (x, y, z, w)."""
+    return math.atan2(2.0 * (w * z + x * y), 1.0 - 2.0 * (y * y + z * z))
+
+
+def pose_stamped(stamp: Time, frame: str, position, quaternion) -> PoseStamped:
+    """A PoseStamped of a position (2 or 3 values; z = 0 in 2D) and a quaternion (x, y, z, w)."""
+    msg = PoseStamped(header=Header(stamp=stamp, frame_id=frame))
+    msg.pose.position = _point(position)
+    msg.pose.orientation = Quaternion(x=float(quaternion[0]), y=float(quaternion[1]), z=float(quaternion[2]),
+                                      w=float(quaternion[3]))
     return msg
 
 
@@ -214,9 +251,12 @@ def _point(p):
 NO_VIEW_RGBA = (0.55, 0.55, 0.55, 1.0)
 
 
-def markers_to_msg(stamp: Time, frame: str, q, radii, edges, margins, ghost=None, ghost_edges=(), unknown=()):
+def markers_to_msg(stamp: Time, frame: str, q, radii, edges, margins, ghost=None, ghost_edges=(), unknown=(),
+                   bodies=None, headings=None):
     """The formation as a visualization_msgs/MarkerArray, in namespaces
-    - `agents`: a sphere per agent (id i, diameter 2 r_si), and `labels`: its id as text;
+    - `agents`: a sphere per agent (id i, diameter 2 r_si) at its body (`bodies`, else q), and
+      `labels`: its id as text; with `headings`, `headings`: an arrow per agent from its body
+      along its heading (a unicycle, whose point q_i the edges join is ahead of its body);
     - `edges`: a 2-point LINE_LIST per edge (id = the edge's index), coloured by `margin_rgba`,
       or NO_VIEW_RGBA for the edges indexed in `unknown`;
     - `target`: the target shape `ghost` (already aligned to q) as translucent lines (id 0) and
@@ -236,7 +276,8 @@ def markers_to_msg(stamp: Time, frame: str, q, radii, edges, margins, ghost=None
         arr.markers.append(mk)
         return mk
 
-    for a, (p, r) in enumerate(zip(q, radii)):
+    at = q if bodies is None else np.asarray(bodies, dtype=float)
+    for a, (p, r) in enumerate(zip(at, radii)):
         d = 2.0 * float(r) if r > 0 else 0.1
         mk = marker("agents", a + 1, Marker.SPHERE, (0.2, 0.45, 0.9, 1.0), (d, d, d))
         mk.pose.position = _point(p)
@@ -244,6 +285,10 @@ def markers_to_msg(stamp: Time, frame: str, q, radii, edges, margins, ghost=None
         txt.pose.position = _point(p)
         txt.pose.position.z += d
         txt.text = str(a + 1)
+        if headings is not None:
+            arrow = marker("headings", a + 1, Marker.ARROW, (1.0, 0.6, 0.0, 1.0), (0.03, 0.06, 0.08))
+            tip = np.asarray(p, dtype=float) + max(d, 0.15) * np.array([math.cos(headings[a]), math.sin(headings[a])])
+            arrow.points = [_point(p), _point(tip)]
     colours = margin_rgba(margins)
     colours[list(unknown)] = NO_VIEW_RGBA
     for k, ((i, j), rgba) in enumerate(zip(edges, colours)):

@@ -25,7 +25,7 @@ import math
 import struct
 
 import numpy as np
-from geometry_msgs.msg import PoseArray, TwistStamped
+from geometry_msgs.msg import PoseArray, PoseStamped, Twist, TwistStamped
 from rclpy.serialization import deserialize_message, serialize_message
 from sensor_msgs.msg import PointCloud2
 
@@ -45,6 +45,8 @@ REASONS = {
     "size": "the wrong number of poses for the formation",
     "implausible": "a neighbour beyond the edge's sensing radius or inside its collision radius",
     "untrusted": "the topic has a writer of an unexpected node (nodes/trust.py)",
+    "not_unicycle": "a unicycle's command with linear.y, linear.z, angular.x or angular.y not zero",
+    "stale": "a pose older than the newest of the run's clock by more than the bridge allows",
 }
 
 _STAMP = struct.Struct("<iI")  # builtin_interfaces/Time right after the 4-byte encapsulation header
@@ -267,6 +269,73 @@ class TwistCodec:
         return ns, v
 
 
+class TwistValuesCodec:
+    """A TwistStamped with a fixed frame, or (stamped=False) a geometry_msgs/Twist, as its six values
+    (linear x, y, z, angular x, y, z): the lab's /<robot>/cmd_vel either way (docs/robots.md)."""
+
+    _SIX = struct.Struct("<6d")
+
+    def __init__(self, frame: str, stamped: bool = True):
+        self.frame, self.stamped = frame, stamped
+        proto = zero_padding(convert.values_to_twist(convert.ns_to_stamp(0) if stamped else None, frame, [0.0] * 6))
+        self.start = len(proto) - 48  # linear then angular, 3 float64 each, at the end
+        self.template = _Template(proto, self.start, len(proto)) if stamped else None
+        self.head = proto[:self.start]
+
+    def encode(self, ns: int | None, values) -> bytes:
+        payload = self._SIX.pack(*(float(x) for x in values))
+        return self.template.build(ns, payload) if self.stamped else self.head + payload
+
+    def decode(self, data: bytes) -> tuple[int | None, tuple[float, ...]]:
+        """(stamp ns, or None for a Twist; the six values); Invalid if malformed, of another frame
+        or non-finite."""
+        if self.template.matches(data) if self.stamped else (data[:self.start] == self.head
+                                                              and 0 <= len(data) - self.start - 48 < 4):
+            values = self._SIX.unpack_from(data, self.start)
+            ns = stamp_ns(data) if self.stamped else None
+        elif self.stamped:
+            msg = _deserialize(data, TwistStamped)
+            if msg.header.frame_id != self.frame:
+                raise Invalid("frame_id", f"frame_id {msg.header.frame_id!r}, expected {self.frame!r}")
+            ns, values = convert.stamp_to_ns(msg.header.stamp), convert.twist_values(msg.twist)
+        else:
+            ns, values = None, convert.twist_values(_deserialize(data, Twist))
+        if not all(map(math.isfinite, values)):
+            raise Invalid("non_finite")
+        return ns, values
+
+
+def unicycle_values(values) -> tuple[float, float]:
+    """(v, omega) of a twist's six values; Invalid (not_unicycle) unless linear.y, linear.z,
+    angular.x and angular.y are zero."""
+    if any(values[1:5]):
+        raise Invalid("not_unicycle", f"linear {tuple(values[:3])}, angular {tuple(values[3:])}")
+    return values[0], values[5]
+
+
+class UnicycleTwistCodec:
+    """A unicycle's command: TwistStamped with linear.x = v, angular.z = omega and every other
+    component zero (TurtleBot3's and Nav2's cmd_vel on Jazzy)."""
+
+    def __init__(self, frame: str):
+        self.frame = frame
+        self.twist = TwistValuesCodec(frame)
+
+    def encode(self, ns: int, vw) -> bytes:
+        return self.twist.encode(ns, (vw[0], 0.0, 0.0, 0.0, 0.0, vw[1]))
+
+    def decode(self, data: bytes) -> tuple[int, tuple[float, float]]:
+        """(stamp ns, (v, omega)); Invalid if malformed, of another frame, non-finite or not a
+        unicycle's."""
+        ns, values = self.twist.decode(data)
+        return ns, unicycle_values(values)
+
+
+def command_codec(frame: str, m: int, unicycle: bool):
+    """The codec of an agent's command: TwistCodec (linear = u), or UnicycleTwistCodec (v, omega)."""
+    return UnicycleTwistCodec(frame) if unicycle else TwistCodec(frame, m)
+
+
 # ------------------------------------------------------------------------------------- poses
 
 _POSE = struct.Struct("<7d")  # geometry_msgs/Pose: position xyz, orientation xyzw
@@ -284,9 +353,12 @@ class PosesCodec:
         self.template = _Template(proto, start, len(proto))
         self._block = np.array([[0.0, 0.0, 0.0, *qt] for qt in quaternions]).reshape(self.n, 7)
 
-    def encode(self, ns: int, q: np.ndarray) -> bytes:
+    def encode(self, ns: int, q: np.ndarray, quaternions: np.ndarray | None = None) -> bytes:
+        """Positions q (n, m); `quaternions` (n, 4): orientations that change (a unicycle's heading)."""
         block = self._block
         block[:, : q.shape[1]] = q
+        if quaternions is not None:
+            block[:, 3:] = quaternions
         return self.template.build(ns, block.tobytes())
 
     def decode_pose(self, data: bytes, index: int) -> tuple[int, tuple, tuple]:
@@ -299,6 +371,35 @@ class PosesCodec:
         else:
             msg = _pose_array(data, self.n, self.frame)
             p, o = msg.poses[index].position, msg.poses[index].orientation
+            ns, v = convert.stamp_to_ns(msg.header.stamp), (p.x, p.y, p.z, o.x, o.y, o.z, o.w)
+        if not all(map(math.isfinite, v)):
+            raise Invalid("non_finite")
+        _check_unit(v[3:])
+        return ns, v[:3], v[3:]
+
+
+class PoseStampedCodec:
+    """/<robot>/pose in the lab interface: a PoseStamped in a fixed frame (`world`)."""
+
+    def __init__(self, frame: str):
+        self.frame = frame
+        proto = zero_padding(convert.pose_stamped(convert.ns_to_stamp(0), frame, (0.0, 0.0, 0.0), (0.0, 0.0, 0.0, 1.0)))
+        self.template = _Template(proto, len(proto) - _POSE.size, len(proto))
+
+    def encode(self, ns: int, position, quaternion) -> bytes:
+        p = (float(position[0]), float(position[1]), float(position[2]) if len(position) > 2 else 0.0)
+        return self.template.build(ns, _POSE.pack(*p, *(float(x) for x in quaternion)))
+
+    def decode(self, data: bytes) -> tuple[int, tuple, tuple]:
+        """(stamp ns, position (x, y, z), orientation (x, y, z, w)); Invalid (malformed, frame_id,
+        non_finite) otherwise."""
+        if self.template.matches(data):
+            ns, v = stamp_ns(data), _POSE.unpack_from(data, self.template.start)
+        else:
+            msg = _deserialize(data, PoseStamped)
+            if msg.header.frame_id != self.frame:
+                raise Invalid("frame_id", f"frame_id {msg.header.frame_id!r}, expected {self.frame!r}")
+            p, o = msg.pose.position, msg.pose.orientation
             ns, v = convert.stamp_to_ns(msg.header.stamp), (p.x, p.y, p.z, o.x, o.y, o.z, o.w)
         if not all(map(math.isfinite, v)):
             raise Invalid("non_finite")

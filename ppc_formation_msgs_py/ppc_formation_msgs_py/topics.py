@@ -12,6 +12,14 @@
 | /recorder/ready | std_msgs/msg/Empty (never published) | its publisher exists once the recorder hears every world topic |
 | /formation/markers | visualization_msgs/msg/MarkerArray | markers node -> RViz, Foxglove (frame `world`) |
 | /formation/cmd_vel | geometry_msgs/msg/Twist | teleop -> leader (world frame v_d, realtime runs) |
+
+The lab interface (`--interface lab`, docs/robots.md): the world is robots and a motion capture.
+
+| topic | type | from -> to |
+|---|---|---|
+| /<robot>/pose | geometry_msgs/msg/PoseStamped (frame `world`) | world -> the pose bridges of the robot and its neighbours |
+| /<robot>/cmd_vel | geometry_msgs/msg/TwistStamped (frame `base_link`) or Twist | robot's pose bridge -> world |
+| /agent_<i>/neighbors, /agent_<i>/cmd_vel | as above | pose bridge <-> agent i |
 """
 
 CLOCK = "/clock"
@@ -48,3 +56,24 @@ def feedforward(agent: int) -> str:
 
 def edges(agent: int) -> str:
     return f"{agent_namespace(agent)}/{EDGES}"
+
+
+def robot_pose(robot: str) -> str:
+    """The lab interface: a robot's pose (motion capture, or odometry), /<robot>/pose."""
+    return f"/{robot}/pose"
+
+
+def robot_cmd_vel(robot: str) -> str:
+    """The lab interface: a robot's command, /<robot>/cmd_vel."""
+    return f"/{robot}/{CMD_VEL}"
+
+
+#: the pose bridge's node name, in its agent's namespace
+POSE_BRIDGE = "pose_bridge"
+#: the agent node's name, in its namespace
+AGENT = "agent"
+
+
+def node_of_agent(agent: int, name: str = AGENT) -> str:
+    """The fully qualified name of agent i's node `name` (the agent, or its pose bridge)."""
+    return f"{agent_namespace(agent)}/{name}"

@@ -21,7 +21,8 @@ from pathlib import Path
 
 from . import common as cli
 from ..launcher import discovery
-from ..launcher.options import EXIT_POLICIES, RunOptions
+from ..launcher.options import EXIT_POLICIES, INTERFACES, RunOptions
+from ..plants import make_plant
 from ..launcher.selection import Selection
 from ..launcher.viewers import FOXGLOVE_DEFAULT_PORT
 
@@ -73,6 +74,14 @@ def main(argv=None) -> int:
     p.add_argument("--no-delay-adaptation", action="store_true",
                    help="real time: the agents keep the scenario's declared delay bound instead of the gain cap of "
                         "their own measured loop delay (for comparison; docs/reliability.md \"Overloaded loops\")")
+    lab = p.add_argument_group("the lab's interface (docs/robots.md)")
+    lab.add_argument("--interface", choices=INTERFACES, default="ours",
+                     help="ours: the world measures for the agents; lab: the world is robots and a motion capture "
+                          "(/<robot>/pose, /<robot>/cmd_vel), a pose bridge beside each agent (default: %(default)s)")
+    lab.add_argument("--unstamped-cmd-vel", action="store_true",
+                     help="lab, lockstep: /<robot>/cmd_vel is geometry_msgs/Twist, not TwistStamped")
+    lab.add_argument("--lose-tracking", action="append", default=[], metavar="ROBOT@T",
+                     help="lab: the motion capture loses ROBOT from sim time T s on (a fault; repeatable)")
     p.add_argument("--on-agent-exit", choices=EXIT_POLICIES, default="fail",
                    help="when an agent process exits: fail the run, let its robot stop, or restart it "
                         "(default: %(default)s; docs/reliability.md)")
@@ -92,6 +101,7 @@ def main(argv=None) -> int:
                      help="with --hosts: drop P %% of the UDP packets leaving each host (nftables; needs `nft`)")
     args = p.parse_args(remove_ros_args(sys.argv[1:] if argv is None else argv))
     sc = cli.scenario_from_args(args, method="sampled")
+    make_plant(sc)  # a plant that cannot be built (no mujoco) is one line and exit 2, before anything starts
     try:
         opts = options_from_args(args, sc.n)
     except ValueError as err:
@@ -120,7 +130,8 @@ def options_from_args(args, n_agents: int) -> RunOptions:
                       max_restarts=args.max_restarts, nodes=Selection.parse(args.nodes, n_agents) if args.nodes else None,
                       domain_id=args.domain_id, discovery_server=args.discovery_server, hosts=args.hosts,
                       loss_pct=args.loss_pct, single_process=args.single_process, rt_priority=args.rt_priority,
-                      force=args.force, adapt_delay=not args.no_delay_adaptation)
+                      force=args.force, adapt_delay=not args.no_delay_adaptation, interface=args.interface,
+                      stamped_cmd_vel=not args.unstamped_cmd_vel, lost_tracking=tuple(args.lose_tracking))
 
 
 def result_line(s: dict, mode: str) -> str:

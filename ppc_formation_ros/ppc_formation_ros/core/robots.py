@@ -167,6 +167,14 @@ def frames(robot: Robot, heading: np.ndarray | None, rotations: np.ndarray) -> n
     return heading_rotations(heading) if robot.unicycle else rotations
 
 
+def measurement_from_poses(robot: Robot, p: np.ndarray, heading: np.ndarray | None, frame: np.ndarray) -> np.ndarray:
+    """An agent's z_ij = R_i^T (xi_j - xi_i) (deg, m) from the body poses of itself (row 0) and its
+    neighbours (p (1 + deg, m), headings (1 + deg,) or None), in its frame R_i (m, m), local -> world:
+    what the lab interface's pose bridge gives its agent (nodes/pose_bridge.py)."""
+    xi = points(robot, p, heading)
+    return (xi[1:] - xi[0]) @ frame
+
+
 def initial_headings(n: int, given, seed: int | None) -> np.ndarray:
     """(n,) headings: each agent's given one (None: not given), the rest uniform in [-pi, pi) from
     `seed` (one draw per agent, given or not, so a given heading never shifts the others), or 0."""

@@ -36,7 +36,7 @@ HOST_EXIT_GRACE_S = 45.0
 
 def host_arguments(sc, mode: str, out: Path, selection: str, domain: int, *, record: bool,
                    agents_per_process: int, on_agent_exit: str, max_restarts: int, timeout_s: float | None,
-                   rt_priority: int = 0) -> list:
+                   rt_priority: int = 0, options: RunOptions | None = None) -> list:
     """The run_formation command line of one host: the scenario file with every override the
     Scenario carries, so that each host builds the same run."""
     args = [str(Path(sc.source).resolve()), "--mode", mode, "--controller", sc.law,
@@ -46,6 +46,10 @@ def host_arguments(sc, mode: str, out: Path, selection: str, domain: int, *, rec
             "--on-agent-exit", on_agent_exit, "--max-restarts", str(max_restarts), "--rt-priority", str(rt_priority)]
     if sc.frame_seed is not None:
         args += ["--frame-seed", str(sc.frame_seed)]
+    args += ["--robot", sc.robot.model, "--plant", sc.plant]
+    if sc.robot.unicycle:
+        args += ["--projection-distance", repr(sc.robot.projection_distance)]
+    args += interface_arguments(options)
     ch = sc.channel
     args += ["--delay-ms", repr(ch.delay_s * 1e3), "--jitter-ms", repr(ch.jitter_s * 1e3), "--channel-seed", str(ch.seed),
              "--delay-bound-ms", repr(sc.delay_bound_s * 1e3)]
@@ -54,6 +58,14 @@ def host_arguments(sc, mode: str, out: Path, selection: str, domain: int, *, rec
     if timeout_s is not None:
         args += ["--timeout", repr(timeout_s)]
     return args
+
+
+def interface_arguments(opts: RunOptions | None) -> list:
+    """The command line's lab interface flags of `opts` (none for our interface)."""
+    if opts is None or opts.interface == "ours":
+        return []
+    return (["--interface", opts.interface] + (["--unstamped-cmd-vel"] if not opts.stamped_cmd_vel else [])
+            + [f"--lose-tracking={item}" for item in opts.lost_tracking])
 
 
 def run_on_hosts(sc, opts: RunOptions, out: Path, report) -> RunResult:
@@ -94,7 +106,8 @@ def run_on_hosts(sc, opts: RunOptions, out: Path, report) -> RunResult:
             for h in reversed(range(hosts)):  # the agents' hosts first: the world waits for them
                 args = host_arguments(sc, mode, dirs[h], selections[h].text(), domain, record=opts.record,
                                       agents_per_process=opts.agents_per_process, on_agent_exit=opts.on_agent_exit,
-                                      max_restarts=opts.max_restarts, timeout_s=opts.timeout_s, rt_priority=priority)
+                                      max_restarts=opts.max_restarts, timeout_s=opts.timeout_s, rt_priority=priority,
+                                      options=opts)
                 dirs[h].mkdir(parents=True, exist_ok=True)
                 cmd = [*net.exec_prefix(h), sys.executable, "-m", "ppc_formation_ros.cli.run_formation", *args]
                 procs.append(start_command(f"host_{h}", cmd, env, logs / f"host_{h}.log",

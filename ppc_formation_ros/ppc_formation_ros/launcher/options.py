@@ -8,6 +8,7 @@ from .hosts import MAX_HOSTS
 from .selection import Selection
 
 MODES = ("lockstep", "realtime")
+INTERFACES = ("ours", "lab")
 EXIT_POLICIES = ("fail", "stop", "restart")
 
 
@@ -38,19 +39,23 @@ class RunOptions:
     rt_priority: int | None = None
     force: bool = False  # real time: run even if the warm-up finds the rate not sustainable
     adapt_delay: bool = True  # real time, law ppc: the agents run the gain cap of their measured delay
+    interface: str = "ours"  # ours, or the lab's: a pose and a cmd_vel per robot (docs/robots.md)
+    stamped_cmd_vel: bool = True  # the lab interface: /<robot>/cmd_vel is TwistStamped, else Twist
+    lost_tracking: tuple = ()  # the lab interface: ROBOT@T, the motion capture loses ROBOT from sim time T on
     extra_processes: tuple[Callable, ...] = field(default=())
     side_processes: tuple[Callable, ...] = field(default=())
 
     def __post_init__(self):
         object.__setattr__(self, "extra_processes", tuple(self.extra_processes))
         object.__setattr__(self, "side_processes", tuple(self.side_processes))
+        object.__setattr__(self, "lost_tracking", tuple(self.lost_tracking))
         problem = self.problem()
         if problem:
             raise ValueError(problem)
 
     def problem(self) -> str | None:
         """The first thing wrong with these options, worded in the command line's terms."""
-        for check in (self._ranges, self._single_process, self._hosts):
+        for check in (self._ranges, self._single_process, self._hosts, self._interface):
             if why := check():
                 return why
         return None
@@ -92,6 +97,23 @@ class RunOptions:
             return ("--hosts chooses its own domain and discovery (SUBNET over its emulated network): "
                     "it takes no --domain-id, --discovery-server or --discovery")
         return None
+
+    def _interface(self) -> str | None:
+        if self.interface not in INTERFACES:
+            return f"--interface: must be one of {list(INTERFACES)}, got {self.interface!r}"
+        if self.interface != "lab" and (self.lost_tracking or not self.stamped_cmd_vel):
+            return "--unstamped-cmd-vel and a lost tracking need --interface lab"
+        if not self.stamped_cmd_vel and self.mode == "realtime":
+            return ("--unstamped-cmd-vel: a real-time world cannot tell which step a Twist answers; "
+                    "use TwistStamped in real time")
+        return None
+
+    @property
+    def lab(self):
+        """The lab interface's settings (launcher/parameters.LabSettings), or None."""
+        from .parameters import LabSettings
+
+        return LabSettings(self.stamped_cmd_vel, self.lost_tracking) if self.interface == "lab" else None
 
     @property
     def markers(self) -> bool:

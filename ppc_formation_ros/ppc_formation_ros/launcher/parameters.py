@@ -26,6 +26,21 @@ WARMUP_S = 0.25
 
 
 @dataclass(frozen=True)
+class LabSettings:
+    """The lab interface (`--interface lab`, docs/robots.md): poses per robot, cmd_vel per robot."""
+
+    stamped: bool = True  # /<robot>/cmd_vel is TwistStamped, else Twist
+    lost_tracking: tuple = ()  # ROBOT@T: the motion capture loses ROBOT from sim time T on
+
+
+#: lockstep: s (wall) without a robot's pose before its bridge takes it as lost (as on_agent_loss's)
+LAB_POSE_TIMEOUT_LOCKSTEP_S = 2.0
+#: real time: at least this long (wall s), and at least LAB_POSE_TIMEOUT_PERIODS control periods
+LAB_POSE_TIMEOUT_S = 0.05
+LAB_POSE_TIMEOUT_PERIODS = 10
+
+
+@dataclass(frozen=True)
 class LoopSettings:
     """Real time: the warm-up, and the loop delay the world watches and the agents follow."""
 
@@ -63,16 +78,25 @@ def agent_parameters(sc: Scenario, agent: int, law: str, dt: float, wait_for_fee
         "mu_lower": p.mu_lower, "rho0": p.rho0, "rho_inf": p.rho_inf, "a": p.a, "rc_rule": p.rc_rule,
         "robust_epsilon": sc.robust.epsilon, "robust_theta": sc.robust.theta, "robust_w": sc.robust.w,
         "control_period": float(dt), "gain_cap_scale": float(s.gain_cap_scale), "leader": sc.leader == agent,
-        "wait_for_feedforward": wait_for_feedforward, "use_sim_time": True,
+        "wait_for_feedforward": wait_for_feedforward, "use_sim_time": True, **robot_parameters(sc),
     }
 
 
-def run_description(sc: Scenario, mode: str) -> dict:
+def robot_parameters(sc: Scenario) -> dict:
+    """The robot model and its limits, as the agent node takes them (0.0: no such limit)."""
+    r = sc.robot
+    return {"robot_model": r.model, "projection_distance": float(r.projection_distance),
+            **{name: float(getattr(r, name) or 0.0) for name in ("wheel_radius", "axle_length", "max_wheel_speed",
+                                                                 "max_linear_speed", "max_angular_speed")}}
+
+
+def run_description(sc: Scenario, mode: str, interface: str = "ours") -> dict:
     """What the recorder stores in the bag, so that a bag alone can be re-analyzed."""
     return dict(scenario=sc.name, law=sc.law, mode=mode, rate_hz=sc.rate_hz, duration=sc.duration,
                 disturbance_scale=sc.disturbance_scale, frame_seed=sc.frame_seed, n_agents=sc.n, dimension=sc.m,
                 channel_delay_s=sc.channel.delay_s, channel_jitter_s=sc.channel.jitter_s,
-                channel_seed=sc.channel.seed, delay_bound_s=sc.delay_bound_s)
+                channel_seed=sc.channel.seed, delay_bound_s=sc.delay_bound_s, robot_model=sc.robot.model,
+                projection_distance=sc.robot.projection_distance, plant=sc.plant, interface=interface)
 
 
 #: the recorder's `stopped_writer_lag`: s of sim time, or steps if more, that a final_stamps topic
@@ -82,21 +106,32 @@ STOPPED_WRITER_LAG_S = 1.0
 STOPPED_WRITER_LAG_STEPS = 5
 
 
-def recorder_parameters(sc: Scenario, mode: str, bag_dir: Path, markers: bool = False) -> dict:
-    expect = [topics.cmd_vel(i) for i in range(1, sc.n + 1)] + [topics.edges(i) for i in range(1, sc.n + 1)]
+def recorder_parameters(sc: Scenario, mode: str, bag_dir: Path, markers: bool = False, lab: bool = False) -> dict:
+    """The recorder's topics: those of our interface, or the lab's (a pose and a cmd_vel per robot,
+    the bridges' measurements; the run ends with /clock, which no lost tracking stops)."""
+    ids = range(1, sc.n + 1)
+    expect = [topics.cmd_vel(i) for i in ids] + [topics.edges(i) for i in ids]
     expect += recorded_viewer_topics(markers)
     expect.append(topics.DIAGNOSTICS)
     if sc.leader is not None:
         expect.append(topics.feedforward(sc.leader))
-    world = [topics.CLOCK, topics.WORLD_POSES] + [topics.neighbors(i) for i in range(1, sc.n + 1)]
     end, last = time_to_ns(sc.steps / sc.rate_hz), time_to_ns((sc.steps - 1) / sc.rate_hz)
-    finals = [f"{t}={end}" for t in (topics.CLOCK, topics.WORLD_POSES)]
-    finals += [f"{t}={last}" for i in range(1, sc.n + 1) for t in (topics.neighbors(i), topics.cmd_vel(i), topics.edges(i))]
+    per_agent = [topics.neighbors(i) for i in ids]
+    if lab:
+        expect += per_agent + [topics.robot_cmd_vel(name) for name in sc.names]
+        world = [topics.CLOCK] + [topics.robot_pose(name) for name in sc.names]
+        finals = [f"{t}={end}" for t in world]
+        finals += [f"{topics.robot_cmd_vel(name)}={last}" for name in sc.names]
+    else:
+        world = [topics.CLOCK, topics.WORLD_POSES] + per_agent
+        finals = [f"{t}={end}" for t in (topics.CLOCK, topics.WORLD_POSES)]
+    finals += [f"{t}={last}" for i in ids for t in (topics.neighbors(i), topics.cmd_vel(i), topics.edges(i))]
     # a live writer's newest message is a few steps and the modelled channel's delays behind at most
     lag = max(STOPPED_WRITER_LAG_S, STOPPED_WRITER_LAG_STEPS * sc.dt) + 2.0 * (sc.channel.delay_s + sc.channel.jitter_s)
     return {"output": str(bag_dir), "expect_topics": expect, "world_topics": world, "final_stamps": finals,
             "end_stamp_ns": end, "stopped_writer_lag": float(lag), "scenario": str(Path(sc.source).resolve()),
-            "run": json.dumps(run_description(sc, mode))}
+            "run": json.dumps(run_description(sc, mode, "lab" if lab else "ours")),
+            **({"end_topic": topics.CLOCK} if lab else {})}
 
 
 def clock_rate_hz(mode: str) -> float:
@@ -119,55 +154,85 @@ def start_timeout(processes: int) -> float:
 def write_parameters(sc: Scenario, mode: str, out: Path, world_output: Path, extra_subscribers: int = 0,
                      record_to: Path | None = None, on_agent_exit: str = "fail", markers: bool = False,
                      foxglove_port: int | None = None, stale_periods: float = STALE_PERIODS,
-                     processes: int = 0, loop: LoopSettings = LoopSettings()) -> Path:
-    logs = out / "logs"
-    stats = logs / "stats"
-    clock_rate = clock_rate_hz(mode)  # a recorder keeps its own sim clock from /clock and the stamps (nodes/recorder.py)
-    # how far a measurement's stamp may lead an agent's sim clock: /clock's period, once more for
-    # the race between topics, and a step
-    clock_period = max(sc.dt, 1.0 / clock_rate if clock_rate > 0 else 0.0)
+                     processes: int = 0, loop: LoopSettings = LoopSettings(), lab: LabSettings | None = None) -> Path:
+    """DIR/params.yaml: every node's parameters; `lab`: the lab interface's (its pose bridges too)."""
+    stats = out / "logs" / "stats"
     # a message the modelled channel holds is late by design, not stale: the timeouts count
     # from when it is due (one hop for a measurement, both for a command)
     worst_delay = sc.channel.delay_s + sc.channel.jitter_s
-    params = {
-        "/world": {"ros__parameters": {
-            "scenario": str(Path(sc.source).resolve()), "mode": mode, "rate_hz": float(sc.rate_hz),
-            "duration": float(sc.duration), "disturbance_scale": float(sc.disturbance_scale),
-            "frame_seed": -1 if sc.frame_seed is None else int(sc.frame_seed), "output": str(world_output),
-            "extra_subscribers": int(extra_subscribers) + int(record_to is not None) + int(foxglove_port is not None),
-            # a recorded run's markers draw from what the recorder takes (nodes/recorder.with_markers)
-            "pose_subscribers": int(markers and record_to is None), "law": sc.law, "feasibility_report": False,  # printed by the launcher
-            "ready_publishers": int(record_to is not None),
-            "clock_rate_hz": clock_rate, "command_timeout": stale_periods * sc.dt + 2.0 * worst_delay,
-            "start_timeout": start_timeout(processes or sc.n + 2),
-            "on_agent_loss": "zero" if on_agent_exit == "stop" else "wait",
-            "channel_delay_s": float(sc.channel.delay_s), "channel_jitter_s": float(sc.channel.jitter_s),
-            "channel_seed": int(sc.channel.seed), "delay_bound_s": float(sc.delay_bound_s),
-            "tolerated_delay_times": list(loop.tolerated_times) or [0.0],
-            "tolerated_delay_steps": list(loop.tolerated_steps) or [-1], "warmup_s": loop.warmup_s, "force": loop.force,
-            "stats_file": str(stats / "world.json")}},
-    }
+    world = dict(world_parameters(sc, mode, world_output, loop, processes), **{
+        "extra_subscribers": int(extra_subscribers) + int(record_to is not None) + int(foxglove_port is not None),
+        # a recorded run's markers draw from what the recorder takes (nodes/recorder.with_markers)
+        "pose_subscribers": int(markers and record_to is None), "ready_publishers": int(record_to is not None),
+        "command_timeout": stale_periods * sc.dt + 2.0 * worst_delay,
+        "on_agent_loss": "zero" if on_agent_exit == "stop" else "wait", "stats_file": str(stats / "world.json")})
+    if lab is not None:
+        world.update(interface="lab", stamped_cmd_vel=lab.stamped, lost_tracking=list(lab.lost_tracking) or [""])
+    params = {"/world": {"ros__parameters": world}}
     if record_to is not None:
-        params["/recorder"] = {"ros__parameters": dict(recorder_parameters(sc, mode, record_to, markers),
+        params["/recorder"] = {"ros__parameters": dict(recorder_parameters(sc, mode, record_to, markers, lab is not None),
                                                        stats_file=str(stats / "recorder.json"))}
-    params.update(viewer_parameters(sc, markers, foxglove_port, stats))
+    params.update(viewer_parameters(sc, markers, foxglove_port, stats, lab is not None))
     if sc.leader is not None:
         params["/leader"] = {"ros__parameters": {"scenario": str(Path(sc.source).resolve()), "use_sim_time": True,
                                                  "rate_hz": float(sc.rate_hz), "stats_file": str(stats / "leader.json"),
                                                  "feedforward_subscribers": 1 + int(record_to is not None),
                                                  "teleop": mode == "realtime"}}
+    recorded = record_to is not None
     for i in range(1, sc.n + 1):
-        p = agent_parameters(sc, i, sc.law, sc.dt, wait_for_feedforward=(mode == "lockstep"))
-        p.update(state_file=str(out / "state" / f"agent_{i}.json"), stats_file=str(stats / f"agent_{i}.json"),
-                 measurement_timeout=stale_periods * sc.dt + worst_delay if mode == "realtime" else 0.0,
-                 answer_newest=mode == "realtime",
-                 stamp_lead=2.0 * clock_period + sc.dt, cmd_subscribers=1 + int(record_to is not None),
-                 edges_subscribers=int(record_to is not None), final_stamp_ns=time_to_ns((sc.steps - 1) / sc.rate_hz),
-                 end_stamp_ns=time_to_ns(sc.steps / sc.rate_hz), realtime=mode == "realtime",
-                 adapt_to_delay=loop.adapt, declared_delay_steps=int(sc.delay_bound_steps),
-                 tolerated_delay_times=list(loop.tolerated_times) or [0.0],
-                 tolerated_delay_steps=list(loop.tolerated_steps) or [-1])
-        params[f"{topics.agent_namespace(i)}/agent"] = {"ros__parameters": p}
+        p = dict(agent_parameters(sc, i, sc.law, sc.dt, wait_for_feedforward=(mode == "lockstep")),
+                 **run_agent_parameters(sc, mode, i, recorded, stale_periods, loop),
+                 state_file=str(out / "state" / f"agent_{i}.json"), stats_file=str(stats / f"agent_{i}.json"))
+        params[topics.node_of_agent(i)] = {"ros__parameters": p}
+        if lab is not None:
+            p["measurement_writers"] = [topics.node_of_agent(i, topics.POSE_BRIDGE), "/world"]  # /world: its /clock
+            params[topics.node_of_agent(i, topics.POSE_BRIDGE)] = {"ros__parameters": dict(
+                bridge_parameters(sc, i, mode, recorded, lab), stats_file=str(stats / f"pose_bridge_{i}.json"))}
     path = out / "params.yaml"
     path.write_text(yaml.safe_dump(params, sort_keys=False))
     return path
+
+
+def world_parameters(sc: Scenario, mode: str, world_output: Path, loop: LoopSettings, processes: int) -> dict:
+    """The world's parameters that follow from the scenario and the mode."""
+    return {
+        "scenario": str(Path(sc.source).resolve()), "mode": mode, "rate_hz": float(sc.rate_hz),
+        "duration": float(sc.duration), "disturbance_scale": float(sc.disturbance_scale),
+        "frame_seed": -1 if sc.frame_seed is None else int(sc.frame_seed), "output": str(world_output),
+        "law": sc.law, "feasibility_report": False,  # printed by the launcher
+        "clock_rate_hz": clock_rate_hz(mode), "start_timeout": start_timeout(processes or sc.n + 2),
+        "channel_delay_s": float(sc.channel.delay_s), "channel_jitter_s": float(sc.channel.jitter_s),
+        "channel_seed": int(sc.channel.seed), "delay_bound_s": float(sc.delay_bound_s),
+        "tolerated_delay_times": list(loop.tolerated_times) or [0.0],
+        "tolerated_delay_steps": list(loop.tolerated_steps) or [-1], "warmup_s": loop.warmup_s, "force": loop.force,
+        "robot_model": sc.robot.model, "projection_distance": float(sc.robot.projection_distance), "plant": sc.plant}
+
+
+def run_agent_parameters(sc: Scenario, mode: str, agent: int, recorded: bool, stale_periods: float,
+                         loop: LoopSettings) -> dict:
+    """How agent i takes part in this run: its timeouts, readers, end and delay handling."""
+    clock_rate = clock_rate_hz(mode)
+    # how far a measurement's stamp may lead an agent's sim clock: /clock's period, once more for
+    # the race between topics, and a step
+    clock_period = max(sc.dt, 1.0 / clock_rate if clock_rate > 0 else 0.0)
+    worst_delay = sc.channel.delay_s + sc.channel.jitter_s
+    return dict(measurement_timeout=stale_periods * sc.dt + worst_delay if mode == "realtime" else 0.0,
+                answer_newest=mode == "realtime",
+                stamp_lead=2.0 * clock_period + sc.dt, cmd_subscribers=1 + int(recorded),
+                edges_subscribers=int(recorded), final_stamp_ns=time_to_ns((sc.steps - 1) / sc.rate_hz),
+                end_stamp_ns=time_to_ns(sc.steps / sc.rate_hz), realtime=mode == "realtime",
+                adapt_to_delay=loop.adapt, declared_delay_steps=int(sc.delay_bound_steps),
+                tolerated_delay_times=list(loop.tolerated_times) or [0.0],
+                tolerated_delay_steps=list(loop.tolerated_steps) or [-1])
+
+
+def bridge_parameters(sc: Scenario, agent: int, mode: str, recorded: bool, lab: LabSettings) -> dict:
+    """Agent i's pose bridge (nodes/pose_bridge.py): its robot, its neighbours' robots, the model."""
+    nbrs = sc.formation.neighbors(agent)
+    timeout = (LAB_POSE_TIMEOUT_LOCKSTEP_S if mode == "lockstep"
+               else max(LAB_POSE_TIMEOUT_S, LAB_POSE_TIMEOUT_PERIODS * sc.dt))
+    return {"agent_id": agent, "robot": sc.names[agent - 1], "neighbors": list(nbrs),
+            "neighbor_robots": [sc.names[j - 1] for j in nbrs], "dimension": sc.m, "robot_model": sc.robot.model,
+            "projection_distance": float(sc.robot.projection_distance), "rate_hz": float(sc.rate_hz),
+            "stamped_cmd_vel": lab.stamped, "lockstep": mode == "lockstep", "pose_timeout": timeout,
+            "measurement_subscribers": 1 + int(recorded), "cmd_subscribers": 1 + int(recorded)}

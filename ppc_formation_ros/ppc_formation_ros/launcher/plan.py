@@ -52,6 +52,8 @@ def make_plan(sc: Scenario, opts: RunOptions) -> Plan:
     """The plan of a run on one machine; ValueError (exit 2) for a combination it cannot run."""
     if opts.mode == "lockstep":
         sc.channel.whole_steps(sc.rate_hz)  # lockstep delays by whole steps: ScenarioError (exit 2) if not
+    if opts.interface == "lab" and not (sc.channel.zero and sc.leader is None):
+        raise ValueError("--interface lab takes no modelled channel delay (--delay-ms) and no leader")
     sel = opts.nodes if opts.nodes is not None else Selection.everything(sc.n)
     if not sel.is_everything(sc.n) and opts.domain_id is None:
         raise ValueError("a partial launch (--nodes) needs --domain-id, the same on every machine of the run")
@@ -102,14 +104,17 @@ def agent_process_name(group: list[int]) -> str:
     return f"agent_{group[0]}" if len(group) == 1 else f"agents_{group[0]}-{group[-1]}"
 
 
-def agent_process_args(group: list[int], common: list[str]) -> tuple[list[str], list[str]]:
-    """(ROS arguments, extra arguments) of one agent process: a single agent runs in its namespace."""
+def agent_process_args(group: list[int], common: list[str], bridge: bool = False) -> tuple[list[str], list[str]]:
+    """(ROS arguments, extra arguments) of one agent process: a single agent runs in its namespace;
+    `bridge`: each agent's pose bridge rides in its process (the lab interface)."""
+    more = ["--bridge"] if bridge else []
     if len(group) == 1:
-        return ["-r", f"__ns:={topics.agent_namespace(group[0])}", *common], []
-    return list(common), ["--agents", ",".join(map(str, group))]
+        return ["-r", f"__ns:={topics.agent_namespace(group[0])}", *common], more
+    return list(common), ["--agents", ",".join(map(str, group)), *more]
 
 
-def container_args(sc: Scenario, record: bool, markers: bool) -> list[str]:
+def container_args(sc: Scenario, record: bool, markers: bool, bridge: bool = False) -> list[str]:
     """nodes/container.py's arguments for every node of the run."""
     return (["--agents", ",".join(map(str, range(1, sc.n + 1)))] + (["--leader"] if sc.leader is not None else [])
-            + (["--recorder"] if record else []) + (["--markers"] if markers else []))
+            + (["--recorder"] if record else []) + (["--markers"] if markers else [])
+            + (["--bridge"] if bridge else []))

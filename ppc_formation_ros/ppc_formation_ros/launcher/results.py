@@ -87,7 +87,7 @@ def write_live_run(sc: Scenario, world_npz: Path, out: Path, plots: bool, restar
     meta = dict(scenario=sc.name, controller=sc.law, method="sampled", rate_hz=sc.rate_hz,
                 duration_s=float(t[-1]), n_agents=sc.n, dimension=sc.m, disturbance_scale=sc.disturbance_scale,
                 steps=int(z["steps"]), wall_time_s=float(z["wall_time_s"]))
-    traj = make_trajectory(sc, t, z["q"], meta)
+    traj = robot_trajectory(make_trajectory(sc, t, z["q"], dict(meta, **robot_meta(sc))), z)
     extra = {}
     if str(z["mode"]) == "realtime":
         per_step = z["latency_s"][:-1]  # (steps, agents); NaN: no command answered that step
@@ -108,10 +108,32 @@ def write_live_run(sc: Scenario, world_npz: Path, out: Path, plots: bool, restar
                  untrusted_steps=[int(w + a) for w, a in zip(_array(z, "untrusted_steps", sc.n),
                                                              agent_counts(sc.n, *logs, key="untrusted_steps"))],
                  **(extra_summary or {}))
+    extra.update(robot_counts(z))
     if str(z["mode"]) == "realtime":
         extra.update(overrun_steps=[int(x) for x in _array(z, "overrun_steps", sc.n)],
                      warmup=str(z["warmup"]) if "warmup" in z.files else "")
     return write_run(traj, out, extra=extra, plots=plots)
+
+
+def robot_meta(sc: Scenario) -> dict:
+    """The run description's robot keys, as the offline simulator writes them (core/simulate._meta)."""
+    meta = dict(robot=sc.robot.model, projection_distance=sc.robot.projection_distance) if sc.robot.unicycle else {}
+    return dict(meta, plant=sc.plant) if sc.plant != "kinematic" else meta
+
+
+def robot_trajectory(traj, z):
+    """A unicycle run's headings and saturated steps from the world's output, onto its trajectory."""
+    if "heading" in z.files:
+        traj.heading, traj.saturated_steps = z["heading"], z["saturated_steps"]
+    return traj
+
+
+def robot_counts(z) -> dict:
+    """A unicycle run's commands beyond the drivers' limits, per agent; the lab interface's name."""
+    out = dict(over_limit_commands=[int(x) for x in z["over_limit_commands"]]) if "heading" in z.files else {}
+    if "interface" in z.files and str(z["interface"]) != "ours":
+        out.update(interface=str(z["interface"]))
+    return out
 
 
 def _array(z, key: str, n: int) -> np.ndarray:

@@ -86,7 +86,7 @@ def _run_here(plan: Plan, out: Path, report) -> RunResult:
         params = write_parameters(sc, opts.mode, out, world_out, len(opts.extra_processes),
                                   bag_dir if opts.record else None, opts.on_agent_exit, opts.markers,
                                   opts.foxglove_port, opts.stale_periods, plan.n_procs,
-                                  loop_settings(sc, opts.mode, opts.force, opts.adapt_delay))
+                                  loop_settings(sc, opts.mode, opts.force, opts.adapt_delay), opts.lab)
         started = Started()
         try:
             server = None
@@ -125,7 +125,7 @@ def start_processes(plan: Plan, envs: Environments, common: list[str], logs: Pat
     before its first step)."""
     sc, opts, sel = plan.sc, plan.opts, plan.selection
     for group in plan.local_groups:
-        ros_args, extra = agent_process_args(group, common)
+        ros_args, extra = agent_process_args(group, common, bridge=opts.lab is not None)
         run.procs.append(start_process(agent_process_name(group), "ppc_formation_ros.nodes.agent", ros_args,
                                        envs.agent, logs, agents=group, extra_args=extra))
     if sc.leader is not None and sel.leader and not opts.single_process:
@@ -137,7 +137,8 @@ def start_processes(plan: Plan, envs: Environments, common: list[str], logs: Pat
     run.procs += run.viewers
     if opts.single_process:
         run.world = start_process("container", "ppc_formation_ros.nodes.container", common, envs.loop, logs,
-                                  stdout=sys.stdout, extra_args=container_args(sc, opts.record, opts.markers))
+                                  stdout=sys.stdout, extra_args=container_args(sc, opts.record, opts.markers,
+                                                                               opts.lab is not None))
         run.procs.append(run.world)
         return
     if opts.record and sel.recorder:

@@ -14,13 +14,16 @@ MARKERS_RATE_HZ = 20.0  # MarkerArrays per second of sim time
 FOXGLOVE_DEFAULT_PORT = 8765
 
 
-def viewer_parameters(sc: Scenario, markers: bool, foxglove_port: int | None, stats: Path) -> dict:
-    """`stats`: the directory of the nodes' drop counts (the markers node's are added up too)."""
+def viewer_parameters(sc: Scenario, markers: bool, foxglove_port: int | None, stats: Path, lab: bool = False) -> dict:
+    """`stats`: the directory of the nodes' drop counts (the markers node's are added up too);
+    `lab`: the markers draw from the lab interface's poses."""
     params = {}
     if markers:
         params["/markers"] = {"ros__parameters": {"scenario": str(Path(sc.source).resolve()),
                                                   "rate_hz": MARKERS_RATE_HZ, "control_rate_hz": float(sc.rate_hz),
-                                                  "use_sim_time": True,
+                                                  "use_sim_time": True, "robot_model": sc.robot.model,
+                                                  "projection_distance": float(sc.robot.projection_distance),
+                                                  "interface": "lab" if lab else "ours",
                                                   "stats_file": str(stats / "markers.json")}}
     if foxglove_port is not None:
         params["/foxglove_bridge"] = {"ros__parameters": {"port": int(foxglove_port), "name": sc.name}}

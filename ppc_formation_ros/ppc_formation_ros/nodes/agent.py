@@ -25,6 +25,7 @@ from sensor_msgs.msg import PointCloud2
 from ppc_formation_msgs_py import convert, frames, qos, raw, topics
 
 from ..core import funnel as fn
+from ..core import robots as rb
 from ..core.controller import AgentController, AgentSpec
 from ..core.feasibility import cap_binds_from
 from ..core.laws import LAWS, RobustParams
@@ -111,6 +112,16 @@ PARAMETERS = (  # how the agent takes part in the run
     Param("measurement_writers", ["/world", "/player"], "the nodes that may write our measurements (nodes/trust.py)"),
     Param("feedforward_writers", ["/leader"], "the nodes that may write our feedforward"),
 )
+ROBOT_PARAMETERS = (  # what turns the law's command into the robot's (core/robots.py; 0: no such limit)
+    Param("robot_model", "single_integrator", f"one of {', '.join(rb.MODELS)}: a unicycle publishes linear.x = v, "
+          "angular.z = omega, saturated"),
+    Param("projection_distance", 0.0, "a unicycle's projection distance d, m", min_value=0.0),
+    Param("wheel_radius", 0.0, "m", min_value=0.0),
+    Param("axle_length", 0.0, "wheel separation, m", min_value=0.0),
+    Param("max_wheel_speed", 0.0, "rad/s", min_value=0.0),
+    Param("max_linear_speed", 0.0, "m/s", min_value=0.0),
+    Param("max_angular_speed", 0.0, "rad/s", min_value=0.0),
+)
 #: a real sensor reads a neighbour up to this share past its sensing radius (range noise); a
 #: measurement beyond it, or inside the collision radius by as much, is implausible
 SENSING_SLACK = 0.05
@@ -131,11 +142,13 @@ class AgentNode(PPCNode):
         self.final_ns, self.end_ns = p.final_stamp_ns, p.end_stamp_ns
         lead = p.stamp_lead
         self.tolerated = DelayProfile(p.tolerated_delay_times, p.tolerated_delay_steps)
+        self.robot = self._robot_from_parameters()
         reject_changes(self)
         self.lead_ns = convert.time_to_ns(lead)
         self.rate_hz = 1.0 / self.spec.dt if self.spec.dt > 0 else 0.0
         self.meas_codec = raw.NeighborsCodec(self.frame, self.spec.neighbors, self.spec.m)
-        self.cmd_codec = raw.TwistCodec(self.frame, self.spec.m)
+        self.cmd_codec = raw.command_codec(self.frame, self.spec.m, self.robot.unicycle)
+        self.saturated_steps = 0
         self.edges_codec = raw.CloudCodec(self.frame, convert.EDGE_FIELDS, len(self.spec.neighbors))
         self.ff_codec = raw.TwistCodec(self.frame, self.spec.m)
         self.cmd_pub = None  # created once our readers know their writers (_link_up)
@@ -251,6 +264,18 @@ class AgentNode(PPCNode):
                                            rho_inf=p.rho_inf, a=p.a, rc_rule=rc_rule),
             law=law, k=p.k, robust=RobustParams(k=p.k, epsilon=p.robust_epsilon, theta=p.robust_theta, w=p.robust_w),
             dt=dt, m=m, gain_cap_scale=p.gain_cap_scale)
+
+    def _robot_from_parameters(self) -> rb.Robot:
+        p = declare_table(self, ROBOT_PARAMETERS)
+        if p.robot_model not in rb.MODELS:
+            raise NodeFailed(f"robot_model: must be one of {list(rb.MODELS)}, got {p.robot_model!r}", code=2)
+        if p.robot_model == "unicycle" and (p.projection_distance <= 0 or self.spec.m != 2):
+            raise NodeFailed("robot_model unicycle: needs dimension 2 and projection_distance > 0", code=2)
+        limits = {name: getattr(p, name) or None for name in ("wheel_radius", "axle_length", "max_wheel_speed",
+                                                              "max_linear_speed", "max_angular_speed")}
+        if limits["max_wheel_speed"] and not (limits["wheel_radius"] and limits["axle_length"]):
+            raise NodeFailed("max_wheel_speed: needs wheel_radius and axle_length", code=2)
+        return rb.Robot(model=p.robot_model, projection_distance=p.projection_distance, **limits)
 
     # -------------------------------------------------------------------------------- callbacks
     def _link_up(self, _status=None) -> None:
@@ -476,7 +501,7 @@ class AgentNode(PPCNode):
         if not all(map(math.isfinite, u)):
             self._report(convert.ns_to_stamp(ns), t, view, diverged=True)
             u = [0.0] * self.spec.m
-        self.cmd_pub.publish(self.cmd_codec.encode(ns, u))
+        self.cmd_pub.publish(self._command(ns, u))
         if self.adaptation is not None and not first:  # Algorithm 1's first step is no loop delay
             self._measure_delay(ns)
         if self._edges_listened:  # monitoring: only built when someone listens
@@ -491,6 +516,14 @@ class AgentNode(PPCNode):
             self._outside = outside
         if ns == self.final_ns:
             self._answered_last_step(t)
+
+    def _command(self, ns: int, u) -> bytes:
+        """The command's bytes: u itself, or a unicycle's twist saturated as its wheels allow."""
+        if not self.robot.unicycle:
+            return self.cmd_codec.encode(ns, u)
+        v, omega, saturated = rb.twist(self.robot, u)
+        self.saturated_steps += saturated
+        return self.cmd_codec.encode(ns, (v, omega))
 
     def _measure_delay(self, ns: int) -> None:
         """Real time: this answer's measured loop delay (core/loop.py); a larger one than the gain
@@ -593,6 +626,7 @@ class AgentNode(PPCNode):
         return {**super().stats(), "stale_measurement_periods": self.stale_periods,
                 "stale_zero_commands": self.stale_zeros, "skipped_measurements": self.skipped,
                 "untrusted_steps": self.untrusted_steps, "delay_bound_steps_used": self.delay_steps_used,
+                "saturated_steps": self.saturated_steps,
                 "foreign_writers": {t.topic: t.most_foreign for t in self.trust if t.most_foreign}}
 
     def _log_funnel(self) -> None:
@@ -652,10 +686,21 @@ def agent_factories(ids) -> list:
     return [lambda i=i: AgentNode(namespace=topics.agent_namespace(i)) for i in ids]
 
 
+def bridge_factories(ids) -> list:
+    """One pose bridge factory per agent id (the lab interface), in the agent's namespace; no ids:
+    one in the process's own namespace."""
+    from .pose_bridge import PoseBridgeNode
+
+    if not ids:
+        return [PoseBridgeNode]
+    return [lambda i=i: PoseBridgeNode(namespace=topics.agent_namespace(i)) for i in ids]
+
+
 def main(args=None):
     """One agent (namespace given by `-r __ns:=/agent_<i>`), or, with `--agents 1,2,3`, several
     agent nodes in this one process and executor, each in its own namespace /agent_<i> with
-    its own parameters (agents grouped per process, for machines with fewer cores than robots)."""
+    its own parameters (agents grouped per process, for machines with fewer cores than robots).
+    `--bridge`: each agent's pose bridge too, in its process (the lab interface)."""
     from rclpy.utilities import remove_ros_args
 
     argv = sys.argv if args is None else args
@@ -668,9 +713,8 @@ def main(args=None):
         except ValueError as err:
             print(f"error: {err}", file=sys.stderr)
             sys.exit(2)
-    if not ids:
-        exit_process(run_nodes([AgentNode], argv))
-    exit_process(run_nodes(agent_factories(ids), argv))
+    bridges = bridge_factories(ids) if "--bridge" in plain else []
+    exit_process(run_nodes(agent_factories(ids) if ids else [AgentNode], argv, companions=bridges))
 
 
 if __name__ == "__main__":

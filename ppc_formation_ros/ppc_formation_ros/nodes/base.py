@@ -32,7 +32,8 @@ LINK_POLL_S = 0.25
 
 
 class PPCNode(Node):
-    def __init__(self, name: str, **kwargs):
+    def __init__(self, name: str, diagnostics: bool = True, **kwargs):
+        """diagnostics=False: no /diagnostics publisher yet (`publish_diagnostics` makes it)."""
         super().__init__(name, **kwargs)
         self.done = Future()
         self.failure = None
@@ -41,6 +42,12 @@ class PPCNode(Node):
         self.dropped = Counter()  # reason -> count
         self.dropped_by_topic = Counter()  # (topic, reason) -> count
         self._last_report = {}
+        self.diag_pub = None
+        if diagnostics:
+            self.publish_diagnostics()
+
+    def publish_diagnostics(self) -> None:
+        """Create the /diagnostics publisher; until then publish_status publishes nothing."""
         self.diag_pub = self.create_publisher(DiagnosticArray, topics.DIAGNOSTICS, qos.DIAGNOSTICS)
 
     def _fail(self, message: str, code: int = 1) -> None:
@@ -71,6 +78,8 @@ class PPCNode(Node):
                             detail=str(err))
 
     def publish_status(self, level, name: str, message: str, stamp=None, **values) -> None:
+        if self.diag_pub is None:  # a node without /diagnostics (the lab interface's world)
+            return
         arr = DiagnosticArray()
         if stamp is not None:
             arr.header.stamp = stamp

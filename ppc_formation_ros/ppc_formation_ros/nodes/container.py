@@ -2,8 +2,8 @@
 way ROS 2 composes component nodes into one container process.
 
 The nodes are the same classes, each in its own namespace with its own parameters and topics:
-the world, the agents (`--agents 1,2,...`), the leader (`--leader`), the recorder (`--recorder`)
-and the markers (`--markers`). Only the process is shared, so a lockstep step crosses no process
+the world, the agents (`--agents 1,2,...`), the leader (`--leader`), the recorder (`--recorder`),
+the markers (`--markers`) and the agents' pose bridges of the lab interface (`--bridge`). Only the process is shared, so a lockstep step crosses no process
 boundary: Fast DDS delivers between the writers and readers of one participant without a
 transport, and no other process is woken. What a robot of its own would see is unchanged; what
 a one-process run cannot show is a robot's process failing apart from the others, so the
@@ -21,7 +21,7 @@ import sys
 
 from .spin import exit_process, run_nodes
 
-USAGE = "usage: container [--agents 1,2,...] [--leader] [--recorder] [--markers] --ros-args ..."
+USAGE = "usage: container [--agents 1,2,...] [--leader] [--recorder] [--markers] [--bridge] --ros-args ..."
 
 
 def parse(plain: list[str]) -> dict:
@@ -29,12 +29,12 @@ def parse(plain: list[str]) -> dict:
     ValueError for anything else."""
     from .agent import parse_agent_ids
 
-    out = dict(agents=[], leader=False, recorder=False, markers=False)
+    out = dict(agents=[], leader=False, recorder=False, markers=False, bridge=False)
     it = iter(plain[1:])
     for arg in it:
         if arg == "--agents":
             out["agents"] = parse_agent_ids(next(it, ""))
-        elif arg in ("--leader", "--recorder", "--markers"):
+        elif arg in ("--leader", "--recorder", "--markers", "--bridge"):
             out[arg[2:]] = True
         else:
             raise ValueError(f"unknown argument {arg!r}")
@@ -50,11 +50,13 @@ def main(args=None):
     except ValueError as err:
         print(f"error: {err}\n{USAGE}", file=sys.stderr)
         sys.exit(2)
-    from .agent import agent_factories
+    from .agent import agent_factories, bridge_factories
     from .world import WorldNode
 
     deciding = [WorldNode]
     companions = agent_factories(asked["agents"])
+    if asked["bridge"]:
+        companions += bridge_factories(asked["agents"])
     recorder = markers = None
     if asked["recorder"] and asked["markers"]:
         from .recorder import with_markers

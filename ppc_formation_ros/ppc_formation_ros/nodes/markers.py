@@ -25,13 +25,14 @@ counted per reason, reported on /diagnostics and written to `stats_file` (nodes/
 from __future__ import annotations
 
 import numpy as np
-from geometry_msgs.msg import PoseArray
+from geometry_msgs.msg import PoseArray, PoseStamped
 from rclpy.clock import Clock, ClockType
 from sensor_msgs.msg import PointCloud2
 from visualization_msgs.msg import MarkerArray
 
 from ppc_formation_msgs_py import convert, frames, qos, raw, topics
 
+from ..core import robots as rb
 from ..core.alignment import align_target
 from ..core.errors import ScenarioError
 from ..core.scenario import load_scenario
@@ -55,11 +56,13 @@ class MarkersNode(PPCNode):
                        min_value=0.001)
         control_rate = declare(self, "control_rate_hz", 0.0, "the run's control rate, the grid of the stamps "
                                "(0: the scenario file's)", min_value=0.0)
+        model = declare(self, "robot_model", "", "the robot model (empty: the scenario's)")
+        d = declare(self, "projection_distance", 0.0, "a unicycle's d, m (0: the scenario's)", min_value=0.0)
+        lab = declare(self, "interface", "ours", "ours (/world/poses) or lab (each robot's /<robot>/pose)") == "lab"
         reject_changes(self)
         try:
-            sc = load_scenario(path)
-            if control_rate > 0:  # the run's --rate, not the file's
-                sc = sc.with_overrides(rate_hz=control_rate)
+            sc = load_scenario(path).with_overrides(rate_hz=control_rate or None, robot_model=model or None,
+                                                    projection_distance=d or None)  # the run's, not the file's
         except ScenarioError as err:
             raise NodeFailed(str(err), code=2) from None
         self.sc = sc
@@ -81,10 +84,16 @@ class MarkersNode(PPCNode):
         # machine in a 1 kHz lockstep run, to draw 20 steps a second
         self.handlers = {topics.edges(i): (lambda data, a=i: self._on_edges(a, data)) for i in self.agents}
         self.handlers[topics.WORLD_POSES] = self._on_poses
+        self.lab = LabPoses(sc, self._on_poses) if lab else None
+        if lab:
+            self.handlers.update({topics.robot_pose(name): (lambda data, a=a: self._on_robot_pose(a, data))
+                                  for a, name in enumerate(sc.names)})
         self.tap = Tap(self, "markers_tap") if listen else None
         if listen:
             for topic in self.handlers:
-                self.tap.subscribe(PoseArray if topic == topics.WORLD_POSES else PointCloud2, topic, qos.STATE)
+                kind = (PoseArray if topic == topics.WORLD_POSES else PointCloud2 if topic.endswith(topics.EDGES)
+                        else PoseStamped)
+                self.tap.subscribe(kind, topic, qos.CONTROL if kind is PoseStamped else qos.STATE)
             self.create_timer(DRAIN_PERIOD_S, self._drain, clock=Clock(clock_type=ClockType.STEADY_TIME))
         self.get_logger().info(f"markers: {sc.n} agents, {len(self.edges)} edges, at most {rate:g} Hz of sim time")
 
@@ -150,6 +159,16 @@ class MarkersNode(PPCNode):
         while self.poses and (oldest := min(self.poses)) <= ns - self.view_wait_ns:
             self._publish(oldest)
 
+    def _on_robot_pose(self, a: int, data: bytes) -> None:
+        """The lab interface: one robot's pose, gathered into the step's poses (LabPoses)."""
+        topic = topics.robot_pose(self.sc.names[a])
+        if self._stamp(topic, data) is None:
+            return
+        try:
+            self.lab.take(a, data)
+        except raw.Invalid as err:
+            self.drop(topic, err)
+
     def _on_edges(self, agent: int, data: bytes) -> None:
         if (ns := self._stamp(topics.edges(agent), data)) is None:
             return
@@ -165,9 +184,13 @@ class MarkersNode(PPCNode):
         """Draw step ns from its poses and the edge views that arrived; then prune."""
         views = self.views.pop(ns, {})
         try:
-            _, q, _ = raw.decode_poses(self.poses.pop(ns), self.sc.n, self.sc.m, frames.WORLD)
+            _, q, rot = raw.decode_poses(self.poses.pop(ns), self.sc.n, self.sc.m, frames.WORLD)
         except raw.Invalid as err:  # the step is not drawn; the next one may be
             return self.drop(topics.WORLD_POSES, err)
+        bodies = headings = None
+        if self.sc.robot.unicycle:  # a unicycle's pose is its body; the edges join its point ahead
+            bodies, headings = q, np.arctan2(rot[:, 1, 0], rot[:, 0, 0])
+            q = rb.points(self.sc.robot, bodies, headings)
         margins = {}  # (i, j) -> agent i's margin for it
         for a, data in views.items():
             try:
@@ -185,7 +208,7 @@ class MarkersNode(PPCNode):
             return self.drop(topics.WORLD_POSES, raw.Invalid("non_finite", str(err)))
         self.pub.publish(convert.markers_to_msg(convert.ns_to_stamp(ns), frames.WORLD, q, self.sc.r_s, self.edges,
                                                 [margins.get(e, float("nan")) for e in self.edges], ghost,
-                                                self.edges, unknown=unknown))
+                                                self.edges, unknown=unknown, bodies=bodies, headings=headings))
         self.published += 1
         self.next_due = ns + self.period_ns
         self.poses = {s: d for s, d in self.poses.items() if s >= self.next_due}
@@ -205,6 +228,32 @@ class MarkersNode(PPCNode):
         if self.tap is not None:
             self.tap.destroy()
         print(f"[markers] published {self.published} MarkerArrays", flush=True)
+
+
+class LabPoses:
+    """The lab interface's poses, one topic per robot, gathered into /world/poses' layout: a step
+    goes on once every robot's pose of it is in, or, for a robot whose poses stopped (the motion
+    capture lost it), once poses VIEW_WAIT_S of sim time newer came, with its last pose."""
+
+    def __init__(self, sc, emit):
+        self.n, self.emit = sc.n, emit
+        self.codec = raw.PoseStampedCodec(frames.WORLD)
+        self.array = raw.PosesCodec(frames.WORLD, [(0.0, 0.0, 0.0, 1.0)] * sc.n)
+        self.last = [None] * sc.n  # each robot's newest (position, quaternion)
+        self.steps: dict[int, dict] = {}
+        self.wait_ns = int(round(VIEW_WAIT_S * 1e9))
+
+    def take(self, a: int, data: bytes) -> None:
+        ns, position, quaternion = self.codec.decode(data)  # Invalid: the caller drops it
+        self.last[a] = (position, quaternion)
+        self.steps.setdefault(ns, {})[a] = self.last[a]
+        for s in sorted(self.steps):
+            got = self.steps[s]
+            if len(got) < self.n and not (s <= ns - self.wait_ns and all(x is not None for x in self.last)):
+                continue
+            del self.steps[s]
+            poses = [got.get(r, self.last[r]) for r in range(self.n)]
+            self.emit(self.array.encode(s, np.array([p for p, _ in poses]), np.array([o for _, o in poses])))
 
 
 def main(args=None):

@@ -38,7 +38,7 @@ import time
 
 import numpy as np
 from diagnostic_msgs.msg import DiagnosticStatus
-from geometry_msgs.msg import PoseArray, TwistStamped
+from geometry_msgs.msg import PoseArray, PoseStamped, Twist, TwistStamped
 from rclpy.clock import Clock, ClockType
 from rclpy.duration import Duration
 from rosgraph_msgs.msg import Clock as ClockMsg
@@ -53,7 +53,9 @@ from ..core.errors import ScenarioError
 from ..core.feasibility import analyze
 from ..core.rotations import draw_rotations
 from ..core.scenario import load_scenario
-from ..core.simulate import PeriodIntegrals, plant_step, sample_time, subsample_every
+from ..core import robots as rb
+from ..core.simulate import FunnelExit, PeriodIntegrals, sample_time, subsample_every
+from ..plants import make_plant
 from .base import PPCNode
 from .params import Param, declare_table, reject_changes
 from .spin import NodeFailed, exit_process, run_node
@@ -61,6 +63,7 @@ from .trust import FOREIGN, PENDING, TRUSTED, WriterTrust
 from .warmup import WarmUp
 
 MODES = ("lockstep", "realtime")
+INTERFACES = ("ours", "lab")
 REJOIN_CHECK_S = 0.25  # lockstep: a step waited for this long is checked for a restarted agent
 LOSS_POLICIES = ("wait", "zero")
 DELIVERY_POLL_S = 0.0005  # real time with a modelled delay: how often held messages are checked
@@ -122,6 +125,17 @@ PARAMETERS = (
     Param("warmup_s", 0.0, "real time: s of warm-up before the first step, measuring the loop with zero "
           "commands (0: none)", min_value=0.0),
     Param("force", False, "real time: run even if the warm-up finds the rate not sustainable"),
+    Param("robot_model", "", "the robot model (empty: the scenario's robot.model; docs/robots.md)"),
+    Param("projection_distance", 0.0, "a unicycle's projection distance d, m (0: the scenario's)", min_value=0.0),
+    Param("plant", "", "kinematic or mujoco (empty: the scenario's plant)"),
+    Param("interface", "ours", f"one of {', '.join(INTERFACES)}: our topics, or the lab's (a pose per robot, "
+          "its cmd_vel; docs/robots.md)"),
+    Param("stamped_cmd_vel", True, "lab interface: /<robot>/cmd_vel is TwistStamped (else Twist), as Nav2's "
+          "enable_stamped_cmd_vel"),
+    Param("command_writers", [""], "lab interface: the node that may write each robot's cmd_vel, in agent order "
+          "(empty: /agent_<i>/pose_bridge)"),
+    Param("lost_tracking", [""], "lab interface: ROBOT@T, the motion capture loses ROBOT from sim time T s on "
+          "(its pose is no longer published)"),
 )
 SILENT_S = 0.05  # real time: an agent that sent nothing for this long (or 3 periods) is gone, not late
 #: exit codes of the world (the launcher's, too: docs/conventions.md "Exit codes")
@@ -130,9 +144,14 @@ EXIT_BAD_INPUT, EXIT_LOOP_LOST = 2, 3
 
 class WorldNode(PPCNode):
     def __init__(self, **kwargs):
-        super().__init__("world", **kwargs)
+        super().__init__("world", diagnostics=False, **kwargs)
         p = declare_table(self, PARAMETERS)
         reject_changes(self)
+        if p.interface not in INTERFACES:
+            raise NodeFailed(f"interface: must be one of {list(INTERFACES)}, got {p.interface!r}", code=2)
+        self.lab = p.interface == "lab"
+        if not self.lab:  # the lab's world is robots and a motion capture: it publishes poses only
+            self.publish_diagnostics()
         self.mode, self.output, self.on_loss = p.mode, p.output, p.on_agent_loss
         self.start_timeout, self.step_timeout, self.loss_timeout = p.start_timeout, p.step_timeout, p.agent_loss_timeout
         self.progress_period = p.progress_period
@@ -146,14 +165,19 @@ class WorldNode(PPCNode):
         self.sc = sc = self._scenario(p)
         self._init_truth(sc, p.clock_rate_hz)
         self._init_commands(sc, p.command_timeout)
-        self._init_endpoints(sc)
+        if self.lab:
+            self._init_lab(sc, p)
+        else:
+            self._init_endpoints(sc)
+        self._init_command_topics(sc, p)
         self._init_timers()
         for line in analyze(sc, sc.rate_hz, p.law or None, mode=self.mode).lines() if p.feasibility_report else ():
             self.get_logger().info(line)
         self.get_logger().info(
             f"{sc.name}: n = {sc.n}, {sc.m}D, {self.mode} at {sc.rate_hz:g} Hz for {sc.duration:g} s "
             f"({self.n_steps} steps), frames {'identity' if sc.frame_seed is None else f'seed {sc.frame_seed}'}, "
-            f"disturbance x{sc.disturbance_scale:g}")
+            f"disturbance x{sc.disturbance_scale:g}, {sc.robot.model} robots on the {sc.plant} plant"
+            f"{', the lab interface' if self.lab else ''}")
 
     def _scenario(self, p):
         """The scenario with the launcher's overrides; NodeFailed (exit 2) if it is bad."""
@@ -167,8 +191,13 @@ class WorldNode(PPCNode):
                 channel=Channel(delay_s=p.channel_delay_s if p.channel_delay_s >= 0 else ch.delay_s,
                                 jitter_s=p.channel_jitter_s if p.channel_jitter_s >= 0 else ch.jitter_s,
                                 seed=p.channel_seed if p.channel_seed >= 0 else ch.seed),
-                delay_bound_s=p.delay_bound_s if p.delay_bound_s >= 0 else None)
+                delay_bound_s=p.delay_bound_s if p.delay_bound_s >= 0 else None,
+                robot_model=p.robot_model or None, projection_distance=p.projection_distance or None,
+                plant=p.plant or None)
+            if self.lab and not (sc.channel.zero and sc.leader is None):
+                raise ScenarioError("interface", "the lab interface takes no modelled channel delay and no leader")
             self._init_channel(sc)
+            self.plant = make_plant(sc)
         except ScenarioError as err:
             raise NodeFailed(str(err), code=2) from None
         return sc
@@ -186,8 +215,14 @@ class WorldNode(PPCNode):
         self._slices = np.cumsum([0] + [len(nb) for nb in self.neighbors]).tolist()
         self._rot_owner = self.rotations[self._owner]
         self.n_steps = sc.steps
-        self.q = np.empty((self.n_steps + 1, n, m))
-        self.q[0] = sc.q0
+        self.q = np.empty((self.n_steps + 1, n, m))  # the law's points (a unicycle's xi)
+        self.robot, self.unicycle = sc.robot, sc.robot.unicycle
+        self.heading = np.empty((self.n_steps + 1, n)) if self.unicycle else None
+        self.body = np.empty((self.n_steps + 1, n, m)) if self.unicycle else self.q
+        self.state = self.plant.initial_state(sc.initial_pose())
+        self._take_pose(0)
+        self.saturated = np.zeros(n, dtype=np.int64)  # commands at the robot's limits, per agent
+        self.over_limit = np.zeros(n, dtype=np.int64)  # commands beyond them (a fault), per agent
         self.t = np.array([sample_time(k, sc.rate_hz) for k in range(self.n_steps + 1)])
         self.delta = PeriodIntegrals(self.disturbance, self.t)  # each period's disturbance integral
         self.ns = [convert.time_to_ns(tk) for tk in self.t]
@@ -226,6 +261,7 @@ class WorldNode(PPCNode):
         self.wall_start = self.wall_end = None
 
     def _init_endpoints(self, sc) -> None:
+        """Our interface: /world/poses and each agent's measurements."""
         n, m = sc.n, sc.m
         self.clock_pub = self.create_publisher(ClockMsg, topics.CLOCK, qos.CLOCK)
         self.poses_pub = self.create_publisher(PoseArray, topics.WORLD_POSES, qos.STATE)
@@ -234,15 +270,63 @@ class WorldNode(PPCNode):
                           for i in range(1, n + 1)]
         self.meas_codecs = [raw.NeighborsCodec(frames.agent_frame(i), self.neighbors[i - 1], m)
                             for i in range(1, n + 1)]
-        self.cmd_codecs = [raw.TwistCodec(frames.agent_frame(i), m) for i in range(1, n + 1)]
-        self.trust = [WriterTrust(self, topics.cmd_vel(i), {f"{topics.agent_namespace(i)}/agent"},
-                                  on_change=lambda state, a=i - 1: self._on_trust(a, state)) for i in range(1, n + 1)]
-        self.cmd_subs = [self.create_subscription(TwistStamped, topics.cmd_vel(i),
-                                                  lambda data, a=i: self._on_cmd(a, data), qos.CONTROL, raw=True,
-                                                  event_callbacks=self.trust[i - 1].callbacks)
-                         for i in range(1, n + 1)]
+
+    def _init_lab(self, sc, p) -> None:
+        """The lab's interface: a PoseStamped per robot, as a motion capture publishes it, and
+        robots that take only their cmd_vel; `lost_tracking` robots' poses stop at their time."""
+        self.clock_pub = self.create_publisher(ClockMsg, topics.CLOCK, qos.CLOCK)
+        self.pose_pubs = [self.create_publisher(PoseStamped, topics.robot_pose(name), qos.CONTROL) for name in sc.names]
+        self.pose_codec = raw.PoseStampedCodec(frames.WORLD)
+        self.meas_pubs = self.pose_pubs  # what each robot's readers wait on (start-up, the end)
+        self.lost_from = np.full(sc.n, np.inf)
+        for item in filter(None, p.lost_tracking):
+            name, _, at = item.partition("@")
+            try:
+                self.lost_from[sc.names.index(name)] = float(at)
+            except ValueError:
+                raise NodeFailed(f"lost_tracking: {item!r} is not ROBOT@T with ROBOT one of {list(sc.names)}",
+                                 code=2) from None
+
+    def _publish_lab_poses(self, k: int, ns: int | None = None, robots=None) -> None:
+        """Step k's pose (stamped `ns`, else t_k) of every robot (of `robots`) the motion capture
+        still tracks: p_i, and as orientation the heading (unicycle) or the frame R_i."""
+        ns, t, body = self.ns[k] if ns is None else ns, self.t[k], self.body[k].tolist()
+        quats = self._quaternions(k)
+        quats = quats.tolist() if quats is not None else self.quaternions
+        for a in range(self.sc.n) if robots is None else robots:
+            if t < self.lost_from[a]:
+                self.pose_pubs[a].publish(self.pose_codec.encode(ns, body[a], quats[a]))
+
+    def _init_command_topics(self, sc, p) -> None:
+        """Each robot's command topic, how its messages decode, and the one node that may write it
+        (nodes/trust.py): agent i on /agent_<i>/cmd_vel, or its pose bridge on /<robot>/cmd_vel."""
+        n, ids = sc.n, range(1, sc.n + 1)
+        if self.lab:
+            self.cmd_topics = [topics.robot_cmd_vel(name) for name in sc.names]
+            given = list(p.command_writers) + [""] * n
+            writers = [given[i - 1] or topics.node_of_agent(i, topics.POSE_BRIDGE) for i in ids]
+            self._lab_codec = raw.TwistValuesCodec(frames.BASE_LINK, p.stamped_cmd_vel)
+            self._decode = [self._lab_decode] * n
+            msg_type = TwistStamped if p.stamped_cmd_vel else Twist
+        else:
+            self.cmd_topics = [topics.cmd_vel(i) for i in ids]
+            writers = [topics.node_of_agent(i) for i in ids]
+            self._decode = [raw.command_codec(frames.agent_frame(i), sc.m, self.unicycle).decode for i in ids]
+            msg_type = TwistStamped
+        self.trust = [WriterTrust(self, topic, {writer}, on_change=lambda state, a=a: self._on_trust(a, state))
+                      for a, (topic, writer) in enumerate(zip(self.cmd_topics, writers))]
+        self.cmd_subs = [self.create_subscription(msg_type, topic, lambda data, a=a: self._on_cmd(a + 1, data),
+                                                  qos.CONTROL, raw=True, event_callbacks=self.trust[a].callbacks)
+                         for a, topic in enumerate(self.cmd_topics)]
         for trust, sub in zip(self.trust, self.cmd_subs):
             trust.attach(sub)
+
+    def _lab_decode(self, data: bytes) -> tuple[int, tuple]:
+        """A robot's cmd_vel in its body frame: (v, omega) of a unicycle, linear[:m] of a point; an
+        unstamped Twist answers the current step."""
+        ns, values = self._lab_codec.decode(data)
+        u = raw.unicycle_values(values) if self.unicycle else values[:self.sc.m]
+        return (self.ns[min(self.k, self.n_steps)] if ns is None else ns), u
 
     def _init_timers(self) -> None:
         self._steady = Clock(clock_type=ClockType.STEADY_TIME)  # the world is the clock: its timers are wall time
@@ -307,10 +391,14 @@ class WorldNode(PPCNode):
         """Endpoints not matched yet. Each of our publishers must have its matched subscriptions:
         the agent (neighbours), the leader (poses), every sim-time node (clock), plus extras."""
         extra, leader = self.extra_subs, int(self.sc.leader is not None)
-        out = [topics.neighbors(i + 1) for i, p in enumerate(self.meas_pubs) if p.get_subscription_count() < 1 + extra]
-        out += [topics.cmd_vel(i + 1) for i, s in enumerate(self.cmd_subs) if s.get_publisher_count() < 1]
-        if self.poses_pub.get_subscription_count() < leader + extra + self.pose_subs:
-            out.append(topics.WORLD_POSES)
+        if self.lab:  # a robot's pose: its bridge and its neighbours' bridges
+            out = [p.topic_name for i, p in enumerate(self.pose_pubs)
+                   if p.get_subscription_count() < 1 + len(self.neighbors[i]) + extra + self.pose_subs]
+        else:
+            out = [p.topic_name for p in self.meas_pubs if p.get_subscription_count() < 1 + extra]
+            if self.poses_pub.get_subscription_count() < leader + extra + self.pose_subs:
+                out.append(topics.WORLD_POSES)
+        out += [self.cmd_topics[i] for i, s in enumerate(self.cmd_subs) if s.get_publisher_count() < 1]
         if self.clock_pub.get_subscription_count() < self.sc.n + leader + extra:
             out.append(topics.CLOCK)
         if self.ready_pubs and self.count_publishers(topics.RECORDER_READY) < self.ready_pubs:
@@ -354,8 +442,11 @@ class WorldNode(PPCNode):
     warmup_line = ""
 
     def publish_warmup(self, ns: int) -> None:
-        """A warm-up measurement of q(0), stamped ns < 0, to every agent (nodes/warmup.py)."""
-        rows = self._measurements(self.q[0]).tolist()
+        """A warm-up measurement of q(0), stamped ns < 0, to every agent (nodes/warmup.py); in the
+        lab interface, every robot's pose, which its bridge turns into that measurement."""
+        if self.lab:
+            return self._publish_lab_poses(0, ns)
+        rows = self._measurements(0).tolist()
         sl = self._slices
         for a, (pub, codec) in enumerate(zip(self.meas_pubs, self.meas_codecs)):
             pub.publish(codec.encode(ns, rows[sl[a]:sl[a + 1]]))
@@ -394,11 +485,14 @@ class WorldNode(PPCNode):
     # ---------------------------------------------------------------------------- stepping
     def _publish_step(self, k: int, measurements: bool = True) -> None:
         ns = self.ns[k]
-        q = self.q[k]
         if k % self.clock_every == 0 or k == self.n_steps or not measurements:
             self.clock_pub.publish(raw.clock_bytes(ns))
+        if self.lab:  # the motion capture: every robot's pose, the measurements are the bridges'
+            self._publish_lab_poses(k)
+            self.sent_wall[k] = time.perf_counter()
+            return
         if self._poses_listened:  # the truth, for tools: only when someone listens
-            self.poses_pub.publish(self.poses_codec.encode(ns, q))
+            self.poses_pub.publish(self.poses_codec.encode(ns, self.body[k], self._quaternions(k)))
         self.sent_wall[k] = time.perf_counter()
         if k == self.n_steps or not measurements:
             return
@@ -406,7 +500,7 @@ class WorldNode(PPCNode):
         if self.delayed and self.mode == "lockstep":
             rel = self._measurements_from(self.meas_src[k])
         else:
-            rel = self._measurements(q)
+            rel = self._measurements(k)
         if self.delayed and self.mode == "realtime":
             now = self.sent_wall[k]
             for a, codec in enumerate(self.meas_codecs):
@@ -416,15 +510,31 @@ class WorldNode(PPCNode):
         for a, (pub, codec) in enumerate(zip(self.meas_pubs, self.meas_codecs)):
             pub.publish(codec.encode(ns, rows[sl[a]:sl[a + 1]]))
 
-    def _measurements(self, q: np.ndarray) -> np.ndarray:
-        """Every agent's z_ij = R_i^T (q_j - q_i), stacked owner by owner (core.rotations'
-        local_measurements, for all agents in one product)."""
-        return np.einsum("ek,ekc->ec", q[self._other] - q[self._owner], self._rot_owner)
+    def _measurements(self, k: int) -> np.ndarray:
+        """Every agent's z_ij = R_i^T (q_j - q_i) at step k, stacked owner by owner (core.rotations'
+        local_measurements, for all agents in one product); a unicycle's R_i is R(theta_i(t_k))."""
+        q = self.q[k]
+        rot = rb.heading_rotations(self.heading[k, self._owner]) if self.unicycle else self._rot_owner
+        return np.einsum("ek,ekc->ec", q[self._other] - q[self._owner], rot)
 
     def _measurements_from(self, src: np.ndarray) -> np.ndarray:
         """The same, agent i's rows taken from the positions of step src[i] (lockstep delay)."""
         s = src[self._owner]
-        return np.einsum("ek,ekc->ec", self.q[s, self._other] - self.q[s, self._owner], self._rot_owner)
+        rot = rb.heading_rotations(self.heading[s, self._owner]) if self.unicycle else self._rot_owner
+        return np.einsum("ek,ekc->ec", self.q[s, self._other] - self.q[s, self._owner], rot)
+
+    def _quaternions(self, k: int) -> np.ndarray | None:
+        """The orientations of step k's poses that change (a unicycle's heading), else None."""
+        return convert.yaw_quaternions(self.heading[k]) if self.unicycle else None
+
+    def _take_pose(self, k: int) -> None:
+        """q(t_k) (and a unicycle's heading and body) from the plant's state."""
+        pose = self.plant.pose(self.state)
+        if self.unicycle:
+            self.q[k], self.heading[k] = rb.points(self.robot, pose.p, pose.heading), pose.heading
+            self.body[k] = pose.p
+        else:
+            self.q[k] = pose.p
 
     def _advance(self) -> None:
         """q_{k+1} from q_k and the held commands; then publish step k+1 (or finish)."""
@@ -433,7 +543,8 @@ class WorldNode(PPCNode):
             if self.delayed:
                 self._activate_commands()
             self._expire_commands()
-        u = np.einsum("aij,aj->ai", self.rotations, self.u_local)  # R_i u_i^i of every agent at once
+        # a unicycle's twists as they came; R_i u_i^i of every point at once
+        u = self.u_local.copy() if self.unicycle else np.einsum("aij,aj->ai", self.rotations, self.u_local)
         if self.delayed and self.mode == "lockstep":
             self.u_hist[k] = u  # every agent (but one taken as stopped) answered step k
             c = self.cmd_src[k]
@@ -451,7 +562,13 @@ class WorldNode(PPCNode):
         lost = self.watch.record(k, self._command_ages(held), tolerated) if tolerated >= 0 else None
         if lost is not None:
             u = np.zeros_like(u)  # the robots stop
-        self.q[k + 1] = plant_step(self.q[k], self.t[k], self.t[k + 1], u, self.disturbance, self.delta[k])
+        if self.unicycle:
+            u = self._drive(u, held)
+        try:
+            self.state = self.plant.step(self.state, self.t[k], self.t[k + 1], u, self.delta[k])
+        except FunnelExit as err:  # the physics became unstable (plants/mujoco_plant.py)
+            return self._lose_loop(str(err), "plant")
+        self._take_pose(k + 1)
         self.k = k + 1
         why = self._overrun_line(lost) if lost is not None else self._outside_domain(self.k)
         if why is not None:
@@ -466,6 +583,16 @@ class WorldNode(PPCNode):
                 self._end_of_run()
             else:
                 self._finish_run()
+
+    def _drive(self, vw: np.ndarray, held: np.ndarray) -> np.ndarray:
+        """The twists the robots' drivers apply (core/robots.driver_limit): a command beyond the
+        limits is scaled to them and counted as a fault; one at them is a saturated step."""
+        if not self.robot.limited:
+            return vw
+        self.saturated += rb.at_limit(self.robot, self.u_local) & ~(held | self.gone | self.stale)
+        applied, beyond = rb.driver_limit(self.robot, vw)
+        self.over_limit += beyond
+        return applied
 
     # ------------------------------------------------------------------------ the lost loop
     def _command_ages(self, held: np.ndarray) -> np.ndarray:
@@ -546,14 +673,14 @@ class WorldNode(PPCNode):
         """A command: validated (stamp and content), and applied only from a trusted topic."""
         a = agent - 1
         try:
-            ns, u_local = self.cmd_codecs[a].decode(data)
+            ns, u_local = self._decode[a](data)
             if ns < 0:  # a warm-up answer (nodes/warmup.py): measured, never applied
                 if self.warmup is not None and not self.started:
                     self.warmup.answered(a, ns)
                 return
             k = self._step_of(ns)
         except raw.Invalid as err:
-            return self.drop(topics.cmd_vel(agent), err)
+            return self.drop(self.cmd_topics[a], err)
         if not self.started:
             return
         if self.k >= self.n_steps:
@@ -564,11 +691,11 @@ class WorldNode(PPCNode):
             return self._realtime_cmd(a, k, u_local)
         if k != self.k:
             reason = "stamp_past" if k < self.k else "stamp_future"
-            return self.drop(topics.cmd_vel(agent), raw.Invalid(reason, f"answers step {k}, the current step is {self.k}"))
+            return self.drop(self.cmd_topics[a], raw.Invalid(reason, f"answers step {k}, the current step is {self.k}"))
         if not self._trusted_cmd(a, data):
             return
         if self.received[a]:
-            return self.drop(topics.cmd_vel(agent), raw.Invalid("stamp_past", f"a second command for step {k}"))
+            return self.drop(self.cmd_topics[a], raw.Invalid("stamp_past", f"a second command for step {k}"))
         self.u_local[a] = u_local
         self.received[a] = True
         self.n_received += 1
@@ -583,12 +710,12 @@ class WorldNode(PPCNode):
         if self.pending[a] and self.mode == "lockstep":
             self._held_cmd[a] = data  # used once the writer is known to be the agent's own
             return False
-        self.drop(topics.cmd_vel(a + 1), raw.Invalid("untrusted", "the topic has a foreign writer"))
+        self.drop(self.cmd_topics[a], raw.Invalid("untrusted", "the topic has a foreign writer"))
         return False
 
     def _realtime_cmd(self, a: int, k: int, u_local) -> None:
         """Real time: the newest valid command of a trusted topic is held until a newer one."""
-        topic = topics.cmd_vel(a + 1)
+        topic = self.cmd_topics[a]
         if k > self.k:
             return self.drop(topic, raw.Invalid("stamp_future", f"answers step {k}, now {self.k}"))
         if k == self.cmd_step[a] and not any(u_local):
@@ -634,9 +761,7 @@ class WorldNode(PPCNode):
             known = self._links[a]
             if now_ids[0] - known[0] and now_ids[1] - known[1]:  # a new process's reader and writer
                 self.get_logger().info(f"agent {a + 1} rejoined (new endpoints matched): sending step {self.k} again")
-                rel = (self._measurements_from(self.meas_src[self.k]) if self.delayed
-                       else self._measurements(self.q[self.k]))[self._slices[a]:self._slices[a + 1]]
-                self.meas_pubs[a].publish(self.meas_codecs[a].encode(self.ns[self.k], rel))
+                self._send_again(a)
                 self._links[a] = now_ids
             if self.on_loss == "zero" and waited > loss_after and not self.gone[a]:
                 self.gone[a] = True
@@ -651,12 +776,21 @@ class WorldNode(PPCNode):
             if self.n_received == self.sc.n:
                 self._advance()
 
+    def _send_again(self, a: int) -> None:
+        """Step k's measurement to a restarted agent; in the lab interface, the poses its bridge
+        needs (the other bridges take a repeated pose as nothing new)."""
+        if self.lab:
+            return self._publish_lab_poses(self.k, robots=[a, *(j - 1 for j in self.neighbors[a])])
+        rel = (self._measurements_from(self.meas_src[self.k]) if self.delayed
+               else self._measurements(self.k))[self._slices[a]:self._slices[a + 1]]
+        self.meas_pubs[a].publish(self.meas_codecs[a].encode(self.ns[self.k], rel))
+
     def _link_ids(self, a: int) -> tuple[frozenset, frozenset]:
         """The endpoints (GIDs) that read agent a's measurements and write its commands: a
         restarted process shows up as new ones (counts alone may not change: the dead
         process's endpoints can vanish before the new ones appear)."""
-        subs = self.get_subscriptions_info_by_topic(topics.neighbors(int(a) + 1))
-        pubs = self.get_publishers_info_by_topic(topics.cmd_vel(int(a) + 1))
+        subs = self.get_subscriptions_info_by_topic(self.meas_pubs[int(a)].topic_name)
+        pubs = self.get_publishers_info_by_topic(self.cmd_topics[int(a)])
         return (frozenset(tuple(i.endpoint_gid) for i in subs), frozenset(tuple(i.endpoint_gid) for i in pubs))
 
     def _tick(self) -> None:
@@ -678,7 +812,7 @@ class WorldNode(PPCNode):
         """Whether /world/poses has a reader. Asked every step, the count cost more than the
         plant step; the leader and a recorder are matched before the first step, and a viewer
         that comes later gets the poses within the watchdog's period."""
-        self._poses_listened = self.poses_pub.get_subscription_count() > 0
+        self._poses_listened = not self.lab and self.poses_pub.get_subscription_count() > 0
 
     _poses_listened = False
 
@@ -726,7 +860,10 @@ class WorldNode(PPCNode):
             silent = silent | np.isnan(self.latency[self.n_steps - 1])
         if self._start_links is not None:
             silent = silent | np.array([self._link_ids(a)[0] != self._start_links[a][0] for a in range(self.sc.n)])
-        for a, pub in ((None, self.clock_pub), (None, self.poses_pub), *enumerate(self.meas_pubs)):
+        if self.lab:  # a robot's pose is read by its neighbours' bridges too
+            silent = silent | np.array([silent[[j - 1 for j in nb]].any() for nb in self.neighbors])
+        tools = () if self.lab else ((None, self.poses_pub),)
+        for a, pub in ((None, self.clock_pub), *tools, *enumerate(self.meas_pubs)):
             quiet = a is not None and bool(silent[a])
             left = (silent_deadline if quiet else deadline) - time.monotonic()
             if left > 0 and pub.wait_for_all_acked(Duration(nanoseconds=int(left * 1e9))):
@@ -753,9 +890,18 @@ class WorldNode(PPCNode):
                  overrun_steps=(self.watch.late_steps if self.watch is not None else np.zeros(self.sc.n, dtype=np.int64)),
                  loop_lost_at=np.nan if self.loop_lost_at is None else self.loop_lost_at, warmup=self.warmup_line,
                  latency_s=self.latency[:k + 1] if self.mode == "realtime" else np.zeros((0, self.sc.n)),
-                 mode=self.mode, frame_seed=-1 if self.sc.frame_seed is None else self.sc.frame_seed)
+                 mode=self.mode, frame_seed=-1 if self.sc.frame_seed is None else self.sc.frame_seed,
+                 plant=self.plant.kind, interface="lab" if self.lab else "ours", **self._robot_output(k))
 
     _written = False
+
+    def _robot_output(self, k: int) -> dict:
+        """A unicycle run's headings of steps 0..k and its per-agent counts of commands at and beyond
+        the robots' limits (docs/robots.md)."""
+        if not self.unicycle:
+            return {}
+        return dict(heading=self.heading[:k + 1], saturated_steps=self.saturated, over_limit_commands=self.over_limit,
+                    projection_distance=self.robot.projection_distance)
 
     def on_shutdown(self) -> None:
         if self.started:
