@@ -12,7 +12,8 @@ from ppc_formation_ros.cli import common as cli
 from ppc_formation_ros.core import study
 from ppc_formation_ros.core.errors import ScenarioError
 from ppc_formation_ros.core.scenario import METHODS
-from ppc_formation_ros.study.runner import Plan, load_config, run_study
+from ppc_formation_ros.core.robots import MODELS
+from ppc_formation_ros.study.runner import Plan, load_config, robot_spec, run_study
 
 DEFAULT_SCALES = ("0.1", "0.3", "0.6", "box")
 
@@ -42,6 +43,10 @@ def main(argv=None) -> int:
     p.add_argument("--mu-bar-factors", nargs="+", type=float, default=[1.0],
                    help="the robustness constants mu_upper = mu_lower: the scenario's times each factor, "
                         "crossed with --mu-factors (default: %(default)s)")
+    p.add_argument("--robot", choices=MODELS, help="run every formation on this robot model (default: each "
+                   "scenario's; the rows' formation is then CONFIG+MODEL, docs/robots.md)")
+    p.add_argument("--projection-distance", type=float, metavar="D",
+                   help="with --robot unicycle: the projection distance d in m (default: 5 %% of the mean edge)")
     p.add_argument("--omega-f-only", action="store_true",
                    help="run only the draws that start in Omega_F and Omega_I (nearer q* than Amb(F*), admitted)")
     p.add_argument("--workers", type=int, default=2,
@@ -70,7 +75,9 @@ def main(argv=None) -> int:
     for ds in args.disturbance_scales or ():
         if not math.isfinite(ds) or ds < 0:
             raise ScenarioError("--disturbance-scales", f"must be finite and >= 0, got {ds}")
-    configs = tuple(load_config(c) for c in dict.fromkeys(args.configs))
+    if args.projection_distance is not None and args.robot != "unicycle":
+        raise ScenarioError("--projection-distance", "needs --robot unicycle")
+    configs = tuple(load_config(robot_spec(c, args.robot, args.projection_distance)) for c in dict.fromkeys(args.configs))
     plan = Plan(configs=configs, scales=tuple(dict.fromkeys(args.scales)),
                 draws=tuple(range(args.draws)) if args.draws is not None else (args.draw,),
                 laws=tuple(dict.fromkeys(args.laws)),

@@ -3,7 +3,8 @@
 
 Each column shows, in the x-y plane (a 3D run is projected on it):
 - the agents' paths so far, the agents with their ids, and the target shape as a grey ghost
-  aligned to the formation (core/alignment.py: a flipped formation visibly misses it);
+  aligned to the formation (core/alignment.py: a flipped formation visibly misses it); a
+  unicycle run's paths and edges are its points xi, and each body is drawn with its heading;
 - every edge coloured by its funnel margin, with the colours of /formation/markers
   (`convert.margin_rgba`: green at the funnel's centre, yellow, red at the bound, magenta outside);
 - the time;
@@ -73,6 +74,10 @@ class _Column:
         ax.add_collection(self.edges)
         self.dots = ax.scatter(q[0, :, 0], q[0, :, 1], s=30, c="tab:blue", zorder=3)
         self.labels = [ax.text(0, 0, str(a + 1), fontsize=7, ha="center", va="bottom") for a in range(q.shape[1])]
+        self.bodies = traj.body_positions()[..., :2] if traj.heading is not None else None
+        if self.bodies is not None:  # each body with its heading, behind its point
+            self.arrows = ax.quiver(self.bodies[0, :, 0], self.bodies[0, :, 1], np.cos(traj.heading[0]),
+                                    np.sin(traj.heading[0]), color="tab:orange", scale=25, width=0.006, zorder=4)
         self.clock = ax.text(0.02, 0.97, "", transform=ax.transAxes, fontsize=8, va="top")
         # the worst edge's funnel
         self.worst = w = int(np.argmin(np.nan_to_num(self.margins, nan=-np.inf).min(axis=0)))
@@ -98,6 +103,9 @@ class _Column:
         for a, line in enumerate(self.trails):
             line.set_data(traj.q[: k + 1, a, 0], traj.q[: k + 1, a, 1])
         self.dots.set_offsets(q)
+        if self.bodies is not None:
+            self.arrows.set_offsets(self.bodies[k])
+            self.arrows.set_UVC(np.cos(traj.heading[k]), np.sin(traj.heading[k]))
         for a, txt in enumerate(self.labels):
             txt.set_position((q[a, 0], q[a, 1] + 0.08))
         segs = [q[[i - 1, j - 1]] for i, j in traj.edges]

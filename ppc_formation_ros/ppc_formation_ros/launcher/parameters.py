@@ -235,4 +235,5 @@ def bridge_parameters(sc: Scenario, agent: int, mode: str, recorded: bool, lab: 
             "neighbor_robots": [sc.names[j - 1] for j in nbrs], "dimension": sc.m, "robot_model": sc.robot.model,
             "projection_distance": float(sc.robot.projection_distance), "rate_hz": float(sc.rate_hz),
             "stamped_cmd_vel": lab.stamped, "lockstep": mode == "lockstep", "pose_timeout": timeout,
-            "measurement_subscribers": 1 + int(recorded), "cmd_subscribers": 1 + int(recorded)}
+            "measurement_subscribers": 1 + int(recorded), "cmd_subscribers": 1 + int(recorded),
+            "last_stamp_ns": time_to_ns((sc.steps - 1) / sc.rate_hz)}

@@ -33,7 +33,7 @@ from .base import LINK_POLL_S, PPCNode
 from ..core.loop import DelayAdaptation, DelayProfile
 from .params import Param, declare_table, reject_changes
 from .run_clock import RunClock
-from .trust import TRUSTED, WriterTrust
+from .trust import PENDING, TRUSTED, WriterTrust
 from .spin import NodeFailed, exit_process, run_nodes, take_queued
 
 END_ACK_TIMEOUT_S = 30.0  # at the run's end: how long to wait for every reader to be done and gone
@@ -225,7 +225,12 @@ class AgentNode(PPCNode):
         self.delay_steps_used = p.declared_delay_steps
 
     def _on_trust(self, state: str) -> None:
-        """An input's trust changed: while any is not trusted, every answer is zero."""
+        """An input's trust changed: while any is not trusted, every answer is zero; in lockstep, a
+        step that came while a writer was not resolved yet (a restarted process's first moments:
+        nodes/trust.py) is answered once it is trusted."""
+        if self.trusted and self._unresolved is not None:
+            held, self._unresolved = self._unresolved, None
+            return self._step(*held)
         if state != TRUSTED and self.cmd_pub is not None and self._newest_meas >= 0:
             self.cmd_pub.publish(self.cmd_codec.encode(self._newest_meas, (0.0,) * self.spec.m))
 
@@ -482,6 +487,9 @@ class AgentNode(PPCNode):
         """One period, on Python floats (core AgentController.step): numpy's per-call cost,
         paid with cold caches after every wake-up, was most of a step (docs/performance.md)."""
         t = ns / 1e9
+        if not self.realtime and any(tr.state == PENDING for tr in self.trust):
+            self._unresolved = (ns, rows, feedforward)  # lockstep: the world waits for the answer
+            return
         first = self.controller.funnel is None
         try:
             if not self.trusted:  # an input has a foreign writer: no law, a zero command
@@ -621,6 +629,8 @@ class AgentNode(PPCNode):
             raise NodeFailed(f"state_file {path}: unreadable funnel state ({err})", code=2) from None
         self.controller.funnel = f
         return True
+
+    _unresolved = None  # lockstep: a step held while a writer of its inputs is not resolved
 
     def stats(self) -> dict:
         return {**super().stats(), "stale_measurement_periods": self.stale_periods,

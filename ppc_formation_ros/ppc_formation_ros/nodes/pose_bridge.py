@@ -10,15 +10,18 @@ It forwards the agent's command to `/<robot>/cmd_vel` in the body frame: TwistSt
 unchanged: the bridge writes its measurements and reads its commands.
 
 - A measurement goes out once its robot's pose and each neighbour's of the same stamp are in. A
-  neighbour whose poses stopped for `pose_timeout` (its own bridge stopped it) is measured at its
-  last pose, and the steps so measured are counted.
-- A robot whose own pose stops for `pose_timeout` is stopped: a zero command at once (stamped with
+  robot's poses have stopped when they lag the newest step's for `pose_timeout` (a world that
+  pauses delays every pose alike), or, in real time, when none came for that long. A neighbour
+  whose poses stopped (its own bridge stopped it) is measured at its last pose, and the steps so
+  measured are counted.
+- A robot whose own poses stop is stopped: a zero command at once (stamped with
   the newest step any pose named), then for each newer step in lockstep or every
   `stale_zero_period` in real time, and a /diagnostics WARN; the agent's commands are not
   forwarded until its pose comes back.
 - A pose that is malformed, non-finite, off the run's grid or not newer than its robot's newest
   (`stale`) is dropped and counted; the newest one again, as the world resends a step to a
-  restarted agent, is nothing new. Inputs from an unexpected writer are dropped (nodes/trust.py).
+  restarted agent, is nothing new. Inputs from an unexpected writer are dropped, and held while
+  the writer is not resolved yet (nodes/trust.py).
 
 Start-up: the cmd_vel publisher, which the world waits for, is created only once the pose readers
 know the world's writer, the measurement writer knows its readers (the agent, a recorder) and the
@@ -43,7 +46,7 @@ from ..core import robots as rb
 from .base import LINK_POLL_S, PPCNode
 from .params import Param, declare_table, reject_changes
 from .spin import NodeFailed, exit_process, run_node
-from .trust import WriterTrust
+from .trust import PENDING, TRUSTED, WriterTrust
 
 PARAMETERS = (
     Param("agent_id", 1, "the agent i this bridge serves", min_value=1),
@@ -62,6 +65,8 @@ PARAMETERS = (
           "goes up", min_value=1),
     Param("cmd_subscribers", 1, "readers (the world, a recorder) of /<robot>/cmd_vel before a command goes out",
           min_value=1),
+    Param("last_stamp_ns", 0, "the stamp of the run's last step: a pose past it (the run's end) is not measured "
+          "(0: no end)", min_value=0),
     Param("pose_writers", ["/world"], "the nodes that may write the poses"),
     Param("command_writers", [""], "the node that may write the agent's commands (empty: /agent_<i>/agent)"),
 )
@@ -80,6 +85,7 @@ class PoseBridgeNode(PPCNode):
         self.names = [p.robot, *p.neighbor_robots]  # row 0: this bridge's robot
         self.pose_timeout, self.zero_period = p.pose_timeout, p.stale_zero_period
         self.need_meas, self.need_cmd = p.measurement_subscribers, p.cmd_subscribers
+        self.last_ns = p.last_stamp_ns or math.inf
         n = len(self.names)
         self.newest = [NEWEST_NONE] * n
         self.pose = np.zeros((n, self.m))
@@ -87,7 +93,8 @@ class PoseBridgeNode(PPCNode):
         self.own_frame = np.eye(self.m)
         self.arrived = [math.inf] * n  # time.monotonic() of each robot's newest pose
         self.measured = NEWEST_NONE
-        self.newest_step = NEWEST_NONE  # the newest stamp of any pose
+        self.newest_step = NEWEST_NONE  # the newest stamp of any pose, up to the run's last step
+        self.newest_any, self.newest_at = NEWEST_NONE, math.inf  # ... past it too, and when it came
         self.lost, self.stopped_at = [False] * n, -math.inf
         self.held_steps = self.zero_commands = 0
         self._init_endpoints(p)
@@ -114,9 +121,12 @@ class PoseBridgeNode(PPCNode):
         self.agent_cmd_topic = topics.cmd_vel(self.agent)
         self.meas_pub = self.create_publisher(PointCloud2, topics.neighbors(self.agent), qos.CONTROL)
         linked = SubscriptionEventCallbacks(matched=self._link_up)
-        self.trust = [WriterTrust(self, topics.robot_pose(name), p.pose_writers) for name in self.names]
-        self.trust.append(WriterTrust(self, self.agent_cmd_topic, [p.command_writers[0] or
-                                                                   topics.node_of_agent(self.agent)]))
+        self.trust = [WriterTrust(self, topics.robot_pose(name), p.pose_writers,
+                                  on_change=lambda state, r=r: self._on_trust(r, state))
+                      for r, name in enumerate(self.names)]
+        self.trust.append(WriterTrust(self, self.agent_cmd_topic, [p.command_writers[0] or topics.node_of_agent(self.agent)],
+                                      on_change=lambda state: self._on_trust(-1, state)))
+        self._unresolved = {}  # input -> its newest message while its writer was not resolved yet
         self.pose_subs = [self._trusted_sub(PoseStamped, topics.robot_pose(name),
                                             lambda data, r=r: self._on_pose(r, data), self.trust[r])
                           for r, name in enumerate(self.names)]
@@ -161,10 +171,26 @@ class PoseBridgeNode(PPCNode):
             self.cmd_pub.publish(held)
 
     # ------------------------------------------------------------------------------ poses
+    def _on_trust(self, r: int, state: str) -> None:
+        """An input whose new writer was resolved as expected: what came meanwhile is taken now."""
+        data = self._unresolved.pop(r, None)
+        if state == TRUSTED and data is not None:
+            (self._on_command if r < 0 else lambda d: self._on_pose(r, d))(data)
+
+    def _untrusted(self, r: int, topic: str, data: bytes) -> bool:
+        """Whether input r's writers are not all expected: the message is held while one is not
+        resolved yet (a restarted process's first moments), else dropped."""
+        state = self.trust[r].state
+        if state == PENDING:
+            self._unresolved[r] = data
+        elif state != TRUSTED:
+            self.drop(topic, raw.Invalid("untrusted"))
+        return state != TRUSTED
+
     def _on_pose(self, r: int, data: bytes) -> None:
         topic = topics.robot_pose(self.names[r])
-        if not self.trust[r].trusted:
-            return self.drop(topic, raw.Invalid("untrusted"))
+        if self._untrusted(r, topic, data):
+            return
         try:
             ns, position, quaternion = self.pose_codec.decode(data)
             if ns == self.newest[r]:
@@ -173,7 +199,9 @@ class PoseBridgeNode(PPCNode):
         except raw.Invalid as err:
             return self.drop(topic, err)
         self.newest[r], self.arrived[r] = ns, time.monotonic()
-        self.newest_step = max(self.newest_step, ns)
+        self.newest_step = max(self.newest_step, min(ns, self.last_ns))
+        if ns > self.newest_any:
+            self.newest_any, self.newest_at = ns, self.arrived[r]
         self.pose[r] = position[:self.m]
         if self.robot.unicycle:
             self.heading[r] = convert.quaternion_yaw(*quaternion)
@@ -198,7 +226,7 @@ class PoseBridgeNode(PPCNode):
         """The agent's measurement of its robot's newest step, once every neighbour's pose of that
         step is in (or the neighbour is lost: its last pose)."""
         ns = self.newest[0]
-        if ns <= self.measured or ns == NEWEST_NONE:
+        if ns <= self.measured or ns == NEWEST_NONE or ns > self.last_ns:
             return
         late = [r for r in range(1, len(self.names)) if self.newest[r] != ns]
         if any(not self.lost[r] for r in late) or any(self.newest[r] == NEWEST_NONE for r in late):
@@ -210,13 +238,19 @@ class PoseBridgeNode(PPCNode):
         self.meas_pub.publish(self.meas_codec.encode(ns, rows.tolist()))
 
     def _watch(self) -> None:
-        """Poses that stopped coming: a lost neighbour is measured at its last pose, a lost own
-        robot is stopped."""
+        """Poses that stopped coming: a robot whose poses lag a newer step's for pose_timeout (a
+        world that pauses, as in lockstep, delays every pose alike), or in real time sent none
+        for that long, is lost; a lost neighbour is measured at its last pose, a lost own robot
+        is stopped."""
         if self.pose_timeout <= 0:
             return
         now = time.monotonic()
+        behind = now - self.newest_at > self.pose_timeout
         for r in range(len(self.names)):
-            if not self.lost[r] and now - self.arrived[r] > self.pose_timeout:
+            if self.lost[r] or self.newest[r] == NEWEST_NONE:
+                continue
+            silent = not self.lockstep and now - self.arrived[r] > self.pose_timeout
+            if silent or (behind and self.newest[r] < self.newest_any):
                 self._lose(r)
         if self.lost[0]:
             self._stop_robot()
@@ -254,8 +288,8 @@ class PoseBridgeNode(PPCNode):
     # ------------------------------------------------------------------------------ commands
     def _on_command(self, data: bytes) -> None:
         """The agent's command, forwarded in the robot's body frame; none while the robot is stopped."""
-        if not self.trust[-1].trusted:
-            return self.drop(self.agent_cmd_topic, raw.Invalid("untrusted"))
+        if self._untrusted(-1, self.agent_cmd_topic, data):
+            return
         try:
             ns, u = self.agent_codec.decode(data)
         except raw.Invalid as err:

@@ -33,6 +33,8 @@ import time
 from dataclasses import dataclass
 from pathlib import Path
 
+import yaml
+
 from ..core import study
 from ..core.errors import ScenarioError
 from ..core.scenario import Scenario, read_scenario_text, scenario_from_text
@@ -72,8 +74,43 @@ def canonical_path(spec: str) -> str:
         return str(path)
 
 
+#: a config spec's robot: SPEC+unicycle, or SPEC+unicycle:D (its projection distance, m)
+ROBOT_MARK = "+"
+
+
+def robot_spec(spec: str, model: str | None, projection_distance: float | None) -> str:
+    """The config spec of `spec` run on robots of `model` (None: the scenario's own)."""
+    if model is None:
+        return spec
+    return f"{spec}{ROBOT_MARK}{model}" + (f":{projection_distance!r}" if projection_distance is not None else "")
+
+
+def with_robot(text: str, robot: str) -> str:
+    """The scenario YAML text with its `robot:` model (and d) set from a spec's `unicycle[:D]`."""
+    model, _, d = robot.partition(":")
+    data = yaml.safe_load(text)
+    section = dict(data.get("robot") or {}, model=model)
+    if d:
+        try:
+            section["projection_distance"] = float(d)
+        except ValueError:
+            raise ScenarioError(robot, "expected MODEL or MODEL:D (the projection distance in m)") from None
+    data["robot"] = section
+    return yaml.safe_dump(data, sort_keys=False)
+
+
 def load_config(spec: str) -> Config:
-    """A YAML path or generated:N:M:SEED; a bad one raises ScenarioError (one line)."""
+    """A YAML path or generated:N:M:SEED, each with an optional +MODEL[:D] (robot_spec); a bad one
+    raises ScenarioError (one line)."""
+    spec, _, robot = spec.partition(ROBOT_MARK)
+    cfg = _load_plain(spec)
+    if not robot:
+        return cfg
+    text = with_robot(cfg.text, robot)
+    return Config(f"{cfg.spec}{ROBOT_MARK}{robot}", text, scenario_from_text(text, source=cfg.spec))
+
+
+def _load_plain(spec: str) -> Config:
     if spec.startswith("generated:"):
         from ..core.generate import generate
 

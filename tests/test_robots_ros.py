@@ -1,0 +1,373 @@
+"""Robots that are not points, through ROS (docs/robots.md "Through ROS"): unicycles in lockstep
+and real time, their bags, frame invariance, saturation and the drivers' limits, and the MuJoCo
+plant against its offline twin. Every run is the real multi-process system."""
+import json
+import math
+import os
+import signal
+import subprocess
+import sys
+import time
+
+import numpy as np
+import pytest
+import yaml
+
+from conftest import CONFIG, ROOT
+from ppc_formation_ros.core.scenario import load_scenario
+from ppc_formation_ros.core.simulate import simulate
+from ppc_formation_ros.launcher import run_formation
+from ppc_formation_ros.plants import make_plant
+from ros_helpers import run_in_thread, run_processes, started_at, wait_for
+
+pytestmark = pytest.mark.ros
+
+STEPS = 500  # 0.5 s at 1 kHz
+HEADING = 1e-9  # rad
+
+
+def scenario_file(path, config: str, edit) -> str:
+    """A copy of config/CONFIG at `path`, changed by edit(data) (the YAML as a dict)."""
+    data = yaml.safe_load((CONFIG / config).read_text())
+    edit(data)
+    path.write_text(yaml.safe_dump(data, sort_keys=False))
+    return str(path)
+
+
+def run(sc, mode, out, **kw):
+    res = run_formation(sc, mode, out, plots=False, report=lambda m: None, **kw)
+    assert res.exit_code == 0, "\n".join(res.messages)
+    return res.summary, np.load(out / "trajectory.npz")
+
+
+def offline(sc):
+    return simulate(sc, make_plant(sc))
+
+
+def assert_equal_runs(z, off, what: str) -> None:
+    assert z["q"].shape == off.q.shape, what
+    err = np.max(np.abs(z["q"] - off.q))
+    assert err <= 1e-9, f"{what}: max |q_ros - q_offline| = {err:.3g}"
+    if off.heading is not None:
+        assert np.max(np.abs(z["heading"] - off.heading)) <= HEADING, what
+
+
+@pytest.fixture(scope="module")
+def unicycles(tmp_path_factory):
+    """The recorded lockstep unicycle pentagon (§6.2's q*, seeded headings), and its offline twin."""
+    sc = load_scenario(CONFIG / "pentagon_unicycle.yaml").with_overrides(method="sampled", duration=STEPS / 1000.0)
+    out = tmp_path_factory.mktemp("unicycles")
+    summary, z = run(sc, "lockstep", out, record=True)
+    return sc, out, summary, z, offline(sc)
+
+
+def test_a_lockstep_unicycle_run_equals_the_offline_sampled_method(unicycles):
+    sc, _, s, z, off = unicycles
+    assert_equal_runs(z, off, "unicycles")
+    assert s["robot"] == "unicycle" and s["projection_distance"] == sc.robot.projection_distance
+    assert s["saturated_steps"] == [0] * sc.n and s["over_limit_commands"] == [0] * sc.n
+    assert s["min_funnel_margin"] > 0 and s["bag_lost_messages"] == {}
+
+
+def _disturbance_integral(sc, a: int, t0: float, t1: float) -> np.ndarray:
+    """int_t0^t1 delta_a(t) dt from the scenario's sinusoids, worked out here."""
+    out = np.zeros(2)
+    for c in yaml.safe_load(open(sc.source))["disturbance"]["components"]:
+        if c["agent"] != a + 1:
+            continue
+        w = c["omega_pi"] * math.pi
+        f = (lambda t: -math.cos(w * t) / w) if c["wave"] == "sin" else (lambda t: math.sin(w * t) / w)
+        out["xy".index(c["axis"])] += sc.disturbance_scale * c["amplitude"] * (f(t1) - f(t0))
+    return out
+
+
+def test_every_recorded_command_is_a_unicycle_twist_that_integrates_to_the_recorded_poses(unicycles):
+    """rosbags decodes the bag: linear.x = v and angular.z = omega only, and the arcs of those
+    commands (plus the disturbance's integral) carry each recorded pose to the next, to 1e-9."""
+    from rosbags.highlevel import AnyReader
+
+    sc, out, _, _, _ = unicycles
+    h = 1.0 / sc.rate_hz
+    vw = np.full((STEPS, sc.n, 2), np.nan)
+    pose = np.full((STEPS + 1, sc.n, 3), np.nan)
+    with AnyReader([out / "bag"]) as r:
+        conns = [c for c in r.connections if c.topic == "/world/poses" or c.topic.endswith("/cmd_vel")]
+        for conn, _, raw in r.messages(connections=conns):
+            msg = r.deserialize(raw, conn.msgtype)
+            k = round((msg.header.stamp.sec + msg.header.stamp.nanosec * 1e-9) * sc.rate_hz)
+            if conn.topic == "/world/poses":
+                pose[k] = [(p.position.x, p.position.y, 2.0 * math.atan2(p.orientation.z, p.orientation.w))
+                           for p in msg.poses]
+                continue
+            tw = msg.twist
+            assert (tw.linear.y, tw.linear.z, tw.angular.x, tw.angular.y) == (0.0,) * 4, conn.topic
+            vw[k, int(conn.topic.split("/")[1].split("_")[1]) - 1] = (tw.linear.x, tw.angular.z)
+    assert not np.isnan(vw).any() and not np.isnan(pose).any()
+    x = pose[0].copy()
+    for k in range(STEPS):
+        v, w = vw[k, :, 0], vw[k, :, 1]
+        chord = np.where(w == 0, v * h, 2.0 * v * np.sin(0.5 * w * h) / np.where(w == 0, 1.0, w))
+        mid = x[:, 2] + 0.5 * w * h
+        x[:, 0] += chord * np.cos(mid)
+        x[:, 1] += chord * np.sin(mid)
+        x[:, 2] += w * h
+        for a in range(sc.n):
+            x[a, :2] += _disturbance_integral(sc, a, k * h, (k + 1) * h)
+        assert np.max(np.abs(x[:, :2] - pose[k + 1, :, :2])) <= 1e-9, k
+        assert np.max(np.abs(np.angle(np.exp(1j * (x[:, 2] - pose[k + 1, :, 2]))))) <= HEADING, k
+
+
+def test_plot_run_and_animate_run_rebuild_a_unicycle_bag(unicycles, tmp_path):
+    _, out, s, _, _ = unicycles
+    r = subprocess.run([sys.executable, str(ROOT / "scripts" / "plot_run.py"), str(out), "--out", str(tmp_path / "p")],
+                       capture_output=True, text=True, timeout=300)
+    assert r.returncode == 0, r.stderr
+    again = json.loads((tmp_path / "p" / "summary.json").read_text())
+    for key in ("final_shape_error", "min_funnel_margin"):
+        assert abs(again[key] - s[key]) <= 1e-9, key
+    assert again["robot"] == "unicycle" and again["saturated_steps"] == s["saturated_steps"]
+    assert (tmp_path / "p" / "plots" / "headings.png").stat().st_size > 0
+    r = subprocess.run([sys.executable, str(ROOT / "scripts" / "animate_run.py"), str(out), "--frames", "4",
+                        "--out", str(tmp_path / "a.gif")], capture_output=True, text=True, timeout=300)
+    assert r.returncode == 0 and (tmp_path / "a.gif").stat().st_size > 0, r.stderr
+
+
+def _payloads(bag, names) -> dict:
+    from ppc_formation_ros.bag import reader
+
+    out = {t: [] for t in names}
+    for topic, _, data, _, _ in reader.messages(bag, list(names)):
+        out[topic].append(bytes(data))
+    return out
+
+
+# real time on a shared 2-core machine: one retry for a scheduling stall (pytest-rerunfailures)
+@pytest.mark.flaky(reruns=1)
+def test_fresh_unicycle_agents_fed_from_the_bag_give_back_every_recorded_twist(unicycles, tmp_path):
+    """The recorded measurements replayed into fresh agent processes (the run's params.yaml)."""
+    from ppc_formation_ros.launcher.environment import isolated_env, unique_domain
+    from ppc_formation_ros.launcher.processes import start_process, stop_all
+
+    sc, out, _, _, _ = unicycles
+    inputs = [f"/agent_{i}/neighbors" for i in range(1, sc.n + 1)]
+    outputs = [f"/agent_{i}/cmd_vel" for i in range(1, sc.n + 1)]
+    params = tmp_path / "rec.yaml"
+    params.write_text(yaml.safe_dump({"/recorder": {"ros__parameters": {
+        "output": str(tmp_path / "commands"), "expect_topics": outputs, "world_topics": inputs,
+        "end_topic": outputs[-1], "end_stamp_ns": int(round((STEPS - 1) / sc.rate_hz * 1e9)), "quiet_period": 1.0,
+        "use_sim_time": True}}}))
+    with unique_domain() as domain:
+        env = isolated_env(domain)
+        procs = [start_process(f"agent_{i}", "ppc_formation_ros.nodes.agent",
+                               ["-r", f"__ns:=/agent_{i}", "--params-file", str(out / "params.yaml"),
+                                "-p", "cmd_subscribers:=1", "-p", "edges_subscribers:=0"], env, tmp_path)
+                 for i in range(1, sc.n + 1)]
+        rec = start_process("recorder", "ppc_formation_ros.nodes.recorder", ["--params-file", str(params)], env, tmp_path)
+        procs.append(rec)
+        try:
+            play = subprocess.run([sys.executable, str(ROOT / "scripts" / "replay_bag.py"), str(out / "bag"),
+                                   "--rate", "0.5", "--topics", *inputs, "--wait-for-subscribers", "2"],
+                                  env=env, capture_output=True, text=True, timeout=180)
+            assert play.returncode == 0, play.stdout + play.stderr
+            rec.popen.wait(timeout=60)
+        finally:
+            stop_all(procs, lambda m: None)
+    assert rec.returncode == 0, (tmp_path / "recorder.log").read_text()
+    a, b = _payloads(out / "bag", outputs), _payloads(tmp_path / "commands", outputs)
+    for topic in outputs:
+        assert len(a[topic]) == STEPS and b[topic] == a[topic], topic
+
+
+def _rotated(data, sc, alpha: float) -> None:
+    """The whole world turned by alpha: the starts, the headings and the disturbance."""
+    c, s = math.cos(alpha), math.sin(alpha)
+    for agent, q, th in zip(data["agents"], sc.q0, sc.headings0):
+        agent["initial"] = [float(c * q[0] - s * q[1]), float(s * q[0] + c * q[1])]
+        agent["initial_heading"] = float(th + alpha)
+    turned = []
+    for comp in data["disturbance"]["components"]:
+        ax, ay = (c, s) if comp["axis"] == "x" else (-s, c)  # R e_x, R e_y
+        turned += [dict(comp, axis="x", amplitude=comp["amplitude"] * ax),
+                   dict(comp, axis="y", amplitude=comp["amplitude"] * ay)]
+    data["disturbance"]["components"] = turned
+
+
+def _views(bag, sc) -> dict:
+    """{(topic, stamp): values} of every agent's measurements and commands in a bag."""
+    from ppc_formation_msgs_py import frames, raw
+    from ppc_formation_ros.bag import reader
+
+    codecs = {}
+    for i in range(1, sc.n + 1):
+        codecs[f"/agent_{i}/neighbors"] = raw.NeighborsCodec(frames.agent_frame(i), sc.formation.neighbors(i), 2)
+        codecs[f"/agent_{i}/cmd_vel"] = raw.UnicycleTwistCodec(frames.agent_frame(i))
+    out = {}
+    for topic, _, data, _, _ in reader.messages(bag, list(codecs)):
+        ns, values = codecs[topic].decode(data)
+        out[topic, ns] = np.asarray(values, dtype=float)
+    return out
+
+
+def test_turning_the_whole_world_changes_no_measurement_and_no_command(unicycles, tmp_path):
+    """Frame invariance through ROS: the same run in a world turned by 0.7 rad gives every
+    agent the same measurements in its body frame, and the same twists, to 1e-9."""
+    sc, out, _, _, _ = unicycles
+    path = scenario_file(tmp_path / "turned.yaml", "pentagon_unicycle.yaml", lambda d: _rotated(d, sc, 0.7))
+    turned = load_scenario(path).with_overrides(method="sampled", duration=STEPS / 1000.0)
+    run(turned, "lockstep", tmp_path / "run", record=True)
+    a, b = _views(out / "bag", sc), _views(tmp_path / "run" / "bag", sc)
+    assert a.keys() == b.keys() and len(a) == 2 * sc.n * STEPS
+    err = max(np.max(np.abs(a[key] - b[key])) for key in a)
+    assert err <= 1e-9, f"max difference {err:.3g}"
+    moved = max(np.max(np.abs(a[key])) for key in a if key[0].endswith("cmd_vel"))
+    assert moved > 0.1  # the twists are not all zero
+
+
+def test_the_drivers_limit_a_robot_whose_agent_does_not_saturate_and_every_saturated_step_counts(tmp_path):
+    """TurtleBot3 burger limits: agents 2-5 saturate before they publish; agent 1 runs without
+    limits (a robot computer configured wrong), so the world's driver scales its commands and
+    counts each as over the limit. The driver's scaling is the agent's own: the run still equals
+    the offline method, and each agent's saturated steps are the offline count."""
+    from ppc_formation_ros.launcher.environment import unique_domain
+    from ppc_formation_ros.launcher.processes import start_process
+    from ppc_formation_ros.launcher.selection import Selection
+
+    path = scenario_file(tmp_path / "burger.yaml", "pentagon_unicycle.yaml",
+                         lambda d: d["robot"].update(preset="turtlebot3_burger"))
+    sc = load_scenario(path).with_overrides(method="sampled", duration=0.3)
+    out = tmp_path / "run"
+
+    def unlimited_agent_1(env, logs):
+        return start_process("agent_1_unlimited", "ppc_formation_ros.nodes.agent",
+                             ["-r", "__ns:=/agent_1", "--params-file", str(out / "params.yaml"),
+                              "-p", "max_linear_speed:=0.0", "-p", "max_angular_speed:=0.0"], env, logs)
+
+    with unique_domain() as domain:
+        s, z = run(sc, "lockstep", out, nodes=Selection.parse("world,agents:2-5", sc.n), domain_id=domain,
+                   side_processes=[unlimited_agent_1])
+    off = offline(sc)
+    assert_equal_runs(z, off, "burger limits")
+    assert s["saturated_steps"] == off.saturated_steps.tolist() and min(s["saturated_steps"]) > 0
+    assert s["over_limit_commands"] == [int(off.saturated_steps[0]), 0, 0, 0, 0]
+    assert json.loads((out / "logs" / "stats" / "agent_1.json").read_text())["saturated_steps"] == 0
+
+
+@pytest.mark.parametrize("config,agents_per_process", [("pentagon_mujoco.yaml", 1), ("tetrahedron_mujoco.yaml", 1),
+                                                       ("pentagon_unicycle_mujoco.yaml", 5)])
+def test_a_lockstep_run_on_mujoco_equals_its_offline_twin(config, agents_per_process, tmp_path):
+    """The holonomic pentagon, the holonomic tetrahedron (3-D), and the differential drive with its
+    agents in one process; the drive's bag is plotted and animated."""
+    sc = load_scenario(CONFIG / config).with_overrides(duration=0.3)
+    record = config == "pentagon_unicycle_mujoco.yaml"
+    s, z = run(sc, "lockstep", tmp_path, record=record, agents_per_process=agents_per_process)
+    assert_equal_runs(z, offline(sc), config)
+    assert s["plant"] == "mujoco" and s["min_funnel_margin"] > 0
+    if record:
+        r = subprocess.run([sys.executable, str(ROOT / "scripts" / "plot_run.py"), str(tmp_path), "--out",
+                            str(tmp_path / "p")], capture_output=True, text=True, timeout=300)
+        assert r.returncode == 0, r.stderr
+        again = json.loads((tmp_path / "p" / "summary.json").read_text())
+        assert again["plant"] == "mujoco" and abs(again["min_funnel_margin"] - s["min_funnel_margin"]) <= 1e-9
+
+
+def _realtime_variant(data) -> None:
+    """The §6.2 pentagon made feasible for a 100 Hz loop, as config/pentagon_realtime.yaml is."""
+    data["performance"]["rho_inf"] = 0.1
+    data["disturbance"]["scale"] = 0.5
+    data["simulation"].update(rate_hz=100, duration=4.0)
+
+
+# real time on a shared 2-core machine: one retry for a scheduling stall (pytest-rerunfailures)
+@pytest.mark.flaky(reruns=1)
+@pytest.mark.parametrize("config", ["pentagon_unicycle.yaml", "pentagon_unicycle_mujoco.yaml"])
+def test_a_realtime_unicycle_run_reaches_the_shape_with_the_point_funnel_held(config, tmp_path):
+    sc = load_scenario(scenario_file(tmp_path / config, config, _realtime_variant))
+    s, z = run(sc, "realtime", tmp_path / "run")
+    assert s["complete"] and s["final_shape_error"] < 0.02, s
+    assert s["min_funnel_margin"] > 0 and s["funnel_exit_events"] == 0, s
+    assert s["robot"] == "unicycle" and len(s["saturated_steps"]) == sc.n and z["heading"].shape == (sc.steps + 1, sc.n)
+
+
+def test_a_restarted_unicycle_agent_leaves_the_lockstep_trajectory_unchanged(tmp_path):
+    sc = load_scenario(CONFIG / "pentagon_unicycle.yaml").with_overrides(method="sampled", duration=1.0)
+    out = tmp_path / "run"
+    t, box = run_in_thread(sc=sc, mode="lockstep", out=out, plots=False, on_agent_exit="restart")
+    wait_for(lambda: started_at(out) is not None and time.time() - started_at(out) > 0.3, 120, "the run's start")
+    pid = next(pid for pid, cmd in run_processes(out).items() if b"__ns:=/agent_2" in cmd)
+    os.kill(pid, signal.SIGKILL)
+    t.join(timeout=180)
+    res = box["r"]
+    assert res.exit_code == 0, res.messages
+    assert res.summary["agent_restarts"][1] == 1
+    assert_equal_runs(np.load(out / "trajectory.npz"), offline(sc), "restarted")
+
+
+# ------------------------------------------------------------------------------ the lab's interface
+@pytest.fixture(scope="module")
+def lab(unicycles, tmp_path_factory):
+    """The unicycle pentagon on the lab's interface, recorded, with the world's live endpoints as a
+    probe the world waits for saw them (tests/lab_probe.py)."""
+    from ppc_formation_ros.launcher.processes import start_process
+
+    sc = unicycles[0]
+    out = tmp_path_factory.mktemp("lab")
+    seen = out / "graph.json"
+
+    def probe(env, logs):
+        return start_process("lab_probe", None, ["-p", f"robots:={list(sc.names)}", "-p", f"output:={seen}"], env,
+                             logs, script=ROOT / "tests" / "lab_probe.py")
+
+    summary, z = run(sc, "lockstep", out / "run", record=True, interface="lab", extra_processes=[probe])
+    graph = json.loads(seen.read_text())
+    return sc, out / "run", summary, z, (graph["publishes"], graph["subscribes"])
+
+
+def test_the_lab_interface_gives_the_same_lockstep_run(unicycles, lab):
+    z_ours, z_lab = unicycles[3], lab[3]
+    for key in ("q", "heading"):
+        err = np.max(np.abs(z_lab[key] - z_ours[key]))
+        assert err <= 1e-9, f"{key}: the lab interface's run differs by {err:.3g}"
+    s = lab[2]
+    assert s["interface"] == "lab" and s["dropped_messages"] == {} and s["bag_lost_messages"] == {}
+
+
+def test_the_labs_world_publishes_poses_and_clock_and_takes_cmd_vel_only(lab):
+    sc, _, _, _, (pubs, subs) = lab
+    builtin = {"/rosout", "/parameter_events"}  # every rclpy node's
+    assert set(pubs) - builtin == {"/clock", *(f"/{r}/pose" for r in sc.names)}, pubs
+    assert set(subs) - builtin == {f"/{r}/cmd_vel" for r in sc.names}, subs
+    assert all(pubs[f"/{r}/pose"] == ["geometry_msgs/msg/PoseStamped"] for r in sc.names)
+    assert all(subs[f"/{r}/cmd_vel"] == ["geometry_msgs/msg/TwistStamped"] for r in sc.names)
+
+
+def test_a_lab_bag_plots_animates_and_replays_like_any_other(lab, tmp_path):
+    sc, out, s, _, _ = lab
+    r = subprocess.run([sys.executable, str(ROOT / "scripts" / "plot_run.py"), str(out), "--out", str(tmp_path / "p")],
+                       capture_output=True, text=True, timeout=300)
+    assert r.returncode == 0, r.stderr
+    again = json.loads((tmp_path / "p" / "summary.json").read_text())
+    assert abs(again["min_funnel_margin"] - s["min_funnel_margin"]) <= 1e-9
+    r = subprocess.run([sys.executable, str(ROOT / "scripts" / "animate_run.py"), str(out), "--frames", "3",
+                        "--out", str(tmp_path / "a.gif")], capture_output=True, text=True, timeout=300)
+    assert r.returncode == 0, r.stderr
+    r = subprocess.run([sys.executable, str(ROOT / "scripts" / "bag_info.py"), str(out / "bag"), "--check"],
+                       capture_output=True, text=True, timeout=300)
+    assert r.returncode == 0 and f"/{sc.names[0]}/pose" in r.stdout, r.stdout + r.stderr
+
+
+def test_a_robot_whose_pose_stops_is_stopped_by_its_bridge_and_the_run_goes_on(tmp_path):
+    """The motion capture loses robot_5 at t = 0.2 s (its pose is no longer published): its bridge,
+    in the one agents' process, stops it with zero commands and a WARN; its neighbours' bridges
+    measure it at its last pose, and the others go on to the end."""
+    sc = load_scenario(CONFIG / "pentagon_unicycle.yaml").with_overrides(method="sampled", duration=STEPS / 1000.0)
+    out = tmp_path / "run"
+    s, z = run(sc, "lockstep", out, interface="lab", lost_tracking=("robot_5@0.2",), agents_per_process=sc.n)
+    k0 = 200
+    assert s["complete"] and s["dropped_messages"] == {}
+    assert np.all(z["q"][k0:, 4] == z["q"][k0, 4]) and np.all(z["heading"][k0:, 4] == z["heading"][k0, 4])
+    assert np.ptp(z["q"][k0:, :4], axis=0).min() > 1e-4  # every other robot still moves
+    stats = {i: json.loads((out / "logs" / "stats" / f"pose_bridge_{i}.json").read_text()) for i in (1, 4, 5)}
+    assert stats[5]["pose_zero_commands"] == STEPS - k0
+    assert stats[1]["held_neighbor_steps"] == stats[4]["held_neighbor_steps"] == STEPS - k0
+    log = (out / "logs" / "agents_1-5.log").read_text()
+    assert "no pose of robot_5 for 2 s: stopping it (zero command)" in log
