@@ -29,12 +29,12 @@ def parse(plain: list[str]) -> dict:
     ValueError for anything else."""
     from .agent import parse_agent_ids
 
-    out = dict(agents=[], leader=False, recorder=False, markers=False, bridge=False)
+    out = dict(agents=[], leader=False, recorder=False, markers=False)
     it = iter(plain[1:])
     for arg in it:
         if arg == "--agents":
             out["agents"] = parse_agent_ids(next(it, ""))
-        elif arg in ("--leader", "--recorder", "--markers", "--bridge"):
+        elif arg in ("--leader", "--recorder", "--markers", "--bridge"):  # bridge: only when asked for
             out[arg[2:]] = True
         else:
             raise ValueError(f"unknown argument {arg!r}")
@@ -55,7 +55,7 @@ def main(args=None):
 
     deciding = [WorldNode]
     companions = agent_factories(asked["agents"])
-    if asked["bridge"]:
+    if asked.get("bridge"):
         companions += bridge_factories(asked["agents"])
     recorder = markers = None
     if asked["recorder"] and asked["markers"]:
