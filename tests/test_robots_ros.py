@@ -69,15 +69,13 @@ def test_a_lockstep_unicycle_run_equals_the_offline_sampled_method(unicycles):
     assert s["min_funnel_margin"] > 0 and s["bag_lost_messages"] == {}
 
 
-def _disturbance_integral(sc, a: int, t0: float, t1: float) -> np.ndarray:
-    """int_t0^t1 delta_a(t) dt from the scenario's sinusoids, worked out here."""
-    out = np.zeros(2)
-    for c in yaml.safe_load(open(sc.source))["disturbance"]["components"]:
-        if c["agent"] != a + 1:
-            continue
+def _disturbance_integral(sc, components, t0: float, t1: float) -> np.ndarray:
+    """int_t0^t1 delta(t) dt (n, 2) of the scenario's sinusoids (its YAML's), worked out here."""
+    out = np.zeros((sc.n, 2))
+    for c in components:
         w = c["omega_pi"] * math.pi
         f = (lambda t: -math.cos(w * t) / w) if c["wave"] == "sin" else (lambda t: math.sin(w * t) / w)
-        out["xy".index(c["axis"])] += sc.disturbance_scale * c["amplitude"] * (f(t1) - f(t0))
+        out[c["agent"] - 1, "xy".index(c["axis"])] += sc.disturbance_scale * c["amplitude"] * (f(t1) - f(t0))
     return out
 
 
@@ -103,6 +101,7 @@ def test_every_recorded_command_is_a_unicycle_twist_that_integrates_to_the_recor
             assert (tw.linear.y, tw.linear.z, tw.angular.x, tw.angular.y) == (0.0,) * 4, conn.topic
             vw[k, int(conn.topic.split("/")[1].split("_")[1]) - 1] = (tw.linear.x, tw.angular.z)
     assert not np.isnan(vw).any() and not np.isnan(pose).any()
+    components = yaml.safe_load(open(sc.source))["disturbance"]["components"]
     x = pose[0].copy()
     for k in range(STEPS):
         v, w = vw[k, :, 0], vw[k, :, 1]
@@ -111,25 +110,60 @@ def test_every_recorded_command_is_a_unicycle_twist_that_integrates_to_the_recor
         x[:, 0] += chord * np.cos(mid)
         x[:, 1] += chord * np.sin(mid)
         x[:, 2] += w * h
-        for a in range(sc.n):
-            x[a, :2] += _disturbance_integral(sc, a, k * h, (k + 1) * h)
+        x[:, :2] += _disturbance_integral(sc, components, k * h, (k + 1) * h)
         assert np.max(np.abs(x[:, :2] - pose[k + 1, :, :2])) <= 1e-9, k
         assert np.max(np.abs(np.angle(np.exp(1j * (x[:, 2] - pose[k + 1, :, 2]))))) <= HEADING, k
 
 
-def test_plot_run_and_animate_run_rebuild_a_unicycle_bag(unicycles, tmp_path):
-    _, out, s, _, _ = unicycles
-    r = subprocess.run([sys.executable, str(ROOT / "scripts" / "plot_run.py"), str(out), "--out", str(tmp_path / "p")],
-                       capture_output=True, text=True, timeout=300)
+def tool(name: str, *args):
+    return subprocess.run([sys.executable, str(ROOT / "scripts" / name), *map(str, args)], capture_output=True,
+                          text=True, timeout=300)
+
+
+def from_bag(run_dir, tmp_path, live: dict, replay: bool = False) -> dict:
+    """plot_run.py and animate_run.py on a run's bag alone (and replay_bag.py): the summary it
+    rebuilds, whose figures are the live run's."""
+    r = tool("plot_run.py", run_dir, "--out", tmp_path / "p")
     assert r.returncode == 0, r.stderr
     again = json.loads((tmp_path / "p" / "summary.json").read_text())
     for key in ("final_shape_error", "min_funnel_margin"):
-        assert abs(again[key] - s[key]) <= 1e-9, key
+        assert abs(again[key] - live[key]) <= 1e-9, key
+    r = tool("animate_run.py", run_dir, "--frames", 3, "--out", tmp_path / "a.gif")
+    assert r.returncode == 0 and (tmp_path / "a.gif").stat().st_size > 0, r.stderr
+    if replay:
+        r = tool("replay_bag.py", run_dir / "bag", "--rate", 5)
+        assert r.returncode == 0 and "replayed" in r.stdout, r.stdout + r.stderr
+    return again
+
+
+def assert_heading_markers(bag, sc, z) -> None:
+    """The recorded markers draw each body with an arrow along its heading (the truth's)."""
+    from rclpy.serialization import deserialize_message
+    from visualization_msgs.msg import MarkerArray
+
+    from ppc_formation_ros.bag import reader
+
+    drawn = 0
+    for _, _, data, _, _ in reader.messages(bag, ["/formation/markers"]):
+        msg = deserialize_message(data, MarkerArray)
+        k = round((msg.markers[0].header.stamp.sec + msg.markers[0].header.stamp.nanosec * 1e-9) * sc.rate_hz)
+        arrows = sorted((m.id, m.points) for m in msg.markers if m.ns == "headings")
+        assert len(arrows) == sc.n
+        for (i, (tail, tip)), body, th in zip(arrows, z["q"][k] - sc.robot.projection_distance * np.stack(
+                [np.cos(z["heading"][k]), np.sin(z["heading"][k])], -1), z["heading"][k]):
+            assert abs(tail.x - body[0]) + abs(tail.y - body[1]) <= 1e-9
+            turn = math.atan2(tip.y - tail.y, tip.x - tail.x) - th
+            assert abs((turn + math.pi) % (2 * math.pi) - math.pi) <= 1e-9
+        drawn += 1
+    assert drawn >= 5
+
+
+def test_plot_run_and_animate_run_rebuild_a_unicycle_bag(unicycles, tmp_path):
+    sc, out, s, z, _ = unicycles
+    again = from_bag(out, tmp_path, s)
     assert again["robot"] == "unicycle" and again["saturated_steps"] == s["saturated_steps"]
     assert (tmp_path / "p" / "plots" / "headings.png").stat().st_size > 0
-    r = subprocess.run([sys.executable, str(ROOT / "scripts" / "animate_run.py"), str(out), "--frames", "4",
-                        "--out", str(tmp_path / "a.gif")], capture_output=True, text=True, timeout=300)
-    assert r.returncode == 0 and (tmp_path / "a.gif").stat().st_size > 0, r.stderr
+    assert_heading_markers(out / "bag", sc, z)
 
 
 def _payloads(bag, names) -> dict:
@@ -263,11 +297,16 @@ def test_a_lockstep_run_on_mujoco_equals_its_offline_twin(config, agents_per_pro
     assert_equal_runs(z, offline(sc), config)
     assert s["plant"] == "mujoco" and s["min_funnel_margin"] > 0
     if record:
-        r = subprocess.run([sys.executable, str(ROOT / "scripts" / "plot_run.py"), str(tmp_path), "--out",
-                            str(tmp_path / "p")], capture_output=True, text=True, timeout=300)
-        assert r.returncode == 0, r.stderr
-        again = json.loads((tmp_path / "p" / "summary.json").read_text())
-        assert again["plant"] == "mujoco" and abs(again["min_funnel_margin"] - s["min_funnel_margin"]) <= 1e-9
+        assert from_bag(tmp_path, tmp_path, s, replay=True)["plant"] == "mujoco"
+
+
+def test_a_unicycle_leader_turns_its_feedforward_into_its_body_frame(tmp_path):
+    """The maneuver on unicycles: the leader node reads the leader's heading from /world/poses and
+    gives it R(theta_L)^T n v_d, as the offline method does."""
+    sc = load_scenario(CONFIG / "maneuver.yaml").with_overrides(method="sampled", duration=0.3, robot_model="unicycle")
+    s, z = run(sc, "lockstep", tmp_path)
+    assert_equal_runs(z, offline(sc), "unicycle leader")
+    assert s["max_centroid_velocity_error"] is not None
 
 
 def _realtime_variant(data) -> None:
@@ -346,18 +385,9 @@ def test_the_labs_world_publishes_poses_and_clock_and_takes_cmd_vel_only(lab):
 
 
 def test_a_lab_bag_plots_animates_and_replays_like_any_other(lab, tmp_path):
-    sc, out, s, _, _ = lab
-    r = subprocess.run([sys.executable, str(ROOT / "scripts" / "plot_run.py"), str(out), "--out", str(tmp_path / "p")],
-                       capture_output=True, text=True, timeout=300)
-    assert r.returncode == 0, r.stderr
-    again = json.loads((tmp_path / "p" / "summary.json").read_text())
-    assert abs(again["min_funnel_margin"] - s["min_funnel_margin"]) <= 1e-9
-    r = subprocess.run([sys.executable, str(ROOT / "scripts" / "animate_run.py"), str(out), "--frames", "3",
-                        "--out", str(tmp_path / "a.gif")], capture_output=True, text=True, timeout=300)
-    assert r.returncode == 0, r.stderr
-    r = subprocess.run([sys.executable, str(ROOT / "scripts" / "bag_info.py"), str(out / "bag"), "--check"],
-                       capture_output=True, text=True, timeout=300)
-    assert r.returncode == 0 and f"/{sc.names[0]}/pose" in r.stdout, r.stdout + r.stderr
+    sc, out, s, z, _ = lab
+    assert from_bag(out, tmp_path, s, replay=True)["robot"] == "unicycle"
+    assert_heading_markers(out / "bag", sc, z)  # drawn from the robots' poses
 
 
 def test_a_robot_whose_pose_stops_is_stopped_by_its_bridge_and_the_run_goes_on(tmp_path):
@@ -375,4 +405,4 @@ def test_a_robot_whose_pose_stops_is_stopped_by_its_bridge_and_the_run_goes_on(t
     assert stats[5]["pose_zero_commands"] == STEPS - k0
     assert stats[1]["held_neighbor_steps"] == stats[4]["held_neighbor_steps"] == STEPS - k0
     log = (out / "logs" / "agents_1-5.log").read_text()
-    assert "no pose of robot_5 for 2 s: stopping it (zero command)" in log
+    assert "no pose of robot_5 for 0.5 s: stopping it (zero command)" in log

@@ -33,8 +33,8 @@ class LabSettings:
     lost_tracking: tuple = ()  # ROBOT@T: the motion capture loses ROBOT from sim time T on
 
 
-#: lockstep: s (wall) without a robot's pose before its bridge takes it as lost (as on_agent_loss's)
-LAB_POSE_TIMEOUT_LOCKSTEP_S = 2.0
+#: lockstep: s (wall) a robot's pose may lag the others' of a newer step before its bridge takes it as lost
+LAB_POSE_TIMEOUT_LOCKSTEP_S = 0.5
 #: real time: at least this long (wall s), and at least LAB_POSE_TIMEOUT_PERIODS control periods
 LAB_POSE_TIMEOUT_S = 0.05
 LAB_POSE_TIMEOUT_PERIODS = 10

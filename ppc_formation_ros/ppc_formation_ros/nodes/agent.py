@@ -231,7 +231,8 @@ class AgentNode(PPCNode):
         if self.trusted and self._unresolved is not None:
             held, self._unresolved = self._unresolved, None
             return self._step(*held)
-        if state != TRUSTED and self.cmd_pub is not None and self._newest_meas >= 0:
+        # not once the run's end is reached: its writers leaving can look unresolved for a moment
+        if state != TRUSTED and self.cmd_pub is not None and self._newest_meas >= 0 and self._ending is None:
             self.cmd_pub.publish(self.cmd_codec.encode(self._newest_meas, (0.0,) * self.spec.m))
 
     @property

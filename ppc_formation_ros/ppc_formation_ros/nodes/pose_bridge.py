@@ -23,6 +23,10 @@ unchanged: the bridge writes its measurements and reads its commands.
   restarted agent, is nothing new. Inputs from an unexpected writer are dropped, and held while
   the writer is not resolved yet (nodes/trust.py).
 
+The end: once it has forwarded its agent's command of the run's last step (`last_stamp_ns`), or a
+pose past that step came while its robot was stopped, the bridge leaves its agent's command
+topic: the agent ends only once the readers of its commands have left (nodes/agent.py).
+
 Start-up: the cmd_vel publisher, which the world waits for, is created only once the pose readers
 know the world's writer, the measurement writer knows its readers (the agent, a recorder) and the
 command reader the agent's writer; a command that comes before its writer knows its readers (the
@@ -242,6 +246,7 @@ class PoseBridgeNode(PPCNode):
         world that pauses, as in lockstep, delays every pose alike), or in real time sent none
         for that long, is lost; a lost neighbour is measured at its last pose, a lost own robot
         is stopped."""
+        self._leave_at_the_end()
         if self.pose_timeout <= 0:
             return
         now = time.monotonic()
@@ -285,6 +290,18 @@ class PoseBridgeNode(PPCNode):
 
     _last_zero = -math.inf
 
+    def _leave_at_the_end(self) -> None:
+        """Leave the agent's command topic once the run's last command went out, or can no
+        longer come (the robot stopped at the run's end); from a timer, never in its callback."""
+        self._leaving = self._leaving or (self.lost[0] and self.newest_any > self.last_ns)
+        if self._leaving and self.agent_sub is not None:
+            self.trust[-1].attach(None)  # nothing more to check
+            self.destroy_subscription(self.agent_sub)
+            self.agent_sub = None
+            self.get_logger().info("the run's last step is done: leaving the agent's commands")
+
+    _leaving = False
+
     # ------------------------------------------------------------------------------ commands
     def _on_command(self, data: bytes) -> None:
         """The agent's command, forwarded in the robot's body frame; none while the robot is stopped."""
@@ -298,6 +315,7 @@ class PoseBridgeNode(PPCNode):
             return
         values = (u[0], 0.0, 0.0, 0.0, 0.0, u[1]) if self.robot.unicycle else (*u, *(0.0,) * (6 - len(u)))
         self._send(self.out_codec.encode(ns if self.out_codec.stamped else None, values))
+        self._leaving = self._leaving or ns >= self.last_ns
 
     def stats(self) -> dict:
         return {**super().stats(), "held_neighbor_steps": self.held_steps, "pose_zero_commands": self.zero_commands}
