@@ -391,6 +391,14 @@ def test_a_lab_bag_plots_animates_and_replays_like_any_other(lab, tmp_path):
     assert_heading_markers(out / "bag", sc, z)  # drawn from the robots' poses
 
 
+def test_points_on_the_lab_interface_are_measured_in_their_own_rotated_frames(tmp_path):
+    """The tetrahedron (3-D) in seeded frames: each pose's orientation is its agent's R_i, and
+    each bridge measures in it; the run equals the offline method (and so our interface's run)."""
+    sc = load_scenario(CONFIG / "tetrahedron.yaml").with_overrides(method="sampled", duration=0.3, frame_seed=2)
+    _, z = run(sc, "lockstep", tmp_path, interface="lab", stamped_cmd_vel=False)
+    assert_equal_runs(z, offline(sc), "tetrahedron on the lab interface, Twist commands")
+
+
 def test_a_robot_whose_pose_stops_is_stopped_by_its_bridge_and_the_run_goes_on(tmp_path):
     """The motion capture loses robot_5 at t = 0.2 s (its pose is no longer published): its bridge,
     in the one agents' process, stops it with zero commands and a WARN; its neighbours' bridges

@@ -63,7 +63,8 @@ PARAMETERS = (
     Param("rate_hz", 1000.0, "the run's control rate: the grid of the stamps", min_value=0.0),
     Param("stamped_cmd_vel", True, "/<robot>/cmd_vel is TwistStamped (else Twist)"),
     Param("lockstep", True, "a stopped robot answers every step with a zero (else every stale_zero_period)"),
-    Param("pose_timeout", 0.5, "s (wall) without a robot's pose before it counts as lost (0: never)", min_value=0.0),
+    Param("pose_timeout", 0.5, "s (wall) a robot's poses may lag the newest step's (in real time, or stop) before "
+          "it counts as lost (0: never)", min_value=0.0),
     Param("stale_zero_period", 0.1, "real time: s (wall) between a stopped robot's zero commands", min_value=0.0),
     Param("measurement_subscribers", 1, "readers (the agent, a recorder) of the measurements before the bridge "
           "goes up", min_value=1),
@@ -124,12 +125,11 @@ class PoseBridgeNode(PPCNode):
         self.cmd_topic = topics.robot_cmd_vel(p.robot)
         self.agent_cmd_topic = topics.cmd_vel(self.agent)
         self.meas_pub = self.create_publisher(PointCloud2, topics.neighbors(self.agent), qos.CONTROL)
-        linked = SubscriptionEventCallbacks(matched=self._link_up)
         self.trust = [WriterTrust(self, topics.robot_pose(name), p.pose_writers,
                                   on_change=lambda state, r=r: self._on_trust(r, state))
                       for r, name in enumerate(self.names)]
-        self.trust.append(WriterTrust(self, self.agent_cmd_topic, [p.command_writers[0] or topics.node_of_agent(self.agent)],
-                                      on_change=lambda state: self._on_trust(-1, state)))
+        writer = p.command_writers[0] or topics.node_of_agent(self.agent)
+        self.trust.append(WriterTrust(self, self.agent_cmd_topic, [writer], on_change=lambda st: self._on_trust(-1, st)))
         self._unresolved = {}  # input -> its newest message while its writer was not resolved yet
         self.pose_subs = [self._trusted_sub(PoseStamped, topics.robot_pose(name),
                                             lambda data, r=r: self._on_pose(r, data), self.trust[r])
@@ -137,7 +137,6 @@ class PoseBridgeNode(PPCNode):
         self.agent_sub = self._trusted_sub(TwistStamped, self.agent_cmd_topic, self._on_command, self.trust[-1])
         self.cmd_pub = None  # created once every link is up (_link_up)
         self._held = None
-        self._linked = linked
         steady = Clock(clock_type=ClockType.STEADY_TIME)
         self._link_timer = self.create_timer(LINK_POLL_S, self._link_up, clock=steady)
         self.create_timer(WATCH_S, self._watch, clock=steady)

@@ -3,8 +3,15 @@
 Each control step k it publishes /world/poses (positions and frame rotations) and every agent's
 measurement R_i^T (q_j - q_i) on /agent_<i>/neighbors, stamped t_k, and /clock = t_k at
 clock_rate_hz of sim time (every step if 0), as `ros2 bag play --clock` does. It turns
-each local command back into world motion with the offline `sampled` method's own step
-function, `plant_step` (docs/conventions.md "Step semantics").
+each local command back into world motion by stepping the scenario's plant (core/plant.py, or
+MuJoCo: plants.make_plant) as the offline `sampled` method does (docs/conventions.md "Step
+semantics"). A unicycle's q_i is its point xi_i, its frame R(theta_i) turns with it, its
+command is its twist (v, omega), which the drivers' limits bound (core/robots.driver_limit),
+and its pose is its body with its heading (docs/robots.md "Through ROS").
+
+The lab interface (`interface` lab) publishes instead each robot's pose on /<robot>/pose and
+takes its /<robot>/cmd_vel, as robots and a motion capture do: the pose bridges beside the
+agents measure for them (nodes/pose_bridge.py). It has no /diagnostics of its own.
 
 Modes:
 - lockstep: step k+1 starts only once every agent's command stamped t_k has arrived, so the
