@@ -141,80 +141,97 @@ def parse_profile(components, *, n: int | None, m: int, path: str) -> Profile:
         return Profile.zero(shape)
     if not isinstance(components, list):
         raise ScenarioError(path, "must be a list of components")
-    const = np.zeros(shape)
-    idx, amp, om, ph, cos = [], [], [], [], []
-
-    def agent_of(c, p):
-        if n is None:
-            return None
-        a = c.get("agent")
-        if isinstance(a, bool) or not isinstance(a, int) or not 1 <= a <= n:
-            raise ScenarioError(f"{p}.agent", f"must be an agent id in 1..{n}, got {a!r}")
-        return a
-
-    def flat(agent, axis):
-        return axis if agent is None else (agent - 1) * m + axis
-
+    acc = _Components(n, m)
     for k, c in enumerate(components):
         p = f"{path}[{k}]"
         if not isinstance(c, dict):
             raise ScenarioError(p, "must be a mapping with a `type`")
         kind = c.get("type")
         if kind == "sinusoid":
-            _check_keys(c, {"type", "agent", "axis", "wave", "amplitude", "omega", "omega_pi", "phase"}, p)
-            agent = agent_of(c, p)
-            axis = _axis(c, p, m)
-            wave = c.get("wave", "sin")
-            if wave not in ("sin", "cos"):
-                raise ScenarioError(f"{p}.wave", f"must be 'sin' or 'cos', got {wave!r}")
-            if ("omega" in c) == ("omega_pi" in c):
-                raise ScenarioError(p, "give exactly one of `omega` (rad/s) or `omega_pi` (multiples of pi rad/s)")
-            omega = (_num(c, "omega", p, positive=True) if "omega" in c
-                     else np.pi * _num(c, "omega_pi", p, positive=True))
-            idx.append(flat(agent, axis))
-            amp.append(_num(c, "amplitude", p))
-            om.append(omega)
-            ph.append(_num(c, "phase", p, default=0.0))
-            cos.append(wave == "cos")
+            acc.sinusoid(c, p)
         elif kind == "constant":
-            _check_keys(c, {"type", "agent", "value"}, p)
-            agent = agent_of(c, p)
-            v = c.get("value")
-            numbers = isinstance(v, list) and all(isinstance(x, (int, float)) and not isinstance(x, bool) for x in v)
-            arr = np.asarray(v, dtype=float) if numbers else None
-            if arr is None or arr.shape != (m,) or not np.all(np.isfinite(arr)):
-                raise ScenarioError(f"{p}.value", f"must be a list of {m} finite numbers, got {v!r}")
-            if agent is None:
-                const += arr
-            else:
-                const[agent - 1] += arr
+            acc.constant(c, p)
         elif kind == "random":
-            _check_keys(c, {"type", "agents", "rms", "bandwidth_hz", "components", "seed"}, p)
-            agents = c.get("agents", list(range(1, (n or 1) + 1)) if n else None)
-            if n is not None and (not isinstance(agents, list) or not agents or
-                                  any(isinstance(a, bool) or not isinstance(a, int) or not 1 <= a <= n for a in agents)):
-                raise ScenarioError(f"{p}.agents", f"must be a non-empty list of agent ids in 1..{n}")
-            rms = _num(c, "rms", p, positive=True)
-            bw = _num(c, "bandwidth_hz", p, positive=True)
-            ncomp = c.get("components", 16)
-            seed = c.get("seed")
-            if isinstance(ncomp, bool) or not isinstance(ncomp, int) or ncomp < 1:
-                raise ScenarioError(f"{p}.components", f"must be a positive integer, got {ncomp!r}")
-            if isinstance(seed, bool) or not isinstance(seed, int) or seed < 0:
-                raise ScenarioError(f"{p}.seed", f"must be a non-negative integer (required), got {seed!r}")
-            rng = np.random.default_rng(seed)
-            for agent in (agents if n is not None else [None]):
-                for axis in range(m):
-                    f = rng.uniform(0.0, bw, size=ncomp)
-                    f = np.where(f <= 0.0, bw, f)
-                    phases = rng.uniform(0.0, 2.0 * np.pi, size=ncomp)
-                    for fk, pk in zip(f, phases):
-                        idx.append(flat(agent, axis))
-                        amp.append(rms * np.sqrt(2.0 / ncomp))
-                        om.append(2.0 * np.pi * fk)
-                        ph.append(pk)
-                        cos.append(False)
+            acc.random(c, p)
         else:
             raise ScenarioError(f"{p}.type", f"must be one of sinusoid, constant, random; got {kind!r}")
-    return Profile(shape, const, np.asarray(idx, dtype=np.intp), np.asarray(amp, dtype=float),
-                   np.asarray(om, dtype=float), np.asarray(ph, dtype=float), np.asarray(cos, dtype=bool))
+    return acc.profile(shape)
+
+
+class _Components:
+    """The sinusoids and the constant of a profile, as its components are read."""
+
+    def __init__(self, n: int | None, m: int):
+        self.n, self.m = n, m
+        self.const = np.zeros((m,) if n is None else (n, m))
+        self.idx, self.amp, self.om, self.ph, self.cos = [], [], [], [], []
+
+    def agent_of(self, c, p):
+        if self.n is None:
+            return None
+        a = c.get("agent")
+        if isinstance(a, bool) or not isinstance(a, int) or not 1 <= a <= self.n:
+            raise ScenarioError(f"{p}.agent", f"must be an agent id in 1..{self.n}, got {a!r}")
+        return a
+
+    def add(self, agent, axis: int, amplitude: float, omega: float, phase: float, cos: bool) -> None:
+        self.idx.append(axis if agent is None else (agent - 1) * self.m + axis)
+        self.amp.append(amplitude)
+        self.om.append(omega)
+        self.ph.append(phase)
+        self.cos.append(cos)
+
+    def sinusoid(self, c, p) -> None:
+        _check_keys(c, {"type", "agent", "axis", "wave", "amplitude", "omega", "omega_pi", "phase"}, p)
+        agent = self.agent_of(c, p)
+        axis = _axis(c, p, self.m)
+        wave = c.get("wave", "sin")
+        if wave not in ("sin", "cos"):
+            raise ScenarioError(f"{p}.wave", f"must be 'sin' or 'cos', got {wave!r}")
+        if ("omega" in c) == ("omega_pi" in c):
+            raise ScenarioError(p, "give exactly one of `omega` (rad/s) or `omega_pi` (multiples of pi rad/s)")
+        omega = (_num(c, "omega", p, positive=True) if "omega" in c
+                 else np.pi * _num(c, "omega_pi", p, positive=True))
+        self.add(agent, axis, _num(c, "amplitude", p), omega, _num(c, "phase", p, default=0.0), wave == "cos")
+
+    def constant(self, c, p) -> None:
+        _check_keys(c, {"type", "agent", "value"}, p)
+        agent = self.agent_of(c, p)
+        v = c.get("value")
+        numbers = isinstance(v, list) and all(isinstance(x, (int, float)) and not isinstance(x, bool) for x in v)
+        arr = np.asarray(v, dtype=float) if numbers else None
+        if arr is None or arr.shape != (self.m,) or not np.all(np.isfinite(arr)):
+            raise ScenarioError(f"{p}.value", f"must be a list of {self.m} finite numbers, got {v!r}")
+        if agent is None:
+            self.const += arr
+        else:
+            self.const[agent - 1] += arr
+
+    def random(self, c, p) -> None:
+        _check_keys(c, {"type", "agents", "rms", "bandwidth_hz", "components", "seed"}, p)
+        n = self.n
+        agents = c.get("agents", list(range(1, (n or 1) + 1)) if n else None)
+        if n is not None and (not isinstance(agents, list) or not agents or
+                              any(isinstance(a, bool) or not isinstance(a, int) or not 1 <= a <= n for a in agents)):
+            raise ScenarioError(f"{p}.agents", f"must be a non-empty list of agent ids in 1..{n}")
+        rms = _num(c, "rms", p, positive=True)
+        bw = _num(c, "bandwidth_hz", p, positive=True)
+        ncomp = c.get("components", 16)
+        seed = c.get("seed")
+        if isinstance(ncomp, bool) or not isinstance(ncomp, int) or ncomp < 1:
+            raise ScenarioError(f"{p}.components", f"must be a positive integer, got {ncomp!r}")
+        if isinstance(seed, bool) or not isinstance(seed, int) or seed < 0:
+            raise ScenarioError(f"{p}.seed", f"must be a non-negative integer (required), got {seed!r}")
+        rng = np.random.default_rng(seed)
+        for agent in (agents if n is not None else [None]):
+            for axis in range(self.m):
+                f = rng.uniform(0.0, bw, size=ncomp)
+                f = np.where(f <= 0.0, bw, f)
+                phases = rng.uniform(0.0, 2.0 * np.pi, size=ncomp)
+                for fk, pk in zip(f, phases):
+                    self.add(agent, axis, rms * np.sqrt(2.0 / ncomp), 2.0 * np.pi * fk, pk, False)
+
+    def profile(self, shape) -> Profile:
+        return Profile(shape, self.const, np.asarray(self.idx, dtype=np.intp), np.asarray(self.amp, dtype=float),
+                       np.asarray(self.om, dtype=float), np.asarray(self.ph, dtype=float),
+                       np.asarray(self.cos, dtype=bool))

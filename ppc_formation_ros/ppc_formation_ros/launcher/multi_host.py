@@ -36,7 +36,7 @@ HOST_EXIT_GRACE_S = 45.0
 
 def host_arguments(sc, mode: str, out: Path, selection: str, domain: int, *, record: bool,
                    agents_per_process: int, on_agent_exit: str, max_restarts: int, timeout_s: float | None,
-                   rt_priority: int = 0) -> list:
+                   rt_priority: int = 0, force: bool = False, adapt_delay: bool = True) -> list:
     """The run_formation command line of one host: the scenario file with every override the
     Scenario carries, so that each host builds the same run."""
     args = [str(Path(sc.source).resolve()), "--mode", mode, "--controller", sc.law,
@@ -51,6 +51,10 @@ def host_arguments(sc, mode: str, out: Path, selection: str, domain: int, *, rec
              "--delay-bound-ms", repr(sc.delay_bound_s * 1e3)]
     if not record:
         args.append("--no-record")
+    if force:
+        args.append("--force")
+    if not adapt_delay:
+        args.append("--no-delay-adaptation")
     if timeout_s is not None:
         args += ["--timeout", repr(timeout_s)]
     return args
@@ -59,17 +63,7 @@ def host_arguments(sc, mode: str, out: Path, selection: str, domain: int, *, rec
 def run_on_hosts(sc, opts: RunOptions, out: Path, report) -> RunResult:
     """The run over opts.hosts emulated hosts; its result, with the summary of host 0's world."""
     mode, hosts, loss_pct = opts.mode, opts.hosts, opts.loss_pct
-    problem = missing_requirements(loss_pct)
-    if problem:
-        raise HostsUnavailable(problem)
-    if not Path(sc.source).is_file():
-        raise ValueError("--hosts needs a scenario file: every host loads it")
-    if hosts - 1 > sc.n:
-        raise ValueError(f"--hosts {hosts}: more agent hosts ({hosts - 1}) than agents ({sc.n})")
-    selections = split_over_hosts(sc.n, hosts)
-    priority, _ = scheduling.control_priority(opts.rt_priority, mode)  # every host is this machine: decided once
-    if opts.agents_per_process > 1 and any(len(s.agents) % opts.agents_per_process for s in selections[1:-1]):
-        raise ValueError("--agents-per-process must divide each host's block of agents")
+    selections, priority = _check_hosts(sc, opts)
     out.mkdir(parents=True, exist_ok=True)
     logs = out / "logs"
     logs.mkdir(exist_ok=True)
@@ -91,32 +85,12 @@ def run_on_hosts(sc, opts: RunOptions, out: Path, report) -> RunResult:
     with unique_domain() as domain, Hosts(hosts, loss_pct, report=say) as net:
         env = dict(isolated_env(domain), FASTDDS_BUILTIN_TRANSPORTS="UDPv4")
         try:
-            for h in reversed(range(hosts)):  # the agents' hosts first: the world waits for them
-                args = host_arguments(sc, mode, dirs[h], selections[h].text(), domain, record=opts.record,
-                                      agents_per_process=opts.agents_per_process, on_agent_exit=opts.on_agent_exit,
-                                      max_restarts=opts.max_restarts, timeout_s=opts.timeout_s, rt_priority=priority)
-                dirs[h].mkdir(parents=True, exist_ok=True)
-                cmd = [*net.exec_prefix(h), sys.executable, "-m", "ppc_formation_ros.cli.run_formation", *args]
-                procs.append(start_command(f"host_{h}", cmd, env, logs / f"host_{h}.log",
-                                           sys.stdout if h == 0 else None))
+            _start_hosts(sc, opts, net, env, dirs, selections, domain, priority, logs, procs)
             say(f"hosts: {hosts} network namespaces ({net.run_id}), 198.18.0.1-{hosts} on one bridge, DDS over UDP "
                 f"with SUBNET discovery on ROS_DOMAIN_ID {domain}; loss {loss_pct:g} % of the UDP packets leaving "
                 f"each host; host 0: {selections[0].text()}; "
                 + "; ".join(f"host {h}: {selections[h].text()}" for h in range(1, hosts)))
-            world_host = procs[-1]
-            while world_host.returncode is None:
-                bad = [p for p in procs[:-1] if p.returncode not in (None, 0)]
-                if bad:
-                    say(f"{bad[0].name} failed with exit code {bad[0].returncode}:\n{tail(bad[0].log)}")
-                    result.exit_code = 1
-                    break
-                time.sleep(POLL_S)
-            if world_host.returncode not in (None, 0):
-                say(f"host 0 (the world's) failed with exit code {world_host.returncode}:\n{tail(world_host.log)}")
-                result.exit_code = 1
-            deadline = time.monotonic() + HOST_EXIT_GRACE_S
-            while any(p.returncode is None for p in procs) and time.monotonic() < deadline and not result.exit_code:
-                time.sleep(POLL_S)
+            result.exit_code = _wait_for_hosts(procs, say)
             traffic = net.traffic()
         except KeyboardInterrupt:
             interrupted = True
@@ -129,24 +103,77 @@ def run_on_hosts(sc, opts: RunOptions, out: Path, report) -> RunResult:
                 result.exit_code = 1
     if interrupted:
         result.exit_code = 130
+    _write_results(sc, opts, out, dirs, traffic, priority, time.monotonic() - started, result, say)
+    return result
+
+
+def _check_hosts(sc, opts: RunOptions):
+    """(each host's selection, the control loop's priority), or HostsUnavailable / ValueError."""
+    problem = missing_requirements(opts.loss_pct)
+    if problem:
+        raise HostsUnavailable(problem)
+    if not Path(sc.source).is_file():
+        raise ValueError("--hosts needs a scenario file: every host loads it")
+    if opts.hosts - 1 > sc.n:
+        raise ValueError(f"--hosts {opts.hosts}: more agent hosts ({opts.hosts - 1}) than agents ({sc.n})")
+    selections = split_over_hosts(sc.n, opts.hosts)
+    priority, _ = scheduling.control_priority(opts.rt_priority, opts.mode)  # every host is this machine: decided once
+    if opts.agents_per_process > 1 and any(len(s.agents) % opts.agents_per_process for s in selections[1:-1]):
+        raise ValueError("--agents-per-process must divide each host's block of agents")
+    return selections, priority
+
+
+def _start_hosts(sc, opts: RunOptions, net, env, dirs, selections, domain, priority, logs, procs) -> None:
+    """One partial launch per host, the agents' hosts first (the world waits for them), into procs."""
+    for h in reversed(range(opts.hosts)):
+        args = host_arguments(sc, opts.mode, dirs[h], selections[h].text(), domain, record=opts.record,
+                              agents_per_process=opts.agents_per_process, on_agent_exit=opts.on_agent_exit,
+                              max_restarts=opts.max_restarts, timeout_s=opts.timeout_s, rt_priority=priority,
+                              force=opts.force, adapt_delay=opts.adapt_delay)
+        dirs[h].mkdir(parents=True, exist_ok=True)
+        cmd = [*net.exec_prefix(h), sys.executable, "-m", "ppc_formation_ros.cli.run_formation", *args]
+        procs.append(start_command(f"host_{h}", cmd, env, logs / f"host_{h}.log", sys.stdout if h == 0 else None))
+
+
+def _wait_for_hosts(procs, say) -> int:
+    """Until host 0 (the last started) ends, failing on another host's error; then the others'
+    end, up to HOST_EXIT_GRACE_S. The exit code so far."""
+    world_host = procs[-1]
+    while world_host.returncode is None:
+        bad = [p for p in procs[:-1] if p.returncode not in (None, 0)]
+        if bad:
+            say(f"{bad[0].name} failed with exit code {bad[0].returncode}:\n{tail(bad[0].log)}")
+            return 1
+        time.sleep(POLL_S)
+    code = 0
+    if world_host.returncode not in (None, 0):
+        say(f"host 0 (the world's) failed with exit code {world_host.returncode}:\n{tail(world_host.log)}")
+        code = world_host.returncode if world_host.returncode in (2, 3) else 1
+    deadline = time.monotonic() + HOST_EXIT_GRACE_S
+    while any(p.returncode is None for p in procs) and time.monotonic() < deadline and not code:
+        time.sleep(POLL_S)
+    return code
+
+
+def _write_results(sc, opts: RunOptions, out: Path, dirs, traffic, priority, wall_s: float, result, say) -> None:
+    """The run's summary from host 0's ground truth, every host's drops and restarts, and the traffic."""
     restarts = np.zeros(sc.n, dtype=int)
     for d in dirs:
         try:
             restarts += np.asarray(json.loads((d / "logs" / "launcher.json").read_text())["agent_restarts"])
         except (OSError, ValueError, KeyError):
             pass
-    if (out / "world.npz").exists():
-        extra = dict(hosts=hosts, loss_pct=loss_pct, network=traffic, rt_priority=priority,
-                     udp_packets_dropped=int(sum(t.get("udp_dropped", 0) for t in traffic)),
-                     launch_wall_time_s=time.monotonic() - started)
-        result.summary = s = write_live_run(sc, out / "world.npz", out, opts.plots, restarts,
-                                            more_logs=[d / "logs" for d in dirs[1:]], extra_summary=extra)
-        report_summary(s, sc, say)
-        if loss_pct > 0:
-            sent = sum(t.get("udp_packets", 0) for t in traffic)
-            say(f"loss: the hosts' rules dropped {s['udp_packets_dropped']} of {sent} UDP packets "
-                f"({100.0 * s['udp_packets_dropped'] / max(sent, 1):.2f} %)")
-    elif result.exit_code == 0:
-        say("host 0 finished without the world's output")
-        result.exit_code = 1
-    return result
+    if not (out / "world.npz").exists():
+        if result.exit_code == 0:
+            say("host 0 finished without the world's output")
+            result.exit_code = 1
+        return
+    extra = dict(hosts=opts.hosts, loss_pct=opts.loss_pct, network=traffic, rt_priority=priority,
+                 udp_packets_dropped=int(sum(t.get("udp_dropped", 0) for t in traffic)), launch_wall_time_s=wall_s)
+    result.summary = s = write_live_run(sc, out / "world.npz", out, opts.plots, restarts,
+                                        more_logs=[d / "logs" for d in dirs[1:]], extra_summary=extra)
+    report_summary(s, sc, say)
+    if opts.loss_pct > 0:
+        sent = sum(t.get("udp_packets", 0) for t in traffic)
+        say(f"loss: the hosts' rules dropped {s['udp_packets_dropped']} of {sent} UDP packets "
+            f"({100.0 * s['udp_packets_dropped'] / max(sent, 1):.2f} %)")

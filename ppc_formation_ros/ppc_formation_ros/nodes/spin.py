@@ -80,18 +80,7 @@ def run_nodes(factories, args=None, companions=()) -> int:
     recorder, the agents beside the world in nodes/container.py): they run until the others are
     done, and close with them; one that fails ends the process with its code."""
     faulthandler.register(signal.SIGUSR1, all_threads=True)  # `kill -USR1` dumps every stack to stderr
-    # SIGINT and SIGTERM only ask the spin loop to stop: rclpy's own handlers shut the context
-    # down under a running callback (its next publish raises "context is invalid") and raise
-    # KeyboardInterrupt at any bytecode, e.g. in the middle of the recorder writing a record
-    # (a bag with a torn chunk was seen). Here every callback finishes, then the nodes close.
-    stop = Future()
-
-    def request_stop(signum, _frame):
-        if not stop.done():
-            stop.set_result(signum)
-
-    for sig in (signal.SIGINT, signal.SIGTERM):
-        signal.signal(sig, request_stop)
+    stop = _stop_on_signals()
     # the control loop's real-time priority, if the launcher gave one: now, so that every thread
     # of ROS and Fast DDS inherits it (runtime/scheduling.py)
     if (line := scheduling.apply_from_env()) is not None:
@@ -111,24 +100,9 @@ def run_nodes(factories, args=None, companions=()) -> int:
         for node in nodes:
             executor.add_node(node)
         done = _all_or_failure([n.done for n in deciding], [n.done for n in nodes[len(deciding):]])
-        # rclpy 7.1.6's EventsExecutor.spin_until_future_complete(f) with no timeout never
-        # returns and never runs a callback (measured); with a timeout it works, but only once
-        # it is idle: an executor that always has work (every node of a lockstep run in one
-        # process, nodes/container.py) never reached its timeout, and SIGINT went unheard until
-        # SIGKILL. A future's completion stops it at once, so it waits on `done` or `stop`.
-        until = _first_of(done, stop)
-        while not done.done() and not stop.done():
-            executor.spin_until_future_complete(until, timeout_sec=STOP_POLL_S)
-        if not done.done():
-            ended_well = True
-            end = time.monotonic() + STOP_GRACE_S
-            while not done.done() and (left := end - time.monotonic()) > 0:
-                executor.spin_once(timeout_sec=min(left, 0.01))  # one callback, or a wait of 10 ms
-            if not done.done():
-                return code  # stopped by a signal (the finally below closes every node)
-            # a node ended during the grace: its code counts, and a failure is reported as
-            # below (it used to be lost: the process exited 0)
-            ended_well = False
+        if not _spin_until(executor, done, stop):
+            ended_well = True  # stopped by a signal (the finally below closes every node)
+            return code
         code = done.result()
         for node in nodes:
             failure = getattr(node, "failure", None)
@@ -149,34 +123,70 @@ def run_nodes(factories, args=None, companions=()) -> int:
         print(f"[{name}] error: {err}", file=sys.stderr, flush=True)
         code = err.code
     finally:
-        # Stop the executor before destroying the nodes: destroying entities that the
-        # EventsExecutor still holds can block forever in rclpy 7.1.6 (seen: a hang in
-        # EventHandler.__exit__ during destroy_node after SIGINT).
-        limit = TEARDOWN_LIMIT_S + TEARDOWN_PER_ENTITY_S * sum(map(_entities, nodes))
-        if executor is not None:
-            with bounded_teardown(ended_well, limit):
-                for node in nodes:
-                    executor.remove_node(node)
-                executor.shutdown(timeout_sec=2.0)
-        if stop.done():
-            _wait_for_acks(nodes, STOP_ACK_S)
-        failed_close = None
-        for node in nodes:
-            closing = getattr(node, "on_shutdown", None)  # e.g. the recorder closes its bag
-            if closing is None:
-                continue
-            try:
-                closing()
-            except Exception as err:  # raised below, once the others have closed
-                failed_close = failed_close or err
-                ended_well = False
+        _close(nodes, executor, stop, ended_well)
+    return code
+
+
+def _stop_on_signals() -> Future:
+    """A Future that SIGINT and SIGTERM complete. They only ask the spin loop to stop: rclpy's
+    own handlers shut the context down under a running callback and raise KeyboardInterrupt at
+    any bytecode (a bag with a torn chunk was seen); here every callback finishes first."""
+    stop = Future()
+
+    def request_stop(signum, _frame):
+        if not stop.done():
+            stop.set_result(signum)
+
+    for sig in (signal.SIGINT, signal.SIGTERM):
+        signal.signal(sig, request_stop)
+    return stop
+
+
+def _spin_until(executor, done: Future, stop: Future) -> bool:
+    """Spin until `done`; True if it completed, False if a signal stopped the process first.
+    rclpy 7.1.6's EventsExecutor.spin_until_future_complete(f) with no timeout never returns and
+    never runs a callback; with a timeout it works, but only once it is idle (an always-busy
+    executor never reached its timeout), so it waits on `done` or `stop`. After a stop, a node
+    that ends within STOP_GRACE_S still counts."""
+    until = _first_of(done, stop)
+    while not done.done() and not stop.done():
+        executor.spin_until_future_complete(until, timeout_sec=STOP_POLL_S)
+    if done.done():
+        return True
+    end = time.monotonic() + STOP_GRACE_S
+    while not done.done() and (left := end - time.monotonic()) > 0:
+        executor.spin_once(timeout_sec=min(left, 0.01))  # one callback, or a wait of 10 ms
+    return done.done()
+
+
+def _close(nodes, executor, stop: Future, ended_well: bool) -> None:
+    """Stop the executor, then close and destroy every node: destroying entities the
+    EventsExecutor still holds can block forever in rclpy 7.1.6 (a hang in
+    EventHandler.__exit__ during destroy_node after SIGINT was seen)."""
+    limit = TEARDOWN_LIMIT_S + TEARDOWN_PER_ENTITY_S * sum(map(_entities, nodes))
+    if executor is not None:
         with bounded_teardown(ended_well, limit):
             for node in nodes:
-                node.destroy_node()
-            rclpy.try_shutdown()
-        if failed_close is not None:
-            raise failed_close
-    return code
+                executor.remove_node(node)
+            executor.shutdown(timeout_sec=2.0)
+    if stop.done():
+        _wait_for_acks(nodes, STOP_ACK_S)
+    failed_close = None
+    for node in nodes:
+        closing = getattr(node, "on_shutdown", None)  # e.g. the recorder closes its bag
+        if closing is None:
+            continue
+        try:
+            closing()
+        except Exception as err:  # raised below, once the others have closed
+            failed_close = failed_close or err
+            ended_well = False
+    with bounded_teardown(ended_well, limit):
+        for node in nodes:
+            node.destroy_node()
+        rclpy.try_shutdown()
+    if failed_close is not None:
+        raise failed_close
 
 
 def exit_process(code: int):
