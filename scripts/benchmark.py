@@ -1,5 +1,5 @@
 #!/usr/bin/env python3
-"""Measure and print (never assert) every speed figure that issues 8 and 9 name.
+"""Measure and print (never assert) every speed figure of docs/performance.md.
 
 Offline: the continuous pentagon, the sampled method at n = 5, 100 and 1000, and the agent's
 command for 4 neighbours. With ROS (default): the 2-process ping-pong, the lockstep pentagon
@@ -9,7 +9,8 @@ grouped so), real time at 100 Hz (SCHED_FIFO 50, its default where allowed, and 
 scheduling), the lockstep pentagon with its control loop under SCHED_FIFO, and lockstep at
 n = 5, 20, 50 and 100 (3D, generated) with one process per agent and grouped, also under
 SCHED_FIFO. As root with `ip` and `nft`: the lockstep pentagon over 3 emulated hosts, lossless
-and at 5 % loss, and the ping-pong across two namespaces (issue 11).
+and at 5 % loss, and the ping-pong across two namespaces; the highest real-time rate
+sustained for the pentagon, unrecorded and recorded, and for n = 20 grouped.
 
 This machine is shared and noisy: compare ratios measured in one run (docs/performance.md).
 The pentagon's goal figures (the step in round trips, the recording slow-down), by default,
@@ -126,7 +127,7 @@ def ros(args) -> None:
     pent = load_scenario(ROOT / "config" / "pentagon.yaml").with_overrides(method="sampled", duration=args.ros_duration)
 
     def pairs(**kw) -> dict:
-        """The issue-9 goal figures of the lockstep pentagon, from `args.pairs` rounds of a
+        """The goal figures of the lockstep pentagon (docs/performance.md), from `args.pairs` rounds of a
         ping-pong (at normal priority), then the pentagon unrecorded, then recorded, back to back:
         one run moves by 10-20 % on this machine, so each ratio is taken within its round and the
         median of the rounds is reported, with every round's values."""
@@ -208,6 +209,7 @@ def ros(args) -> None:
         realtime()
         realtime(rt_priority=0)
         realtime(single_process=True)
+        sustained(args.sustained_duration)
     hosts(pent, plain)
     sizes = args.sizes
     with tempfile.TemporaryDirectory() as tmp:
@@ -281,6 +283,39 @@ def realtime(single_process: bool = False, rt_priority: int | None = None) -> No
             "ms")
 
 
+SUSTAINED_RATES = (100.0, 250.0, 500.0, 1000.0)
+
+
+def sustained(duration: float) -> None:
+    """The highest real-time rate sustained (p99 latency under one period, under 1 % of the steps
+    unanswered, over `duration` s, the loop never lost) for the pentagon, unrecorded and recorded,
+    and n = 20 grouped (10 agents per process); the rates of SUSTAINED_RATES tried upwards, each
+    forced past its warm-up."""
+    from ppc_formation_ros.launcher import run_formation
+
+    pent = load_scenario(ROOT / "config" / "pentagon_realtime.yaml")
+    with tempfile.TemporaryDirectory() as tmp:
+        n20 = load_scenario(generated(20, Path(tmp)))
+        for label, sc, kw in (("pentagon n=5, unrecorded", pent, {}), ("pentagon n=5, recorded", pent, {"record": True}),
+                              ("n=20 3D, 10 agents per process", n20, {"agents_per_process": 10})):
+            best, rows = None, []
+            for rate in SUSTAINED_RATES:
+                run = sc.with_overrides(method="sampled", rate_hz=rate, duration=duration)
+                res = run_formation(run, "realtime", Path(tmp) / f"{label}_{rate:g}", plots=False, force=True,
+                                    report=lambda m: None, **kw)
+                s = res.summary or {}
+                p99 = s.get("latency_p99_ms") or float("inf")
+                unanswered = sum(s.get("unanswered_steps", [])) / max(1, run.steps * run.n)
+                held = res.exit_code == 0 and p99 < 1e3 / rate and unanswered < 0.01
+                rows.append(f"{rate:g} Hz: exit {res.exit_code}, p99 {p99:.3g} ms, {unanswered:.1%} unanswered")
+                if not held:
+                    break
+                best = rate
+            say(f"real time {label}: highest rate sustained over {duration:g} s (goal: 1 kHz unrecorded, 500 Hz "
+                "recorded)", f"{best:g}" if best else "none", "Hz")
+            say("  tried", "; ".join(rows))
+
+
 def _bag_check(bag: Path, sc) -> bool:
     """Every topic's count in the bag's metadata equals what the run published."""
     import yaml
@@ -289,7 +324,7 @@ def _bag_check(bag: Path, sc) -> bool:
     got = {t["topic_metadata"]["name"]: t["message_count"] for t in info["topics_with_message_count"]}
     from ppc_formation_ros.launcher.parameters import clock_steps
 
-    want = {"/clock": len(clock_steps(sc.steps, sc.rate_hz)), "/world/poses": sc.steps + 1}
+    want = {"/clock": len(clock_steps(sc.steps, sc.rate_hz, "lockstep")), "/world/poses": sc.steps + 1}
     for i in range(1, sc.n + 1):
         want.update({f"/agent_{i}/neighbors": sc.steps, f"/agent_{i}/cmd_vel": sc.steps, f"/agent_{i}/edges": sc.steps})
     return all(got.get(k) == v for k, v in want.items())
@@ -302,13 +337,19 @@ def main(argv=None) -> int:
     p.add_argument("--quick", action="store_true", help="skip the 20 s paper run and the real-time run")
     p.add_argument("--ros-duration", type=float, default=3.0, help="simulated seconds of the pentagon runs")
     p.add_argument("--pairs", type=int, default=3, help="rounds of ping-pong, unrecorded and recorded pentagon "
-                   "behind each goal figure of issue 9 (the median is reported)")
+                   "behind each goal figure of the lockstep pentagon (the median is reported)")
     p.add_argument("--sizes", type=int, nargs="*", default=[5, 20, 50, 100], help="lockstep n (3D, generated)")
     p.add_argument("--scale-duration", type=float, default=0.3, help="simulated seconds of the scaling runs")
+    p.add_argument("--sustained-duration", type=float, default=20.0,
+                   help="simulated seconds of each real-time run of the highest-sustained-rate search")
+    p.add_argument("--sustained-only", action="store_true", help="only the highest sustained real-time rates")
     args = p.parse_args(argv)
     if (args.repeat < 1 or args.pairs < 1 or args.ros_duration <= 0 or args.scale_duration <= 0
             or any(n < 4 for n in args.sizes)):
         p.error("--repeat and --pairs >= 1, durations > 0 and sizes >= 4")
+    if args.sustained_only:
+        sustained(args.sustained_duration)
+        return cli.EXIT_OK
     offline(args.repeat)
     if not args.no_ros:
         try:
