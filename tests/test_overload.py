@@ -92,7 +92,7 @@ def test_an_unsustainable_rate_is_refused_with_the_highest_rate_sustained_and_fo
     from ppc_formation_ros.launcher import run_formation
 
     sc = load_scenario(CONFIG / "pentagon_realtime.yaml").with_overrides(method="sampled", rate_hz=5000.0,
-                                                                         duration=1.0)
+                                                                         duration=0.2)
     said = []
     res = run_formation(sc, "realtime", tmp_path / "refused", plots=False, report=said.append)
     assert res.exit_code == 2, said
