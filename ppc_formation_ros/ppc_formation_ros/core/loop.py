@@ -151,15 +151,16 @@ class LoopWatch:
         `tolerated` periods of delay; the first agent whose loop is lost, if any."""
         late = ages > tolerated
         slot = self.steps % self.window
-        self._count += late.astype(np.int64) - self._late[slot]
+        self._count += late
+        self._count -= self._late[slot]
         self._late[slot] = late
         self.steps += 1
         self.late_steps += late
         if self.steps < MIN_STEPS:
             return None
-        share = self._count / min(self.steps, self.window)
-        worst = int(np.argmax(share))
-        if share[worst] > self.fraction:
-            return Overrun(agent=worst + 1, step=k, tolerated=tolerated, late_share=float(share[worst]),
+        worst = int(self._count.argmax())
+        filled = min(self.steps, self.window)
+        if self._count[worst] > self.fraction * filled:
+            return Overrun(agent=worst + 1, step=k, tolerated=tolerated, late_share=float(self._count[worst] / filled),
                            window=self.window)
         return None

@@ -41,6 +41,21 @@ def left_domain(sc, q: np.ndarray) -> tuple[int, str] | None:
     return k, f"edge ({a},{b}) is {dist[k, e]:.4g} m long, {side}: the formation left the law's domain"
 
 
+class DomainCheck:
+    """left_domain's test of one state, cheap enough for every step of a control loop."""
+
+    def __init__(self, sc):
+        self.i, self.j = sc.formation.edge_index
+        r_s, r_c = sc.edge_radii()
+        self.rs_sq, self.rc_sq = r_s * r_s, r_c * r_c
+
+    def inside(self, q: np.ndarray) -> bool:
+        """Whether every edge of the state q (n, m) is strictly inside (r_sij, r_cij) (False if not finite)."""
+        d = q[self.i] - q[self.j]
+        sq = np.einsum("ek,ek->e", d, d)
+        return bool(np.all((sq < self.rc_sq) & (sq > self.rs_sq)))
+
+
 def funnel_margins(traj) -> np.ndarray:
     """(T, l) margins min(e - e_lower, e_upper - e) / (e_upper - e_lower); > 0 iff inside."""
     return fn.funnel_margin(traj.e, traj.e_upper, -traj.e_lower)

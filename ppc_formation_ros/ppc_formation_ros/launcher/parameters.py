@@ -63,7 +63,9 @@ def agent_parameters(sc: Scenario, agent: int, law: str, dt: float, wait_for_fee
         "mu_lower": p.mu_lower, "rho0": p.rho0, "rho_inf": p.rho_inf, "a": p.a, "rc_rule": p.rc_rule,
         "robust_epsilon": sc.robust.epsilon, "robust_theta": sc.robust.theta, "robust_w": sc.robust.w,
         "control_period": float(dt), "gain_cap_scale": float(s.gain_cap_scale), "leader": sc.leader == agent,
-        "wait_for_feedforward": wait_for_feedforward, "use_sim_time": True,
+        # the agent's sim time is its own /clock reader (nodes/run_clock.py), not rclpy's TimeSource: a
+        # second /clock callback each step
+        "wait_for_feedforward": wait_for_feedforward, "use_sim_time": False,
     }
 
 

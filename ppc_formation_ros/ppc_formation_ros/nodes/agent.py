@@ -32,7 +32,7 @@ from .base import LINK_POLL_S, PPCNode
 from ..core.loop import DelayAdaptation, DelayProfile
 from .params import Param, declare_table, reject_changes
 from .run_clock import RunClock
-from .trust import TRUSTED, WriterTrust
+from .trust import FOREIGN, PENDING, WriterTrust
 from .spin import NodeFailed, exit_process, run_nodes, take_queued
 
 END_ACK_TIMEOUT_S = 30.0  # at the run's end: how long to wait for every reader to be done and gone
@@ -202,7 +202,7 @@ class AgentNode(PPCNode):
         self._low_sq = ((np.asarray(r_sij) * (1.0 - SENSING_SLACK)) ** 2).tolist()
         self._high_sq = ((np.asarray(r_cij) * (1.0 + SENSING_SLACK)) ** 2).tolist()
         self.realtime = p.realtime
-        self.run_clock = RunClock(self, p.measurement_writers) if p.realtime else None
+        self.run_clock = RunClock(self, p.measurement_writers)  # the agent's sim clock: no rclpy TimeSource
         self.ahead_ns = convert.time_to_ns(max(s.dt / 2.0, MIN_AHEAD_S))
         self.step_ns = convert.time_to_ns(s.dt)
         self.adaptation = (DelayAdaptation(self.rate_hz, p.declared_delay_steps, s.gain_cap_scale)
@@ -212,13 +212,19 @@ class AgentNode(PPCNode):
         self.delay_steps_used = p.declared_delay_steps
 
     def _on_trust(self, state: str) -> None:
-        """An input's trust changed: while any is not trusted, every answer is zero."""
-        if state != TRUSTED and self.cmd_pub is not None and self._newest_meas >= 0:
+        """An input's trust changed: with a foreign writer every answer is zero; a measurement
+        that came while a new writer was being resolved is answered once it is (trusted or not)."""
+        if state == FOREIGN and self.cmd_pub is not None and self._newest_meas >= 0:
             self.cmd_pub.publish(self.cmd_codec.encode(self._newest_meas, (0.0,) * self.spec.m))
+        if state != PENDING and self._unresolved is not None and not any(t.state == PENDING for t in self.trust):
+            held, self._unresolved = self._unresolved, None
+            self._step(*held)
 
     @property
     def trusted(self) -> bool:
-        return all(t.trusted for t in self.trust)
+        return all([t.still_trusted() for t in self.trust])
+
+    _unresolved = None  # (ns, rows, feedforward) held while a new writer is resolved
 
     # ------------------------------------------------------------------------------ parameters
     def _spec_from_parameters(self) -> AgentSpec:
@@ -325,10 +331,10 @@ class AgentNode(PPCNode):
         newest accepted plus one step; a first one (at the start, after a restart) is checked
         against our sim clock with stamp_lead."""
         clock = self.run_clock
-        if clock is not None and measurement and clock.latest_ns is not None:
+        if self.realtime and measurement and clock.latest_ns is not None:
             latest = clock.latest_ns if ns <= clock.latest_ns else clock.catch_up()
             raw.check_stamp(ns, self.rate_hz, newest_ns, latest, 0)
-        elif clock is not None and (now := clock.now_ns()) is not None:
+        elif self.realtime and (now := clock.now_ns()) is not None:
             raw.check_stamp(ns, self.rate_hz, newest_ns, now, self.ahead_ns)
         elif newest_ns >= 0:
             raw.check_stamp(ns, self.rate_hz, newest_ns, newest_ns, self.step_ns)
@@ -337,11 +343,11 @@ class AgentNode(PPCNode):
 
     def _now_ns(self, newest_ns: int) -> int:
         """"Now" for the stamp check: our sim clock, or the newest stamp we accepted on that
-        topic if the clock is behind it. Over a lossy link /clock lags (rclpy's own /clock
-        subscription is best effort: a lost tick is never resent, and in lockstep the next one
+        topic if the clock is behind it. Over a lossy link /clock lags (our /clock reader is
+        best effort, as rclpy's is: a lost tick is never resent, and in lockstep the next one
         waits for our answer), so the next step's stamp must count from what we already heard;
         a stamp far ahead of both is still refused."""
-        now = self.get_clock().now().nanoseconds
+        now = self.run_clock.latest_ns or 0
         return max(now, newest_ns) if now > 0 else now
 
     def _heard(self) -> bool:
@@ -457,9 +463,13 @@ class AgentNode(PPCNode):
         """One period, on Python floats (core AgentController.step): numpy's per-call cost,
         paid with cold caches after every wake-up, was most of a step (docs/performance.md)."""
         t = ns / 1e9
+        trusted = self.trusted
+        if not trusted and any(tr.state == PENDING for tr in self.trust):
+            self._unresolved = (ns, rows, feedforward)  # answered once the new writer is resolved
+            return
         first = self.controller.funnel is None
         try:
-            if not self.trusted:  # an input has a foreign writer: no law, a zero command
+            if not trusted:  # an input has a foreign writer: no law, a zero command
                 self.controller.ensure_funnel(rows)  # Algorithm 1 is of t = 0, whatever follows
             else:
                 view = self.controller.step(t, rows)
@@ -468,7 +478,7 @@ class AgentNode(PPCNode):
         if first:
             self._log_funnel()
             self._save_funnel()
-        if not self.trusted:
+        if not trusted:
             self.untrusted_steps += 1
             self.cmd_pub.publish(self.cmd_codec.encode(ns, (0.0,) * self.spec.m))
             return
@@ -528,7 +538,7 @@ class AgentNode(PPCNode):
 
     # ---------------------------------------------------------------------- the run's end
     def _check_end(self) -> None:
-        if self.get_clock().now().nanoseconds >= self.end_ns:
+        if (self.run_clock.latest_ns or 0) >= self.end_ns:
             self._end("the run's clock reached its end")
 
     def _end(self, why: str) -> None:

@@ -42,6 +42,7 @@ class WriterTrust:
         self.state = TRUSTED
         self.most_foreign = 0  # the most writers from unexpected nodes matched at once
         self.sub = None
+        self._matched = 0  # the subscription's matched writers when last checked
         self._unknown_since = None
         self._timer = None
         self.callbacks = SubscriptionEventCallbacks(matched=lambda _status: self.check())
@@ -53,10 +54,19 @@ class WriterTrust:
     def trusted(self) -> bool:
         return self.state == TRUSTED
 
+    def still_trusted(self) -> bool:
+        """`trusted`, checked again if the topic matched a writer since: a writer's samples can
+        reach the executor before its matched event does (another DDS thread), never before the
+        reader counts it (1.7 us a call)."""
+        if self.state == TRUSTED and self.sub is not None and self.sub.get_publisher_count() > self._matched:
+            self.check()
+        return self.state == TRUSTED
+
     def check(self) -> str:
         """Look at the topic's writers now; the state."""
         if self.sub is None:
             return self.state
+        self._matched = self.sub.get_publisher_count()
         writers = self.node.get_publishers_info_by_topic(self.topic)
         own = sum(node_of(w) in self.expected for w in writers)
         named = sorted({node_of(w) for w in writers} - self.expected - {UNKNOWN_NODE})

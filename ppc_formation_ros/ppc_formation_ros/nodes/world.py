@@ -48,7 +48,7 @@ from ppc_formation_msgs_py import convert, frames, qos, raw, topics
 
 from ..core.channel import Channel, newest_arrived
 from ..core.loop import DelayProfile, LoopWatch
-from ..core.metrics import left_domain
+from ..core.metrics import DomainCheck, left_domain
 from ..core.errors import ScenarioError
 from ..core.feasibility import analyze
 from ..core.rotations import draw_rotations
@@ -218,6 +218,8 @@ class WorldNode(PPCNode):
         self._held_cmd = [None] * n  # lockstep: the latest command that came while pending
         self.untrusted_steps = np.zeros(n, dtype=np.int64)
         self.watch = LoopWatch(n, sc.rate_hz) if self.mode == "realtime" and self.tolerated.watched else None
+        self._silent_s = max(3 * sc.dt, SILENT_S)
+        self._domain = DomainCheck(sc)
         self.loop_lost_at = None
         self.warmup = None
         self.sent_wall = np.full(self.n_steps + 1, np.nan)
@@ -472,12 +474,13 @@ class WorldNode(PPCNode):
         """Real time: how many periods old each applied command is. A robot held on purpose
         (stopped, foreign writer), whose agent has not answered yet, or whose agent has sent
         nothing for SILENT_S (its process gone: the exit policy's case) counts as on time."""
-        ages = np.where(self.cmd_step >= 0, self.k - self.cmd_step, 0)
-        silent = time.perf_counter() - self.last_cmd_wall > max(3 * self.sc.dt, SILENT_S)
-        return np.where(held | self.gone | silent, 0, ages)
+        ignore = held | self.gone | (self.cmd_step < 0) | (time.perf_counter() - self.last_cmd_wall > self._silent_s)
+        return np.where(ignore, 0, self.k - self.cmd_step)
 
     def _outside_domain(self, k: int) -> str | None:
         """Why q(t_k) has left the law's domain, if it has (core/metrics.left_domain)."""
+        if self._domain.inside(self.q[k]):
+            return None
         lost = left_domain(self.sc, self.q[k:k + 1])
         return None if lost is None else f"at t = {self.t[k]:.6g} s, {lost[1]}"
 
@@ -578,7 +581,7 @@ class WorldNode(PPCNode):
     def _trusted_cmd(self, a: int, data: bytes) -> bool:
         """Whether agent a's command topic is trusted; a command of a pending one is kept for
         when it resolves (lockstep), one of a foreign one dropped."""
-        if self.trust[a].trusted:
+        if self.trust[a].still_trusted():
             return True
         if self.pending[a] and self.mode == "lockstep":
             self._held_cmd[a] = data  # used once the writer is known to be the agent's own
