@@ -1,4 +1,4 @@
-"""The modelled channel delay through ROS (issue 11): the world holds each measurement and
+"""The modelled channel delay through ROS: the world holds each measurement and
 command for its delay; in lockstep the delays are whole steps drawn from the core's own seeded
 arrays, so the offline `sampled` method with the same channel stays an exact oracle."""
 import time

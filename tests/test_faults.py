@@ -199,6 +199,8 @@ def test_lockstep_kill_and_restart_leaves_the_trajectory_unchanged(tmp_path):
     assert "rejoined" in (out / "logs" / "world.log").read_text()
     q = np.load(out / "trajectory.npz")["q"]
     assert np.max(np.abs(q - simulate(sc).q)) < 1e-9  # the offline oracle of an uninterrupted run
+    # the restarted agent's new writer is its own node's: no foreign writer, no robot held
+    assert res.summary["foreign_writers"] == {} and not any(res.summary["untrusted_steps"])
 
 
 # real time on a shared 2-core machine: one retry for a scheduling stall (pytest-rerunfailures)

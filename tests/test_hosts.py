@@ -1,4 +1,4 @@
-"""Across machines (issue 11): the system over emulated hosts (network namespaces joined by a
+"""Across machines: the system over emulated hosts (network namespaces joined by a
 bridge), DDS over real UDP, with real packet loss from nftables. Needs root, `ip` and `nft`;
 elsewhere these tests skip with what is missing."""
 import os

@@ -1,5 +1,5 @@
 """The paper's claims through the real ROS system, for the full durations, with the
-sampled-data-aware law (issue: make the paper's guarantees hold in the sampled system).
+sampled-data-aware law, which makes the paper's guarantees hold in the sampled system.
 
 130 s of simulated time at 1 kHz. The headline run (the pentagon at the paper's disturbance)
 runs its agents grouped in one process (GROUPED agent nodes, each its own node and topics,

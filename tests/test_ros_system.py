@@ -1,6 +1,5 @@
-"""The decentralized ROS 2 system, with real processes (issue: the decentralized ROS 2 system)."""
+"""The decentralized ROS 2 system, with real processes: oracles, frames, the demo, bad input."""
 import json
-import math
 import os
 import signal
 import subprocess
@@ -83,10 +82,12 @@ def test_realtime_demo_holds_its_funnel_at_100hz_and_reports_latency(runs):
     assert sc0.rate_hz == 100.0 and analyze(sc0, 100.0).verdict == "feasible"
     sc, summary, z = ros_run_again(runs, "pentagon_realtime.yaml", mode="realtime", frame_seed=7)
     assert summary["steps"] == 1000 and summary["rate_hz"] == 100.0
-    # The typical command answers its own period (the loop works); the tail is the machine's:
-    # on a loaded machine p99 exceeds 10 ms. The benchmark prints the p99 (docs/performance.md);
-    # a test does not time the machine.
-    assert 0 < summary["latency_p50_ms"] <= summary["latency_p99_ms"] < math.inf
+    # the bounds are the system's, not the machine's: half the commands answer within their
+    # period, and 99 % within the command timeout (3 periods), past which the world stops a robot
+    # rather than apply its command (docs/reliability.md "Stale data stops the robot")
+    from ppc_formation_ros.launcher.parameters import STALE_PERIODS
+
+    assert 0 < summary["latency_p50_ms"] <= summary["latency_p99_ms"] < STALE_PERIODS * 1e3 / sc0.rate_hz
     assert summary["latency_p50_ms"] < 10.0  # half the commands answer within their 10 ms period
     assert 0.8 < summary["real_time_factor"] < 1.2
     assert np.all(np.isfinite(z["q"]))

@@ -1,4 +1,4 @@
-"""Scale (issue 8): generated 3D formations of 50 and 100 agents through the real system, with
+"""Scale: generated 3D formations of 50 and 100 agents through the real system, with
 no discovery flag (past 32 processes the launcher starts a Discovery Server of its own)."""
 from pathlib import Path
 

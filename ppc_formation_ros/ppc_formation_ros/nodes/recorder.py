@@ -49,7 +49,7 @@ from ..bag.info import lost_line
 from ..bag.qos_yaml import profile_dict
 from ..bag.schema import message_class as get_message
 from ..bag.writer import BagWriter
-from .params import declare, reject_changes
+from .params import Param, declare_table, reject_changes
 from .spin import exit_process, run_node, run_nodes
 from .tap import Tap
 
@@ -62,38 +62,47 @@ QUIET_PERIOD_S = 0.1
 SUBS_PER_DRAIN_PERIOD = 25
 
 
+PARAMETERS = (
+    Param("output", "", "bag directory to create"),
+    Param("expect_topics", [""], "topics to be subscribed before the world's"),
+    Param("world_topics", [""], "the world's topics (subscribed last)"),
+    Param("end_stamp_ns", -1, "stop after a message on end_topic with this header stamp (-1: never)"),
+    Param("end_topic", topics.WORLD_POSES, "the topic whose stamp ends the recording"),
+    Param("quiet_period", QUIET_PERIOD_S, "s without messages before stopping at the end"),
+    Param("final_stamps", [""], "TOPIC=NS: also wait, before stopping, until each of these topics delivered its "
+          "message stamped NS (a run's last step): repairs of samples lost on the way arrive only with the "
+          "writer's next heartbeat"),
+    Param("drain_timeout", 30.0, "s after the end at most, waiting for final_stamps"),
+    Param("stopped_writer_lag", 1.0, "s of sim time: a final_stamps topic whose newest message is older than its "
+          "final stamp by more had a writer that stopped during the run (an agent killed under --on-agent-exit "
+          "stop): it is not waited for", min_value=0.0),
+    Param("flush_period", 1.0, "s between chunk flushes", min_value=0.01),
+    Param("stamp_lead", 0.05, "s of sim time a message's stamp may be ahead of the newest /clock and still be its "
+          "log_time (a rogue stamp cannot move the bag's end)", min_value=0.0),
+    Param("drain_period", 0.005, "s between takes of what was received (with many topics, a multiple of it)",
+          min_value=0.0005),
+    Param("stats_file", "", "JSON file written at the end: bag_lost_messages, the messages lost per topic (the "
+          "launcher adds them to summary.json)"),
+    Param("scenario", "", "scenario YAML, stored in the bag"),
+    Param("run", "{}", "JSON run description, stored in the bag"),
+)
+
+
 class RecorderNode(Node):
     def __init__(self, **kwargs):
         super().__init__("recorder", **kwargs)
         self.done = Future()
         self.failure = None
-        out = declare(self, "output", "", "bag directory to create")
-        self.expect = set(declare(self, "expect_topics", [""], "topics to be subscribed before the world's") or [])
-        self.expect.discard("")
-        self.world_topics = set(declare(self, "world_topics", [""], "the world's topics (subscribed last)")) - {""}
-        self.end_ns = declare(self, "end_stamp_ns", -1, "stop after a message on end_topic with this header "
-                              "stamp (-1: never)")
-        self.end_topic = declare(self, "end_topic", topics.WORLD_POSES, "the topic whose stamp ends the recording")
-        self.quiet = declare(self, "quiet_period", QUIET_PERIOD_S, "s without messages before stopping at the end")
-        finals = declare(self, "final_stamps", [""], "TOPIC=NS: also wait, before stopping, until each of these "
-                         "topics delivered its message stamped NS (a run's last step): repairs of samples lost "
-                         "on the way arrive only with the writer's next heartbeat")
+        p = declare_table(self, PARAMETERS)
+        out, finals, scenario_file, run_json = p.output, p.final_stamps, p.scenario, p.run
+        self.expect = set(p.expect_topics or []) - {""}
+        self.world_topics = set(p.world_topics) - {""}
+        self.end_ns, self.end_topic, self.quiet = p.end_stamp_ns, p.end_topic, p.quiet_period
         self.pending = {t: int(ns) for t, _, ns in (f.partition("=") for f in finals if f)}
-        self.drain_timeout = declare(self, "drain_timeout", 30.0, "s after the end at most, waiting for final_stamps")
-        lag = declare(self, "stopped_writer_lag", 1.0, "s of sim time: a final_stamps topic whose newest message is "
-                      "older than its final stamp by more had a writer that stopped during the run (an agent killed "
-                      "under --on-agent-exit stop): it is not waited for", min_value=0.0)
-        self.stopped_lag_ns = int(round(lag * 1e9))
-        flush = declare(self, "flush_period", 1.0, "s between chunk flushes", min_value=0.01)
-        lead = declare(self, "stamp_lead", 0.05, "s of sim time a message's stamp may be ahead of the newest "
-                       "/clock and still be its log_time (a rogue stamp cannot move the bag's end)", min_value=0.0)
-        self.lead_ns = int(round(lead * 1e9))
-        self.drain_period = declare(self, "drain_period", 0.005, "s between takes of what was received (with "
-                                    "many topics, a multiple of it)", min_value=0.0005)
-        self.stats_file = declare(self, "stats_file", "", "JSON file written at the end: bag_lost_messages, the "
-                                  "messages lost per topic (the launcher adds them to summary.json)")
-        scenario_file = declare(self, "scenario", "", "scenario YAML, stored in the bag")
-        run_json = declare(self, "run", "{}", "JSON run description, stored in the bag")
+        self.drain_timeout, self.drain_period, self.stats_file = p.drain_timeout, p.drain_period, p.stats_file
+        self.stopped_lag_ns = int(round(p.stopped_writer_lag * 1e9))
+        flush = p.flush_period
+        self.lead_ns = int(round(p.stamp_lead * 1e9))
         reject_changes(self)
         self.writer = BagWriter(Path(out))
         if scenario_file:
