@@ -18,6 +18,7 @@ from ppc_formation_ros.core.scenario import load_scenario
 from ppc_formation_ros.core.simulate import simulate
 from ppc_formation_ros.launcher import run_formation
 from ppc_formation_ros.launcher.processes import start_process
+from ppc_formation_ros.nodes.world import SILENT_ACK_WAIT_S
 from ros_helpers import bag_metadata, lingering_readers, run_in_thread, run_processes, started_at, wait_for
 
 pytestmark = pytest.mark.ros
@@ -45,6 +46,11 @@ def _kill_agent_after(out: Path, agent: int, seconds: float, timeout: float = 12
     wait_for(lambda: _since_start(out) >= seconds, timeout, f"{seconds} s after the first step")
     os.kill(_agent_pid(out, agent), signal.SIGKILL)
     return _since_start(out)
+
+
+def _log_tail(log: Path, lines: int = 3) -> str:
+    """A log's last lines on one line, for an assertion's message."""
+    return " | ".join(log.read_text(errors="replace").splitlines()[-lines:])
 
 
 def _killed_run(sc, mode, out, agent, after, **kw):
@@ -242,8 +248,14 @@ def test_realtime_agent_killed_within_the_last_command_timeout_does_not_hold_the
     said = (out / "logs" / "world.log").read_text()
     assert "agent 3's process stopped; not waiting longer" in said, said
     assert "not every sample was acknowledged" not in said, said
-    # the lease would have ended it 20 s after the kill, 18.5 s after the run's time was over
-    assert ended < 12.0, ended
+    # the world's own end: SILENT_ACK_WAIT_S after its last step's answers, not the dead
+    # reader's lease (20 s after the kill)
+    at = {m[2]: float(m[1]) for m in re.finditer(r"\[(\d+\.\d+)\] \[world\]: (done|/agent_3/neighbors)", said)}
+    waited = at["/agent_3/neighbors"] - at["done"]
+    assert SILENT_ACK_WAIT_S - 0.1 < waited < SILENT_ACK_WAIT_S + 1.0, (waited, said)
+    # and the whole run, the launcher's teardown in it, ended well before that lease
+    timeline = "\n".join(f"{p.name}: {_log_tail(p)}" for p in sorted((out / "logs").glob("*.log")))
+    assert ended < 1.5 + 20.0 - 2.0, (ended, timeline)
 
 
 def test_lockstep_stop_policy_takes_a_silent_agent_as_stopped_and_the_others_finish(tmp_path):
