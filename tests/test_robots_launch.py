@@ -38,9 +38,8 @@ def test_each_host_builds_the_same_robots_and_interface():
     from ppc_formation_ros.launcher.options import RunOptions
 
     sc = load_scenario(CONFIG / "pentagon_unicycle_mujoco.yaml").with_overrides(projection_distance=0.04)
-    opts = RunOptions(interface="lab", lost_tracking=("robot_1@2",))
-    args = host_arguments(sc, "lockstep", ROOT / "runs" / "h", "agents:1", 42, record=False, agents_per_process=1,
-                          on_agent_exit="fail", max_restarts=0, timeout_s=None, options=opts)
+    opts = RunOptions(interface="lab", lost_tracking=("robot_1@2",), max_restarts=0)
+    args = host_arguments(sc, opts, ROOT / "runs" / "h", "agents:1", 42)
     p = cli.ArgumentParser()
     cli.add_scenario_args(p, methods=False)
     parsed, rest = p.parse_known_args(args)
