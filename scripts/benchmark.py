@@ -10,7 +10,8 @@ scheduling), the lockstep pentagon with its control loop under SCHED_FIFO, and l
 n = 5, 20, 50 and 100 (3D, generated) with one process per agent and grouped, also under
 SCHED_FIFO. As root with `ip` and `nft`: the lockstep pentagon over 3 emulated hosts, lossless
 and at 5 % loss, and the ping-pong across two namespaces; the highest real-time rate
-sustained for the pentagon, unrecorded and recorded, and for n = 20 grouped.
+sustained for the pentagon, unrecorded and recorded, and for n = 20 grouped. The kinematic plants
+against MuJoCo (holonomic and differential-drive pentagon), offline and in lockstep.
 
 This machine is shared and noisy: compare ratios measured in one run (docs/performance.md).
 The pentagon's goal figures (the step in round trips, the recording slow-down), by default,
@@ -107,22 +108,52 @@ def generated(n: int, tmp: Path) -> Path:
     return path
 
 
-def ros(args) -> None:
+def lockstep(sc, **kw):
+    """One lockstep launcher run of `sc`: (steps/s, the bag's counts exact or None, the summary
+    with `whole_run_s`: the launcher's whole call, start-up and end included, what a user waits for)."""
     from ppc_formation_ros.launcher import run_formation
-    from ppc_formation_ros.tools.pingpong import round_trips
 
-    def lockstep(sc, **kw):
-        """(steps/s, the bag's counts exact or None, the summary with `whole_run_s`: the launcher's
-        whole call, start-up and end included, what a user waits for)"""
-        with tempfile.TemporaryDirectory() as tmp:
-            t0 = time.perf_counter()
-            res = run_formation(sc, "lockstep", Path(tmp), plots=False, report=lambda m: None,
-                                timeout_s=300.0 + 3.0 * sc.n, **kw)  # 100 processes take minutes to start here
-            if res.exit_code != 0:
-                raise RunFailed("the ROS run failed:\n" + "\n".join(m[:300] for m in res.messages[-5:]))
-            whole = time.perf_counter() - t0
-            counts = _bag_check(Path(tmp) / "bag", sc) if kw.get("record") else None
-            return res.summary["steps"] / res.summary["wall_time_s"], counts, dict(res.summary, whole_run_s=whole)
+    with tempfile.TemporaryDirectory() as tmp:
+        t0 = time.perf_counter()
+        res = run_formation(sc, "lockstep", Path(tmp), plots=False, report=lambda m: None,
+                            timeout_s=300.0 + 3.0 * sc.n, **kw)  # 100 processes take minutes to start here
+        if res.exit_code != 0:
+            raise RunFailed("the ROS run failed:\n" + "\n".join(m[:300] for m in res.messages[-5:]))
+        whole = time.perf_counter() - t0
+        counts = _bag_check(Path(tmp) / "bag", sc) if kw.get("record") else None
+        return res.summary["steps"] / res.summary["wall_time_s"], counts, dict(res.summary, whole_run_s=whole)
+
+
+def plants(duration: float, with_ros: bool = True) -> None:
+    """Steps/s of the kinematic plants against MuJoCo, offline (sampled, 1 kHz) and in lockstep
+    through ROS (one process per agent), each pair measured back to back in this run."""
+    import importlib.util
+
+    if importlib.util.find_spec("mujoco") is None:
+        say("plants: kinematic against MuJoCo", "skipped: the Python package mujoco is not installed")
+        return
+    from ppc_formation_ros.plants import make_plant
+
+    pairs = (("holonomic pentagon", "pentagon.yaml", "pentagon_mujoco.yaml"),
+             ("differential-drive pentagon", "pentagon_unicycle.yaml", "pentagon_unicycle_mujoco.yaml"))
+    for label, kin_cfg, mj_cfg in pairs:
+        kin, mj = (load_scenario(ROOT / "config" / c).with_overrides(method="sampled", duration=duration)
+                   for c in (kin_cfg, mj_cfg))
+        off = [simulate(sc, make_plant(sc)).meta for sc in (kin, mj)]
+        rates = [m["steps"] / m["wall_time_s"] for m in off]
+        say(f"offline {label} {duration:g} s at {kin.rate_hz:g} Hz: steps/s kinematic / MuJoCo",
+            f"{rates[0]:.0f} / {rates[1]:.0f}")
+        say("  MuJoCo's slow-down offline (kinematic / MuJoCo)", rates[0] / rates[1])
+        if not with_ros:
+            continue
+        ros_rates = [lockstep(sc)[0] for sc in (kin, mj)]
+        say(f"lockstep {label} {duration:g} s: steps/s kinematic / MuJoCo",
+            f"{ros_rates[0]:.0f} / {ros_rates[1]:.0f}")
+        say("  MuJoCo's slow-down in lockstep (kinematic / MuJoCo)", ros_rates[0] / ros_rates[1])
+
+
+def ros(args) -> None:
+    from ppc_formation_ros.tools.pingpong import round_trips
 
     pent = load_scenario(ROOT / "config" / "pentagon.yaml").with_overrides(method="sampled", duration=args.ros_duration)
 
@@ -210,6 +241,7 @@ def ros(args) -> None:
         realtime(rt_priority=0)
         realtime(single_process=True)
         sustained(args.sustained_duration)
+    plants(args.ros_duration)
     hosts(pent, plain)
     sizes = args.sizes
     with tempfile.TemporaryDirectory() as tmp:
@@ -343,12 +375,16 @@ def main(argv=None) -> int:
     p.add_argument("--sustained-duration", type=float, default=20.0,
                    help="simulated seconds of each real-time run of the highest-sustained-rate search")
     p.add_argument("--sustained-only", action="store_true", help="only the highest sustained real-time rates")
+    p.add_argument("--plants-only", action="store_true", help="only the kinematic plants against MuJoCo")
     args = p.parse_args(argv)
     if (args.repeat < 1 or args.pairs < 1 or args.ros_duration <= 0 or args.scale_duration <= 0
             or any(n < 4 for n in args.sizes)):
         p.error("--repeat and --pairs >= 1, durations > 0 and sizes >= 4")
     if args.sustained_only:
         sustained(args.sustained_duration)
+        return cli.EXIT_OK
+    if args.plants_only:
+        plants(args.ros_duration, with_ros=not args.no_ros)
         return cli.EXIT_OK
     offline(args.repeat)
     if not args.no_ros:
