@@ -61,6 +61,26 @@ def test_twist_bytes_equal_serialize_message_and_decode_with_rosbags(ns, m, v, a
 
 
 @settings(max_examples=30, deadline=None)
+@given(angle=st.floats(-4.0 * np.pi, 4.0 * np.pi, allow_nan=False))
+def test_planar_rotations_and_quaternions_in_closed_form_agree_with_scipy(angle):
+    """2-D frames skip scipy's Rotation (slow to import at a node's start): the same rotation,
+    as scipy gives it, both ways."""
+    from geometry_msgs.msg import Quaternion
+    from scipy.spatial.transform import Rotation
+
+    c, s = np.cos(angle), np.sin(angle)
+    r = np.array([[c, -s], [s, c]])
+    q = convert.rotation_to_quaternion(r)
+    r3 = np.eye(3)
+    r3[:2, :2] = r
+    ref = Rotation.from_matrix(r3).as_quat()
+    assert q[3] >= 0 and np.allclose(np.abs(np.dot(q, ref)), 1.0, atol=1e-12)  # q = ±ref
+    back = convert.quaternion_to_rotation(Quaternion(x=q[0], y=q[1], z=q[2], w=q[3]), 2)
+    assert np.allclose(back, r, atol=1e-12)
+    flipped = Quaternion(x=-ref[0], y=-ref[1], z=-ref[2], w=-ref[3])  # the same rotation
+    assert np.allclose(convert.quaternion_to_rotation(flipped, 2), r, atol=1e-12)
+
+
 @given(ns=stamps, n=st.integers(1, 60), m=st.sampled_from([2, 3]), seed=st.integers(0, 1000))
 def test_poses_and_clock_bytes_equal_serialize_message(ns, n, m, seed):
     from ppc_formation_ros.core.rotations import draw_rotations

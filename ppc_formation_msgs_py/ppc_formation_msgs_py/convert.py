@@ -149,18 +149,25 @@ def twist_values(twist: Twist) -> tuple[float, ...]:
 # ------------------------------------------------------------------------------------- poses
 
 def rotation_to_quaternion(r: np.ndarray) -> tuple[float, float, float, float]:
-    """(x, y, z, w) of a rotation matrix; a 2D rotation is a rotation about z."""
+    """(x, y, z, w) of a rotation matrix; a 2D rotation is a rotation about z, in closed form
+    (w >= 0). A 3D one goes through scipy's Rotation, imported here: scipy.spatial costs 0.3-0.5 s
+    to import, on the critical path of every world node's start (the world starts last)."""
+    r = np.asarray(r, dtype=float)
+    if r.shape == (2, 2):
+        half = 0.5 * math.atan2(r[1, 0], r[0, 0])
+        return 0.0, 0.0, math.sin(half), math.cos(half)
     from scipy.spatial.transform import Rotation
 
-    if r.shape == (2, 2):
-        r3 = np.eye(3)
-        r3[:2, :2] = r
-        r = r3
     x, y, z, w = Rotation.from_matrix(r).as_quat()
     return float(x), float(y), float(z), float(w)
 
 
 def quaternion_to_rotation(q: Quaternion, m: int) -> np.ndarray:
+    """The (m, m) rotation of a quaternion; for m = 2, its rotation about z, in closed form."""
+    if m == 2:
+        yaw = 2.0 * math.atan2(q.z, q.w)
+        c, s = math.cos(yaw), math.sin(yaw)
+        return np.array([[c, -s], [s, c]])
     from scipy.spatial.transform import Rotation
 
     r = Rotation.from_quat([q.x, q.y, q.z, q.w]).as_matrix()
