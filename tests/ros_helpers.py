@@ -71,6 +71,24 @@ def ros_run(tmp_root: Path, config: str, mode: str = "lockstep", agents_per_proc
     return _cached(config, mode, key, str(out), agents_per_process, single_process)
 
 
+def prefetch(tmp_root: Path, specs, workers: int = 2) -> None:
+    """Run `ros_run(tmp_root, config, **kw)` for every (config, kw) of `specs`, `workers` at a
+    time, so that the tests' own ros_run calls find them done. A lockstep run keeps about one
+    core busy (its steps are a chain of round trips), so two at once on 2 cores take little
+    longer than one. A run that fails is left to its test, whose call runs it again and reports."""
+    from concurrent.futures import ThreadPoolExecutor
+
+    def one(spec):
+        config, kw = spec
+        try:
+            ros_run(tmp_root, config, **kw)
+        except Exception:  # its test runs it again and reports the failure itself
+            pass
+
+    with ThreadPoolExecutor(max_workers=workers) as pool:
+        list(pool.map(one, specs))
+
+
 def ros_run_dir(tmp_root: Path, config: str, mode: str = "lockstep", agents_per_process: int = 1,
                 single_process: bool = False, **overrides) -> Path:
     """The run directory `ros_run` uses for these arguments."""
@@ -187,3 +205,52 @@ def interrupted_run(out: Path, *args) -> tuple[int, str]:
     p.send_signal(signal.SIGINT)
     text, _ = p.communicate(timeout=90)
     return p.returncode, text
+
+
+def bag_payloads(bag, topic_names) -> dict:
+    """Per topic, the raw payloads in log-time order (every topic named, if empty)."""
+    from ppc_formation_ros.bag import reader
+
+    per = {t: [] for t in topic_names}
+    for topic, _, data, _, _ in reader.messages(bag, list(topic_names)):
+        per[topic].append(bytes(data))
+    return per
+
+
+def replay_into_fresh_agents(run_dir: Path, sc, inputs: list, last_stamp_ns: int, rate: float, tmp: Path) -> dict:
+    """The recorded `inputs` of the run in `run_dir` replayed (scripts/replay_bag.py at `rate`) into
+    fresh agent processes started from the run's own params.yaml, their commands recorded by a
+    recorder of this call until the last agent's command of `last_stamp_ns`: {cmd topic: payloads}
+    of what the fresh agents sent, in order."""
+    import yaml
+
+    from ppc_formation_ros.launcher.environment import isolated_env, unique_domain
+    from ppc_formation_ros.launcher.processes import start_process, stop_all
+
+    outputs = [f"/agent_{i}/cmd_vel" for i in range(1, sc.n + 1)]
+    params = tmp / "rec.yaml"
+    params.write_text(yaml.safe_dump({"/recorder": {"ros__parameters": {
+        # the recorder subscribes to the inputs only once its command subscriptions are matched,
+        # and the player waits for that: the first command is recorded too
+        "output": str(tmp / "commands"), "expect_topics": outputs, "world_topics": inputs,
+        "end_topic": outputs[-1], "end_stamp_ns": last_stamp_ns, "quiet_period": 1.0, "use_sim_time": True}}}))
+    with unique_domain() as domain:
+        env = isolated_env(domain)
+        procs = [start_process(f"agent_{i}", "ppc_formation_ros.nodes.agent",
+                               ["-r", f"__ns:=/agent_{i}", "--params-file", str(run_dir / "params.yaml"),
+                                # only this call's recorder listens (the run's params also count the run's)
+                                "-p", "cmd_subscribers:=1", "-p", "edges_subscribers:=0"], env, tmp)
+                 for i in range(1, sc.n + 1)]
+        rec = start_process("recorder", "ppc_formation_ros.nodes.recorder", ["--params-file", str(params)], env, tmp)
+        procs.append(rec)
+        try:
+            play = subprocess.run([sys.executable, str(ROOT / "scripts" / "replay_bag.py"), str(run_dir / "bag"),
+                                   "--rate", repr(rate), "--topics", *inputs, "--wait-for-subscribers", "2"],
+                                  env=env, capture_output=True, text=True, timeout=180)
+            assert play.returncode == 0, play.stdout + play.stderr
+            rec.popen.wait(timeout=60)
+        finally:
+            stop_all(procs, lambda m: None)
+    assert rec.returncode == 0, (tmp / "recorder.log").read_text()
+    return bag_payloads(tmp / "commands", outputs)
+

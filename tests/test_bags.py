@@ -14,8 +14,8 @@ import yaml
 
 from conftest import CONFIG, ROOT
 from ppc_formation_ros.core.metrics import SUMMARY_KEYS
-from ros_helpers import (bag_counts, bag_metadata, expected_counts, interrupted_run, run_in_thread, run_processes,
-                         started_at, wait_for)
+from ros_helpers import (bag_counts, bag_metadata, bag_payloads, expected_counts, interrupted_run,
+                         replay_into_fresh_agents, run_in_thread, run_processes, started_at, wait_for)
 
 pytestmark = pytest.mark.ros
 
@@ -152,16 +152,6 @@ def test_plot_run_from_the_bag_alone_reproduces_the_live_summary(recorded, tmp_p
         assert (tmp_path / "plots" / f"{png}.png").exists()
 
 
-def _payloads(bag, topic_names):
-    """Per topic, the raw payloads in log-time order."""
-    from ppc_formation_ros.bag import reader
-
-    per = collections.defaultdict(list)
-    for topic, _, data, _, _ in reader.messages(bag, topic_names):
-        per[topic].append(bytes(data))
-    return per
-
-
 def test_sigint_to_the_launcher_leaves_a_complete_bag(tmp_path):
     out = tmp_path / "run"
     code, text = interrupted_run(out)
@@ -240,7 +230,7 @@ def test_a_stalled_recorder_names_what_its_bag_lacks_and_fails_the_run(tmp_path)
         assert counts[topic] + lost.get(topic, 0) == n, (topic, counts[topic], lost.get(topic))
 
 
-def test_replay_round_trip_gives_byte_identical_payloads(recorded, tmp_path):
+def test_replay_round_trip_gives_byte_identicalbag_payloads(recorded, tmp_path):
     """Replaying a bag while a second recorder records it gives, per topic, the same payloads
     in the same order."""
     from ppc_formation_ros.launcher.environment import isolated_env, unique_domain
@@ -267,7 +257,7 @@ def test_replay_round_trip_gives_byte_identical_payloads(recorded, tmp_path):
             stop_all([rec], lambda m: None)
     assert rec.returncode == 0, (tmp_path / "recorder.log").read_text()
 
-    a, b = _payloads(bag, replayed), _payloads(tmp_path / "again", replayed)
+    a, b = bag_payloads(bag, replayed), bag_payloads(tmp_path / "again", replayed)
     for topic in replayed:
         assert len(b[topic]) == len(a[topic]), topic
         assert b[topic] == a[topic], topic
@@ -278,45 +268,14 @@ def test_replay_round_trip_gives_byte_identical_payloads(recorded, tmp_path):
 def test_fresh_agents_fed_from_the_bag_reproduce_every_recorded_command(recorded, tmp_path):
     """Controller regression: the recorded measurements, replayed into fresh agent processes
     (with the run's own params.yaml), give back every recorded cmd_vel byte for byte."""
-    from ppc_formation_ros.launcher.environment import isolated_env, unique_domain
-    from ppc_formation_ros.launcher.processes import start_process as _start, stop_all
-
     sc, out, _ = recorded
-    bag = out / "bag"
     inputs = [f"/agent_{i}/neighbors" for i in range(1, sc.n + 1)]
     if sc.leader is not None:
         inputs.append(f"/agent_{sc.leader}/feedforward")
-    outputs = [f"/agent_{i}/cmd_vel" for i in range(1, sc.n + 1)]
-    last_cmd = int(round((N_STEPS - 1) / 1000.0 * 1e9))
-    params = tmp_path / "rec.yaml"
-    params.write_text(yaml.safe_dump({"/recorder": {"ros__parameters": {
-        # the recorder subscribes to the inputs only once its command subscriptions are matched,
-        # and the player waits for that: the first command is recorded too
-        "output": str(tmp_path / "commands"), "expect_topics": outputs, "world_topics": inputs,
-        "end_topic": f"/agent_{sc.n}/cmd_vel", "end_stamp_ns": last_cmd, "quiet_period": 1.0,
-        "use_sim_time": True}}}))
-    with unique_domain() as domain:
-        env = isolated_env(domain)
-        procs = [_start(f"agent_{i}", "ppc_formation_ros.nodes.agent",
-                        ["-r", f"__ns:=/agent_{i}", "--params-file", str(out / "params.yaml"),
-                         # only this test's recorder listens (the run's params also count the run's recorder)
-                         "-p", "cmd_subscribers:=1", "-p", "edges_subscribers:=0"], env, tmp_path)
-                 for i in range(1, sc.n + 1)]
-        rec = _start("recorder", "ppc_formation_ros.nodes.recorder", ["--params-file", str(params)], env, tmp_path)
-        procs.append(rec)
-        try:
-            play = subprocess.run([sys.executable, str(ROOT / "scripts" / "replay_bag.py"), str(bag), "--rate", "0.2",
-                                   "--topics", *inputs, "--wait-for-subscribers", "2"],
-                                  env=env, capture_output=True, text=True, timeout=180)
-            assert play.returncode == 0, play.stdout + play.stderr
-            rec.popen.wait(timeout=60)
-        finally:
-            stop_all(procs, lambda m: None)
-    assert rec.returncode == 0, (tmp_path / "recorder.log").read_text()
-
-    a, b = _payloads(bag, outputs), _payloads(tmp_path / "commands", outputs)
-    for topic in outputs:
-        assert len(a[topic]) == N_STEPS and b[topic] == a[topic], topic
+    again = replay_into_fresh_agents(out, sc, inputs, int(round((N_STEPS - 1) / 1000.0 * 1e9)), 0.2, tmp_path)
+    recorded_cmds = bag_payloads(out / "bag", list(again))
+    for topic in again:
+        assert len(recorded_cmds[topic]) == N_STEPS and again[topic] == recorded_cmds[topic], topic
 
 
 def test_replay_shows_progress_and_stops_cleanly_on_ctrl_c(recorded):

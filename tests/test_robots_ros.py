@@ -18,7 +18,7 @@ from ppc_formation_ros.core.scenario import load_scenario
 from ppc_formation_ros.core.simulate import simulate
 from ppc_formation_ros.launcher import run_formation
 from ppc_formation_ros.plants import make_plant
-from ros_helpers import run_in_thread, run_processes, started_at, wait_for
+from ros_helpers import bag_payloads, replay_into_fresh_agents, run_in_thread, run_processes, started_at, wait_for
 
 pytestmark = pytest.mark.ros
 
@@ -166,50 +166,16 @@ def test_plot_run_and_animate_run_rebuild_a_unicycle_bag(unicycles, tmp_path):
     assert_heading_markers(out / "bag", sc, z)
 
 
-def _payloads(bag, names) -> dict:
-    from ppc_formation_ros.bag import reader
-
-    out = {t: [] for t in names}
-    for topic, _, data, _, _ in reader.messages(bag, list(names)):
-        out[topic].append(bytes(data))
-    return out
-
-
 # real time on a shared 2-core machine: one retry for a scheduling stall (pytest-rerunfailures)
 @pytest.mark.flaky(reruns=1)
 def test_fresh_unicycle_agents_fed_from_the_bag_give_back_every_recorded_twist(unicycles, tmp_path):
     """The recorded measurements replayed into fresh agent processes (the run's params.yaml)."""
-    from ppc_formation_ros.launcher.environment import isolated_env, unique_domain
-    from ppc_formation_ros.launcher.processes import start_process, stop_all
-
     sc, out, _, _, _ = unicycles
     inputs = [f"/agent_{i}/neighbors" for i in range(1, sc.n + 1)]
-    outputs = [f"/agent_{i}/cmd_vel" for i in range(1, sc.n + 1)]
-    params = tmp_path / "rec.yaml"
-    params.write_text(yaml.safe_dump({"/recorder": {"ros__parameters": {
-        "output": str(tmp_path / "commands"), "expect_topics": outputs, "world_topics": inputs,
-        "end_topic": outputs[-1], "end_stamp_ns": int(round((STEPS - 1) / sc.rate_hz * 1e9)), "quiet_period": 1.0,
-        "use_sim_time": True}}}))
-    with unique_domain() as domain:
-        env = isolated_env(domain)
-        procs = [start_process(f"agent_{i}", "ppc_formation_ros.nodes.agent",
-                               ["-r", f"__ns:=/agent_{i}", "--params-file", str(out / "params.yaml"),
-                                "-p", "cmd_subscribers:=1", "-p", "edges_subscribers:=0"], env, tmp_path)
-                 for i in range(1, sc.n + 1)]
-        rec = start_process("recorder", "ppc_formation_ros.nodes.recorder", ["--params-file", str(params)], env, tmp_path)
-        procs.append(rec)
-        try:
-            play = subprocess.run([sys.executable, str(ROOT / "scripts" / "replay_bag.py"), str(out / "bag"),
-                                   "--rate", "0.5", "--topics", *inputs, "--wait-for-subscribers", "2"],
-                                  env=env, capture_output=True, text=True, timeout=180)
-            assert play.returncode == 0, play.stdout + play.stderr
-            rec.popen.wait(timeout=60)
-        finally:
-            stop_all(procs, lambda m: None)
-    assert rec.returncode == 0, (tmp_path / "recorder.log").read_text()
-    a, b = _payloads(out / "bag", outputs), _payloads(tmp_path / "commands", outputs)
-    for topic in outputs:
-        assert len(a[topic]) == STEPS and b[topic] == a[topic], topic
+    again = replay_into_fresh_agents(out, sc, inputs, int(round((STEPS - 1) / sc.rate_hz * 1e9)), 0.5, tmp_path)
+    recorded = bag_payloads(out / "bag", list(again))
+    for topic in again:
+        assert len(recorded[topic]) == STEPS and again[topic] == recorded[topic], topic
 
 
 def _rotated(data, sc, alpha: float) -> None:
@@ -310,7 +276,8 @@ def test_a_unicycle_leader_turns_its_feedforward_into_its_body_frame(tmp_path):
 
 
 def _realtime_variant(data) -> None:
-    """The §6.2 pentagon made feasible for a 100 Hz loop, as config/pentagon_realtime.yaml is."""
+    """The §6.2 pentagon (or §6.1 tetrahedron) made feasible for a 100 Hz loop, as
+    config/pentagon_realtime.yaml is."""
     data["performance"]["rho_inf"] = 0.1
     data["disturbance"]["scale"] = 0.5
     data["simulation"].update(rate_hz=100, duration=4.0)
@@ -318,11 +285,12 @@ def _realtime_variant(data) -> None:
 
 # real time on a shared 2-core machine: one retry for a scheduling stall (pytest-rerunfailures)
 @pytest.mark.flaky(reruns=1)
-@pytest.mark.parametrize("config", ["pentagon_unicycle.yaml", "pentagon_mujoco.yaml"])
+@pytest.mark.parametrize("config", ["pentagon_unicycle.yaml", "pentagon_mujoco.yaml", "tetrahedron_mujoco.yaml"])
 def test_a_realtime_run_reaches_the_shape_with_the_funnel_held(config, tmp_path):
-    """Kinematic unicycles hold the points' funnel in real time; the holonomic pentagon on MuJoCo
-    reaches the shape and reports its margin. (The differential drive, whose first commands make
-    its wheels slip, is as good as its first commands' lateness: docs/robots.md.)"""
+    """Kinematic unicycles hold the points' funnel in real time; the holonomic pentagon and the
+    holonomic tetrahedron (3-D) on MuJoCo reach the shape and report their margin. (The
+    differential drive, whose first commands make its wheels slip, is as good as its first
+    commands' lateness: docs/robots.md.)"""
     sc = load_scenario(scenario_file(tmp_path / config, config, _realtime_variant))
     s, z = run(sc, "realtime", tmp_path / "run")
     assert s["complete"] and s["final_shape_error"] < 0.02, s
