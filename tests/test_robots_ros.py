@@ -14,6 +14,7 @@ import pytest
 import yaml
 
 from conftest import CONFIG, ROOT
+from ppc_formation_ros.core.metrics import summarize
 from ppc_formation_ros.core.scenario import load_scenario
 from ppc_formation_ros.core.simulate import simulate
 from ppc_formation_ros.launcher import run_formation
@@ -293,7 +294,10 @@ def test_a_realtime_run_reaches_the_shape_with_the_funnel_held(config, tmp_path)
     commands' lateness: docs/robots.md.)"""
     sc = load_scenario(scenario_file(tmp_path / config, config, _realtime_variant))
     s, z = run(sc, "realtime", tmp_path / "run")
-    assert s["complete"] and s["final_shape_error"] < 0.02, s
+    # the shape as the sampled law reaches it offline at this rate (the error swings with the
+    # disturbance inside a funnel of rho_inf = 0.1: the tetrahedron's is 0.017 at 4 s, 0.07 at 6 s)
+    reached = summarize(offline(sc))["final_shape_error"]
+    assert s["complete"] and s["final_shape_error"] < max(0.02, 2.0 * reached), (s, reached)
     assert math.isfinite(s["min_funnel_margin"]), s
     if sc.plant == "kinematic":
         assert s["min_funnel_margin"] > 0 and s["funnel_exit_events"] == 0, s
