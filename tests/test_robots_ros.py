@@ -286,12 +286,13 @@ def _realtime_variant(data) -> None:
 
 # real time on a shared 2-core machine: one retry for a scheduling stall (pytest-rerunfailures)
 @pytest.mark.flaky(reruns=1)
-@pytest.mark.parametrize("config", ["pentagon_unicycle.yaml", "pentagon_mujoco.yaml", "tetrahedron_mujoco.yaml"])
+@pytest.mark.parametrize("config", ["pentagon_unicycle.yaml", "pentagon_mujoco.yaml", "tetrahedron_mujoco.yaml",
+                                    "pentagon_unicycle_mujoco.yaml"])
 def test_a_realtime_run_reaches_the_shape_with_the_funnel_held(config, tmp_path):
-    """Kinematic unicycles hold the points' funnel in real time; the holonomic pentagon and the
-    holonomic tetrahedron (3-D) on MuJoCo reach the shape and report their margin. (The
-    differential drive, whose first commands make its wheels slip, is as good as its first
-    commands' lateness: docs/robots.md.)"""
+    """Kinematic unicycles hold the points' funnel in real time; the holonomic pentagon, the
+    holonomic tetrahedron (3-D) and the differential drive on MuJoCo reach the shape and report
+    their margin. (At the paper's disturbance and 500 Hz the drive's slipping wheels lose PPC in
+    real time: docs/robots.md "Through ROS".)"""
     sc = load_scenario(scenario_file(tmp_path / config, config, _realtime_variant))
     s, z = run(sc, "realtime", tmp_path / "run")
     # the shape as the sampled law reaches it offline at this rate (the error swings with the
