@@ -154,8 +154,8 @@ def rotation_to_quaternion(r: np.ndarray) -> tuple[float, float, float, float]:
     to import, on the critical path of every world node's start (the world starts last)."""
     r = np.asarray(r, dtype=float)
     if r.shape == (2, 2):
-        half = 0.5 * math.atan2(r[1, 0], r[0, 0])
-        return 0.0, 0.0, math.sin(half), math.cos(half)
+        x, y, z, w = yaw_quaternions([math.atan2(r[1, 0], r[0, 0])])[0]
+        return float(x), float(y), float(z), float(w)
     from scipy.spatial.transform import Rotation
 
     x, y, z, w = Rotation.from_matrix(r).as_quat()
@@ -165,7 +165,7 @@ def rotation_to_quaternion(r: np.ndarray) -> tuple[float, float, float, float]:
 def quaternion_to_rotation(q: Quaternion, m: int) -> np.ndarray:
     """The (m, m) rotation of a quaternion; for m = 2, its rotation about z, in closed form."""
     if m == 2:
-        yaw = 2.0 * math.atan2(q.z, q.w)
+        yaw = quaternion_yaw(q.x, q.y, q.z, q.w)
         c, s = math.cos(yaw), math.sin(yaw)
         return np.array([[c, -s], [s, c]])
     from scipy.spatial.transform import Rotation
