@@ -18,6 +18,8 @@ from typing import NamedTuple
 import numpy as np
 
 MODELS = ("single_integrator", "unicycle")
+#: a unicycle's optional geometry and limits: the Robot fields a scenario, a preset or a node may set
+LIMIT_FIELDS = ("wheel_radius", "axle_length", "max_wheel_speed", "max_linear_speed", "max_angular_speed")
 #: published geometry and limits (the Robotarium library's GRITSbot; TurtleBot3 burger's
 #: burger.yaml: wheel radius 0.033 m, separation 0.160 m, 0.22 m/s, 2.84 rad/s)
 PRESETS = {

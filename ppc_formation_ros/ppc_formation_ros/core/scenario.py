@@ -22,15 +22,14 @@ from .formation import Formation, edge_vectors, rigidity_report
 from .laws import LAWS, RobustParams
 from .plant import KINDS as PLANTS
 from .plant import MujocoSpec, Pose
-from .robots import MODELS, PRESETS, PROJECTION_SHARE, Robot, bodies, initial_headings
+from .robots import LIMIT_FIELDS, MODELS, PRESETS, PROJECTION_SHARE, Robot, bodies, initial_headings
 
 METHODS = ("continuous", "sampled")
 TOP_KEYS = {"name", "description", "dimension", "agents", "radii", "target", "edges", "performance",
             "controller", "disturbance", "leader", "simulation", "frame_seed", "channel", "robot", "plant",
             "mujoco"}
 AGENT_KEYS = {"id", "initial", "safety_radius", "sensing_radius", "initial_heading", "name"}
-ROBOT_KEYS = {"model", "projection_distance", "preset", "wheel_radius", "axle_length", "max_wheel_speed",
-              "max_linear_speed", "max_angular_speed", "heading_seed"}
+ROBOT_KEYS = {"model", "projection_distance", "preset", *LIMIT_FIELDS, "heading_seed"}
 #: a robot's name is a ROS name token: a letter, then letters, digits and single underscores
 ROBOT_NAME = re.compile(r"[A-Za-z](?:_?[A-Za-z0-9])*")
 
@@ -417,7 +416,7 @@ def _robot(data, m: int, formation: Formation) -> Robot:
         return Robot()
     preset = r.get("preset")
     values = dict(PRESETS[_choice(preset, PRESETS, "robot.preset")]) if preset is not None else {}
-    for key in ("wheel_radius", "axle_length", "max_wheel_speed", "max_linear_speed", "max_angular_speed"):
+    for key in LIMIT_FIELDS:
         if key in r:
             values[key] = _finite(r[key], f"robot.{key}", positive=True)
     d = r.get("projection_distance")

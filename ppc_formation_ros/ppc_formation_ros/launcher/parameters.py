@@ -13,6 +13,7 @@ from ppc_formation_msgs_py import topics
 from ppc_formation_msgs_py.convert import time_to_ns
 
 from ..core.controller import AgentSpec
+from ..core.robots import LIMIT_FIELDS
 from ..core.scenario import Scenario
 from ..core.simulate import subsample_every, subsample_steps
 from .viewers import recorded_viewer_topics, viewer_parameters
@@ -88,8 +89,7 @@ def robot_parameters(sc: Scenario) -> dict:
     """The robot model and its limits, as the agent node takes them (0.0: no such limit)."""
     r = sc.robot
     return {"robot_model": r.model, "projection_distance": float(r.projection_distance),
-            **{name: float(getattr(r, name) or 0.0) for name in ("wheel_radius", "axle_length", "max_wheel_speed",
-                                                                 "max_linear_speed", "max_angular_speed")}}
+            **{name: float(getattr(r, name) or 0.0) for name in LIMIT_FIELDS}}
 
 
 def run_description(sc: Scenario, mode: str, interface: str = "ours") -> dict:

@@ -278,8 +278,7 @@ class AgentNode(PPCNode):
             raise NodeFailed(f"robot_model: must be one of {list(rb.MODELS)}, got {p.robot_model!r}", code=2)
         if p.robot_model == "unicycle" and (p.projection_distance <= 0 or self.spec.m != 2):
             raise NodeFailed("robot_model unicycle: needs dimension 2 and projection_distance > 0", code=2)
-        limits = {name: getattr(p, name) or None for name in ("wheel_radius", "axle_length", "max_wheel_speed",
-                                                              "max_linear_speed", "max_angular_speed")}
+        limits = {name: getattr(p, name) or None for name in rb.LIMIT_FIELDS}
         if limits["max_wheel_speed"] and not (limits["wheel_radius"] and limits["axle_length"]):
             raise NodeFailed("max_wheel_speed: needs wheel_radius and axle_length", code=2)
         return rb.Robot(model=p.robot_model, projection_distance=p.projection_distance, **limits)
