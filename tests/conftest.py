@@ -6,6 +6,13 @@ from ppc_formation_ros.core.scenario import load_scenario
 
 ROOT = Path(__file__).resolve().parent.parent
 CONFIG = ROOT / "config"
+#: the tests this run will run, after -k and -m (for fixtures that prepare their tests' runs)
+SELECTED = pytest.StashKey[list]()
+
+
+@pytest.hookimpl(trylast=True)  # after the deselection by -k and -m
+def pytest_collection_modifyitems(config, items):
+    config.stash[SELECTED] = list(items)
 
 
 @pytest.fixture(scope="session")

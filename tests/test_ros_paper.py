@@ -12,6 +12,7 @@ about one of the machine's 2 cores busy."""
 import numpy as np
 import pytest
 
+from conftest import SELECTED
 from ppc_formation_ros.core.feasibility import analyze
 from ros_helpers import prefetch, ros_run
 
@@ -38,7 +39,7 @@ def _specs(name: str):
 @pytest.fixture(scope="module")
 def runs(request, tmp_path_factory):
     root = tmp_path_factory.mktemp("ros_paper")
-    mine = [item.name for item in request.session.items if item.module is request.module]
+    mine = [item.name for item in request.config.stash[SELECTED] if item.module is request.module]
     prefetch(root, [_specs(name) for name in mine])
     return root
 
