@@ -9,7 +9,7 @@ import pytest
 
 ROOT = Path(__file__).resolve().parent.parent
 WORD = "sess" + "ion"  # spelled so that this file passes its own check
-ALLOWED = ("start_new_" + WORD, 'scope="' + WORD + '"', "request." + WORD)  # Python and pytest API names
+ALLOWED = ("start_new_" + WORD, 'scope="' + WORD + '"')
 SKIPPED = {"docs/monte_carlo/results.csv"}
 PAGES = ["README.md", "config/README.md", *sorted(str(p.relative_to(ROOT)) for p in (ROOT / "docs").glob("*.md"))]
 # where a named path may start: the root, a package folder, or a package itself
