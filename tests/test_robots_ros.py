@@ -304,6 +304,16 @@ def test_a_realtime_run_reaches_the_shape_with_the_funnel_held(config, tmp_path)
         assert s["min_funnel_margin"] > 0 and s["funnel_exit_events"] == 0, s
     if sc.robot.unicycle:
         assert len(s["saturated_steps"]) == sc.n and z["heading"].shape == (sc.steps + 1, sc.n)
+    # Algorithm 1 ran on the warm-up's q(0), before the first step: step 0 is answered in time
+    logs = tmp_path / "run" / "logs"
+    warmed = first_log_time(logs / "world.log", "warm-up at")
+    assert all(first_log_time(logs / f"agent_{i}.log", "Algorithm 1 bounds") < warmed for i in range(1, sc.n + 1))
+
+
+def first_log_time(log, text: str) -> float:
+    """The wall time (s) of the first line of an rclpy log holding `text`."""
+    line = next(line for line in log.read_text().splitlines() if text in line)
+    return float(line.split("] [", 2)[1])
 
 
 def test_a_restarted_unicycle_agent_leaves_the_lockstep_trajectory_unchanged(tmp_path):

@@ -55,6 +55,9 @@ def report_summary(s: dict, sc: Scenario, say) -> None:
     if any(s.get("unanswered_steps", ())):
         say(f"steps no command answered (a late agent answered a newer measurement), per agent: "
             f"{s['unanswered_steps']}")
+    if any(s.get("late_commands", ())):
+        say(f"commands that came more than one period after their measurement (the robot moved on an "
+            f"older one meanwhile), per agent: {s['late_commands']}")
     if any(s["stale_command_steps"]):
         say(f"steps with a stale or absent command (velocity zero), per agent: {s['stale_command_steps']}")
 
@@ -95,7 +98,9 @@ def write_live_run(sc: Scenario, world_npz: Path, out: Path, plots: bool, restar
         extra = dict(latency_p50_ms=float(np.percentile(lat, 50)) if lat.size else None,
                      latency_p99_ms=float(np.percentile(lat, 99)) if lat.size else None,
                      # a late agent answers the newest measurement: the steps it skipped have no answer
-                     unanswered_steps=[int(x) for x in np.isnan(per_step).sum(axis=0)])
+                     unanswered_steps=[int(x) for x in np.isnan(per_step).sum(axis=0)],
+                     # answered after the next tick: its robot moved on an older command meanwhile
+                     late_commands=[int(x) for x in (np.nan_to_num(per_step) > sc.dt).sum(axis=0)])
     logs = [out / "logs", *more_logs]
     lost_at = float(z["loop_lost_at"]) if "loop_lost_at" in z.files else float("nan")
     extra.update(channel_delay_ms=sc.channel.delay_s * 1e3, channel_jitter_ms=sc.channel.jitter_s * 1e3,

@@ -317,7 +317,7 @@ class AgentNode(PPCNode):
         try:
             ns, rows = self.meas_codec.decode(data)
             if ns < 0:
-                return self._warm_up(ns)
+                return self._warm_up(ns, rows)
             raw.check_plausible(rows, self._low_sq, self._high_sq)
             if self.rate_hz > 0:
                 self._check_stamp(ns, self._newest_meas)
@@ -329,13 +329,33 @@ class AgentNode(PPCNode):
         self._rx_wall = time.perf_counter()
         return ns, rows
 
-    def _warm_up(self, ns: int):
+    def _warm_up(self, ns: int, rows):
         """A warm-up measurement (nodes/warmup.py): answered at once with a zero command of its
-        stamp, which the world never applies; the law does not see it."""
+        stamp, which the world never applies; the law does not see it. It is the measurement of
+        q(0), so the first trusted one also runs Algorithm 1 (`_prepare_funnel`)."""
         raw.check_warmup_stamp(ns, self.rate_hz or 1.0)
         if self.cmd_pub is not None and self._newest_meas < 0:
             self.cmd_pub.publish(self.cmd_codec.encode(ns, (0.0,) * self.spec.m))
+            if self.controller.funnel is None and self.trusted:
+                self._prepare_funnel(rows)
         return None
+
+    _warm_rows = None  # the warm-up measurement Algorithm 1 ran on (_prepare_funnel)
+
+    def _prepare_funnel(self, rows) -> None:
+        """Algorithm 1 on the warm-up's measurement of q(0), before the first step, so that step 0
+        is answered as fast as any other (Algorithm 1 and the first law call cost a cold process
+        up to 15 ms, more than a 100 Hz period). Step 0 checks that its measurement is this one
+        (`_step`). An inadmissible q(0) is left for step 0 to report."""
+        try:
+            self.controller.ensure_funnel(rows)
+        except fn.InadmissibleInitialState:
+            return
+        self._warm_rows = [list(r) for r in rows]
+        if self.spec.law != "robust_conventional":  # its law has a state (d_hat); the others none
+            self.controller.step(0.0, rows)  # the law's first call, with cold caches, off the clock
+        self._log_funnel()
+        self._save_funnel()
 
     def _answer(self, ns: int, rows) -> None:
         if not self._cmd_matched:  # at start and after a restart: not everyone may hear us yet
@@ -492,6 +512,10 @@ class AgentNode(PPCNode):
         if not trusted and any(tr.state == PENDING for tr in self.trust):
             self._unresolved = (ns, rows, feedforward)  # answered once the new writer is resolved
             return
+        if self._warm_rows is not None:  # Algorithm 1 ran on the warm-up's q(0): is it step 0's?
+            warm, self._warm_rows = self._warm_rows, None
+            if [list(r) for r in rows] != warm:
+                self.controller.funnel = None  # not the same q(0): Algorithm 1 on this one
         first = self.controller.funnel is None
         try:
             if not trusted:  # an input has a foreign writer: no law, a zero command
