@@ -235,3 +235,12 @@ def test_check_analyzes_a_mujoco_unicycle_scenario_at_its_rate():
     r = subprocess.run([sys.executable, str(ROOT / "scripts" / "check.py"), str(CONFIG / "pentagon_unicycle_mujoco.yaml"),
                         "--rate", "1000"], capture_output=True, text=True, timeout=300)
     assert r.returncode == 0 and "FEASIBLE" in r.stdout and "robot: unicycle" in r.stdout, r.stdout + r.stderr
+
+
+def test_a_robot_names_its_first_inconsistency_for_every_caller():
+    """core/robots.Robot.problem: what the scenario's loader and the agent node refuse."""
+    assert unicycle().problem(2) is None and rb.Robot().problem(3) is None
+    assert unicycle().problem(3)[0] == "model"
+    assert unicycle(d=0.0).problem(2)[0] == "projection_distance"
+    assert unicycle(max_wheel_speed=10.0, wheel_radius=0.016).problem(2) == (
+        "max_wheel_speed", "needs wheel_radius and axle_length")

@@ -253,6 +253,23 @@ def test_the_drivers_limit_a_robot_whose_agent_does_not_saturate_and_every_satur
     assert json.loads((out / "logs" / "stats" / "agent_1.json").read_text())["saturated_steps"] == 0
 
 
+def test_an_agent_whose_wheel_limit_lacks_its_wheels_exits_2_with_one_line(tmp_path):
+    """The agent node asks the scenario's own check (core/robots.Robot.problem) of its parameters."""
+    from ppc_formation_ros.launcher.environment import isolated_env, unique_domain
+    from ppc_formation_ros.launcher.parameters import write_parameters
+
+    sc = load_scenario(scenario_file(tmp_path / "grits.yaml", "pentagon_unicycle.yaml",
+                                     lambda d: d["robot"].update(preset="gritsbot")))
+    params = write_parameters(sc, "lockstep", tmp_path, tmp_path / "w.npz")
+    with unique_domain() as domain:
+        p = subprocess.run([sys.executable, "-m", "ppc_formation_ros.nodes.agent", "--ros-args", "-r", "__ns:=/agent_1",
+                            "--params-file", str(params), "-p", "wheel_radius:=0.0"], env=isolated_env(domain),
+                           capture_output=True, text=True, timeout=60)
+    out = p.stdout + p.stderr
+    assert p.returncode == 2 and "max_wheel_speed: needs wheel_radius and axle_length" in out, out
+    assert "Traceback" not in out
+
+
 @pytest.mark.parametrize("config,agents_per_process", [("pentagon_mujoco.yaml", 1), ("tetrahedron_mujoco.yaml", 1),
                                                        ("pentagon_unicycle_mujoco.yaml", 5)])
 def test_a_lockstep_run_on_mujoco_equals_its_offline_twin(config, agents_per_process, tmp_path):

@@ -69,8 +69,8 @@ def measure(cell: Cell, duration: float | None, rate: float, out: Path) -> dict:
 
 
 def text(got: dict) -> str:
-    if got["final_shape_error"] is None:
-        return f"exit {got['exit_code']}"
+    if got["final_shape_error"] is None:  # no run: the warm-up refused the rate (exit 2), or a failure
+        return "warm-up refused the rate (exit 2)" if got["exit_code"] == 2 else f"exit {got['exit_code']}"
     out = f"{got['final_shape_error']:.4f} / {got['min_funnel_margin']:+.3g}"
     if got["loop_lost_at"] is not None:
         out += f" (lost at {got['loop_lost_at']:.3g} s, exit {got['exit_code']})"

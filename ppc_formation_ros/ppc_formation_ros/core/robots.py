@@ -50,6 +50,17 @@ class Robot:
     def unicycle(self) -> bool:
         return self.model == "unicycle"
 
+    def problem(self, m: int) -> tuple[str, str] | None:
+        """(field, why) of the first way this robot cannot be, in dimension m; None: none. The
+        scenario's loader and the agent node both ask it, each for its own error."""
+        if self.unicycle and m != 2:
+            return "model", f"a unicycle is planar: it needs dimension 2, got {m}"
+        if self.unicycle and not self.projection_distance > 0:
+            return "projection_distance", f"a unicycle needs one > 0, got {self.projection_distance!r}"
+        if self.max_wheel_speed is not None and (self.wheel_radius is None or self.axle_length is None):
+            return "max_wheel_speed", "needs wheel_radius and axle_length"
+        return None
+
     @property
     def limited(self) -> bool:
         return self.unicycle and any(x is not None for x in (

@@ -429,10 +429,9 @@ def _robot(data, m: int, formation: Formation) -> Robot:
 
 
 def _check_robot(robot: Robot, m: int) -> None:
-    if robot.unicycle and m != 2:
-        raise ScenarioError("robot.model", f"a unicycle is planar: it needs dimension 2, got {m}")
-    if robot.max_wheel_speed is not None and (robot.wheel_radius is None or robot.axle_length is None):
-        raise ScenarioError("robot.max_wheel_speed", "needs robot.wheel_radius and robot.axle_length")
+    problem = robot.problem(m)
+    if problem is not None:
+        raise ScenarioError(f"robot.{problem[0]}", problem[1])
 
 
 #: the `mujoco:` keys that may be 0

@@ -276,12 +276,13 @@ class AgentNode(PPCNode):
         p = declare_table(self, ROBOT_PARAMETERS)
         if p.robot_model not in rb.MODELS:
             raise NodeFailed(f"robot_model: must be one of {list(rb.MODELS)}, got {p.robot_model!r}", code=2)
-        if p.robot_model == "unicycle" and (p.projection_distance <= 0 or self.spec.m != 2):
-            raise NodeFailed("robot_model unicycle: needs dimension 2 and projection_distance > 0", code=2)
-        limits = {name: getattr(p, name) or None for name in rb.LIMIT_FIELDS}
-        if limits["max_wheel_speed"] and not (limits["wheel_radius"] and limits["axle_length"]):
-            raise NodeFailed("max_wheel_speed: needs wheel_radius and axle_length", code=2)
-        return rb.Robot(model=p.robot_model, projection_distance=p.projection_distance, **limits)
+        limits = {name: getattr(p, name) or None for name in rb.LIMIT_FIELDS}  # 0: no such limit
+        robot = rb.Robot(model=p.robot_model, projection_distance=p.projection_distance, **limits)
+        problem = robot.problem(self.spec.m)
+        if problem is not None:
+            field, why = problem
+            raise NodeFailed(f"{'robot_model' if field == 'model' else field}: {why}", code=2)
+        return robot
 
     # -------------------------------------------------------------------------------- callbacks
     def _link_up(self, _status=None) -> None:
