@@ -26,9 +26,10 @@ def row(sc, rate: float, record: bool, adapt: bool, tmp: Path) -> str:
     lat = (f"{s['latency_p50_ms']:.3g} / {s['latency_p99_ms']:.3g}" if s.get("latency_p50_ms") is not None
            else "n/a")
     unanswered = s.get("unanswered_steps") or [0]
+    late = s.get("late_commands") or [0]
     lost = s.get("loop_lost_at")
     return (f"| {rate:g} Hz | {'yes' if record else 'no'} | {'yes' if adapt else 'no'} | {verdict} | {lat} | "
-            f"{min(unanswered)}–{max(unanswered)} of {s.get('steps', 0)} | {s.get('min_funnel_margin', float('nan')):+.3g} | "
+            f"{min(unanswered)}–{max(unanswered)} of {s.get('steps', 0)} | {min(late)}–{max(late)} | {s.get('min_funnel_margin', float('nan')):+.3g} | "
             f"{s.get('final_shape_error', float('nan')):.3g} | {res.exit_code}"
             f"{f' at {lost:.3g} s' if lost is not None else ''} |")
 
@@ -52,10 +53,11 @@ def main(argv=None) -> int:
                     f"frame seed 3, {args.duration:g} s, each run forced past its warm-up (`--force`); *adapts*: the "
                     "agents run the gain cap of their own measured delay (`--no-delay-adaptation` turns it off); "
                     "*warm-up*: what the check before the first step said of the rate; *unanswered*: steps no "
-                    "command answered, the fewest and the most of one agent; *exit* 3: the world stopped the robots "
+                    "command answered, the fewest and the most of one agent; *late*: commands that came more than a "
+                    "period after their measurement, likewise; *exit* 3: the world stopped the robots "
                     "(an overrun, or the formation left the law's domain), at the time given "
                     "(docs/reliability.md \"Overloaded loops\").",
-                    ["rate", "recorded", "adapts", "warm-up", "latency p50 / p99 ms", "unanswered",
+                    ["rate", "recorded", "adapts", "warm-up", "latency p50 / p99 ms", "unanswered", "late",
                      "min funnel margin", "final shape error", "exit"], rows)
     return cli.EXIT_OK
 
