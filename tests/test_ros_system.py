@@ -1,4 +1,6 @@
-"""The decentralized ROS 2 system, with real processes: oracles, frames, the demo, bad input."""
+"""The decentralized ROS 2 system, with real processes: oracles, frames, the demo, bad input.
+The lockstep runs of the tests selected are made two at a time before the first of them
+(ros_helpers.prefetch): lockstep is deterministic, and each run keeps about one core busy."""
 import json
 import os
 import signal
@@ -9,17 +11,38 @@ import time
 import numpy as np
 import pytest
 
-from conftest import CONFIG, ROOT
+from conftest import CONFIG, ROOT, SELECTED
 from ppc_formation_ros.core.metrics import SUMMARY_KEYS
 from ppc_formation_ros.core.simulate import simulate
-from ros_helpers import ros_run, ros_run_again, ros_run_dir
+from ros_helpers import prefetch, ros_run, ros_run_again, ros_run_dir
 
 pytestmark = pytest.mark.ros
+ORACLE = dict(duration=2.0, rate_hz=1000.0)  # the pentagon's oracle run, and its frames' runs
+FRAMES = {"pentagon.yaml": ORACLE, "tetrahedron.yaml": dict(duration=2.0)}
+SEEDS = (1, 2)
+MANEUVER = dict(duration=2.0, frame_seed=3)
 
 
-@pytest.fixture(scope="session")
-def runs(tmp_path_factory):
-    return tmp_path_factory.mktemp("ros_runs")
+def _lockstep_runs(name: str) -> list:
+    """The (config, ros_run arguments) of the lockstep runs the test named `name` makes."""
+    base, _, param = name.partition("[")
+    if base == "test_lockstep_pentagon_matches_the_offline_sampled_oracle":
+        law = param.rstrip("]")
+        return [("pentagon.yaml", dict(ORACLE, **({} if law == "ppc" else {"controller": law})))]
+    if base == "test_world_trajectories_do_not_depend_on_the_agents_frames":
+        config = param.split("-")[0]
+        return [(config, FRAMES[config])] + [(config, dict(FRAMES[config], frame_seed=seed)) for seed in SEEDS]
+    if base == "test_lockstep_maneuver_centroid_moves_by_dt_v_d_each_step":
+        return [("maneuver.yaml", MANEUVER)]
+    return []
+
+
+@pytest.fixture(scope="module")
+def runs(request, tmp_path_factory):
+    root = tmp_path_factory.mktemp("ros_runs")
+    mine = [item.name for item in request.config.stash[SELECTED] if item.module is request.module]
+    prefetch(root, [spec for name in mine for spec in _lockstep_runs(name)])
+    return root
 
 
 @pytest.mark.parametrize("law", ["ppc", "robust_conventional"])
@@ -27,7 +50,7 @@ def test_lockstep_pentagon_matches_the_offline_sampled_oracle(runs, pentagon, la
     """The agents' float path (and the robust law's D_hat in each agent) against the core's
     stacked offline law."""
     overrides = {} if law == "ppc" else {"controller": law}
-    sc, summary, z = ros_run(runs, "pentagon.yaml", duration=2.0, rate_hz=1000.0, **overrides)
+    sc, summary, z = ros_run(runs, "pentagon.yaml", **ORACLE, **overrides)
     offline = simulate(pentagon.with_overrides(method="sampled", duration=2.0, rate_hz=1000.0, law=law))
     assert z["q"].shape == offline.q.shape == (2001, 5, 2)
     np.testing.assert_array_equal(z["t"], offline.t)
@@ -39,8 +62,7 @@ def test_lockstep_pentagon_matches_the_offline_sampled_oracle(runs, pentagon, la
         np.testing.assert_allclose(z[key], getattr(offline, key), atol=1e-9)
 
 
-@pytest.mark.parametrize("config,overrides", [("pentagon.yaml", dict(duration=2.0, rate_hz=1000.0)),
-                                              ("tetrahedron.yaml", dict(duration=2.0))])
+@pytest.mark.parametrize("config,overrides", list(FRAMES.items()))
 def test_world_trajectories_do_not_depend_on_the_agents_frames(runs, config, overrides):
     """The decentralized law is invariant to every agent's frame rotation (paper Remark 6). The
     pentagon's unrotated run is the oracle test's (the same arguments: one run)."""
@@ -49,7 +71,7 @@ def test_world_trajectories_do_not_depend_on_the_agents_frames(runs, config, ove
     # and the run in identity frames is the offline oracle's (3D here, for the tetrahedron)
     oracle = simulate(sc).q
     assert ref.shape == oracle.shape and np.max(np.abs(ref - oracle)) <= 1e-9
-    for seed in (1, 2):
+    for seed in SEEDS:
         q = ros_run(runs, config, frame_seed=seed, **overrides)[2]["q"]
         # the frames were rotated: the world's record of them is not the identity
         rotations = np.load(ros_run_dir(runs, config, frame_seed=seed, **overrides) / "world.npz")["rotations"]
@@ -61,7 +83,7 @@ def test_world_trajectories_do_not_depend_on_the_agents_frames(runs, config, ove
 def test_lockstep_maneuver_centroid_moves_by_dt_v_d_each_step(runs, maneuver):
     """The leader in its own process: n v_d(t) moves the centroid, and the whole run is the
     offline oracle's, feed-forward and rotated frames included."""
-    sc, summary, z = ros_run(runs, "maneuver.yaml", duration=2.0, frame_seed=3)
+    sc, summary, z = ros_run(runs, "maneuver.yaml", **MANEUVER)
     assert np.max(np.abs(z["q"] - simulate(sc).q)) <= 1e-9
     c = z["q"].mean(axis=1)
     v_d = np.array([maneuver.v_d.value(t) for t in z["t"][:-1]])
@@ -177,8 +199,8 @@ def test_launcher_stops_cleanly_on_ctrl_c(tmp_path):
 
 
 def test_launcher_writes_the_run_directory(runs):
-    sc, summary, z = ros_run(runs, "pentagon.yaml", duration=2.0, rate_hz=1000.0)
-    run_dir = ros_run_dir(runs, "pentagon.yaml", duration=2.0, rate_hz=1000.0)
+    sc, summary, z = ros_run(runs, "pentagon.yaml", **ORACLE)
+    run_dir = ros_run_dir(runs, "pentagon.yaml", **ORACLE)
     on_disk = json.loads((run_dir / "summary.json").read_text())
     assert on_disk["steps"] == 2000 and on_disk["wall_time_s"] > 0
     assert on_disk["rt_priority"] == 0  # lockstep: normal scheduling unless asked (runtime/scheduling.py)
