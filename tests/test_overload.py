@@ -55,6 +55,28 @@ def test_the_world_judges_a_sustained_share_of_late_commands_not_a_burst():
     assert watch.late_steps.tolist() == [0, 5, 12]
 
 
+def test_a_silent_agent_is_late_once_the_same_process_answers_again_and_never_if_it_was_replaced():
+    """A starved agent (silent, then answering again) is an overrun; a dead one replaced by a
+    restarted process is not (core/loop.LoopWatch)."""
+    silent, on_time = np.array([True, False]), np.zeros(2, dtype=bool)
+    ages = np.array([20, 0])  # agent 1's command is old while it is silent
+
+    def half_silent():  # a window of 100 steps, its second half with agent 1 silent
+        watch = LoopWatch(n=2, rate_hz=100.0)
+        for k in range(100):
+            assert watch.record(k, ages * (k >= 50), tolerated=1, silent=silent if k >= 50 else on_time) is None
+        return watch
+
+    watch = half_silent()
+    assert watch.late_steps.tolist() == [0, 0]
+    lost = watch.resumed(0, 100, tolerated=1)
+    assert lost is not None and lost.agent == 1 and lost.late_share == pytest.approx(0.5)
+    assert watch.late_steps.tolist() == [50, 0]
+    restarted = half_silent()
+    restarted.forget(0)
+    assert restarted.resumed(0, 100, tolerated=1) is None and restarted.late_steps.tolist() == [0, 0]
+
+
 def test_the_tolerated_delay_shrinks_with_the_funnel_and_the_delay_aware_cap_holds_more():
     sc = load_scenario(CONFIG / "pentagon_realtime.yaml")
     ts, fixed = tolerated_delay_profile(sc, 1000.0)
@@ -144,6 +166,7 @@ def test_a_loop_overloaded_by_a_cpu_hog_stops_its_robots_and_exits_3(tmp_path):
     s = res.summary
     assert s["loop_lost_at"] is not None and s["loop_lost_at"] >= 1.0 and not s["complete"]
     assert max(s["overrun_steps"]) > 0 and len(s["overrun_steps"]) == sc.n
+    assert max(s["late_commands"]) > 0 and any(m.startswith("commands that came more than one period") for m in said)
     z = np.load(tmp_path / "run" / "trajectory.npz")
     t, q = z["t"], z["q"]
     pushed = sc.scaled_disturbance().integral(t[-2], t[-1])

@@ -136,28 +136,60 @@ class Overrun:
 
 class LoopWatch:
     """The world's count, per agent, of the steps in the last `window` whose applied command was
-    older than the law tolerated then."""
+    older than the law tolerated then.
+
+    An agent that has gone silent may have a dead process (the exit policy's case) or a starved
+    one. Its steps are kept aside (`silent` in `record`): `resumed` counts them as late once the
+    same process answers again, so a starved loop is an overrun; `forget` drops them for an agent
+    whose process was replaced."""
 
     def __init__(self, n: int, rate_hz: float, window: int | None = None, fraction: float = OVERRUN_FRACTION):
         self.window = window or max(WINDOW_STEPS, math.ceil(WINDOW_S * rate_hz))
         self.fraction = fraction
         self._late = np.zeros((self.window, n), dtype=bool)
+        self._aside = np.zeros((self.window, n), dtype=bool)  # late while silent: not counted yet
         self._count = np.zeros(n, dtype=np.int64)
         self.steps = 0
         self.late_steps = np.zeros(n, dtype=np.int64)  # over the whole run
 
-    def record(self, k: int, ages: np.ndarray, tolerated: int) -> Overrun | None:
+    def record(self, k: int, ages: np.ndarray, tolerated: int, silent: np.ndarray | None = None) -> Overrun | None:
         """The ages (steps, per agent) of the commands applied over step k, when the law holds
-        `tolerated` periods of delay; the first agent whose loop is lost, if any."""
+        `tolerated` periods of delay, and which agents are silent; the first agent whose loop is
+        lost, if any."""
         late = ages > tolerated
+        aside = np.zeros_like(late) if silent is None else late & silent
+        late &= ~aside
         slot = self.steps % self.window
         self._count += late
         self._count -= self._late[slot]
-        self._late[slot] = late
+        self._late[slot], self._aside[slot] = late, aside
         self.steps += 1
         self.late_steps += late
+        return self._lost(k, tolerated)
+
+    def resumed(self, agent: int, k: int, tolerated: int) -> Overrun | None:
+        """Agent `agent` (0-based) answers again from the same process: its silent steps in the
+        window were late."""
+        back = self._aside[:, agent]
+        self._late[:, agent] |= back
+        self._count[agent] += int(np.count_nonzero(back))
+        self.late_steps[agent] += int(np.count_nonzero(back))
+        back[:] = False
+        return self._lost(k, tolerated)
+
+    def forget(self, agent: int) -> None:
+        """Agent `agent`'s process was replaced: its silent steps were a dead process's."""
+        self._aside[:, agent] = False
+
+    def _lost(self, k: int, tolerated: int) -> Overrun | None:
         if self.steps < MIN_STEPS:
             return None
+        worst = int(self._count.argmax())
+        filled = min(self.steps, self.window)
+        if self._count[worst] > self.fraction * filled:
+            return Overrun(agent=worst + 1, step=k, tolerated=tolerated, late_share=float(self._count[worst] / filled),
+                           window=self.window)
+        return None
         worst = int(self._count.argmax())
         filled = min(self.steps, self.window)
         if self._count[worst] > self.fraction * filled:

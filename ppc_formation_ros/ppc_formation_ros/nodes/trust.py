@@ -43,6 +43,7 @@ class WriterTrust:
         self.most_foreign = 0  # the most writers from unexpected nodes matched at once
         self.sub = None
         self._matched = 0  # the subscription's matched writers when last checked
+        self.joined = 0  # the writers that matched since the start (a restarted process is a new one)
         self._unknown_since = None
         self._timer = None
         self.callbacks = SubscriptionEventCallbacks(matched=lambda _status: self.check())
@@ -66,7 +67,9 @@ class WriterTrust:
         """Look at the topic's writers now; the state."""
         if self.sub is None:
             return self.state
-        self._matched = self.sub.get_publisher_count()
+        matched = self.sub.get_publisher_count()
+        self.joined += max(0, matched - self._matched)
+        self._matched = matched
         writers = self.node.get_publishers_info_by_topic(self.topic)
         own = sum(node_of(w) in self.expected for w in writers)
         named = sorted({node_of(w) for w in writers} - self.expected - {UNKNOWN_NODE})

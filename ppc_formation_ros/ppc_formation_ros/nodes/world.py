@@ -261,6 +261,8 @@ class WorldNode(PPCNode):
         self.untrusted_steps = np.zeros(n, dtype=np.int64)
         self.watch = LoopWatch(n, sc.rate_hz) if self.mode == "realtime" and self.tolerated.watched else None
         self._silent_s = max(3 * sc.dt, SILENT_S)
+        self._silent = np.zeros(n, dtype=bool)  # agents silent for _silent_s (_watch_loop)
+        self._silent_joined = np.zeros(n, dtype=np.int64)  # their topic's writers joined when they fell silent
         self._domain = DomainCheck(sc)
         self.loop_lost_at = None
         self.warmup = None
@@ -568,7 +570,7 @@ class WorldNode(PPCNode):
             u = np.where(zero[:, None], 0.0, u)
             self.stale_steps += zero
         tolerated = self.tolerated.at(self.t[k]) if self.watch is not None else -1
-        lost = self.watch.record(k, self._command_ages(held), tolerated) if tolerated >= 0 else None
+        lost = self._watch_loop(k, held, tolerated) if tolerated >= 0 else None
         if lost is not None:
             u = np.zeros_like(u)  # the robots stop
         if self.unicycle:
@@ -604,12 +606,29 @@ class WorldNode(PPCNode):
         return applied
 
     # ------------------------------------------------------------------------ the lost loop
-    def _command_ages(self, held: np.ndarray) -> np.ndarray:
-        """Real time: how many periods old each applied command is. A robot held on purpose
-        (stopped, foreign writer), whose agent has not answered yet, or whose agent has sent
-        nothing for SILENT_S (its process gone: the exit policy's case) counts as on time."""
-        ignore = held | self.gone | (self.cmd_step < 0) | (time.perf_counter() - self.last_cmd_wall > self._silent_s)
-        return np.where(ignore, 0, self.k - self.cmd_step)
+    def _watch_loop(self, k: int, held: np.ndarray, tolerated: int):
+        """Real time: step k's command ages into the loop watch (core/loop.LoopWatch); the overrun,
+        if the loop is lost. A robot held on purpose (stopped, foreign writer) or whose agent has
+        not answered yet counts as on time, and so does one whose agent alone has sent nothing
+        for SILENT_S: a stalled or dead process, which the stale-command rule and the exit
+        policy handle. When every agent watched is silent at once, the machine (or the network)
+        may be starving the whole loop, or a process of grouped agents died: those steps are set
+        aside, and counted as late for each agent whose process answers again (no new writer on
+        its topic)."""
+        ignore = held | self.gone | (self.cmd_step < 0)
+        silent = ~ignore & (time.perf_counter() - self.last_cmd_wall > self._silent_s)
+        whole = bool(silent.any()) and np.array_equal(silent, ~ignore)
+        ages = np.where(ignore | (silent & ~whole), 0, k - self.cmd_step)
+        lost = self.watch.record(k, ages, tolerated, silent if whole else None)
+        for a in np.flatnonzero(silent & ~self._silent):
+            self._silent_joined[a] = self.trust[a].joined
+        for a in np.flatnonzero(self._silent & ~silent):
+            if self.trust[a].joined != self._silent_joined[a]:
+                self.watch.forget(a)  # a restarted process: the silence was the dead one's
+            else:
+                lost = lost or self.watch.resumed(a, k, tolerated)
+        self._silent = silent
+        return lost
 
     def _outside_domain(self, k: int) -> str | None:
         """Why q(t_k) has left the law's domain, if it has (core/metrics.left_domain)."""
