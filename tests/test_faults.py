@@ -399,9 +399,9 @@ def test_a_world_that_timed_out_on_agents_shows_their_log_tails(tmp_path):
     assert stuck_agents(proc("w2", (), "[world] error: timed out waiting for endpoints\n"), procs) == ""
 
 
-def _stalled_run(out: Path, pid_of, **kw):
+def _stalled_run(out: Path, pid_of, expect: int = 0, **kw):
     """A 4 s real-time pentagon whose process `pid_of()` is SIGSTOPped for 0.4 s, 1 s after the
-    first step; its result (exit 0 asserted) and every node's stats."""
+    first step; its result (exit `expect` asserted) and every node's stats."""
     sc = load_scenario(CONFIG / "pentagon_realtime.yaml").with_overrides(method="sampled", duration=4.0)
     t, box = run_in_thread(sc=sc, mode="realtime", out=out, plots=False, **kw)
     wait_for(lambda: _since_start(out) >= 1.0, 120, "1 s after the first step")
@@ -411,7 +411,7 @@ def _stalled_run(out: Path, pid_of, **kw):
     os.kill(pid, signal.SIGCONT)
     t.join(timeout=180)
     res = box["r"]
-    assert res.exit_code == 0, res.messages
+    assert res.exit_code == expect, res.messages
     return res, {p.stem: json.loads(p.read_text()) for p in (out / "logs" / "stats").glob("*.json")}
 
 
@@ -436,6 +436,21 @@ def test_a_stalled_agent_answers_the_newest_measurement_not_its_backlog(tmp_path
     # still queued behind it (a reader of depth 1, tried first, jumped that far and dropped one)
     assert not res.summary["dropped_messages"], res.summary["dropped_messages"]
     assert res.summary["complete"] and res.summary["final_shape_error"] < 0.05, res.summary
+
+
+def test_a_stalled_process_of_every_agent_is_a_lost_loop(tmp_path):
+    """SIGSTOP the one process of all five agents of a real-time run for 0.4 s (40 periods): every
+    robot's command goes stale and the robots stop, as for one stalled agent, but nothing runs
+    the loop. When the same process answers again, its silent steps count as late (40 % of the
+    100-step window), and the run exits 3 with the overrun line (docs/reliability.md "Overloaded
+    loops")."""
+    out = tmp_path / "run"
+    res, _ = _stalled_run(out, lambda: next(pid for pid, cmd in run_processes(out).items()
+                                            if b"ppc_formation_ros.nodes.world" not in cmd),
+                          expect=3, agents_per_process=5)
+    assert any(m.startswith("overrun at t = ") for m in res.messages), res.messages
+    s = res.summary
+    assert s["loop_lost_at"] >= 1.0 and not s["complete"] and max(s["overrun_steps"]) >= 30, s
 
 
 def test_a_stalled_world_gets_stale_zeros_that_are_not_counted_as_invalid(tmp_path):
