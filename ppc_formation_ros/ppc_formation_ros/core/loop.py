@@ -190,9 +190,3 @@ class LoopWatch:
             return Overrun(agent=worst + 1, step=k, tolerated=tolerated, late_share=float(self._count[worst] / filled),
                            window=self.window)
         return None
-        worst = int(self._count.argmax())
-        filled = min(self.steps, self.window)
-        if self._count[worst] > self.fraction * filled:
-            return Overrun(agent=worst + 1, step=k, tolerated=tolerated, late_share=float(self._count[worst] / filled),
-                           window=self.window)
-        return None
