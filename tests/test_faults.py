@@ -448,7 +448,7 @@ def test_a_stalled_process_of_every_agent_is_a_lost_loop(tmp_path):
     res, _ = _stalled_run(out, lambda: next(pid for pid, cmd in run_processes(out).items()
                                             if b"ppc_formation_ros.nodes.world" not in cmd),
                           expect=3, agents_per_process=5)
-    assert any(m.startswith("overrun at t = ") for m in res.messages), res.messages
+    assert any(m.startswith("overrun at t = ") and "the loop was starved" in m for m in res.messages), res.messages
     s = res.summary
     assert s["loop_lost_at"] >= 1.0 and not s["complete"] and max(s["overrun_steps"]) >= 30, s
 

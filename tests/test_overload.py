@@ -70,7 +70,7 @@ def test_a_silent_agent_is_late_once_the_same_process_answers_again_and_never_if
     watch = half_silent()
     assert watch.late_steps.tolist() == [0, 0]
     lost = watch.resumed(0, 100, tolerated=1)
-    assert lost is not None and lost.agent == 1 and lost.late_share == pytest.approx(0.5)
+    assert lost is not None and lost.agent == 1 and lost.late_share == pytest.approx(0.5) and lost.starved
     assert watch.late_steps.tolist() == [50, 0]
     restarted = half_silent()
     restarted.forget(0)

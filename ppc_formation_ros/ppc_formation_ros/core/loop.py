@@ -132,6 +132,7 @@ class Overrun:
     tolerated: int  # the delay in periods the law held then
     late_share: float  # of the window's steps whose applied command was older than tolerated
     window: int  # steps
+    starved: bool = False  # judged as every agent answered again after all were silent (LoopWatch.resumed)
 
 
 class LoopWatch:
@@ -175,18 +176,18 @@ class LoopWatch:
         self._count[agent] += int(np.count_nonzero(back))
         self.late_steps[agent] += int(np.count_nonzero(back))
         back[:] = False
-        return self._lost(k, tolerated)
+        return self._lost(k, tolerated, starved=True)
 
     def forget(self, agent: int) -> None:
         """Agent `agent`'s process was replaced: its silent steps were a dead process's."""
         self._aside[:, agent] = False
 
-    def _lost(self, k: int, tolerated: int) -> Overrun | None:
+    def _lost(self, k: int, tolerated: int, starved: bool = False) -> Overrun | None:
         if self.steps < MIN_STEPS:
             return None
         worst = int(self._count.argmax())
         filled = min(self.steps, self.window)
         if self._count[worst] > self.fraction * filled:
             return Overrun(agent=worst + 1, step=k, tolerated=tolerated, late_share=float(self._count[worst] / filled),
-                           window=self.window)
+                           window=self.window, starved=starved)
         return None

@@ -145,6 +145,7 @@ PARAMETERS = (
           "(its pose is no longer published)"),
 )
 SILENT_S = 0.05  # real time: an agent that sent nothing for this long (or 3 periods) is gone, not late
+STARVED = " (every agent was silent on some of them, then answered again: the loop was starved)"
 #: exit codes of the world (the launcher's, too: docs/conventions.md "Exit codes")
 EXIT_BAD_INPUT, EXIT_LOOP_LOST = 2, 3
 
@@ -645,7 +646,7 @@ class WorldNode(PPCNode):
         held = 1e3 / p99 if p99 > 0 else float("inf")
         return (f"overrun at t = {self.t[lost.step]:.4g} s: at {rate:g} Hz (period {period:.3g} ms) agent {lost.agent}'s "
                 f"commands were older than the {lost.tolerated} period(s) the law tolerates on {lost.late_share:.0%} of "
-                f"the last {lost.window} steps; measured p99 measurement -> command delay {p99:.3g} ms; this machine "
+                f"the last {lost.window} steps{STARVED if lost.starved else ''}; measured p99 measurement -> command delay {p99:.3g} ms; this machine "
                 f"sustained about {held:.3g} Hz in this run (1 / p99); the robots are stopped")
 
     def _lose_loop(self, why: str, kind: str) -> None:
