@@ -37,8 +37,13 @@ bytecode: $(STAMP)
 demo: $(STAMP) bytecode
 	$(PY) scripts/demo.py
 
+# The tests in two parts: those that start no ROS process on both cores (pytest-xdist, a file
+# to a worker), then the ROS tests one at a time, alone on the machine, since many of them time
+# a real-time loop. `make test` fails if either part does.
 test: $(STAMP) nftables bytecode
-	$(PY) -m pytest
+	@$(PY) -m pytest -m "not ros" -n 2 --dist loadfile; computed=$$?; \
+	$(PY) -m pytest -m ros; ros=$$?; \
+	test $$computed -eq 0 -a $$ros -eq 0
 
 clean:
 	rm -rf $(VENV) runs .pytest_cache .hypothesis
