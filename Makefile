@@ -39,9 +39,10 @@ demo: $(STAMP) bytecode
 
 # The tests in two parts: those that start no ROS process on both cores (pytest-xdist, a file
 # to a worker), then the ROS tests one at a time, alone on the machine, since many of them time
-# a real-time loop. `make test` fails if either part does.
+# a real-time loop. `make test` fails if either part does; a Ctrl-C (pytest's exit 2) stops it.
 test: $(STAMP) nftables bytecode
 	@$(PY) -m pytest -m "not ros" -n 2 --dist loadfile; computed=$$?; \
+	test $$computed -ne 2 || exit 2; \
 	$(PY) -m pytest -m ros; ros=$$?; \
 	test $$computed -eq 0 -a $$ros -eq 0
 
