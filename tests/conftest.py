@@ -15,6 +15,11 @@ def pytest_collection_modifyitems(config, items):
     config.stash[SELECTED] = list(items)
 
 
+def selected_here(request) -> list[str]:
+    """The names of this run's tests (after -k and -m) in the module of the fixture's `request`."""
+    return [item.name for item in request.config.stash[SELECTED] if item.module is request.module]
+
+
 @pytest.fixture(scope="session")
 def pentagon():
     return load_scenario(CONFIG / "pentagon.yaml")

@@ -12,7 +12,7 @@ about one of the machine's 2 cores busy."""
 import numpy as np
 import pytest
 
-from conftest import SELECTED
+from conftest import selected_here
 from ppc_formation_ros.core.feasibility import analyze
 from ros_helpers import prefetch, ros_run
 
@@ -39,7 +39,7 @@ def _specs(name: str):
 @pytest.fixture(scope="module")
 def runs(request, tmp_path_factory):
     root = tmp_path_factory.mktemp("ros_paper")
-    mine = [item.name for item in request.config.stash[SELECTED] if item.module is request.module]
+    mine = selected_here(request)
     prefetch(root, [_specs(name) for name in mine])
     return root
 

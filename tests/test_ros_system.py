@@ -11,7 +11,7 @@ import time
 import numpy as np
 import pytest
 
-from conftest import CONFIG, ROOT, SELECTED
+from conftest import CONFIG, ROOT, selected_here
 from ppc_formation_ros.core.metrics import SUMMARY_KEYS
 from ppc_formation_ros.core.simulate import simulate
 from ros_helpers import prefetch, ros_run, ros_run_again, ros_run_dir
@@ -40,7 +40,7 @@ def _lockstep_runs(name: str) -> list:
 @pytest.fixture(scope="module")
 def runs(request, tmp_path_factory):
     root = tmp_path_factory.mktemp("ros_runs")
-    mine = [item.name for item in request.config.stash[SELECTED] if item.module is request.module]
+    mine = selected_here(request)
     prefetch(root, [spec for name in mine for spec in _lockstep_runs(name)])
     return root
 
