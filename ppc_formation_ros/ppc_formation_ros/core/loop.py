@@ -172,9 +172,12 @@ class LoopWatch:
         """Agent `agent` (0-based) answers again from the same process: its silent steps in the
         window were late."""
         back = self._aside[:, agent]
+        n_back = int(np.count_nonzero(back))
+        if not n_back:  # it was silent alone (not set aside): nothing changes
+            return None
         self._late[:, agent] |= back
-        self._count[agent] += int(np.count_nonzero(back))
-        self.late_steps[agent] += int(np.count_nonzero(back))
+        self._count[agent] += n_back
+        self.late_steps[agent] += n_back
         back[:] = False
         return self._lost(k, tolerated, starved=True)
 
