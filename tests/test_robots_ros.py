@@ -308,8 +308,8 @@ def _realtime_variant(data) -> None:
 def test_a_realtime_run_reaches_the_shape_with_the_funnel_held(config, tmp_path):
     """Kinematic unicycles hold the points' funnel in real time; the holonomic pentagon, the
     holonomic tetrahedron (3-D) and the differential drive on MuJoCo reach the shape and report
-    their margin. (At the paper's disturbance and 500 Hz the drive's slipping wheels lose PPC in
-    real time: docs/robots.md "Through ROS".)"""
+    their margin. (At the paper's disturbance and 500 Hz the drive's loop cannot keep its period
+    on this machine, and the loop watch stops it: docs/robots.md "Through ROS".)"""
     sc = load_scenario(scenario_file(tmp_path / config, config, _realtime_variant))
     s, z = run(sc, "realtime", tmp_path / "run")
     # the shape as the sampled law reaches it offline at this rate (the error swings with the
