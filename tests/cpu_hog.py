@@ -3,6 +3,7 @@
 the run's processes are left the other CPU. It writes a JSON file of what it did."""
 import json
 import os
+import signal
 import sys
 import time
 
@@ -30,18 +31,25 @@ class Hog(Node):
         now = msg.clock.sec + msg.clock.nanosec * 1e-9
         if self.child is None and now >= self.start:
             self.child = os.fork()
-            if self.child == 0:
-                self.burn()
+            if self.child == 0:  # the child holds no ROS state it could clean up: it only burns, and exits
+                try:
+                    self.burn()
+                finally:
+                    os._exit(0)
             with open(self.out, "w") as fh:
                 json.dump({"started_at": now, "pid": self.child}, fh)
 
     def burn(self):
+        # a stopped run signals the hog's process group: the default actions end the child at
+        # once (rclpy's handlers would unwind it into the parent's node, which a fork cannot
+        # destroy: it blocked there forever)
+        signal.signal(signal.SIGINT, signal.SIG_DFL)
+        signal.signal(signal.SIGTERM, signal.SIG_DFL)
         os.sched_setaffinity(0, {self.cpu})
         os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(self.priority))
         end = time.monotonic() + self.seconds
         while time.monotonic() < end:
             pass
-        os._exit(0)
 
 
 def main():

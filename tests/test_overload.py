@@ -3,6 +3,7 @@ delay, the agents' own delay, the world's watch of it, the warm-up before the fi
 machine overloaded for real, with a CPU hog."""
 import json
 import os
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -13,6 +14,7 @@ from ppc_formation_ros.core.feasibility import tolerated_delay_profile
 from ppc_formation_ros.core.loop import DelayAdaptation, DelayProfile, LoopWatch, cap_scale_for_delay
 from ppc_formation_ros.core.scenario import load_scenario
 from ppc_formation_ros.nodes.warmup import sustained
+from ros_helpers import wait_for
 
 
 # ------------------------------------------------------------------------------------ the core
@@ -140,6 +142,14 @@ def _may_use_fifo() -> bool:
 @ros
 @pytest.mark.skipif(os.cpu_count() < 2, reason="the hog takes one CPU and leaves the run the other")
 @pytest.mark.skipif(not _may_use_fifo(), reason="the hog needs SCHED_FIFO (root or CAP_SYS_NICE), as the loop has")
+def _cmdline(pid: int) -> bytes:
+    """A live process's command line, b"" once it is gone."""
+    try:
+        return Path(f"/proc/{pid}/cmdline").read_bytes()
+    except OSError:
+        return b""
+
+
 def test_a_loop_overloaded_by_a_cpu_hog_stops_its_robots_and_exits_3(tmp_path):
     """A recorded 500 Hz pentagon in real time, forced past its warm-up; at 1 s a hog takes one of
     the two CPUs at the control loop's own SCHED_FIFO priority. The commands fall more periods
@@ -160,7 +170,10 @@ def test_a_loop_overloaded_by_a_cpu_hog_stops_its_robots_and_exits_3(tmp_path):
     res = run_formation(sc, "realtime", tmp_path / "run", plots=False, record=True, force=True,
                         side_processes=[hog], report=said.append)
     assert res.exit_code == 3, said
-    assert json.loads(hog_out.read_text())["started_at"] >= 1.0
+    hogged = json.loads(hog_out.read_text())
+    assert hogged["started_at"] >= 1.0
+    # the burning child ends by itself (its `seconds`) or by the run's stop signal, never lingers
+    wait_for(lambda: b"cpu_hog" not in _cmdline(hogged["pid"]), 10, "the hog's child to end")
     line = next(m for m in said if m.startswith("overrun at t = "))
     assert "at 500 Hz (period 2 ms)" in line and "p99" in line and "sustained about" in line
     s = res.summary
