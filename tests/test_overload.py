@@ -130,6 +130,14 @@ def test_an_unsustainable_rate_is_refused_with_the_highest_rate_sustained_and_fo
     assert forced.summary["steps"] > 0 and "not sustainable" in forced.summary["warmup"]
 
 
+def _cmdline(pid: int) -> bytes:
+    """A live process's command line, b"" once it is gone."""
+    try:
+        return Path(f"/proc/{pid}/cmdline").read_bytes()
+    except OSError:
+        return b""
+
+
 def _may_use_fifo() -> bool:
     try:
         os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(1))
@@ -142,14 +150,6 @@ def _may_use_fifo() -> bool:
 @ros
 @pytest.mark.skipif(os.cpu_count() < 2, reason="the hog takes one CPU and leaves the run the other")
 @pytest.mark.skipif(not _may_use_fifo(), reason="the hog needs SCHED_FIFO (root or CAP_SYS_NICE), as the loop has")
-def _cmdline(pid: int) -> bytes:
-    """A live process's command line, b"" once it is gone."""
-    try:
-        return Path(f"/proc/{pid}/cmdline").read_bytes()
-    except OSError:
-        return b""
-
-
 def test_a_loop_overloaded_by_a_cpu_hog_stops_its_robots_and_exits_3(tmp_path):
     """A recorded 500 Hz pentagon in real time, forced past its warm-up; at 1 s a hog takes one of
     the two CPUs at the control loop's own SCHED_FIFO priority. The commands fall more periods
